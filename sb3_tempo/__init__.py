@@ -1,0 +1,7 @@
+"""sb3-tempo: Tempo-Match hierarchical adversarial motion priors for Stable-Baselines3."""
+
+from sb3_tempo.motion import MotionClip, MotionLibrary, load_motion
+
+__version__ = "0.1.0"
+
+__all__ = ["MotionClip", "MotionLibrary", "load_motion", "__version__"]

@@ -1,0 +1,63 @@
+"""The ``sb3-tempo`` command line: ``retarget`` DeepMimic clips, ``render`` clips and policies."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import Sequence
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Return the argument parser of the ``sb3-tempo`` command."""
+    parser = argparse.ArgumentParser(prog="sb3-tempo", description=__doc__)
+    commands = parser.add_subparsers(dest="command", required=True)
+
+    retarget = commands.add_parser(
+        "retarget", help="retarget a DeepMimic humanoid3d clip onto the CMU humanoid (.npz)"
+    )
+    retarget.add_argument("source", help="DeepMimic motion file, e.g. humanoid3d_walk.txt")
+    retarget.add_argument("-o", "--output", required=True, help="output clip (.npz)")
+    retarget.add_argument("--fps", type=float, default=30.0, help="control rate of the output clip")
+    retarget.add_argument(
+        "--motion-type", default=None, help="label stored in the clip (default: from the file name)"
+    )
+    retarget.add_argument(
+        "--character", default=None, help="DeepMimic character file (default: humanoid3d.txt beside the motions folder)"
+    )
+    retarget.set_defaults(handler=_retarget)
+
+    render = commands.add_parser("render", help="draw a clip on the CMU humanoid as a PNG filmstrip or a GIF")
+    render.add_argument("clip", nargs="?", help="clip name (walk, jog, run) or .npz path")
+    render.add_argument("-o", "--output", required=True, help="out.png (filmstrip) or out.gif (animation)")
+    render.add_argument("--frames", type=int, default=8, help="frames in a PNG filmstrip")
+    render.add_argument("--seconds", type=float, default=None, help="length of a GIF (default: one cycle)")
+    render.add_argument("--width", type=int, default=320)
+    render.add_argument("--height", type=int, default=240)
+    render.set_defaults(handler=_render)
+    return parser
+
+
+def _retarget(args: argparse.Namespace) -> int:
+    from sb3_tempo.retarget import cli_retarget
+
+    return cli_retarget(args)
+
+
+def _render(args: argparse.Namespace) -> int:
+    from sb3_tempo.render import cli_render
+
+    return cli_render(args)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command line; returns the process exit status."""
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.handler(args) or 0)
+    except (ValueError, FileNotFoundError) as exc:
+        print(f"sb3-tempo {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,99 @@
+"""The one robot model of sb3-tempo: dm_control's CMU humanoid on a flat floor.
+
+The model is dm_control's position-controlled 2020 walker
+(``CMUHumanoidPositionControlledV2020``) attached to ``floors.Floor()`` with a free
+root joint, world z up. It is built once per process from dm_control's assets and
+then run with the plain ``mujoco`` bindings (no composer layer on the hot path).
+
+Layout (used by the retargeter, the reference clips and the environment):
+
+* ``qpos`` (63,) = root position (x, y, z) + root quaternion (w, x, y, z) + 56 hinges
+  in :data:`HINGE_NAMES` order (``lfemurrz`` ... ``rthumbrx``);
+* ``qvel`` (62,) = root linear velocity (world frame) + root angular velocity (body
+  frame, MuJoCo's free-joint convention) + 56 hinge velocities.
+
+All MuJoCo names carry the ``walker/`` prefix; use :func:`mj_name` to build them.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import mujoco
+import numpy as np
+
+PREFIX = "walker/"
+ROOT_JOINT = PREFIX  # dm_control names the free joint after the attachment frame
+NQ = 63
+NV = 62
+NUM_HINGES = 56
+ROOT_QPOS = 7
+ROOT_QVEL = 6
+
+HINGE_NAMES: tuple[str, ...] = (
+    "lfemurrz", "lfemurry", "lfemurrx", "ltibiarx", "lfootrz", "lfootrx", "ltoesrx",
+    "rfemurrz", "rfemurry", "rfemurrx", "rtibiarx", "rfootrz", "rfootrx", "rtoesrx",
+    "lowerbackrz", "lowerbackry", "lowerbackrx", "upperbackrz", "upperbackry", "upperbackrx",
+    "thoraxrz", "thoraxry", "thoraxrx", "lowerneckrz", "lowerneckry", "lowerneckrx",
+    "upperneckrz", "upperneckry", "upperneckrx", "headrz", "headry", "headrx",
+    "lclaviclerz", "lclaviclery", "lhumerusrz", "lhumerusry", "lhumerusrx", "lradiusrx",
+    "lwristry", "lhandrz", "lhandrx", "lfingersrx", "lthumbrz", "lthumbrx",
+    "rclaviclerz", "rclaviclery", "rhumerusrz", "rhumerusry", "rhumerusrx", "rradiusrx",
+    "rwristry", "rhandrz", "rhandrx", "rfingersrx", "rthumbrz", "rthumbrx",
+)  # fmt: skip
+
+
+def mj_name(name: str) -> str:
+    """Return the full MuJoCo name of a walker element, e.g. ``"lfoot"`` -> ``"walker/lfoot"``."""
+    return name if name.startswith(PREFIX) else PREFIX + name
+
+
+@functools.lru_cache(maxsize=1)
+def cmu_humanoid_xml() -> str:
+    """Build the walker + floor MJCF with dm_control once per process and return its XML.
+
+    The XML needs no asset files (the floor texture is builtin), so
+    ``mujoco.MjModel.from_xml_string`` loads it directly.
+    """
+    # dm_control is imported lazily: it is slow to import and only needed here.
+    from dm_control.locomotion.arenas import floors
+    from dm_control.locomotion.walkers import cmu_humanoid
+
+    walker = cmu_humanoid.CMUHumanoidPositionControlledV2020()
+    arena = floors.Floor()
+    arena.add_free_entity(walker)
+    return arena.mjcf_model.to_xml_string()
+
+
+def make_model(timestep: float | None = None) -> mujoco.MjModel:
+    """Return a fresh ``MjModel`` of the CMU humanoid (each caller owns its copy).
+
+    :param timestep: physics timestep in seconds; ``None`` keeps the model's 2 ms.
+    """
+    model = mujoco.MjModel.from_xml_string(cmu_humanoid_xml())
+    if timestep is not None:
+        if not timestep > 0:
+            raise ValueError(f"timestep must be positive seconds, got {timestep!r}")
+        model.opt.timestep = timestep
+    _check_layout(model)
+    return model
+
+
+def _check_layout(model: mujoco.MjModel) -> None:
+    if model.nq != NQ or model.nv != NV:
+        raise RuntimeError(
+            f"dm_control's CMU humanoid changed layout: nq={model.nq}, nv={model.nv}, "
+            f"expected nq={NQ}, nv={NV}"
+        )
+    names = tuple(
+        mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, j)[len(PREFIX):]
+        for j in range(1, model.njnt)
+    )
+    if names != HINGE_NAMES:
+        raise RuntimeError("dm_control's CMU humanoid hinge order differs from HINGE_NAMES")
+
+
+def hinge_limits(model: mujoco.MjModel) -> np.ndarray:
+    """Return the (56, 2) hinge ranges in radians, in :data:`HINGE_NAMES` order."""
+    return np.array(model.jnt_range[1:], dtype=np.float64)
+

@@ -1,0 +1,136 @@
+"""Vectorised quaternion helpers (numpy, ``w, x, y, z`` order, z-up heading).
+
+Every function broadcasts over leading dimensions: ``q`` has shape ``(..., 4)`` and
+vectors ``(..., 3)``. This is the one home for rotation maths in the package.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+_EPS = 1e-12
+
+
+def quat_normalize(q: np.ndarray) -> np.ndarray:
+    """Return ``q`` scaled to unit norm."""
+    q = np.asarray(q, dtype=np.float64)
+    return q / np.maximum(np.linalg.norm(q, axis=-1, keepdims=True), _EPS)
+
+
+def quat_conjugate(q: np.ndarray) -> np.ndarray:
+    """Return the conjugate (the inverse, for unit quaternions)."""
+    q = np.asarray(q, dtype=np.float64)
+    return np.concatenate([q[..., :1], -q[..., 1:]], axis=-1)
+
+
+def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Return the Hamilton product ``a * b`` (apply ``b`` first, then ``a``)."""
+    a = np.asarray(a, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
+    aw, ax, ay, az = np.moveaxis(a, -1, 0)
+    bw, bx, by, bz = np.moveaxis(b, -1, 0)
+    return np.stack(
+        [
+            aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+        ],
+        axis=-1,
+    )
+
+
+def quat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Rotate vectors ``v`` by unit quaternions ``q``."""
+    q = np.asarray(q, dtype=np.float64)
+    v = np.asarray(v, dtype=np.float64)
+    w = q[..., :1]
+    u = q[..., 1:]
+    t = 2.0 * np.cross(u, v)
+    return v + w * t + np.cross(u, t)
+
+
+def quat_rotate_inverse(q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Rotate vectors ``v`` by the inverse of unit quaternions ``q``."""
+    return quat_rotate(quat_conjugate(q), v)
+
+
+def quat_to_matrix(q: np.ndarray) -> np.ndarray:
+    """Return ``(..., 3, 3)`` rotation matrices of unit quaternions."""
+    q = quat_normalize(q)
+    w, x, y, z = np.moveaxis(q, -1, 0)
+    return np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        axis=-2,
+    )
+
+
+def quat_from_axis_angle(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
+    """Return unit quaternions rotating by ``angle`` (rad) about ``axis``."""
+    axis = np.asarray(axis, dtype=np.float64)
+    axis = axis / np.maximum(np.linalg.norm(axis, axis=-1, keepdims=True), _EPS)
+    half = 0.5 * np.asarray(angle, dtype=np.float64)[..., None]
+    return np.concatenate([np.cos(half), np.sin(half) * axis], axis=-1)
+
+
+def quat_from_yaw(yaw: np.ndarray) -> np.ndarray:
+    """Return quaternions of a rotation by ``yaw`` (rad) about world z."""
+    yaw = np.asarray(yaw, dtype=np.float64)
+    zeros = np.zeros_like(yaw)
+    return np.stack([np.cos(0.5 * yaw), zeros, zeros, np.sin(0.5 * yaw)], axis=-1)
+
+
+def quat_angle(q: np.ndarray) -> np.ndarray:
+    """Return the rotation angle in ``[0, pi]`` rad of unit quaternions."""
+    q = quat_normalize(q)
+    return 2.0 * np.arctan2(np.linalg.norm(q[..., 1:], axis=-1), np.abs(q[..., 0]))
+
+
+def quat_distance(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Return the geodesic angle in ``[0, pi]`` rad between orientations ``a`` and ``b``."""
+    return quat_angle(quat_multiply(quat_conjugate(a), b))
+
+
+def quat_slerp(a: np.ndarray, b: np.ndarray, alpha: np.ndarray) -> np.ndarray:
+    """Spherical linear interpolation from ``a`` (alpha 0) to ``b`` (alpha 1), shortest arc."""
+    a = quat_normalize(a)
+    b = quat_normalize(b)
+    alpha = np.asarray(alpha, dtype=np.float64)[..., None]
+    dot = np.sum(a * b, axis=-1, keepdims=True)
+    b = np.where(dot < 0.0, -b, b)
+    dot = np.abs(dot)
+    theta = np.arccos(np.clip(dot, -1.0, 1.0))
+    sin_theta = np.sin(theta)
+    near = sin_theta < 1e-6
+    safe = np.where(near, 1.0, sin_theta)
+    wa = np.where(near, 1.0 - alpha, np.sin((1.0 - alpha) * theta) / safe)
+    wb = np.where(near, alpha, np.sin(alpha * theta) / safe)
+    return quat_normalize(wa * a + wb * b)
+
+
+def heading_angle(q: np.ndarray, forward: np.ndarray = np.array([1.0, 0.0, 0.0])) -> np.ndarray:
+    """Return the yaw (rad, about world z) of the body axis ``forward`` rotated by ``q``.
+
+    :param forward: the body-frame axis that counts as "facing"; for the CMU humanoid's
+        root body that is its local +z (see :mod:`sb3_tempo.humanoid`).
+    """
+    f = quat_rotate(q, np.broadcast_to(forward, np.shape(q)[:-1] + (3,)))
+    return np.arctan2(f[..., 1], f[..., 0])
+
+
+def heading_quat(q: np.ndarray, forward: np.ndarray = np.array([1.0, 0.0, 0.0])) -> np.ndarray:
+    """Return the pure-yaw quaternion of the heading of ``q`` (see :func:`heading_angle`)."""
+    return quat_from_yaw(heading_angle(q, forward))
+
+
+def quat_to_tangent_normal(q: np.ndarray) -> np.ndarray:
+    """Return AMP's 6-D rotation encoding: the first and third matrix columns, ``(..., 6)``.
+
+    Continuous everywhere, unlike a quaternion's sign ambiguity.
+    """
+    m = quat_to_matrix(q)
+    return np.concatenate([m[..., :, 0], m[..., :, 2]], axis=-1)
