@@ -10,7 +10,9 @@ Layout (used by the retargeter, the reference clips and the environment):
 * ``qpos`` (63,) = root position (x, y, z) + root quaternion (w, x, y, z) + 56 hinges
   in :data:`HINGE_NAMES` order (``lfemurrz`` ... ``rthumbrx``);
 * ``qvel`` (62,) = root linear velocity (world frame) + root angular velocity (body
-  frame, MuJoCo's free-joint convention) + 56 hinge velocities.
+  frame, MuJoCo's free-joint convention) + 56 hinge velocities;
+* a *state* row (125,) = ``qpos`` followed by ``qvel``: what the replay buffer stores and
+  what :mod:`sb3_tempo.features` turns into motion features.
 
 All MuJoCo names carry the ``walker/`` prefix; use :func:`mj_name` to build them.
 """
@@ -29,6 +31,7 @@ NV = 62
 NUM_HINGES = 56
 ROOT_QPOS = 7
 ROOT_QVEL = 6
+STATE_SIZE = NQ + NV  # a "state" row is qpos (63) followed by qvel (62)
 
 HINGE_NAMES: tuple[str, ...] = (
     "lfemurrz", "lfemurry", "lfemurrx", "ltibiarx", "lfootrz", "lfootrx", "ltoesrx",

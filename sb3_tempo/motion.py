@@ -30,7 +30,7 @@ from typing import Sequence
 
 import numpy as np
 
-from sb3_tempo.humanoid import NQ, NV
+from sb3_tempo.humanoid import NQ, NV, STATE_SIZE
 from sb3_tempo.rotations import quat_normalize, quat_slerp
 
 _STRING_FIELDS = ("motion_type", "source", "source_sha256")
@@ -144,6 +144,22 @@ class MotionClip:
         a = alpha[..., None]
         return (1.0 - a) * self.qvel[i0] + a * self.qvel[i1]
 
+    def state_at(self, t: float | np.ndarray) -> np.ndarray:
+        """Return state rows ``qpos ++ qvel`` of shape ``t.shape + (125,)`` at time(s) ``t`` (s)."""
+        return np.concatenate([self.qpos_at(t), self.qvel_at(t)], axis=-1)
+
+    def window_states(self, end_times: np.ndarray, window: int, dt: float) -> np.ndarray:
+        """Return ``(len(end_times), window, 125)`` states sampled every ``dt`` s, ending at ``end_times``.
+
+        Frame ``k`` of a window is at ``end - (window - 1 - k) * dt``; cyclic time makes
+        windows that reach before ``t = 0`` well defined.
+        """
+        if window < 1:
+            raise ValueError(f"window: expected at least 1 frame, got {window}")
+        offsets = (np.arange(window) - (window - 1)) * dt
+        times = np.asarray(end_times, dtype=np.float64)[:, None] + offsets[None, :]
+        return self.state_at(times)
+
     def resampled(self, fps: float) -> "MotionClip":
         """Return this clip resampled to ``fps`` (velocities interpolated, not re-derived)."""
         frames = self.duration * fps
@@ -233,6 +249,20 @@ class MotionLibrary:
         durations = np.array([clip.duration for clip in self.clips])
         times = rng.random(count) * durations[indices]
         return indices, times
+
+    def sample_windows(
+        self, count: int, window: int, dt: float, rng: np.random.Generator
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Draw ``count`` reference windows of ``window`` frames ``dt`` s apart.
+
+        :return: clip indices ``(count,)`` and states ``(count, window, 125)`` (float32).
+        """
+        indices, times = self.sample(count, rng)
+        states = np.empty((count, window, STATE_SIZE), dtype=np.float32)
+        for clip_index in np.unique(indices):
+            rows = np.flatnonzero(indices == clip_index)
+            states[rows] = self.clips[clip_index].window_states(times[rows], window, dt)
+        return indices, states
 
     @classmethod
     def from_names(cls, names: Sequence[str], weights: Sequence[float] | None = None) -> "MotionLibrary":
