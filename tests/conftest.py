@@ -7,6 +7,9 @@ from pathlib import Path
 
 import pytest
 
+# Offscreen rendering on CPU-only machines; an explicit setting wins.
+os.environ.setdefault("MUJOCO_GL", "egl")
+
 REPO_ROOT = Path(__file__).resolve().parent.parent
 DEEPMIMIC_DIR = Path(os.environ.get("SB3_TEMPO_DEEPMIMIC", REPO_ROOT.parent / "shared" / "deepmimic"))
 
