@@ -1,0 +1,403 @@
+"""Tempo-Match discriminators: a hierarchy of MLPs over windows of motion features.
+
+Each *level* of a :class:`TempoDiscriminator` looks at the last ``w_i`` frames of a state
+window, turns them into :func:`sb3_tempo.features.window_features`, normalises them with its
+own :class:`RunningNormalizer` and scores them with its own :class:`MLPDiscriminator`. The
+combined discriminator is ``D = sum_i lambda_i * sigmoid(logit_i)``; Tempo-Match's default
+is a local level over one frame and a global level over ``w`` frames, ``D = 0.5 D_L + 0.5 D_G``,
+trained with binary cross-entropy on ``D`` (reference -> 1, policy -> 0).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Sequence
+
+import numpy as np
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+from sb3_tempo.features import FRAME_FEATURE_SIZE, as_state_tensor, window_features
+
+WINDOWS_BY_MOTION: dict[str, int] = {"walk": 60, "jog": 45, "run": 30}
+STYLE_REWARD_TRANSFORMS: tuple[str, ...] = ("d", "neg_log", "lsgan")
+
+
+def window_for_motion(motion_type: str) -> int:
+    """Return Tempo-Match's global window (frames) for a motion type: 60 walk, 45 jog, 30 run.
+
+    :param motion_type: one of :data:`WINDOWS_BY_MOTION`'s keys.
+    """
+    try:
+        return WINDOWS_BY_MOTION[motion_type]
+    except KeyError:
+        known = ", ".join(f"{name!r}" for name in WINDOWS_BY_MOTION)
+        raise ValueError(
+            f"motion_type: no adaptive window for motion type {motion_type!r}; known: {known} "
+            "(pass a window explicitly for other motions)"
+        ) from None
+
+
+def style_reward(d: np.ndarray | torch.Tensor, transform: str = "d") -> np.ndarray | torch.Tensor:
+    """Turn combined discriminator outputs ``D`` in [0, 1] into style rewards (same type as ``d``).
+
+    * ``"d"``: the paper's reward, ``D`` itself, in [0, 1].
+    * ``"neg_log"``: ``-log(max(1 - D, 1e-4))``, in [0, 9.21] (GAIL/most AMP code).
+    * ``"lsgan"``: AMP's clipped least-squares reward ``max(0, 1 - 0.25 (y - 1)^2)`` with
+      ``y = 2 D - 1`` mapping ``D`` onto AMP's -1 (policy) / +1 (reference) targets; for
+      ``D`` in [0, 1] this equals ``1 - (1 - D)^2``, in [0, 1].
+
+    :param d: combined discriminator outputs, numpy or torch.
+    :param transform: one of :data:`STYLE_REWARD_TRANSFORMS`.
+    """
+    if transform not in STYLE_REWARD_TRANSFORMS:
+        raise ValueError(f"transform: unknown style reward transform {transform!r}; expected one of {STYLE_REWARD_TRANSFORMS}")
+    lib = torch if isinstance(d, torch.Tensor) else np
+    if transform == "d":
+        return d
+    if transform == "neg_log":
+        return -lib.log(lib.clip(1.0 - d, 1e-4, None))
+    y = 2.0 * d - 1.0
+    return lib.clip(1.0 - 0.25 * (y - 1.0) ** 2, 0.0, None)
+
+
+class RunningNormalizer(nn.Module):
+    """Running mean / standard deviation of feature vectors, applied as ``clip((x - mean) / std)``.
+
+    The statistics are buffers, so they travel with ``state_dict`` and ``.to(device)``.
+
+    :param size: number of features.
+    :param clip: normalised values are clipped to ``[-clip, clip]``.
+    :param epsilon: added to the variance before the square root, so that (nearly) constant
+        features are not blown up.
+    """
+
+    def __init__(self, size: int, clip: float = 5.0, epsilon: float = 1e-4) -> None:
+        super().__init__()
+        if size < 1:
+            raise ValueError(f"size: expected at least 1 feature, got {size}")
+        self.size = size
+        self.clip = clip
+        self.epsilon = epsilon
+        self.register_buffer("mean", torch.zeros(size, dtype=torch.float64))
+        self.register_buffer("var", torch.ones(size, dtype=torch.float64))
+        self.register_buffer("count", torch.zeros((), dtype=torch.float64))
+
+    @torch.no_grad()
+    def update(self, x: torch.Tensor) -> None:
+        """Merge the statistics of a batch ``(..., size)`` into the running ones (Chan et al.)."""
+        if x.shape[-1] != self.size:
+            raise ValueError(f"x: expected shape (..., {self.size}), got {tuple(x.shape)}")
+        batch = x.reshape(-1, self.size).to(self.mean)
+        n = batch.shape[0]
+        if n == 0:
+            return
+        batch_mean = batch.mean(dim=0)
+        batch_var = batch.var(dim=0, unbiased=False)
+        total = self.count + n
+        delta = batch_mean - self.mean
+        m2 = self.var * self.count + batch_var * n + delta.square() * self.count * n / total
+        self.mean.add_(delta * n / total)
+        self.var.copy_(m2 / total)
+        self.count.copy_(total)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Return ``x`` normalised and clipped, in ``x``'s dtype."""
+        mean = self.mean.to(x.dtype)
+        std = torch.sqrt(self.var + self.epsilon).to(x.dtype)
+        return ((x - mean) / std).clamp(-self.clip, self.clip)
+
+
+class MLPDiscriminator(nn.Module):
+    """An MLP that gives one logit per sample.
+
+    :param in_features: input size.
+    :param hidden_sizes: widths of the hidden layers.
+    :param activation: activation class placed after every hidden layer.
+    """
+
+    def __init__(
+        self,
+        in_features: int,
+        hidden_sizes: Sequence[int] = (1024, 1024),
+        activation: type[nn.Module] = nn.ReLU,
+    ) -> None:
+        super().__init__()
+        if in_features < 1:
+            raise ValueError(f"in_features: expected at least 1, got {in_features}")
+        if any(int(h) < 1 for h in hidden_sizes):
+            raise ValueError(f"hidden_sizes: expected positive layer widths, got {tuple(hidden_sizes)}")
+        self.in_features = in_features
+        layers: list[nn.Module] = []
+        width = in_features
+        for hidden in hidden_sizes:
+            layers += [nn.Linear(width, int(hidden)), activation()]
+            width = int(hidden)
+        self.trunk = nn.Sequential(*layers)
+        self.logit_layer = nn.Linear(width, 1)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Return logits ``(...)`` for inputs ``(..., in_features)``."""
+        return self.logit_layer(self.trunk(x)).squeeze(-1)
+
+    def linear_weights(self) -> list[torch.Tensor]:
+        """Return the weight matrices of every linear layer (for weight decay)."""
+        return [m.weight for m in self.modules() if isinstance(m, nn.Linear)]
+
+
+class LocalDiscriminator(MLPDiscriminator):
+    """The local discriminator ``D_L``: an MLP over one frame's features (``FRAME_FEATURE_SIZE`` inputs)."""
+
+    def __init__(self, hidden_sizes: Sequence[int] = (1024, 1024), activation: type[nn.Module] = nn.ReLU) -> None:
+        super().__init__(FRAME_FEATURE_SIZE, hidden_sizes, activation)
+
+
+class GlobalDiscriminator(MLPDiscriminator):
+    """The global discriminator ``D_G``: an MLP over ``window`` frames' features, flattened.
+
+    :param window: frames per window.
+    """
+
+    def __init__(
+        self, window: int, hidden_sizes: Sequence[int] = (1024, 1024), activation: type[nn.Module] = nn.ReLU
+    ) -> None:
+        if window < 1:
+            raise ValueError(f"window: expected at least 1 frame, got {window}")
+        super().__init__(window * FRAME_FEATURE_SIZE, hidden_sizes, activation)
+        self.window = window
+
+
+class TempoDiscriminator(nn.Module):
+    """A hierarchy of discriminators over nested windows ending at the scored frame.
+
+    Level ``i`` scores the LAST ``windows[i]`` frames of a state window; the combined output
+    is ``D = sum_i weights[i] * sigmoid(logit_i)`` in [0, 1]. Level names: ``"local"`` for a
+    window of 1, ``"global"`` for the largest window, ``"amp"`` for AMP's single transition
+    level (``windows == (2,)``), ``"w<n>"`` for any other level.
+
+    The loss (:meth:`loss`) is BCE on the combined ``D`` (paper eq. 3) plus optional AMP-style
+    regularisers, all off by default as in the paper: a gradient penalty on reference
+    samples, a logit-layer L2 penalty and an L2 weight decay on every linear weight. Since the
+    weight decay is part of the loss, train with a plain optimizer (e.g. ``Adam``).
+
+    :param windows: frames per level, each at least 1, all different.
+    :param weights: level weights ``lambda_i``, non-negative, summing to 1.
+    :param hidden_sizes: hidden layer widths of every level's MLP.
+    :param grad_penalty: weight of ``mean ||d logit_i / d x_i||^2`` on reference samples,
+        ``x_i`` the normalised input of level ``i``, summed over levels.
+    :param logit_reg: weight of the squared L2 norm of every level's logit-layer weights.
+    :param weight_decay: weight of the squared L2 norm of every linear weight matrix.
+    """
+
+    def __init__(
+        self,
+        windows: Sequence[int] = (1, 30),
+        weights: Sequence[float] = (0.5, 0.5),
+        hidden_sizes: Sequence[int] = (1024, 1024),
+        grad_penalty: float = 0.0,
+        logit_reg: float = 0.0,
+        weight_decay: float = 0.0,
+    ) -> None:
+        super().__init__()
+        windows = tuple(int(w) for w in windows)
+        weights = tuple(float(lam) for lam in weights)
+        if len(windows) == 0 or any(w < 1 for w in windows):
+            raise ValueError(f"windows: expected one or more windows of at least 1 frame, got {windows}")
+        if len(set(windows)) != len(windows):
+            raise ValueError(f"windows: expected different windows per level, got {windows}")
+        if len(weights) != len(windows):
+            raise ValueError(f"weights: expected one weight per window ({len(windows)}), got {weights}")
+        if any(not math.isfinite(lam) or lam < 0 for lam in weights) or abs(sum(weights) - 1.0) > 1e-6:
+            raise ValueError(f"weights: expected non-negative level weights summing to 1, got {weights}")
+        for name, value in (("grad_penalty", grad_penalty), ("logit_reg", logit_reg), ("weight_decay", weight_decay)):
+            if not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"{name}: expected a non-negative number, got {value!r}")
+        self.windows: tuple[int, ...] = windows
+        self.weights: tuple[float, ...] = weights
+        self.hidden_sizes: tuple[int, ...] = tuple(int(h) for h in hidden_sizes)
+        self.grad_penalty = float(grad_penalty)
+        self.logit_reg = float(logit_reg)
+        self.weight_decay = float(weight_decay)
+        self.max_window: int = max(windows)
+        self.level_names: list[str] = [self._level_name(w) for w in windows]
+        self.normalizers = nn.ModuleDict(
+            {name: RunningNormalizer(w * FRAME_FEATURE_SIZE) for name, w in zip(self.level_names, windows)}
+        )
+        self.nets = nn.ModuleDict(
+            {
+                name: LocalDiscriminator(self.hidden_sizes) if w == 1 else GlobalDiscriminator(w, self.hidden_sizes)
+                for name, w in zip(self.level_names, windows)
+            }
+        )
+        self.register_buffer("_log_weights", torch.log(torch.tensor(weights, dtype=torch.float32)), persistent=False)
+
+    # ------------------------------------------------------------------ construction
+    @classmethod
+    def tempo(cls, window: int, weights: Sequence[float] = (0.5, 0.5), **kwargs) -> "TempoDiscriminator":
+        """Tempo-Match's pair: a local level (1 frame) and a global level (``window`` frames)."""
+        if window < 2:
+            raise ValueError(f"window: the global level needs at least 2 frames, got {window}")
+        return cls(windows=(1, window), weights=weights, **kwargs)
+
+    @classmethod
+    def amp(cls, **kwargs) -> "TempoDiscriminator":
+        """The AMP baseline: one discriminator on the transition ``(m_t, m_t+1)`` (window 2, weight 1)."""
+        return cls(windows=(2,), weights=(1.0,), **kwargs)
+
+    def config(self) -> dict:
+        """Return the constructor keyword arguments, so that ``TempoDiscriminator(**d.config())`` is a twin."""
+        return {
+            "windows": list(self.windows),
+            "weights": list(self.weights),
+            "hidden_sizes": list(self.hidden_sizes),
+            "grad_penalty": self.grad_penalty,
+            "logit_reg": self.logit_reg,
+            "weight_decay": self.weight_decay,
+        }
+
+    def _level_name(self, window: int) -> str:
+        if self.windows == (2,):
+            return "amp"
+        if window == 1:
+            return "local"
+        if window == self.max_window:
+            return "global"
+        return f"w{window}"
+
+    @property
+    def device(self) -> torch.device:
+        return self._log_weights.device
+
+    # ------------------------------------------------------------------ inference
+    def _check_states(self, states: np.ndarray | torch.Tensor, name: str) -> torch.Tensor:
+        x = as_state_tensor(states, name)
+        if x.ndim != 3 or x.shape[1] < self.max_window:
+            raise ValueError(
+                f"{name}: expected shape (batch, {self.max_window}, 125) (at least max_window frames), "
+                f"got {tuple(x.shape)}"
+            )
+        return x.to(self.device, torch.float32)
+
+    def level_inputs(self, states: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Return every level's normalised input ``(B, w_i * F)`` for windows ``(B, >= max_window, 125)``."""
+        x = self._check_states(states, "states")
+        return {
+            name: self.normalizers[name](window_features(x[:, x.shape[1] - w :]))
+            for name, w in zip(self.level_names, self.windows)
+        }
+
+    def _outputs(self, logits: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        out: dict[str, torch.Tensor] = {}
+        combined = 0.0
+        for name, lam in zip(self.level_names, self.weights):
+            d_level = torch.sigmoid(logits[name])
+            out[f"logits/{name}"] = logits[name]
+            out[f"d/{name}"] = d_level
+            combined = combined + lam * d_level
+        out["d"] = combined
+        return out
+
+    def forward(self, states: np.ndarray | torch.Tensor) -> dict[str, torch.Tensor]:
+        """Score windows whose LAST row is the frame being scored.
+
+        :param states: ``(B, max_window, 125)`` state windows (longer windows are cut to
+            their last ``max_window`` frames).
+        :return: ``"logits/<name>"`` and ``"d/<name>"`` (``sigmoid``) per level, and ``"d"``,
+            the combined ``sum_i lambda_i d_i``; each ``(B,)``.
+        """
+        inputs = self.level_inputs(states)
+        return self._outputs({name: self.nets[name](inputs[name]) for name in self.level_names})
+
+    @torch.no_grad()
+    def score(self, states: np.ndarray | torch.Tensor, batch_size: int = 4096) -> dict[str, np.ndarray]:
+        """:meth:`forward` without gradients, in chunks of ``batch_size``; numpy float32 outputs."""
+        if batch_size < 1:
+            raise ValueError(f"batch_size: expected at least 1, got {batch_size}")
+        x = as_state_tensor(states)
+        chunks = [self.forward(x[start : start + batch_size]) for start in range(0, x.shape[0], batch_size)]
+        if not chunks:
+            self._check_states(x, "states")
+            return {key: np.zeros(0, dtype=np.float32) for key in self._output_keys()}
+        return {key: torch.cat([c[key] for c in chunks]).cpu().numpy().astype(np.float32) for key in chunks[0]}
+
+    def _output_keys(self) -> list[str]:
+        return [f"{kind}/{name}" for name in self.level_names for kind in ("logits", "d")] + ["d"]
+
+    @torch.no_grad()
+    def update_normalizers(self, states: np.ndarray | torch.Tensor, *more_states: np.ndarray | torch.Tensor) -> None:
+        """Fit every level's running mean/std on windows ``(B, >= max_window, 125)``.
+
+        Pass reference and policy windows (as one batch or as separate arguments) so that
+        the statistics cover both.
+        """
+        for batch in (states, *more_states):
+            x = self._check_states(batch, "states")
+            for name, w in zip(self.level_names, self.windows):
+                self.normalizers[name].update(window_features(x[:, x.shape[1] - w :]))
+
+    # ------------------------------------------------------------------ training
+    def loss(
+        self, ref_states: np.ndarray | torch.Tensor, policy_states: np.ndarray | torch.Tensor
+    ) -> tuple[torch.Tensor, dict[str, float]]:
+        """Return the discriminator loss and statistics for one batch of each kind.
+
+        BCE on the combined ``D``: ``-mean log D(ref) - mean log(1 - D(policy))``, computed
+        exactly from the logits with ``log D = logsumexp_i(log lambda_i + logsigmoid(l_i))``
+        and ``log(1 - D) = logsumexp_i(log lambda_i + logsigmoid(-l_i))`` (no clamping needed).
+
+        :param ref_states: ``(B_ref, max_window, 125)`` reference windows (target 1).
+        :param policy_states: ``(B_pol, max_window, 125)`` policy windows (target 0).
+        :return: the scalar loss (BCE plus the enabled regularisers) and floats: ``disc_loss``,
+            ``bce``, ``d_ref``, ``d_policy``, ``d_<name>_ref``, ``d_<name>_policy``, ``accuracy``,
+            and ``grad_penalty`` / ``logit_reg`` / ``weight_decay`` when enabled.
+        """
+        ref_inputs = self.level_inputs(self._check_states(ref_states, "ref_states"))
+        pol_inputs = self.level_inputs(self._check_states(policy_states, "policy_states"))
+        if self.grad_penalty > 0:
+            ref_inputs = {name: x.detach().requires_grad_(True) for name, x in ref_inputs.items()}
+        ref_logits = {name: self.nets[name](ref_inputs[name]) for name in self.level_names}
+        pol_logits = {name: self.nets[name](pol_inputs[name]) for name in self.level_names}
+
+        log_d_ref = self._log_combined(ref_logits, sign=1.0)
+        log_not_d_pol = self._log_combined(pol_logits, sign=-1.0)
+        bce = -log_d_ref.mean() - log_not_d_pol.mean()
+        total = bce
+        stats: dict[str, float] = {}
+
+        if self.grad_penalty > 0:
+            grads = torch.autograd.grad(
+                [ref_logits[name].sum() for name in self.level_names],
+                [ref_inputs[name] for name in self.level_names],
+                create_graph=True,
+            )
+            penalty = sum(g.square().sum(dim=-1).mean() for g in grads)
+            total = total + self.grad_penalty * penalty
+            stats["grad_penalty"] = float(penalty.detach())
+        if self.logit_reg > 0:
+            logit_norm = sum(self.nets[name].logit_layer.weight.square().sum() for name in self.level_names)
+            total = total + self.logit_reg * logit_norm
+            stats["logit_reg"] = float(logit_norm.detach())
+        if self.weight_decay > 0:
+            weight_norm = sum(w.square().sum() for net in self.nets.values() for w in net.linear_weights())
+            total = total + self.weight_decay * weight_norm
+            stats["weight_decay"] = float(weight_norm.detach())
+
+        with torch.no_grad():
+            ref_out = self._outputs({k: v.detach() for k, v in ref_logits.items()})
+            pol_out = self._outputs({k: v.detach() for k, v in pol_logits.items()})
+            stats["disc_loss"] = float(total.detach())
+            stats["bce"] = float(bce.detach())
+            stats["d_ref"] = float(ref_out["d"].mean())
+            stats["d_policy"] = float(pol_out["d"].mean())
+            for name in self.level_names:
+                stats[f"d_{name}_ref"] = float(ref_out[f"d/{name}"].mean())
+                stats[f"d_{name}_policy"] = float(pol_out[f"d/{name}"].mean())
+            correct = (ref_out["d"] > 0.5).sum() + (pol_out["d"] < 0.5).sum()
+            stats["accuracy"] = float(correct) / (ref_out["d"].numel() + pol_out["d"].numel())
+        return total, stats
+
+    def _log_combined(self, logits: dict[str, torch.Tensor], sign: float) -> torch.Tensor:
+        """``log sum_i lambda_i sigmoid(sign * l_i)``, stable for any logits."""
+        terms = torch.stack([F.logsigmoid(sign * logits[name]) for name in self.level_names], dim=-1)
+        return torch.logsumexp(terms + self._log_weights, dim=-1)
