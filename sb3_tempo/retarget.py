@@ -1,0 +1,847 @@
+"""Retarget DeepMimic humanoid3d clips onto the CMU humanoid by keypoint inverse kinematics.
+
+Pipeline (:func:`retarget_deepmimic`):
+
+1. read the DeepMimic motion and character (:mod:`sb3_tempo.deepmimic`) and close the
+   source loop (the last frame of a ``wrap`` clip should be the first one moved by the
+   cycle's root translation; the residual is spread over the cycle);
+2. build CMU keypoint targets (:class:`KeypointTargets`): DeepMimic's bone directions with
+   the CMU humanoid's own bone lengths, chained from the root, plus orientation targets for
+   the root, thorax, head and feet, all converted from DeepMimic's y-up/+x-facing world to
+   the CMU world (z up, facing +x);
+3. solve every source frame by damped least squares with MuJoCo Jacobians
+   (:class:`KeypointIKSolver`), warm-started from the previous frame, hinges clipped to
+   their ranges;
+4. close the loop on the solution, ground the feet, resample to the control rate
+   (slerp for the root) and derive velocities with ``mj_differentiatePos``.
+
+The CMU shoulders cannot reach DeepMimic's jog/run arm swing within their ranges: the
+solver respects the limits and :class:`RetargetReport` states the residual per keypoint.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import datetime
+import json
+import os
+import time
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from sb3_tempo import deepmimic
+from sb3_tempo.humanoid import HINGE_NAMES, NQ, NV, ROOT_QPOS, hinge_limits, make_model, mj_name
+from sb3_tempo.motion import MotionClip
+from sb3_tempo.rotations import (
+    quat_conjugate,
+    quat_from_axis_angle,
+    quat_multiply,
+    quat_normalize,
+    quat_rotate,
+    quat_slerp,
+)
+
+#: DeepMimic world (y up, +z right) -> CMU world (z up, +y left): a +90 deg turn about x.
+DM_TO_CMU = np.array([np.sqrt(0.5), np.sqrt(0.5), 0.0, 0.0])
+#: Orientation of an upright CMU body facing +x (body y up, z forward, x left).
+CMU_UPRIGHT = np.array([0.5, 0.5, 0.5, 0.5])
+
+LEG_KEYPOINTS = ("lhip", "rhip", "lknee", "rknee", "lankle", "rankle", "ltoe", "rtoe")
+ARM_KEYPOINTS = ("lshoulder", "rshoulder", "lelbow", "relbow", "lhand", "rhand")
+TORSO_KEYPOINTS = ("root", "neck", "head")
+KEYPOINTS = TORSO_KEYPOINTS + LEG_KEYPOINTS + ARM_KEYPOINTS
+
+#: CMU body whose origin is each keypoint.
+KEYPOINT_BODIES = {
+    "root": "root", "neck": "lowerneck", "head": "head",
+    "lhip": "lfemur", "rhip": "rfemur", "lknee": "ltibia", "rknee": "rtibia",
+    "lankle": "lfoot", "rankle": "rfoot", "ltoe": "ltoes", "rtoe": "rtoes",
+    "lshoulder": "lhumerus", "rshoulder": "rhumerus", "lelbow": "lradius", "relbow": "rradius",
+    "lhand": "lwrist", "rhand": "rwrist",
+}  # fmt: skip
+#: Orientation targets: CMU body -> DeepMimic joint whose world rotation drives it.
+ORIENTATION_BODIES = {
+    "root": "root", "thorax": "chest", "head": "neck", "lfoot": "left_ankle", "rfoot": "right_ankle",
+}  # fmt: skip
+#: Hinges the solver leaves at 0: DeepMimic has no toes, wrists, hands or fingers.
+FIXED_HINGE_PREFIXES = ("ltoes", "rtoes", "lwrist", "rwrist", "lhand", "rhand", "lfingers", "rfingers", "lthumb", "rthumb")
+
+_POSITION_WEIGHTS = {name: 1.0 for name in KEYPOINTS} | {
+    "root": 2.0, "neck": 0.5, "head": 0.3,
+    "lshoulder": 0.5, "rshoulder": 0.5, "lelbow": 0.5, "relbow": 0.5, "lhand": 0.4, "rhand": 0.4,
+    "lankle": 2.0, "rankle": 2.0, "ltoe": 1.5, "rtoe": 1.5,
+}  # fmt: skip
+_ORIENTATION_WEIGHTS = {"root": 0.5, "thorax": 0.3, "head": 0.15, "lfoot": 0.0, "rfoot": 0.0}
+_FOOT_GEOMS = {
+    "left": ("lfoot", "lfoot_ch", "ltoes0", "ltoes1", "ltoes2"),
+    "right": ("rfoot", "rfoot_ch", "rtoes0", "rtoes1", "rtoes2"),
+}
+
+
+# ---------------------------------------------------------------------------- geometry
+def _to_cmu_vectors(v: np.ndarray) -> np.ndarray:
+    """DeepMimic world vectors -> CMU world vectors (x, y, z) -> (x, -z, y)."""
+    v = np.asarray(v, dtype=np.float64)
+    return np.stack([v[..., 0], -v[..., 2], v[..., 1]], axis=-1)
+
+
+def _to_cmu_rotations(q: np.ndarray) -> np.ndarray:
+    """DeepMimic world rotations -> the same rotations seen in the CMU world (A q A^-1)."""
+    a = np.broadcast_to(DM_TO_CMU, np.shape(q))
+    return quat_normalize(quat_multiply(quat_multiply(a, q), quat_conjugate(a)))
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-12)
+
+
+def _quat_log(q: np.ndarray) -> np.ndarray:
+    """Rotation vectors (axis * angle, shortest arc) of unit quaternions."""
+    q = np.where(q[..., :1] < 0, -q, q)
+    sin_half = np.linalg.norm(q[..., 1:], axis=-1, keepdims=True)
+    angle = 2.0 * np.arctan2(sin_half, q[..., :1])
+    scale = np.where(sin_half > 1e-12, angle / np.maximum(sin_half, 1e-12), 2.0)
+    return q[..., 1:] * scale
+
+
+def _quat_exp(r: np.ndarray) -> np.ndarray:
+    """Unit quaternions of rotation vectors."""
+    angle = np.linalg.norm(r, axis=-1)
+    return quat_from_axis_angle(np.where(angle[..., None] > 1e-12, r, [1.0, 0.0, 0.0]), angle)
+
+
+@dataclasses.dataclass(frozen=True)
+class CMUSkeleton:
+    """The CMU humanoid's bone lengths and rigid offsets in an upright, facing +x rest frame.
+
+    Rest vectors are what a segment looks like when DeepMimic's matching joint has the
+    identity rotation: legs and arms straight down, feet flat, facing +x (CMU world).
+
+    :param lengths: bone name -> length in metres (thigh, shin, upper_arm, forearm, spine).
+    :param offsets: rest vector name -> (3,) CMU-world vector (hip, toe, head, shoulder).
+    :param foot_rest: side -> (4,) rest orientation of the foot body.
+    """
+
+    lengths: dict[str, float]
+    offsets: dict[str, np.ndarray]
+    foot_rest: dict[str, np.ndarray]
+
+    @classmethod
+    def from_model(cls, model: mujoco.MjModel) -> "CMUSkeleton":
+        """Measure the skeleton from the model at its zero pose (root at the origin, identity)."""
+        data = mujoco.MjData(model)
+        data.qpos[:] = 0.0
+        data.qpos[3] = 1.0
+        mujoco.mj_kinematics(model, data)
+
+        def pos(name: str) -> np.ndarray:
+            return data.xpos[_body_id(model, name)].copy()
+
+        def body_pos(name: str) -> np.ndarray:
+            return model.body_pos[_body_id(model, name)].copy()
+
+        def to_rest(v: np.ndarray) -> np.ndarray:  # root-body frame -> upright CMU world
+            return quat_rotate(CMU_UPRIGHT, v)
+
+        lengths = {
+            "thigh": float(np.linalg.norm(body_pos("ltibia"))),
+            "shin": float(np.linalg.norm(body_pos("lfoot"))),
+            "upper_arm": float(np.linalg.norm(body_pos("lradius"))),
+            "forearm": float(np.linalg.norm(body_pos("lwrist"))),
+            "spine": float(np.linalg.norm(pos("lowerneck") - pos("root"))),
+        }
+        offsets: dict[str, np.ndarray] = {"head": to_rest(pos("head") - pos("lowerneck"))}
+        foot_rest: dict[str, np.ndarray] = {}
+        for side, s in (("left", "l"), ("right", "r")):
+            # In the rest frame the tibia is aligned with the root, so the foot body's own
+            # rotation relative to the tibia is its rest orientation.
+            foot_quat = model.body_quat[_body_id(model, f"{s}foot")].copy()
+            offsets[f"{side}_hip"] = to_rest(body_pos(f"{s}femur"))
+            offsets[f"{side}_toe"] = to_rest(quat_rotate(foot_quat, body_pos(f"{s}toes")))
+            offsets[f"{side}_shoulder"] = to_rest(pos(f"{s}humerus") - pos("lowerneck"))
+            foot_rest[side] = quat_multiply(CMU_UPRIGHT, foot_quat)
+        return cls(lengths=lengths, offsets=offsets, foot_rest=foot_rest)
+
+    @property
+    def leg_length(self) -> float:
+        """Hip-to-ankle length of a straight leg (m)."""
+        return self.lengths["thigh"] + self.lengths["shin"]
+
+
+def neutral_hinges(model: mujoco.MjModel) -> np.ndarray:
+    """Return (56,) hinge angles of the CMU rest pose matching DeepMimic's identity pose.
+
+    The CMU thighs are built splayed (a roll about the forward axis in the femur bodies);
+    the femur ``rz`` hinges undo it so the legs hang straight down. Arms stay as built.
+    """
+    hinges = np.zeros(len(HINGE_NAMES))
+    for side in "lr":
+        quat = model.body_quat[_body_id(model, f"{side}femur")]
+        roll = 2.0 * np.arctan2(quat[3], quat[0])  # the body rotation is about z only
+        hinges[HINGE_NAMES.index(f"{side}femurrz")] = -roll
+    return hinges
+
+
+def _body_id(model: mujoco.MjModel, name: str) -> int:
+    body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, mj_name(name))
+    if body < 0:
+        raise RuntimeError(f"CMU humanoid has no body {mj_name(name)!r}")
+    return body
+
+
+# ---------------------------------------------------------------------------- targets
+@dataclasses.dataclass(frozen=True)
+class KeypointTargets:
+    """Per-frame IK targets in the CMU world.
+
+    :param positions: keypoint name -> (N, 3) target positions.
+    :param orientations: CMU body name -> (N, 4) target orientations.
+    :param cycle_offset: (3,) root translation per cycle in the CMU world (z = 0).
+    :param times: (N,) source frame times (s).
+    """
+
+    positions: dict[str, np.ndarray]
+    orientations: dict[str, np.ndarray]
+    cycle_offset: np.ndarray
+    times: np.ndarray
+
+    @property
+    def num_frames(self) -> int:
+        """Number of frames ``N``."""
+        return int(self.times.shape[0])
+
+
+def build_targets(
+    character: deepmimic.DeepMimicCharacter,
+    motion: deepmimic.DeepMimicMotion,
+    skeleton: CMUSkeleton,
+    root_scale: float,
+) -> KeypointTargets:
+    """Build CMU keypoint targets keeping DeepMimic's bone directions and the CMU bone lengths.
+
+    :param character: the DeepMimic skeleton.
+    :param motion: the (loop-closed) DeepMimic motion.
+    :param skeleton: the CMU bone lengths and rest offsets.
+    :param root_scale: factor applied to the root trajectory (CMU/DeepMimic leg length keeps
+        the stance feet from sliding).
+    """
+    positions_dm, rotations_dm = deepmimic.forward_kinematics(character, motion)
+    joint = {name: k for k, name in enumerate(character.names)}
+
+    def p(name: str) -> np.ndarray:
+        return _to_cmu_vectors(positions_dm[:, joint[name]])
+
+    def r(name: str) -> np.ndarray:
+        return _to_cmu_rotations(rotations_dm[:, joint[name]])
+
+    length = skeleton.lengths
+    offset = skeleton.offsets
+    targets: dict[str, np.ndarray] = {"root": p("root") * root_scale}
+    targets["neck"] = targets["root"] + length["spine"] * _unit(p("neck") - p("root"))
+    targets["head"] = targets["neck"] + quat_rotate(r("neck"), offset["head"])
+    for side, s in (("left", "l"), ("right", "r")):
+        hip = targets["root"] + quat_rotate(r("root"), offset[f"{side}_hip"])
+        knee = hip + length["thigh"] * _unit(p(f"{side}_knee") - p(f"{side}_hip"))
+        ankle = knee + length["shin"] * _unit(p(f"{side}_ankle") - p(f"{side}_knee"))
+        toe = ankle + quat_rotate(r(f"{side}_ankle"), offset[f"{side}_toe"])
+        shoulder = targets["neck"] + quat_rotate(r("chest"), offset[f"{side}_shoulder"])
+        elbow = shoulder + length["upper_arm"] * _unit(p(f"{side}_elbow") - p(f"{side}_shoulder"))
+        hand = elbow + length["forearm"] * _unit(p(f"{side}_wrist") - p(f"{side}_elbow"))
+        targets.update(
+            {f"{s}hip": hip, f"{s}knee": knee, f"{s}ankle": ankle, f"{s}toe": toe,
+             f"{s}shoulder": shoulder, f"{s}elbow": elbow, f"{s}hand": hand}
+        )  # fmt: skip
+    upright = np.broadcast_to(CMU_UPRIGHT, (motion.num_frames, 4))
+    orientations = {
+        "root": quat_multiply(r("root"), upright),
+        "thorax": quat_multiply(r("chest"), upright),
+        "head": quat_multiply(r("neck"), upright),
+        "lfoot": quat_multiply(r("left_ankle"), np.broadcast_to(skeleton.foot_rest["left"], upright.shape)),
+        "rfoot": quat_multiply(r("right_ankle"), np.broadcast_to(skeleton.foot_rest["right"], upright.shape)),
+    }
+    cycle_offset = _to_cmu_vectors(motion.cycle_offset) * root_scale
+    cycle_offset[2] = 0.0
+    return KeypointTargets(
+        positions={name: targets[name] for name in KEYPOINTS},
+        orientations=orientations,
+        cycle_offset=cycle_offset,
+        times=motion.times,
+    )
+
+
+def close_source_loop(motion: deepmimic.DeepMimicMotion) -> deepmimic.DeepMimicMotion:
+    """Spread the seam residual of a ``wrap`` motion over its cycle.
+
+    The last frame becomes exactly the first one moved by :attr:`cycle_offset`: joint
+    rotations, root height and root orientation (heading drift included) are blended in
+    linearly in time, so frame ``k`` is corrected by ``t_k / cycle`` of the residual.
+    """
+    if not motion.is_loop:
+        return motion
+    blend = (motion.times / motion.cycle_duration)[:, None]
+
+    def ramp(q: np.ndarray) -> np.ndarray:  # world/parent-frame residual of last vs first
+        residual = _quat_log(quat_multiply(q[-1], quat_conjugate(q[0])))
+        return quat_normalize(quat_multiply(_quat_exp(-blend * residual), q))
+
+    root = motion.root_position.copy()
+    root[:, 1] -= blend[:, 0] * (root[-1, 1] - root[0, 1])
+    return dataclasses.replace(
+        motion,
+        root_position=root,
+        root_rotation=ramp(motion.root_rotation),
+        joint_rotations={name: ramp(q) for name, q in motion.joint_rotations.items()},
+    )
+
+
+# ---------------------------------------------------------------------------- solver
+class KeypointIKSolver:
+    """Damped least squares IK over the CMU humanoid's root and (most) hinges.
+
+    Minimises weighted keypoint position and body orientation errors per frame, Jacobians
+    from ``mujoco.mj_jacBody``; hinges are clipped to their ranges after every step.
+
+    :param model: the CMU humanoid model.
+    :param damping: Levenberg-Marquardt damping added to the normal equations.
+    :param posture_weight: pull of the hinges toward zero (resolves redundancy, e.g. spine).
+    """
+
+    def __init__(self, model: mujoco.MjModel, damping: float = 1e-3, posture_weight: float = 2e-4) -> None:
+        self.model = model
+        self.data = mujoco.MjData(model)
+        self.damping = damping
+        self.posture_weight = posture_weight
+        self.position_names = KEYPOINTS
+        self.position_bodies = np.array([_body_id(model, KEYPOINT_BODIES[k]) for k in KEYPOINTS])
+        self.orientation_names = tuple(ORIENTATION_BODIES)
+        self.orientation_bodies = np.array([_body_id(model, b) for b in self.orientation_names])
+        self.position_weights = np.sqrt(np.repeat([_POSITION_WEIGHTS[k] for k in KEYPOINTS], 3))
+        self.orientation_weights = np.sqrt(np.repeat([_ORIENTATION_WEIGHTS[b] for b in self.orientation_names], 3))
+        fixed = [i for i, name in enumerate(HINGE_NAMES) if name.startswith(FIXED_HINGE_PREFIXES)]
+        active = np.ones(NV, dtype=bool)
+        active[6 + np.array(fixed, dtype=int)] = False
+        self.active_dofs = np.flatnonzero(active)
+        self.limits = hinge_limits(model)
+        self._jacp = np.zeros((3, NV))
+        self._jacr = np.zeros((3, NV))
+        rows = 3 * (len(self.position_bodies) + len(self.orientation_bodies))
+        self._jac = np.zeros((rows, NV))
+        self._posture = np.zeros(NV)
+        self._posture[6:] = posture_weight
+        self._posture[6 + np.array(fixed, dtype=int)] = 0.0
+        self.neutral = neutral_hinges(model)
+
+    def solve(
+        self,
+        qpos: np.ndarray,
+        positions: np.ndarray,
+        orientations: np.ndarray,
+        max_iterations: int,
+        tolerance: float = 1e-5,
+    ) -> tuple[np.ndarray, int]:
+        """Iterate from ``qpos`` toward one frame's targets.
+
+        :param qpos: (63,) start pose (a warm start: the previous frame's solution).
+        :param positions: (K, 3) keypoint targets in :data:`KEYPOINTS` order.
+        :param orientations: (B, 4) orientation targets in :data:`ORIENTATION_BODIES` order.
+        :param max_iterations: iteration cap.
+        :param tolerance: stop when the step's norm falls below this.
+        :return: the solved qpos and the number of iterations used.
+        """
+        model, data = self.model, self.data
+        q = np.array(qpos, dtype=np.float64)
+        active = self.active_dofs
+        step = np.zeros(NV)
+        iteration = 0
+        for iteration in range(1, max_iterations + 1):
+            error, jac = self._linearise(q, positions, orientations)
+            hessian_full = jac.T @ jac
+            gradient_full = jac.T @ error - self._posture * self._hinge_offsets(q)
+            free = active
+            for _ in range(3):  # drop hinges pinned at a limit that the step pushes outward
+                hessian = hessian_full[np.ix_(free, free)]
+                hessian[np.diag_indices_from(hessian)] += self.damping + self._posture[free]
+                step[:] = 0.0
+                step[free] = np.linalg.solve(hessian, gradient_full[free])
+                pinned = self._pinned(q, step)
+                if not pinned.any():
+                    break
+                free = free[~pinned[free]]
+            mujoco.mj_integratePos(model, q, step, 1.0)
+            np.clip(q[ROOT_QPOS:], self.limits[:, 0], self.limits[:, 1], out=q[ROOT_QPOS:])
+            if np.linalg.norm(step) < tolerance:
+                break
+        data.qpos[:] = q
+        return q, iteration
+
+    def keypoint_positions(self, qpos: np.ndarray) -> np.ndarray:
+        """Return (K, 3) keypoint positions of ``qpos`` in :data:`KEYPOINTS` order."""
+        self.data.qpos[:] = qpos
+        mujoco.mj_kinematics(self.model, self.data)
+        return self.data.xpos[self.position_bodies].copy()
+
+    def _pinned(self, q: np.ndarray, step: np.ndarray) -> np.ndarray:
+        """(62,) mask of hinge dofs at a limit whose step would push further out of range."""
+        hinges = q[ROOT_QPOS:]
+        low = (hinges <= self.limits[:, 0] + 1e-9) & (step[6:] < 0)
+        high = (hinges >= self.limits[:, 1] - 1e-9) & (step[6:] > 0)
+        out = np.zeros(NV, dtype=bool)
+        out[6:] = low | high
+        return out
+
+    def _hinge_offsets(self, q: np.ndarray) -> np.ndarray:
+        out = np.zeros(NV)
+        out[6:] = q[ROOT_QPOS:] - self.neutral
+        return out
+
+    def _linearise(
+        self, q: np.ndarray, positions: np.ndarray, orientations: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        model, data = self.model, self.data
+        data.qpos[:] = q
+        mujoco.mj_kinematics(model, data)
+        mujoco.mj_comPos(model, data)
+        jac = self._jac
+        count = len(self.position_bodies)
+        for k, body in enumerate(self.position_bodies):
+            mujoco.mj_jacBody(model, data, self._jacp, None, body)
+            jac[3 * k : 3 * k + 3] = self._jacp
+        for k, body in enumerate(self.orientation_bodies):
+            mujoco.mj_jacBody(model, data, None, self._jacr, body)
+            jac[3 * (count + k) : 3 * (count + k) + 3] = self._jacr
+        position_error = (positions - data.xpos[self.position_bodies]).reshape(-1)
+        current = data.xquat[self.orientation_bodies]
+        orientation_error = _quat_log(quat_multiply(orientations, quat_conjugate(current))).reshape(-1)
+        weights = np.concatenate([self.position_weights, self.orientation_weights])
+        error = np.concatenate([position_error, orientation_error]) * weights
+        return error, jac * weights[:, None]
+
+
+# ---------------------------------------------------------------------------- report
+@dataclasses.dataclass
+class RetargetReport:
+    """How well a retargeted clip follows its targets (lengths in metres).
+
+    :param keypoint_error_mean: keypoint -> mean distance to its target over the frames.
+    :param keypoint_error_max: keypoint -> largest distance.
+    :param leg_error_mean: mean over frames and leg keypoints (hips, knees, ankles, toes).
+    :param leg_error_max: largest leg keypoint distance.
+    :param arm_error_mean: mean over frames and arm keypoints (shoulders, elbows, hands).
+    :param arm_error_max: largest arm keypoint distance.
+    :param penetration: deepest foot point below the floor over the clip (>= 0).
+    :param stance_float: mean height of the lowest stance foot point above the floor.
+    :param seam_step: largest hinge change (rad) across the loop seam (last -> first frame).
+    :param max_step: largest hinge change (rad) between consecutive frames inside the clip.
+    :param source_seam_gap: largest root-relative keypoint gap (m) between the source's last
+        frame and its first before the loop was closed.
+    :param frames_per_second: IK frames solved per second of wall time.
+    :param num_source_frames: frames solved (the source's).
+    :param root_scale: factor applied to the source root trajectory.
+    """
+
+    keypoint_error_mean: dict[str, float]
+    keypoint_error_max: dict[str, float]
+    leg_error_mean: float
+    leg_error_max: float
+    arm_error_mean: float
+    arm_error_max: float
+    penetration: float
+    stance_float: float
+    seam_step: float
+    max_step: float
+    source_seam_gap: float
+    frames_per_second: float
+    num_source_frames: int
+    root_scale: float
+
+    def summary(self) -> str:
+        """One line per group for the command line."""
+        return (
+            f"legs: mean {100 * self.leg_error_mean:.2f} cm, max {100 * self.leg_error_max:.2f} cm; "
+            f"arms: mean {100 * self.arm_error_mean:.2f} cm, max {100 * self.arm_error_max:.2f} cm\n"
+            f"feet: penetration {100 * self.penetration:.2f} cm, stance float {100 * self.stance_float:.2f} cm; "
+            f"seam step {self.seam_step:.3f} rad (largest frame step {self.max_step:.3f} rad)\n"
+            f"solved {self.num_source_frames} frames at {self.frames_per_second:.0f} frames/s"
+        )
+
+    def to_dict(self) -> dict:
+        """A JSON-ready dict."""
+        return dataclasses.asdict(self)
+
+
+# ---------------------------------------------------------------------------- pipeline
+def retarget_deepmimic(
+    source_path: str | os.PathLike,
+    fps: float = 30.0,
+    motion_type: str | None = None,
+    character_path: str | os.PathLike | None = None,
+    root_scale: float | None = None,
+) -> tuple[MotionClip, RetargetReport]:
+    """Retarget a DeepMimic humanoid3d motion onto the CMU humanoid.
+
+    :param source_path: DeepMimic motion file, e.g. ``motions/humanoid3d_walk.txt``.
+    :param fps: control rate of the output clip (frames per second).
+    :param motion_type: clip label; default from the file name (``humanoid3d_walk.txt`` -> ``"walk"``).
+    :param character_path: DeepMimic character file; default ``<motions dir>/../characters/humanoid3d.txt``.
+    :param root_scale: factor for the root trajectory; default the CMU/DeepMimic leg length
+        ratio, which keeps stance feet still (1.0 keeps DeepMimic's distance per cycle).
+    :return: the clip and its quality report.
+    """
+    source_path = Path(source_path)
+    if not fps > 0:
+        raise ValueError(f"fps: expected a positive frame rate, got {fps!r}")
+    if character_path is None:
+        character_path = source_path.resolve().parent.parent / "characters" / "humanoid3d.txt"
+    character = deepmimic.load_character(character_path)
+    raw_motion = deepmimic.load_motion_file(source_path)
+    motion = close_source_loop(raw_motion)
+    if motion_type is None:
+        motion_type = default_motion_type(source_path)
+
+    model = make_model()
+    skeleton = CMUSkeleton.from_model(model)
+    if root_scale is None:
+        root_scale = skeleton.leg_length / _deepmimic_leg_length(character)
+    if not root_scale > 0:
+        raise ValueError(f"root_scale: expected a positive factor, got {root_scale!r}")
+    targets = build_targets(character, motion, skeleton, root_scale)
+    solver = KeypointIKSolver(model)
+
+    started = time.perf_counter()
+    qpos = solve_frames(solver, targets)
+    solve_seconds = time.perf_counter() - started
+
+    if motion.is_loop:
+        qpos = close_solution_loop(qpos, targets)
+    qpos, heights = ground_feet(model, qpos, targets)
+    report_positions = {k: v + heights[:, None] * [0.0, 0.0, 1.0] for k, v in targets.positions.items()}
+
+    loop = motion.is_loop
+    source_qpos = qpos[:-1] if loop else qpos
+    clip_qpos = resample_qpos(source_qpos, targets.times, motion.cycle_duration, fps, loop, targets.cycle_offset)
+    clip = MotionClip(
+        qpos=clip_qpos,
+        qvel=finite_difference_velocities(model, clip_qpos, fps, loop, targets.cycle_offset),
+        fps=fps,
+        loop=loop,
+        cycle_offset=targets.cycle_offset if loop else np.zeros(3),
+        motion_type=motion_type,
+        source=source_path.name,
+        source_sha256=raw_motion.sha256,
+    )
+    report = _measure(
+        model, solver, qpos, report_positions, clip, solve_seconds, root_scale,
+        _source_seam_gap(character, raw_motion),
+    )  # fmt: skip
+    return clip, report
+
+
+def default_motion_type(source_path: str | os.PathLike) -> str:
+    """``humanoid3d_walk.txt`` -> ``"walk"`` (the file stem without its ``humanoid3d_`` prefix)."""
+    stem = Path(source_path).stem
+    return stem.split("humanoid3d_", 1)[1] if stem.startswith("humanoid3d_") else stem
+
+
+def _deepmimic_leg_length(character: deepmimic.DeepMimicCharacter) -> float:
+    knee = character.joints[character.index("right_knee")]
+    ankle = character.joints[character.index("right_ankle")]
+    return float(np.linalg.norm(knee.offset) + np.linalg.norm(ankle.offset))
+
+
+def solve_frames(
+    solver: KeypointIKSolver,
+    targets: KeypointTargets,
+    first_iterations: int = 300,
+    warm_iterations: int = 12,
+) -> np.ndarray:
+    """Solve every target frame, warm-starting each from the previous solution.
+
+    :param solver: the IK solver.
+    :param targets: per-frame targets.
+    :param first_iterations: iteration cap for the first frame (starts from the zero pose).
+    :param warm_iterations: iteration cap for the following frames.
+    :return: (N, 63) solved qpos.
+    """
+    count = targets.num_frames
+    positions = np.stack([targets.positions[k] for k in solver.position_names], axis=1)
+    orientations = np.stack([targets.orientations[b] for b in solver.orientation_names], axis=1)
+    q = np.zeros(NQ)
+    q[ROOT_QPOS:] = solver.neutral
+    q[:3] = targets.positions["root"][0]
+    q[3:7] = targets.orientations["root"][0]
+    out = np.empty((count, NQ))
+    for frame in range(count):
+        iterations = first_iterations if frame == 0 else warm_iterations
+        q, _ = solver.solve(q, positions[frame], orientations[frame], iterations)
+        out[frame] = q
+    return out
+
+
+def close_solution_loop(qpos: np.ndarray, targets: KeypointTargets) -> np.ndarray:
+    """Make the last solved frame exactly frame 0 moved by the cycle offset.
+
+    The residual (hinges, root position, root orientation) is spread linearly in time.
+    """
+    blend = (targets.times / targets.times[-1])[:, None]
+    out = qpos.copy()
+    out[:, ROOT_QPOS:] -= blend * (qpos[-1, ROOT_QPOS:] - qpos[0, ROOT_QPOS:])
+    out[:, :3] -= blend * (qpos[-1, :3] - qpos[0, :3] - targets.cycle_offset)
+    residual = _quat_log(quat_multiply(qpos[-1, 3:7], quat_conjugate(qpos[0, 3:7])))
+    out[:, 3:7] = quat_normalize(quat_multiply(_quat_exp(-blend * residual), qpos[:, 3:7]))
+    return out
+
+
+def foot_heights(model: mujoco.MjModel, qpos: np.ndarray) -> dict[str, np.ndarray]:
+    """Return side -> (N,) lowest point (m) of each foot's geoms (capsules and spheres) per frame."""
+    data = mujoco.MjData(model)
+    geoms = {
+        side: [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, mj_name(g)) for g in names]
+        for side, names in _FOOT_GEOMS.items()
+    }
+    out = {side: np.empty(len(qpos)) for side in geoms}
+    for frame, q in enumerate(qpos):
+        data.qpos[:] = q
+        mujoco.mj_kinematics(model, data)
+        for side, ids in geoms.items():
+            lowest = np.inf
+            for g in ids:
+                radius = model.geom_size[g, 0]
+                z = data.geom_xpos[g, 2] - radius
+                if model.geom_type[g] == mujoco.mjtGeom.mjGEOM_CAPSULE:
+                    z -= model.geom_size[g, 1] * abs(data.geom_xmat[g, 8])
+                lowest = min(lowest, z)
+            out[side][frame] = lowest
+    return out
+
+
+def ground_feet(
+    model: mujoco.MjModel, qpos: np.ndarray, targets: KeypointTargets, stance_band: float = 0.02
+) -> tuple[np.ndarray, np.ndarray]:
+    """Shift the root height per frame so stance feet touch the floor without penetrating it.
+
+    A frame is in stance when its lowest foot point is within ``stance_band`` of the lowest
+    height that foot reaches over the clip; those frames get their lowest point on the floor,
+    flight frames take the shift interpolated between stance frames (periodically for loops),
+    raised where needed so no foot goes below the floor.
+
+    :return: the grounded qpos and the (N,) vertical shift applied.
+    """
+    heights = foot_heights(model, qpos)
+    lowest = np.minimum(heights["left"], heights["right"])
+    stance = np.zeros(len(qpos), dtype=bool)
+    for h in heights.values():
+        stance |= h <= h.min() + stance_band
+    times = targets.times
+    shift = np.interp(times, times[stance], -lowest[stance])
+    shift = np.maximum(shift, -lowest)
+    out = qpos.copy()
+    out[:, 2] += shift
+    return out, shift
+
+
+def resample_qpos(
+    qpos: np.ndarray,
+    times: np.ndarray,
+    cycle: float,
+    fps: float,
+    loop: bool,
+    cycle_offset: np.ndarray,
+) -> np.ndarray:
+    """Resample solved frames at ``times`` to ``fps`` (linear, slerp for the root quaternion).
+
+    For a loop ``qpos`` holds one cycle without its closing frame; the output has
+    ``round(cycle * fps)`` frames spread evenly over exactly one cycle.
+    """
+    if loop:
+        count = max(2, int(round(cycle * fps)))
+        out_times = np.arange(count) * (cycle / count)
+        src_times = np.concatenate([times[: len(qpos)], [cycle]])
+        closing = qpos[0].copy()
+        closing[:3] += cycle_offset
+        src = np.concatenate([qpos, closing[None]], axis=0)
+    else:
+        count = int(np.floor(times[-1] * fps + 1e-9)) + 1
+        out_times = np.arange(count) / fps
+        src_times, src = times, qpos
+    index = np.clip(np.searchsorted(src_times, out_times, side="right") - 1, 0, len(src) - 2)
+    alpha = np.clip((out_times - src_times[index]) / (src_times[index + 1] - src_times[index]), 0.0, 1.0)
+    out = (1.0 - alpha[:, None]) * src[index] + alpha[:, None] * src[index + 1]
+    out[:, 3:7] = quat_slerp(src[index, 3:7], src[index + 1, 3:7], alpha)
+    return out
+
+
+def finite_difference_velocities(
+    model: mujoco.MjModel, qpos: np.ndarray, fps: float, loop: bool, cycle_offset: np.ndarray
+) -> np.ndarray:
+    """Central-difference ``qvel`` of ``qpos`` with ``mj_differentiatePos``.
+
+    Loops are periodic (the neighbour past either end is the frame across the seam, moved
+    by ``cycle_offset``); other clips use one-sided differences at the ends.
+    """
+    count = len(qpos)
+    dt = 1.0 / fps
+    if loop:
+        after = qpos[0].copy()
+        after[:3] += cycle_offset
+        before = qpos[-1].copy()
+        before[:3] -= cycle_offset
+        padded = np.concatenate([before[None], qpos, after[None]], axis=0)
+    else:
+        padded = np.concatenate([qpos[:1], qpos, qpos[-1:]], axis=0)
+    qvel = np.empty((count, NV))
+    for frame in range(count):
+        span = 2.0 * dt
+        if not loop and frame in (0, count - 1):
+            span = dt
+        mujoco.mj_differentiatePos(model, qvel[frame], span, padded[frame], padded[frame + 2])
+    return qvel
+
+
+def _source_seam_gap(character: deepmimic.DeepMimicCharacter, motion: deepmimic.DeepMimicMotion) -> float:
+    positions, _ = deepmimic.forward_kinematics(character, motion)
+    relative = positions - positions[:, :1]
+    return float(np.max(np.linalg.norm(relative[-1] - relative[0], axis=-1)))
+
+
+def _measure(
+    model: mujoco.MjModel,
+    solver: KeypointIKSolver,
+    qpos: np.ndarray,
+    target_positions: dict[str, np.ndarray],
+    clip: MotionClip,
+    solve_seconds: float,
+    root_scale: float,
+    source_seam_gap: float,
+) -> RetargetReport:
+    errors = np.empty((len(qpos), len(KEYPOINTS)))
+    for frame, q in enumerate(qpos):
+        reached = solver.keypoint_positions(q)
+        wanted = np.stack([target_positions[k][frame] for k in KEYPOINTS])
+        errors[frame] = np.linalg.norm(reached - wanted, axis=1)
+    column = {k: i for i, k in enumerate(KEYPOINTS)}
+    legs = errors[:, [column[k] for k in LEG_KEYPOINTS]]
+    arms = errors[:, [column[k] for k in ARM_KEYPOINTS]]
+
+    heights = foot_heights(model, clip.qpos)
+    lowest = np.minimum(heights["left"], heights["right"])
+    stance = np.zeros(len(lowest), dtype=bool)
+    for h in heights.values():
+        stance |= h <= h.min() + 0.02
+    hinges = clip.qpos[:, ROOT_QPOS:]
+    steps = np.abs(np.diff(hinges, axis=0))
+    seam = np.abs(hinges[0] - hinges[-1]) if clip.loop else np.zeros(1)
+    return RetargetReport(
+        keypoint_error_mean={k: float(errors[:, i].mean()) for k, i in column.items()},
+        keypoint_error_max={k: float(errors[:, i].max()) for k, i in column.items()},
+        leg_error_mean=float(legs.mean()),
+        leg_error_max=float(legs.max()),
+        arm_error_mean=float(arms.mean()),
+        arm_error_max=float(arms.max()),
+        penetration=float(max(0.0, -lowest.min())),
+        stance_float=float(np.mean(np.maximum(lowest[stance], 0.0))),
+        seam_step=float(seam.max()),
+        max_step=float(steps.max()),
+        source_seam_gap=source_seam_gap,
+        frames_per_second=len(qpos) / max(solve_seconds, 1e-9),
+        num_source_frames=len(qpos),
+        root_scale=float(root_scale),
+    )
+
+
+# ---------------------------------------------------------------------------- command line
+def cli_retarget(args: argparse.Namespace) -> int:
+    """``sb3-tempo retarget SOURCE -o OUT.npz [--fps] [--motion-type] [--character]``."""
+    clip, report = retarget_deepmimic(
+        args.source, fps=args.fps, motion_type=args.motion_type, character_path=args.character
+    )
+    clip.save(args.output)
+    print(
+        f"{args.output}: {clip.motion_type}, {clip.num_frames} frames at {clip.fps:g} fps, "
+        f"{clip.duration:.3f} s per cycle, {np.linalg.norm(clip.cycle_offset):.3f} m per cycle"
+    )
+    print(report.summary())
+    return 0
+
+
+# ---------------------------------------------------------------------------- reference clips
+#: The packaged clips: output name -> DeepMimic motion file (relative to the DeepMimic folder).
+REFERENCE_SOURCES = {
+    "walk": "motions/humanoid3d_walk.txt",
+    "jog": "motions/humanoid3d_jog.txt",
+    "run": "motions/humanoid3d_run.txt",
+}
+
+
+def write_reference_motions(
+    deepmimic_dir: str | os.PathLike, out_dir: str | os.PathLike, fps: float = 30.0
+) -> dict:
+    """Regenerate ``walk/jog/run.npz`` and ``MANIFEST.json`` in ``out_dir`` with ``sb3-tempo retarget``.
+
+    Each clip is made by the command line itself (the command is recorded verbatim in the
+    manifest), so the files are reproducible from the shared DeepMimic data.
+
+    :param deepmimic_dir: the DeepMimic folder (``characters/``, ``motions/``, ``LICENSE``).
+    :param out_dir: where the clips and the manifest go.
+    :param fps: control rate of the clips.
+    :return: the manifest written.
+    """
+    from sb3_tempo import __version__
+    from sb3_tempo.cli import main
+
+    deepmimic_dir = Path(deepmimic_dir)
+    out_dir = Path(out_dir)
+    licence = _licence_line(deepmimic_dir / "LICENSE")
+    clips = []
+    for name, relative in REFERENCE_SOURCES.items():
+        source = deepmimic_dir / relative
+        output = out_dir / f"{name}.npz"
+        argv = ["retarget", _display_path(source), "-o", _display_path(output), "--fps", f"{fps:g}"]
+        status = main(argv)
+        if status != 0:
+            raise RuntimeError(f"sb3-tempo {' '.join(argv)} failed with status {status}")
+        clip = MotionClip.load(output)
+        clips.append(
+            {
+                "file": output.name,
+                "motion_type": clip.motion_type,
+                "source": f"{deepmimic_dir.name}/{relative}",
+                "source_sha256": clip.source_sha256,
+                "licence": licence,
+                "command": "sb3-tempo " + " ".join(argv),
+                "frames": clip.num_frames,
+                "fps": clip.fps,
+                "cycle_seconds": clip.duration,
+                "cycle_offset_m": [round(float(v), 6) for v in clip.cycle_offset],
+            }
+        )
+    manifest = {
+        "generator": f"sb3-tempo {__version__}",
+        "sb3_tempo_version": __version__,
+        "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
+        "regenerate": "python benchmarks/retarget_quality.py --write-reference",
+        "clips": clips,
+    }
+    (out_dir / "MANIFEST.json").write_text(json.dumps(manifest, indent=2) + "\n")
+    return manifest
+
+
+def _licence_line(path: Path) -> str:
+    copyright_line = ""
+    if path.is_file():
+        for line in path.read_text().splitlines():
+            if line.strip().lower().startswith("copyright"):
+                copyright_line = line.strip()
+                break
+    text = "MIT, DeepMimic, see ../shared/deepmimic/LICENSE"
+    return f"{text} ({copyright_line})" if copyright_line else text
+
+
+def _display_path(path: Path) -> str:
+    """``path`` relative to the working directory when it is below it or a sibling, else absolute."""
+    try:
+        return os.path.relpath(path)
+    except ValueError:
+        return str(path)
