@@ -17,15 +17,19 @@ changed; it is stored here as a fixed 30-frame window with local 0.7 / global 0.
 from __future__ import annotations
 
 import dataclasses
-from typing import TYPE_CHECKING, Any, Literal, Union
+from typing import Any, Literal, Union
 
-if TYPE_CHECKING:  # pragma: no cover
-    from sb3_tempo.discriminators import TempoDiscriminator
+from sb3_tempo.discriminators import (
+    STYLE_REWARD_TRANSFORMS,
+    WINDOWS_BY_MOTION,
+    TempoDiscriminator,
+    window_for_motion,
+)
 
-#: Adaptive global windows (frames at the control rate) by motion type.
-ADAPTIVE_WINDOWS: dict[str, int] = {"walk": 60, "jog": 45, "run": 30}
+#: Adaptive global windows (frames at the control rate) by motion type: 60 walk, 45 jog, 30 run.
+ADAPTIVE_WINDOWS: dict[str, int] = WINDOWS_BY_MOTION
 
-REWARD_TRANSFORMS = ("d", "neg_log", "lsgan")
+REWARD_TRANSFORMS: tuple[str, ...] = STYLE_REWARD_TRANSFORMS
 
 WindowSpec = Union[int, Literal["adaptive"], None]
 
@@ -37,7 +41,8 @@ class TempoConfig:
     :param name: a label, e.g. ``"run4"``.
     :param window: global window in frames: an int, ``"adaptive"`` (by motion type, see
         :data:`ADAPTIVE_WINDOWS`), or ``None`` for the baseline AMP discriminator.
-    :param weights: (local, global) weights of the combined ``D = w_L·D_L + w_G·D_G``.
+    :param weights: (local, global) weights of the combined ``D = w_L·D_L + w_G·D_G``, summing
+        to 1 (unused by baseline AMP).
     :param baseline_amp: use one AMP discriminator instead of the local/global hierarchy.
     :param hidden_sizes: hidden layer sizes of each discriminator MLP.
     :param disc_lr: discriminator Adam learning rate.
@@ -82,8 +87,10 @@ class TempoConfig:
             if isinstance(self.window, bool) or not isinstance(self.window, int) or self.window < 1:
                 raise ValueError(f"{self.name}: window: expected a positive int, 'adaptive' or None, got {self.window!r}")
         weights = tuple(float(w) for w in self.weights)
-        if len(weights) != 2 or min(weights) < 0 or sum(weights) <= 0:
-            raise ValueError(f"{self.name}: weights: expected two non-negative (local, global) weights, got {self.weights!r}")
+        if len(weights) != 2 or min(weights) < 0 or abs(sum(weights) - 1.0) > 1e-6:
+            raise ValueError(
+                f"{self.name}: weights: expected two non-negative (local, global) weights summing to 1, got {self.weights!r}"
+            )
         object.__setattr__(self, "weights", weights)
         object.__setattr__(self, "hidden_sizes", tuple(int(h) for h in self.hidden_sizes))
         if self.reward_transform not in REWARD_TRANSFORMS:
@@ -102,18 +109,14 @@ class TempoConfig:
         if self.window is None:
             return None
         if self.window == "adaptive":
-            if motion_type not in ADAPTIVE_WINDOWS:
-                raise ValueError(
-                    f"{self.name}: an adaptive window needs a motion type among "
-                    f"{', '.join(ADAPTIVE_WINDOWS)}; got motion_type={motion_type!r}"
-                )
-            return ADAPTIVE_WINDOWS[motion_type]
+            try:
+                return window_for_motion(motion_type)
+            except ValueError as exc:
+                raise ValueError(f"{self.name} (window='adaptive'): {exc}") from None
         return int(self.window)
 
-    def build_discriminator(self, motion_type: str) -> "TempoDiscriminator":
+    def build_discriminator(self, motion_type: str) -> TempoDiscriminator:
         """Return a fresh (untrained) discriminator for ``motion_type``."""
-        from sb3_tempo.discriminators import TempoDiscriminator
-
         common: dict[str, Any] = dict(
             hidden_sizes=self.hidden_sizes,
             grad_penalty=self.grad_penalty,

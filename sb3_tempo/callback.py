@@ -1,0 +1,566 @@
+"""``TempoCallback``: trains Tempo-Match's discriminator alongside any SB3 algorithm.
+
+Usage::
+
+    env = TempoRewardWrapper(gym.make("sb3_tempo/CMUHumanoid-Run-v0"))
+    model = TempoPPO("MlpPolicy", env)
+    model.learn(10_000, callback=TempoCallback(env))
+
+The callback owns the trainable :class:`~sb3_tempo.discriminators.TempoDiscriminator` (in the
+main process), its Adam optimiser, a :class:`~sb3_tempo.replay_buffer.PolicyReplayBuffer` of
+policy frames and a :class:`~sb3_tempo.motion.MotionLibrary` of reference clips. It reads the
+raw simulator states from ``info`` (never the observations, which VecNormalize rescales), so
+it works with DummyVecEnv, SubprocVecEnv and VecNormalize alike.
+
+Two reward paths:
+
+* **batched** (on-policy algorithms, the default): the wrappers return placeholder rewards;
+  at the end of each rollout the callback scores all ``n_steps × n_envs`` windows in one
+  batched pass, writes the rewards into ``model.rollout_buffer`` (keeping SB3's timeout
+  bootstrap ``γ·V(terminal_obs)`` that was added to the placeholders during collection) and
+  recomputes returns and advantages.
+* **per step** (off-policy algorithms, or ``batched=False``): each wrapper scores its own
+  steps with a copy of the discriminator; the callback pushes new weights to the wrappers
+  after each discriminator update.
+
+Both paths give the same rewards for the same weights and trajectory (up to float32
+round-off). Note: with ``VecNormalize(norm_reward=True)`` the batched path writes
+*unnormalised* rewards (the style reward ``D`` is already in [0, 1]); use
+``norm_reward=False`` or the per-step path if you want VecNormalize to scale them.
+"""
+
+from __future__ import annotations
+
+import os
+import warnings
+from pathlib import Path
+from typing import Any, Sequence
+
+import gymnasium as gym
+import numpy as np
+import torch
+from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
+from stable_baselines3.common.logger import HumanOutputFormat, Logger
+from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
+from stable_baselines3.common.vec_env import VecEnv, VecNormalize
+from stable_baselines3.common.vec_env import unwrap_vec_wrapper
+
+from sb3_tempo.configs import TempoConfig, get_config
+from sb3_tempo.discriminators import TempoDiscriminator
+from sb3_tempo.humanoid import STATE_SIZE
+from sb3_tempo.motion import MotionClip, MotionLibrary, load_motion
+from sb3_tempo.replay_buffer import PolicyReplayBuffer
+from sb3_tempo.wrapper import check_window_fits, combine_rewards, find_tempo_wrapper
+
+CHECKPOINT_FORMAT = "sb3_tempo.TempoCallback/1"
+#: Keys written to SB3's logger every ``log_interval`` steps.
+LOG_KEYS: tuple[str, ...] = (
+    "tempo/disc_loss",
+    "tempo/d_ref",
+    "tempo/d_policy",
+    "tempo/accuracy",
+    "tempo/reward_mean",
+    "tempo/pose_error",
+    "tempo/buffer_size",
+)
+_SCORE_CHUNK = 1024
+_FILE_FORMATS = ("tensorboard", "csv", "json")
+
+
+def level_log_keys(level_names: Sequence[str]) -> list[str]:
+    """Return the per-level keys logged for ``level_names``, e.g. ``tempo/d_local_ref``."""
+    return [f"tempo/d_{name}_{side}" for name in level_names for side in ("ref", "policy")]
+
+
+class TempoCallback(BaseCallback):
+    """Train a Tempo-Match (or baseline AMP) discriminator while an SB3 algorithm learns.
+
+    :param env: the training env: a :class:`~sb3_tempo.wrapper.TempoRewardWrapper`-wrapped
+        gymnasium env, or a VecEnv (VecNormalize, DummyVecEnv, SubprocVecEnv) whose envs are.
+    :param config: the configuration (default: the wrappers' own, which must then all agree).
+    :param discriminator_updates: discriminator updates (batch ``config.disc_batch_size``)
+        each time it trains (default: ``config.disc_updates``).
+    :param batched: on-policy algorithms score whole rollouts here in one pass (``True``) or
+        let the wrappers score each step (``False``). Off-policy algorithms always use the
+        per-step path.
+    :param disc_train_freq: train the discriminator every this many env steps; ``None``: after
+        each rollout (on-policy) or every 1000 steps (off-policy).
+    :param motions: reference clips for the discriminator (names, paths or clips); default:
+        the envs' own clip. Must contain the envs' motion type.
+    :param device: torch device of the discriminator.
+    :param seed: seed of the sampling generator (default: random).
+    :param save_buffer: include the policy replay buffer in :meth:`save` files.
+    :param log_interval: record metrics every this many env steps (the paper: 100).
+    :param verbose: 0 silent, 1 prints when the discriminator starts training.
+    """
+
+    def __init__(
+        self,
+        env: gym.Env | VecEnv,
+        config: TempoConfig | str | None = None,
+        discriminator_updates: int | None = None,
+        batched: bool = True,
+        disc_train_freq: int | None = None,
+        motions: Sequence[str | os.PathLike | MotionClip] | None = None,
+        device: str | torch.device = "cpu",
+        seed: int | None = None,
+        save_buffer: bool = False,
+        log_interval: int = 100,
+        verbose: int = 0,
+    ) -> None:
+        super().__init__(verbose)
+        specs = _env_specs(env)
+        spec = specs[0]
+        for index, other in enumerate(specs[1:], start=1):
+            for key in ("motion_type", "control_dt", "discriminator", "config"):
+                if other[key] != spec[key]:
+                    raise ValueError(
+                        f"env: env {index} has {key}={other[key]!r} but env 0 has {spec[key]!r}; "
+                        "all envs of one TempoCallback must share the motion, control rate and configuration"
+                    )
+        self.config: TempoConfig = TempoConfig.from_dict(spec["config"]) if config is None else get_config(config)
+        self.motion_type: str = spec["motion_type"]
+        self.control_dt: float = float(spec["control_dt"])
+        self.n_envs: int = len(specs)
+        self.discriminator: TempoDiscriminator = self.config.build_discriminator(self.motion_type).to(device)
+        if self.discriminator.config() != spec["discriminator"]:
+            raise ValueError(
+                f"config: {self.config.name} builds a discriminator {self.discriminator.config()} but the env's "
+                f"TempoRewardWrapper has {spec['discriminator']}; wrap the env with the same config"
+            )
+        self.discriminator.eval()
+        self.max_window: int = self.discriminator.max_window
+        self.library: MotionLibrary = _reference_library(motions, spec["clip"], self.motion_type)
+        for clip in self.library.clips:
+            check_window_fits(clip, self.max_window, self.control_dt)
+        self.optimizer = torch.optim.Adam(self.discriminator.parameters(), lr=self.config.disc_lr)
+        self.replay = PolicyReplayBuffer(
+            capacity=max(self.config.replay_capacity, self.max_window * self.n_envs),
+            max_window=self.max_window,
+            n_envs=self.n_envs,
+            warm_start=self.config.warm_start,
+        )
+        updates = self.config.disc_updates if discriminator_updates is None else int(discriminator_updates)
+        if updates < 0:
+            raise ValueError(f"discriminator_updates: expected a non-negative int, got {discriminator_updates!r}")
+        if log_interval < 1:
+            raise ValueError(f"log_interval: expected a positive number of steps, got {log_interval!r}")
+        if disc_train_freq is not None and disc_train_freq < 1:
+            raise ValueError(f"disc_train_freq: expected a positive number of steps or None, got {disc_train_freq!r}")
+        self.discriminator_updates = updates
+        self.batched_requested = bool(batched)
+        self.disc_train_freq = disc_train_freq
+        self.device = torch.device(device)
+        self.save_buffer = bool(save_buffer)
+        self.log_interval = int(log_interval)
+        self.rng = np.random.default_rng(seed)
+        self.batched = False  # decided at training start from the algorithm
+        self.disc_updates_done = 0
+        self.last_stats: dict[str, float] = {}
+        self._last_train_step = 0
+        self._next_log_step = self.log_interval
+        self._file_logger: Logger | None = None
+        self._pending: list[dict[str, Any]] = []  # per-step records not yet logged
+        self._reset_rollout_storage()
+        self._history = np.zeros((self.n_envs, self.max_window, STATE_SIZE), dtype=np.float32)
+
+    # ------------------------------------------------------------------ SB3 hooks
+    def _init_callback(self) -> None:
+        env = self.training_env
+        if env.num_envs != self.n_envs:
+            raise ValueError(
+                f"env: the model's env has {env.num_envs} envs but TempoCallback was built for {self.n_envs}; "
+                "pass the same (vectorised) env to the model and the callback"
+            )
+        self.batched = self.batched_requested and isinstance(self.model, OnPolicyAlgorithm)
+        normalizer = unwrap_vec_wrapper(env, VecNormalize)
+        if self.batched and isinstance(normalizer, VecNormalize) and normalizer.norm_reward:
+            warnings.warn(
+                "TempoCallback: VecNormalize(norm_reward=True) does not see the batched style rewards (they are "
+                "written after collection, unnormalised); use norm_reward=False or TempoCallback(batched=False)",
+                stacklevel=2,
+            )
+
+    def _on_training_start(self) -> None:
+        env = self.training_env
+        env.env_method("set_per_step", not self.batched)
+        if not self.batched:
+            self.push_discriminator()
+        for index, current in enumerate(env.env_method("tempo_history")):
+            history = np.asarray(current["history"], dtype=np.float32)
+            self._history[index] = history
+            if not current["pending"]:  # mid-episode: the next step will not send the history
+                self.replay.start_episode(index, history)
+        self._last_train_step = self.num_timesteps
+        self._next_log_step = (self.num_timesteps // self.log_interval + 1) * self.log_interval
+
+    def _on_rollout_start(self) -> None:
+        self._reset_rollout_storage()
+        for index in range(self.n_envs):
+            self._frames[index].append(self._history[index])
+            self._frame_count[index] = self.max_window
+
+    def _on_step(self) -> bool:
+        infos = self.locals["infos"]
+        rewards = np.asarray(self.locals["rewards"], dtype=np.float32).copy()  # before SB3 adds the bootstrap
+        states = np.empty((self.n_envs, STATE_SIZE), dtype=np.float32)
+        ends = np.empty(self.n_envs, dtype=np.int64)
+        env_rewards = np.empty(self.n_envs, dtype=np.float32)
+        pose_errors = np.full(self.n_envs, np.nan, dtype=np.float32)
+        style = np.full(self.n_envs, np.nan, dtype=np.float32)
+        for index, info in enumerate(infos):
+            if "tempo/state" not in info:
+                raise KeyError(f"info: env {index} sent no 'tempo/state'; is it wrapped with TempoRewardWrapper?")
+            history = info.get("tempo/episode_history")
+            if history is not None:
+                self.replay.start_episode(index, history)
+                self._frames[index].append(history)
+                self._frame_count[index] += len(history)
+            states[index] = info["tempo/state"]
+            self._frames[index].append(states[index : index + 1])
+            ends[index] = self._frame_count[index]
+            self._frame_count[index] += 1
+            env_rewards[index] = info.get("tempo/env_reward", np.nan)
+            pose_errors[index] = info.get("pose_error", np.nan)
+            style[index] = info.get("tempo/reward", np.nan)
+        self.replay.add(states)
+        self._rollout_placeholders.append(rewards)
+        self._rollout_ends.append(ends)
+        self._rollout_env_rewards.append(env_rewards)
+        record: dict[str, Any] = {"step": self.num_timesteps, "reward": style, "pose_error": pose_errors}
+        if self.num_timesteps >= self._next_log_step:
+            record["buffer_size"] = len(self.replay)
+        self._pending.append(record)
+        self._rollout_records.append(record)
+        return True
+
+    def _on_rollout_end(self) -> None:
+        self._history = np.stack([np.concatenate(frames)[-self.max_window :] for frames in self._frames])
+        if self.batched and self._rollout_ends:
+            self._write_batched_rewards()
+        freq = self.disc_train_freq
+        if freq is None:
+            freq = 1 if isinstance(self.model, OnPolicyAlgorithm) else 1000
+        if self.num_timesteps - self._last_train_step >= freq:
+            self._last_train_step = self.num_timesteps
+            self.train_discriminator()
+        self._flush_logs()
+
+    # ------------------------------------------------------------------ batched rewards
+    def _reset_rollout_storage(self) -> None:
+        self._frames: list[list[np.ndarray]] = [[] for _ in range(self.n_envs)]
+        self._frame_count = np.zeros(self.n_envs, dtype=np.int64)
+        self._rollout_ends: list[np.ndarray] = []
+        self._rollout_placeholders: list[np.ndarray] = []
+        self._rollout_env_rewards: list[np.ndarray] = []
+        self._rollout_records: list[dict[str, Any]] = []
+
+    def rollout_windows(self, env_index: int) -> np.ndarray:
+        """Return the ``(n_steps, max_window, 125)`` windows of the current rollout for one env."""
+        frames = np.concatenate(self._frames[env_index])
+        ends = np.array([e[env_index] for e in self._rollout_ends], dtype=np.int64)
+        offsets = np.arange(self.max_window) - (self.max_window - 1)
+        return frames[ends[:, None] + offsets[None, :]]
+
+    def score_rollout(self) -> dict[str, np.ndarray]:
+        """Score every window of the current rollout: ``"d"`` and ``"d/<level>"``, each ``(n_steps, n_envs)``."""
+        n_steps = len(self._rollout_ends)
+        outputs: dict[str, np.ndarray] = {}
+        for env_index in range(self.n_envs):
+            frames = np.concatenate(self._frames[env_index])
+            ends = np.array([e[env_index] for e in self._rollout_ends], dtype=np.int64)
+            offsets = np.arange(self.max_window) - (self.max_window - 1)
+            for start in range(0, n_steps, _SCORE_CHUNK):
+                chunk = ends[start : start + _SCORE_CHUNK]
+                scores = self.discriminator.score(frames[chunk[:, None] + offsets[None, :]], batch_size=_SCORE_CHUNK)
+                for key, value in scores.items():
+                    if key not in outputs:
+                        outputs[key] = np.empty((n_steps, self.n_envs), dtype=np.float32)
+                    outputs[key][start : start + len(chunk), env_index] = value
+        return outputs
+
+    def _write_batched_rewards(self) -> None:
+        buffer = self.model.rollout_buffer
+        n_steps = len(self._rollout_ends)
+        if n_steps != buffer.buffer_size or not buffer.full:
+            raise RuntimeError(
+                f"TempoCallback: saw {n_steps} steps but the rollout buffer holds {buffer.buffer_size}; "
+                "was the callback attached to another model's learn()?"
+            )
+        d = self.score_rollout()["d"]
+        rewards = combine_rewards(self.config, np.stack(self._rollout_env_rewards), d)
+        # The buffer holds placeholder + (γ·V(terminal_obs) on timeouts): keep that bootstrap.
+        bootstrap = buffer.rewards - np.stack(self._rollout_placeholders)
+        buffer.rewards[:] = rewards + bootstrap
+        buffer.compute_returns_and_advantage(last_values=self.locals["values"], dones=self.locals["dones"])
+        for step, record in enumerate(self._rollout_records):
+            record["reward"] = rewards[step]
+
+    # ------------------------------------------------------------------ discriminator
+    def train_discriminator(self, updates: int | None = None) -> dict[str, float]:
+        """Run ``updates`` discriminator updates if the replay buffer is warm; return the mean stats.
+
+        Each update draws ``disc_batch_size`` reference windows from the library and as many
+        policy windows from the buffer, updates the input normalisers on both and takes one
+        Adam step on the BCE loss. Afterwards per-step wrappers get the new weights.
+        """
+        updates = self.discriminator_updates if updates is None else int(updates)
+        if updates == 0 or not self.replay.ready:
+            self.last_stats = self._evaluate_stats()
+            return self.last_stats
+        if self.disc_updates_done == 0 and self.verbose >= 1:
+            print(f"TempoCallback: discriminator training starts at {self.num_timesteps} steps")
+        batch = self.config.disc_batch_size
+        totals: dict[str, float] = {}
+        self.discriminator.train()
+        for _ in range(updates):
+            ref, policy = self._sample_batches(batch)
+            self.discriminator.update_normalizers(ref, policy)
+            loss, stats = self.discriminator.loss(ref, policy)
+            self.optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            self.optimizer.step()
+            for key, value in stats.items():
+                totals[key] = totals.get(key, 0.0) + value
+        self.discriminator.eval()
+        self.disc_updates_done += updates
+        self.last_stats = {key: value / updates for key, value in totals.items()}
+        if not self.batched:
+            self.push_discriminator()
+        return self.last_stats
+
+    def _sample_batches(self, batch: int) -> tuple[torch.Tensor, torch.Tensor]:
+        _, ref = self.library.sample_windows(batch, self.max_window, self.control_dt, self.rng)
+        policy = self.replay.sample_windows(batch, self.rng)
+        return torch.as_tensor(ref, device=self.device), torch.as_tensor(policy, device=self.device)
+
+    def _evaluate_stats(self) -> dict[str, float]:
+        """Discriminator statistics on one batch, without training (before warm start)."""
+        if len(self.replay) == 0:
+            return {}
+        ref, policy = self._sample_batches(self.config.disc_batch_size)
+        with torch.no_grad():
+            _, stats = self.discriminator.loss(ref, policy)
+        return stats
+
+    def push_discriminator(self) -> None:
+        """Copy the discriminator's weights and normalisers into every env's wrapper."""
+        state = {key: value.detach().cpu() for key, value in self.discriminator.state_dict().items()}
+        self.training_env.env_method("load_discriminator_state", state)
+
+    # ------------------------------------------------------------------ logging
+    def _flush_logs(self) -> None:
+        """Write one row per ``log_interval`` mark reached, aggregating the steps since the last row."""
+        while self._pending:
+            cut = next((i for i, r in enumerate(self._pending) if r["step"] >= self._next_log_step), None)
+            if cut is None:
+                return
+            records, self._pending = self._pending[: cut + 1], self._pending[cut + 1 :]
+            values = self._row(records)
+            self._write_row(values, records[-1]["step"])
+            self._next_log_step = (records[-1]["step"] // self.log_interval + 1) * self.log_interval
+
+    def _row(self, records: list[dict[str, Any]]) -> dict[str, float]:
+        stats = self.last_stats
+        nan = float("nan")
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN means are NaN
+            values = {
+                "tempo/disc_loss": stats.get("disc_loss", nan),
+                "tempo/d_ref": stats.get("d_ref", nan),
+                "tempo/d_policy": stats.get("d_policy", nan),
+                "tempo/accuracy": stats.get("accuracy", nan),
+                "tempo/reward_mean": float(np.nanmean(np.concatenate([r["reward"] for r in records]))),
+                "tempo/pose_error": float(np.nanmean(np.concatenate([r["pose_error"] for r in records]))),
+                "tempo/buffer_size": float(records[-1].get("buffer_size", len(self.replay))),
+            }
+        for name in self.discriminator.level_names:
+            for side in ("ref", "policy"):
+                values[f"tempo/d_{name}_{side}"] = stats.get(f"d_{name}_{side}", nan)
+        return values
+
+    def _write_row(self, values: dict[str, float], step: int) -> None:
+        # Rows go to the file outputs (CSV/JSON/TensorBoard) at their own step; the latest
+        # values also join SB3's next console table.
+        logger = self._get_file_logger()
+        for key, value in values.items():
+            self.logger.record(key, value, exclude=_FILE_FORMATS)
+            if logger is not None:
+                logger.record(key, value)
+        if logger is not None:
+            logger.dump(step)
+
+    def _get_file_logger(self) -> Logger | None:
+        if self._file_logger is None or self._file_logger.output_formats != self._file_formats():
+            formats = self._file_formats()
+            self._file_logger = Logger(self.logger.get_dir(), formats) if formats else None
+        return self._file_logger
+
+    def _file_formats(self) -> list[Any]:
+        return [f for f in self.logger.output_formats if not isinstance(f, HumanOutputFormat)]
+
+    # ------------------------------------------------------------------ saving
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write the discriminator, its normalisers, the optimiser (and the buffer if ``save_buffer``).
+
+        The write is atomic (temporary file + ``os.replace``). ``path`` may be a folder, which
+        gets ``tempo.pt``.
+
+        :return: the file written.
+        """
+        path = Path(path)
+        if path.is_dir():
+            path = path / "tempo.pt"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        payload: dict[str, Any] = {
+            "format": CHECKPOINT_FORMAT,
+            "config": self.config.to_dict(),
+            "motion_type": self.motion_type,
+            "control_dt": self.control_dt,
+            "discriminator_config": self.discriminator.config(),
+            "discriminator": self.discriminator.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "disc_updates_done": self.disc_updates_done,
+            "rng": _rng_state_to_tensors(self.rng),
+        }
+        if self.save_buffer:
+            payload["replay_buffer"] = {
+                key: torch.from_numpy(value) if isinstance(value, np.ndarray) else value
+                for key, value in self.replay.state_dict().items()
+            }
+        tmp = path.with_name(path.name + ".tmp")
+        torch.save(payload, tmp)
+        os.replace(tmp, path)
+        return path
+
+    def load(self, path: str | os.PathLike) -> None:
+        """Restore a :meth:`save` file written for the same configuration and motion.
+
+        Raises a ``ValueError`` naming the mismatch (window, levels, hidden sizes, ...) when
+        the file was saved for another configuration.
+        """
+        path = Path(path)
+        if path.is_dir():
+            path = path / "tempo.pt"
+        payload = load_tempo_file(path)
+        saved = payload["discriminator_config"]
+        mine = self.discriminator.config()
+        if saved != mine:
+            diffs = ", ".join(f"{k}: file {saved.get(k)!r} vs this callback {mine.get(k)!r}" for k in mine if saved.get(k) != mine[k])
+            raise ValueError(
+                f"{path}: saved for discriminator windows/sizes that do not match ({diffs}); "
+                f"the file's config is {payload['config'].get('name')!r} for motion {payload['motion_type']!r}"
+            )
+        self.discriminator.load_state_dict(payload["discriminator"])
+        self.discriminator.eval()
+        self.optimizer.load_state_dict(payload["optimizer"])
+        self.disc_updates_done = int(payload.get("disc_updates_done", 0))
+        if "rng" in payload:
+            self.rng.bit_generator.state = _rng_state_from_tensors(payload["rng"])
+        if "replay_buffer" in payload:
+            buffer_state = {
+                key: value.numpy() if isinstance(value, torch.Tensor) else value for key, value in payload["replay_buffer"].items()
+            }
+            try:
+                self.replay.load_state_dict(buffer_state)
+            except ValueError as exc:
+                raise ValueError(f"{path}: replay buffer: {exc}") from exc
+        if self.model is not None and not self.batched:
+            self.push_discriminator()
+
+
+class TempoCheckpointCallback(CheckpointCallback):
+    """SB3's ``CheckpointCallback`` that also saves the Tempo-Match state beside each model.
+
+    Writes ``<name_prefix>_tempo_<steps>_steps.pt`` next to ``<name_prefix>_<steps>_steps.zip``.
+    Resume with ``TempoPPO.load(zip, env)``, ``TempoCallback(env).load(pt)`` and
+    ``model.learn(..., reset_num_timesteps=False)``. Place it after the TempoCallback in a
+    ``CallbackList``.
+
+    :param tempo_callback: the :class:`TempoCallback` whose state to save.
+    :param save_freq: save every this many calls of ``env.step()`` (as ``CheckpointCallback``).
+    :param save_path: folder of the checkpoints.
+    :param kwargs: forwarded to ``CheckpointCallback`` (``name_prefix``, ``save_vecnormalize``...).
+    """
+
+    def __init__(self, tempo_callback: TempoCallback, save_freq: int, save_path: str, **kwargs: Any) -> None:
+        super().__init__(save_freq, save_path, **kwargs)
+        self.tempo_callback = tempo_callback
+
+    def _on_step(self) -> bool:
+        result = super()._on_step()
+        if self.n_calls % self.save_freq == 0:
+            path = self.tempo_callback.save(self._checkpoint_path("tempo_", extension="pt"))
+            if self.verbose >= 2:
+                print(f"Saving Tempo-Match state to {path}")
+        return result
+
+
+def load_tempo_file(path: str | os.PathLike) -> dict[str, Any]:
+    """Read a :meth:`TempoCallback.save` file; errors name the file and what is wrong with it."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such Tempo-Match state file")
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:
+        raise ValueError(f"{path}: not a Tempo-Match state file ({exc})") from exc
+    if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
+        raise ValueError(f"{path}: not a Tempo-Match state file (expected format {CHECKPOINT_FORMAT!r})")
+    return payload
+
+
+def load_discriminator(path: str | os.PathLike) -> TempoDiscriminator:
+    """Return the trained discriminator stored in a :meth:`TempoCallback.save` file (for evaluation)."""
+    payload = load_tempo_file(path)
+    discriminator = TempoDiscriminator(**payload["discriminator_config"])
+    discriminator.load_state_dict(payload["discriminator"])
+    return discriminator.eval()
+
+
+# ---------------------------------------------------------------------- helpers
+def _env_specs(env: gym.Env | VecEnv) -> list[dict[str, Any]]:
+    """Return every env's ``tempo_spec()`` (one per sub-env of a VecEnv)."""
+    if isinstance(env, VecEnv):
+        try:
+            return list(env.env_method("tempo_spec"))
+        except AttributeError as exc:
+            raise ValueError(f"env: its envs are not wrapped with TempoRewardWrapper ({exc})") from exc
+    if isinstance(env, gym.Env):
+        return [find_tempo_wrapper(env).tempo_spec()]
+    raise TypeError(f"env: expected a gymnasium Env or an SB3 VecEnv, got {type(env).__name__}")
+
+
+def _reference_library(
+    motions: Sequence[str | os.PathLike | MotionClip] | None, env_clip: MotionClip, motion_type: str
+) -> MotionLibrary:
+    if motions is None:
+        return MotionLibrary([env_clip])
+    clips = [load_motion(motion) for motion in motions]
+    types = sorted({clip.motion_type for clip in clips})
+    if motion_type not in types:
+        raise ValueError(
+            f"motions: the reference library has motion types {types} but the env follows {motion_type!r}; "
+            f"add a {motion_type!r} clip"
+        )
+    return MotionLibrary(clips)
+
+
+def _rng_state_to_tensors(rng: np.random.Generator) -> dict[str, Any]:
+    """Return the generator state with its big integers as strings (safe for ``weights_only`` loading)."""
+    state = rng.bit_generator.state
+    return {
+        "bit_generator": state["bit_generator"],
+        "state": {key: str(value) for key, value in state["state"].items()},
+        "has_uint32": int(state.get("has_uint32", 0)),
+        "uinteger": int(state.get("uinteger", 0)),
+    }
+
+
+def _rng_state_from_tensors(saved: dict[str, Any]) -> dict[str, Any]:
+    return {
+        "bit_generator": saved["bit_generator"],
+        "state": {key: int(value) for key, value in saved["state"].items()},
+        "has_uint32": saved["has_uint32"],
+        "uinteger": saved["uinteger"],
+    }
