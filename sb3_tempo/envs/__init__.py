@@ -1,0 +1,41 @@
+"""Gymnasium environments of sb3-tempo; importing this module registers their ids.
+
+====================================  =============================
+id                                    motion
+====================================  =============================
+``sb3_tempo/CMUHumanoid-Walk-v0``     ``reference_motions/walk.npz``
+``sb3_tempo/CMUHumanoid-Jog-v0``      ``reference_motions/jog.npz``
+``sb3_tempo/CMUHumanoid-Run-v0``      ``reference_motions/run.npz``
+====================================  =============================
+
+``gym.make("sb3_tempo/CMUHumanoid-Run-v0", control_freq=60)`` passes keyword arguments
+on to :class:`CMUHumanoidEnv`. The environment ends its own episodes at ``time_limit``
+(10 s), so the ids register no extra ``TimeLimit`` wrapper.
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+
+from sb3_tempo.envs.cmu_humanoid import CMUHumanoidEnv
+
+ENV_IDS: dict[str, str] = {
+    "walk": "sb3_tempo/CMUHumanoid-Walk-v0",
+    "jog": "sb3_tempo/CMUHumanoid-Jog-v0",
+    "run": "sb3_tempo/CMUHumanoid-Run-v0",
+}
+
+
+def _register() -> None:
+    for motion, env_id in ENV_IDS.items():
+        if env_id not in gym.registry:
+            gym.register(
+                id=env_id,
+                entry_point="sb3_tempo.envs.cmu_humanoid:CMUHumanoidEnv",
+                kwargs={"motion": motion},
+            )
+
+
+_register()
+
+__all__ = ["CMUHumanoidEnv", "ENV_IDS"]

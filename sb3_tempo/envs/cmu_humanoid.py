@@ -1,0 +1,545 @@
+"""A fast gymnasium environment of the CMU humanoid imitating one reference clip.
+
+The simulator is the plain ``mujoco`` bindings on :func:`sb3_tempo.humanoid.make_model`;
+dm_control is only used once per process to build the model XML.
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+import os
+from typing import Any
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+from gymnasium import spaces
+
+from sb3_tempo.humanoid import NQ, NUM_HINGES, ROOT_QPOS, ROOT_QVEL, make_model, mj_name
+from sb3_tempo.motion import MotionClip, load_motion
+from sb3_tempo.rotations import heading_angle, quat_from_yaw, quat_multiply
+
+ROOT_FORWARD = np.array([0.0, 0.0, 1.0])  # the CMU root body faces its local +z
+END_EFFECTORS = ("lhand", "rhand", "lfoot", "rfoot", "head")
+FOOT_BODIES = ("lfoot", "rfoot", "ltoes", "rtoes")  # the bodies allowed to touch the floor
+FLOOR_GEOM = "groundplane"
+MAX_PHYSICS_TIMESTEP = 0.005  # s
+POSE_ERROR_WEIGHTS = (0.1, 0.2, 0.7)  # root position, root rotation, joints
+_REFERENCE_CHUNK = 64  # control steps of the reference computed at once
+GHOST_VIEW_TURN = 35.0  # degrees the camera turns towards the front when a ghost is drawn
+
+
+class CMUHumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
+    """The CMU humanoid (dm_control's position-controlled 2020 walker) following a reference clip.
+
+    **Actions** (56,) in [-1, 1], in actuator order (alphabetical, see :attr:`actuator_names`):
+    the actuators' ``ctrl``. Each is a position servo whose target angle is
+    ``(gain * ctrl + bias0) / kp``; :meth:`hinge_pose_to_action` converts 56 target angles
+    (:data:`~sb3_tempo.humanoid.HINGE_NAMES` order) to an action and
+    :meth:`action_to_hinge_pose` goes back. Each control step runs ``physics_substeps``
+    MuJoCo steps of ``physics_timestep`` (default 1/240 s: 8 substeps at 30 Hz, 4 at 60 Hz).
+
+    **Observations** (flat float32): root height (1, m); gravity direction in the root frame
+    (3); root linear (3, m/s) and angular (3, rad/s) velocity in the heading frame; hinge
+    angles (56, rad) and velocities (56, rad/s); end-effector positions (lhand, rhand,
+    lfoot, rfoot, head) relative to the root in the heading frame (15, m); with
+    ``observe_phase=True`` also sin and cos of the clip's cycle phase (2). The heading frame
+    is the yaw of the root body's forward axis (its local +z): x forward, y left, z up.
+    Nothing global (no absolute x/y or yaw) is observed.
+
+    **Reset** (reference state initialisation): a clip time uniform in ``[0, duration)``
+    (``random_start=False``: 0); ``qpos``/``qvel`` from the clip at that time, turned by a
+    uniform random yaw (``randomize_heading``) about the root and moved so the root starts at
+    x = y = 0 plus a uniform offset in ``[-position_noise, position_noise]`` per axis; the
+    servos start holding the reset pose.
+
+    **Episode end**: ``terminated`` when the humanoid falls: a body other than the feet/toes
+    touches the floor (``terminate_on_contact=True``) or the head is below
+    ``min_head_height`` (0.8 m), or the state is no longer finite. ``truncated`` when
+    ``time_limit`` seconds (10) have passed since reset (``None``: never); a fall on the
+    last step reports both, as gymnasium's ``TimeLimit`` does.
+
+    **Reward** (native task reward, replaced or mixed by ``TempoRewardWrapper``):
+    ``alive_bonus + exp(-|v - v_ref|^2 / velocity_scale^2)`` with ``v`` the root's
+    horizontal velocity in its heading frame and ``v_ref`` the reference's horizontal root
+    velocity in the reference's heading frame at the same time (m/s). Defaults
+    ``alive_bonus=0.5``, ``velocity_scale=0.5`` m/s: a step's reward is in [0.5, 1.5], and 0
+    on the step that terminates (a fall).
+
+    **Interface other code builds on** (reset info has the same keys):
+
+    * ``info["qpos"]`` (63,), ``info["qvel"]`` (62,): float64 copies of the raw simulator
+      state after the step, unaffected by observation normalisation;
+    * ``info["pose_error"]`` = 0.1 * root_pos + 0.2 * root_rot + 0.7 * joints against the
+      reference at the same time since reset (the clip played from the reset time, cyclic
+      with its cycle offset, in the episode's randomised frame), with
+      ``info["pose_error/root_pos"]`` (m, Euclidean distance of the root positions),
+      ``info["pose_error/root_rot"]`` (rad, geodesic angle between the root orientations)
+      and ``info["pose_error/joints"]`` (rad, mean absolute hinge angle error);
+    * ``info["ref_time"]``: the clip time (s) the episode's reference is at now;
+    * :attr:`motion_clip`, :attr:`motion_type`, :attr:`control_freq` (Hz),
+      :attr:`control_dt` (s), :attr:`time_since_reset` (s);
+    * :meth:`reference_state` ``(time_since_reset) -> (qpos, qvel)``: the reference in the
+      episode's frame at any time relative to the reset (vectorised, negative times too).
+
+    :param motion: ``"walk"``, ``"jog"``, ``"run"``, a path to a clip ``.npz`` or a :class:`MotionClip`.
+    :param control_freq: control steps per second (Hz); ``1 / control_freq`` must be an
+        integer number of ``physics_timestep``.
+    :param physics_timestep: MuJoCo timestep in seconds (at most 5 ms).
+    :param time_limit: episode length in seconds before ``truncated``; ``None`` for no limit.
+    :param random_start: start at a uniform random clip time (else at t = 0).
+    :param randomize_heading: turn each episode's start (and its reference) by a uniform random yaw.
+    :param position_noise: half-width in metres of the uniform random xy start offset.
+    :param observe_phase: append sin/cos of the clip's cycle phase to the observation.
+    :param min_head_height: head height (m) below which the episode terminates; ``None`` disables.
+    :param terminate_on_contact: terminate when a body other than the feet/toes touches the floor.
+    :param alive_bonus: reward per step for not having fallen.
+    :param velocity_scale: tolerance (m/s) of the velocity-following reward.
+    :param render_mode: ``None`` or ``"rgb_array"``.
+    :param render_width: width of rendered images (pixels).
+    :param render_height: height of rendered images (pixels).
+    :param render_reference: draw the reference pose as a translucent ghost beside the agent.
+    :param reference_offset: sideways distance (m) of the ghost, to the reference's left.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 30}
+
+    def __init__(
+        self,
+        motion: str | os.PathLike | MotionClip = "walk",
+        control_freq: float = 30.0,
+        physics_timestep: float = 1.0 / 240.0,
+        time_limit: float | None = 10.0,
+        random_start: bool = True,
+        randomize_heading: bool = True,
+        position_noise: float = 0.0,
+        observe_phase: bool = False,
+        min_head_height: float | None = 0.8,
+        terminate_on_contact: bool = True,
+        alive_bonus: float = 0.5,
+        velocity_scale: float = 0.5,
+        render_mode: str | None = None,
+        render_width: int = 320,
+        render_height: int = 240,
+        render_reference: bool = False,
+        reference_offset: float = 1.0,
+    ) -> None:
+        super().__init__()
+        self._clip = _load_clip(motion)
+        self._control_freq, self._substeps = _control_schedule(control_freq, physics_timestep)
+        self._control_dt = 1.0 / self._control_freq
+        self._max_steps = _max_steps(time_limit, self._control_freq)
+        self.time_limit = time_limit
+        self.random_start = bool(random_start)
+        self.randomize_heading = bool(randomize_heading)
+        self.position_noise = _non_negative(position_noise, "position_noise")
+        self.observe_phase = bool(observe_phase)
+        self.min_head_height = None if min_head_height is None else float(min_head_height)
+        self.terminate_on_contact = bool(terminate_on_contact)
+        self.alive_bonus = float(alive_bonus)
+        self.velocity_scale = _positive(velocity_scale, "velocity_scale")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode: expected None or 'rgb_array', got {render_mode!r}")
+        self.render_mode = render_mode
+        self.render_width = render_width
+        self.render_height = render_height
+        self.render_reference = bool(render_reference)
+        self.reference_offset = float(reference_offset)
+        self.metadata = {**self.metadata, "render_fps": self._control_freq}
+
+        self.model = make_model(timestep=physics_timestep)
+        self.data = mujoco.MjData(self.model)
+        self._index_model()
+        self._init_servo_mapping()
+
+        obs_size = 1 + 3 + 3 + 3 + NUM_HINGES + NUM_HINGES + 3 * len(END_EFFECTORS)
+        obs_size += 2 if self.observe_phase else 0
+        self.observation_space = spaces.Box(-np.inf, np.inf, shape=(obs_size,), dtype=np.float32)
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(self.model.nu,), dtype=np.float32)
+        self._obs = np.zeros(obs_size, dtype=np.float64)
+
+        # Episode state.
+        self._step_count = 0
+        self._start_time = 0.0
+        self._yaw = 0.0
+        self._offset = np.zeros(3)
+        self._frame_quat = np.array([1.0, 0.0, 0.0, 0.0])
+        self._chunk_start = 0
+        self._ref_qpos = np.zeros((0, NQ))
+        self._ref_velocity = np.zeros((0, 2))
+        self._renderer = None
+        self._camera_azimuth: float | None = None
+
+    # ------------------------------------------------------------------ setup
+    def _index_model(self) -> None:
+        model = self.model
+        body = lambda name: mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, mj_name(name))  # noqa: E731
+        self._root_body = body("root")
+        self._head_body = body("head")
+        self._end_effector_bodies = np.array([body(name) for name in END_EFFECTORS])
+        floor = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, FLOOR_GEOM)
+        if floor < 0:
+            raise RuntimeError(f"the humanoid model has no floor geom named {FLOOR_GEOM!r}")
+        is_floor = np.zeros(model.ngeom, dtype=bool)
+        is_floor[floor] = True
+        on_walker = model.geom_bodyid > 0
+        allowed = np.isin(model.geom_bodyid, [body(name) for name in FOOT_BODIES])
+        may_not_touch = on_walker & ~allowed
+        # fall_pair[g1 * ngeom + g2]: a contact between geoms g1 and g2 is a fall
+        fall_pair = np.outer(is_floor, may_not_touch) | np.outer(may_not_touch, is_floor)
+        self._fall_pair = fall_pair.ravel()
+        self._pair_code = np.array([model.ngeom, 1])
+        # Cached views into the simulator state (they stay valid for the MjData's lifetime).
+        data = self.data
+        self._qpos = data.qpos
+        self._qvel = data.qvel
+        self._xpos = data.xpos
+        self._root_rot = data.xmat[self._root_body].reshape(3, 3)  # body-to-world, row-major
+        # Scratch arrays of the observation: 7 vectors (linear and angular velocity, end
+        # effectors) turned into the heading frame with one product.
+        self._world_vectors = np.zeros((2 + len(END_EFFECTORS), 3))
+        self._heading_vectors = np.zeros((2 + len(END_EFFECTORS), 3))
+        self._world_to_heading_t = np.eye(3)  # transposed, for row vectors
+        self._heading_cos_sin = (1.0, 0.0)
+
+    def _init_servo_mapping(self) -> None:
+        """Precompute the affine map between hinge target angles and actuator controls."""
+        model = self.model
+        joint_ids = model.actuator_trnid[:, 0]
+        if np.any(model.jnt_type[joint_ids] != mujoco.mjtJoint.mjJNT_HINGE):
+            raise RuntimeError("every CMU humanoid actuator should drive one hinge")
+        # hinge index (HINGE_NAMES order) driven by each actuator
+        self._actuator_hinge = model.jnt_qposadr[joint_ids] - ROOT_QPOS
+        gain = model.actuator_gainprm[:, 0].copy()
+        kp = -model.actuator_biasprm[:, 1].copy()
+        bias0 = model.actuator_biasprm[:, 0].copy()
+        if np.any(gain <= 0) or np.any(kp <= 0):
+            raise RuntimeError("the CMU humanoid actuators are not position servos with positive gains")
+        # target = (gain * ctrl + bias0) / kp  =>  ctrl = target * kp / gain - bias0 / gain
+        self._ctrl_scale = kp / gain
+        self._ctrl_shift = -bias0 / gain
+        self.actuator_names = tuple(
+            mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_ACTUATOR, i)[len("walker/"):] for i in range(model.nu)
+        )
+
+    # ------------------------------------------------------------------ properties
+    @property
+    def motion_clip(self) -> MotionClip:
+        """The reference clip."""
+        return self._clip
+
+    @property
+    def motion_type(self) -> str:
+        """The clip's label, e.g. ``"walk"``."""
+        return self._clip.motion_type
+
+    @property
+    def control_freq(self) -> float:
+        """Control steps per second (Hz)."""
+        return self._control_freq
+
+    @property
+    def control_dt(self) -> float:
+        """Seconds per control step."""
+        return self._control_dt
+
+    @property
+    def physics_substeps(self) -> int:
+        """MuJoCo steps per control step."""
+        return self._substeps
+
+    @property
+    def time_since_reset(self) -> float:
+        """Simulated seconds since the last reset."""
+        return self._step_count * self._control_dt
+
+    @property
+    def max_episode_steps(self) -> int | None:
+        """Control steps before ``truncated`` (``None``: no time limit)."""
+        return self._max_steps
+
+    # ------------------------------------------------------------------ servo mapping
+    def hinge_pose_to_action(self, hinge_angles: np.ndarray) -> np.ndarray:
+        """Return the action (float32, clipped to [-1, 1]) whose servo targets are ``hinge_angles``.
+
+        :param hinge_angles: ``(..., 56)`` target angles in rad, :data:`HINGE_NAMES` order.
+        """
+        angles = np.asarray(hinge_angles, dtype=np.float64)
+        if angles.shape[-1:] != (NUM_HINGES,):
+            raise ValueError(f"hinge_angles: expected shape (..., {NUM_HINGES}), got {angles.shape}")
+        ctrl = angles[..., self._actuator_hinge] * self._ctrl_scale + self._ctrl_shift
+        return np.clip(ctrl, -1.0, 1.0).astype(np.float32)
+
+    def action_to_hinge_pose(self, action: np.ndarray) -> np.ndarray:
+        """Return the ``(..., 56)`` servo target angles (rad, :data:`HINGE_NAMES` order) of ``action``."""
+        ctrl = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
+        if ctrl.shape[-1:] != (self.model.nu,):
+            raise ValueError(f"action: expected shape (..., {self.model.nu}), got {ctrl.shape}")
+        angles = np.empty_like(ctrl)
+        angles[..., self._actuator_hinge] = (ctrl - self._ctrl_shift) / self._ctrl_scale
+        return angles
+
+    def reference_action(self, lookahead: float | None = None) -> np.ndarray:
+        """Return the action targeting the reference hinge pose ``lookahead`` s from now.
+
+        :param lookahead: seconds ahead of :attr:`time_since_reset`; default one control step.
+        """
+        ahead = self._control_dt if lookahead is None else float(lookahead)
+        qpos, _ = self.reference_state(self.time_since_reset + ahead)
+        return self.hinge_pose_to_action(qpos[ROOT_QPOS:])
+
+    # ------------------------------------------------------------------ reference
+    def reference_state(self, time_since_reset: float | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Return the reference ``(qpos, qvel)`` in this episode's frame at times relative to the reset.
+
+        :param time_since_reset: scalar or array of seconds since reset (negative allowed).
+        :return: ``qpos`` of shape ``t.shape + (63,)`` and ``qvel`` of shape ``t.shape + (62,)``.
+        """
+        t = np.asarray(time_since_reset, dtype=np.float64) + self._start_time
+        qpos = self._clip.qpos_at(t)
+        qvel = self._clip.qvel_at(t)
+        return self._to_episode_frame(qpos, qvel)
+
+    def _to_episode_frame(self, qpos: np.ndarray, qvel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        c, s = math.cos(self._yaw), math.sin(self._yaw)
+        x, y = qpos[..., 0].copy(), qpos[..., 1].copy()
+        qpos[..., 0] = c * x - s * y + self._offset[0]
+        qpos[..., 1] = s * x + c * y + self._offset[1]
+        qpos[..., 2] += self._offset[2]
+        qpos[..., 3:7] = quat_multiply(self._frame_quat, qpos[..., 3:7])
+        vx, vy = qvel[..., 0].copy(), qvel[..., 1].copy()
+        qvel[..., 0] = c * vx - s * vy
+        qvel[..., 1] = s * vx + c * vy
+        # qvel[3:6] is the body-frame angular velocity: a change of world frame leaves it as it is.
+        return qpos, qvel
+
+    def _fill_reference_chunk(self, first_step: int) -> None:
+        """Precompute the reference pose and heading-frame velocity for the next control steps."""
+        times = (first_step + np.arange(_REFERENCE_CHUNK)) * self._control_dt
+        qpos, qvel = self.reference_state(times)
+        yaw = heading_angle(qpos[:, 3:7], ROOT_FORWARD)
+        c, s = np.cos(yaw), np.sin(yaw)
+        velocity = np.stack([c * qvel[:, 0] + s * qvel[:, 1], -s * qvel[:, 0] + c * qvel[:, 1]], axis=1)
+        self._chunk_start = first_step
+        self._ref_qpos = qpos
+        self._ref_velocity = velocity
+
+    # ------------------------------------------------------------------ gym API
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        """Reset to the reference at a (random) clip time; see the class docstring."""
+        super().reset(seed=seed)
+        rng = self.np_random
+        clip = self._clip
+        self._start_time = float(rng.uniform(0.0, clip.duration)) if self.random_start else 0.0
+        self._yaw = float(rng.uniform(-math.pi, math.pi)) if self.randomize_heading else 0.0
+        self._frame_quat = quat_from_yaw(self._yaw)
+        start_xy = clip.qpos_at(self._start_time)[:2]
+        c, s = math.cos(self._yaw), math.sin(self._yaw)
+        noise = rng.uniform(-self.position_noise, self.position_noise, size=2) if self.position_noise else (0.0, 0.0)
+        self._offset = np.array(
+            [-(c * start_xy[0] - s * start_xy[1]) + noise[0], -(s * start_xy[0] + c * start_xy[1]) + noise[1], 0.0]
+        )
+        self._step_count = 0
+        self._fill_reference_chunk(0)
+        _, qvel = self.reference_state(0.0)
+
+        model, data = self.model, self.data
+        mujoco.mj_resetData(model, data)
+        data.qpos[:] = self._ref_qpos[0]
+        data.qvel[:] = qvel
+        ctrl = self.hinge_pose_to_action(self._ref_qpos[0, ROOT_QPOS:])
+        data.ctrl[:] = ctrl
+        if model.na:
+            data.act[:] = ctrl  # the servos' filter starts settled on the reset pose
+        # mj_forward leaves positions, contacts and velocities current; step() keeps it so
+        # by ending each substep with mj_step1 (dm_control's scheme).
+        mujoco.mj_forward(model, data)
+        self._camera_azimuth = None
+        return self._observation(), self._info()
+
+    def step(self, action: np.ndarray):
+        """Apply ``action`` for one control step; see the class docstring for the outputs."""
+        model, data = self.model, self.data
+        np.clip(action, -1.0, 1.0, out=data.ctrl)
+        for _ in range(self._substeps):
+            mujoco.mj_step2(model, data)
+            mujoco.mj_step1(model, data)
+        self._step_count += 1
+        if self._step_count - self._chunk_start >= _REFERENCE_CHUNK:
+            self._fill_reference_chunk(self._step_count)
+
+        observation = self._observation()
+        info = self._info()
+        terminated = self._has_fallen()
+        truncated = self._max_steps is not None and self._step_count >= self._max_steps
+        reward = 0.0 if terminated else self._reward()
+        return observation, reward, terminated, truncated, info
+
+    def _observation(self) -> np.ndarray:
+        """Fill the observation; also leaves the heading's cos/sin for :meth:`_reward`."""
+        obs, qpos, qvel, rot = self._obs, self._qpos, self._qvel, self._root_rot
+        forward_x, forward_y = rot[0, 2], rot[1, 2]  # the root's local +z in world x, y
+        norm = math.hypot(forward_x, forward_y)
+        c, s = (forward_x / norm, forward_y / norm) if norm > 1e-9 else (1.0, 0.0)
+        self._heading_cos_sin = (c, s)
+        to_heading_t = self._world_to_heading_t
+        to_heading_t[0, 0] = c
+        to_heading_t[1, 0] = s
+        to_heading_t[0, 1] = -s
+        to_heading_t[1, 1] = c
+        vectors = self._world_vectors
+        vectors[0] = qvel[:3]
+        np.dot(rot, qvel[3:6], out=vectors[1])  # body-frame angular velocity to world
+        np.subtract(self._xpos[self._end_effector_bodies], self._xpos[self._root_body], out=vectors[2:])
+        heading = np.dot(vectors, to_heading_t, out=self._heading_vectors)
+        n = NUM_HINGES
+        obs[0] = qpos[2]
+        np.negative(rot[2], out=obs[1:4])  # world gravity direction (0, 0, -1) in the root frame
+        obs[4:10] = heading[:2].ravel()
+        obs[10 : 10 + n] = qpos[ROOT_QPOS:]
+        obs[10 + n : 10 + 2 * n] = qvel[ROOT_QVEL:]
+        end = 10 + 2 * n + 3 * len(END_EFFECTORS)
+        obs[10 + 2 * n : end] = heading[2:].ravel()
+        if self.observe_phase:
+            phase = 2.0 * math.pi * self._clip_phase()
+            obs[end] = math.sin(phase)
+            obs[end + 1] = math.cos(phase)
+        return obs.astype(np.float32)
+
+    def _clip_phase(self) -> float:
+        """Return the clip's cycle phase in [0, 1) at the reference time."""
+        clip = self._clip
+        t = self._start_time + self.time_since_reset
+        if clip.loop:
+            return (t / clip.duration) % 1.0
+        return min(max(t / clip.duration, 0.0), 1.0)
+
+    def _info(self) -> dict[str, Any]:
+        qpos = self._qpos.copy()
+        ref = self._ref_qpos[self._step_count - self._chunk_start]
+        delta = qpos - ref
+        root_pos = math.sqrt(float(np.dot(delta[:3], delta[:3])))
+        dot = abs(float(np.dot(qpos[3:7], ref[3:7])))
+        root_rot = 2.0 * math.acos(min(dot, 1.0))  # MuJoCo keeps the root quaternion normalised
+        joints = float(np.add.reduce(np.abs(delta[ROOT_QPOS:]))) / NUM_HINGES
+        w_pos, w_rot, w_joints = POSE_ERROR_WEIGHTS
+        return {
+            "qpos": qpos,
+            "qvel": self._qvel.copy(),
+            "pose_error": w_pos * root_pos + w_rot * root_rot + w_joints * joints,
+            "pose_error/root_pos": root_pos,
+            "pose_error/root_rot": root_rot,
+            "pose_error/joints": joints,
+            "ref_time": self._start_time + self.time_since_reset,
+        }
+
+    def _has_fallen(self) -> bool:
+        data = self.data
+        if self.min_head_height is not None and self._xpos[self._head_body, 2] < self.min_head_height:
+            return True
+        if self.terminate_on_contact and data.ncon:
+            if self._fall_pair[data.contact.geom @ self._pair_code].any():
+                return True
+        qvel = self._qvel
+        return not math.isfinite(float(np.dot(qvel, qvel)))  # MuJoCo's own checks catch most blow-ups
+
+    def _reward(self) -> float:
+        """Return the native reward; needs :meth:`_observation`'s heading of this step."""
+        c, s = self._heading_cos_sin
+        vx, vy = self._qvel[0], self._qvel[1]
+        ref_vx, ref_vy = self._ref_velocity[self._step_count - self._chunk_start]
+        error_sq = (c * vx + s * vy - ref_vx) ** 2 + (-s * vx + c * vy - ref_vy) ** 2
+        return self.alive_bonus + math.exp(-error_sq / self.velocity_scale**2)
+
+    # ------------------------------------------------------------------ rendering
+    def render(self) -> np.ndarray | None:
+        """Return an ``(render_height, render_width, 3)`` uint8 image (``render_mode="rgb_array"``)."""
+        if self.render_mode is None:
+            gym.logger.warn("render() called without render_mode; create the env with render_mode='rgb_array'")
+            return None
+        from sb3_tempo.render import HumanoidRenderer, side_azimuth
+
+        if self._renderer is None:
+            self._renderer = HumanoidRenderer(self.model, self.render_width, self.render_height)
+        ref_qpos, _ = self.reference_state(self.time_since_reset)
+        if self._camera_azimuth is None:  # side view of the episode's walking direction
+            self._camera_azimuth = side_azimuth(self.reference_state(0.0)[0][3:7])
+            if self.render_reference:  # a quarter view, so the ghost on the left is not hidden
+                self._camera_azimuth += GHOST_VIEW_TURN
+        root = self._xpos[self._root_body]
+        lookat = np.array([root[0], root[1], 0.9])
+        ghost = None
+        if self.render_reference:
+            yaw = float(heading_angle(ref_qpos[3:7], ROOT_FORWARD))
+            left = self.reference_offset * np.array([-math.sin(yaw), math.cos(yaw), 0.0])
+            ghost = ref_qpos.copy()
+            ghost[:3] += left
+            lookat[:2] += 0.5 * left[:2]
+        return self._renderer.render(self.data, self._camera_azimuth, ghost_qpos=ghost, lookat=lookat)
+
+    def close(self) -> None:
+        """Free the renderer, if any."""
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+
+# ---------------------------------------------------------------------- argument checks
+def _load_clip(motion: str | os.PathLike | MotionClip) -> MotionClip:
+    if isinstance(motion, MotionClip):
+        return motion
+    if not isinstance(motion, (str, os.PathLike)):
+        raise TypeError(f"motion: expected 'walk', 'jog', 'run', a .npz path or a MotionClip, got {type(motion).__name__}")
+    try:
+        return load_motion(motion)
+    except (ValueError, FileNotFoundError) as exc:
+        message = str(exc)
+        if not message.startswith("motion"):
+            message = f"motion: {message}"
+        raise type(exc)(message) from exc
+
+
+def _control_schedule(control_freq: float, physics_timestep: float) -> tuple[float, int]:
+    """Return (control_freq, substeps) or raise a ValueError naming the bad argument."""
+    if isinstance(control_freq, bool) or not isinstance(control_freq, numbers.Real):
+        raise ValueError(f"control_freq: expected a positive rate in Hz (e.g. 30 or 60), got {control_freq!r}")
+    if isinstance(physics_timestep, bool) or not isinstance(physics_timestep, numbers.Real):
+        raise ValueError(f"physics_timestep: expected seconds, got {physics_timestep!r}")
+    freq, dt = float(control_freq), float(physics_timestep)
+    if not (math.isfinite(freq) and freq > 0):
+        raise ValueError(f"control_freq: expected a positive rate in Hz (e.g. 30 or 60), got {control_freq!r}")
+    if not (math.isfinite(dt) and 0 < dt <= MAX_PHYSICS_TIMESTEP + 1e-12):
+        raise ValueError(f"physics_timestep: expected 0 < dt <= {MAX_PHYSICS_TIMESTEP} s, got {physics_timestep!r}")
+    ratio = 1.0 / (freq * dt)
+    substeps = int(round(ratio))
+    if substeps < 1 or abs(ratio - substeps) > 1e-6 * max(1.0, ratio):
+        raise ValueError(
+            f"control_freq: {control_freq!r} Hz is not an integer number of physics steps of "
+            f"{dt:.6g} s ({ratio:.4g} substeps); use a rate dividing {1.0 / dt:.6g} Hz (e.g. 30 or 60) "
+            "or change physics_timestep"
+        )
+    return freq, substeps
+
+
+def _max_steps(time_limit: float | None, control_freq: float) -> int | None:
+    if time_limit is None:
+        return None
+    if isinstance(time_limit, bool) or not isinstance(time_limit, numbers.Real) or not time_limit > 0:
+        raise ValueError(f"time_limit: expected positive seconds or None, got {time_limit!r}")
+    return max(1, int(round(float(time_limit) * control_freq)))
+
+
+def _non_negative(value: float, name: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not value >= 0:
+        raise ValueError(f"{name}: expected a non-negative number, got {value!r}")
+    return float(value)
+
+
+def _positive(value: float, name: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not value > 0:
+        raise ValueError(f"{name}: expected a positive number, got {value!r}")
+    return float(value)
+
+
+__all__ = ["CMUHumanoidEnv"]
