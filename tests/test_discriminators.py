@@ -1,0 +1,285 @@
+"""Tests of sb3_tempo.discriminators: validation, outputs, loss, training, saving, rewards."""
+
+from __future__ import annotations
+
+import pickle
+
+import numpy as np
+import pytest
+import torch
+
+from sb3_tempo import rotations as rot
+from sb3_tempo.discriminators import (
+    WINDOWS_BY_MOTION,
+    GlobalDiscriminator,
+    LocalDiscriminator,
+    MLPDiscriminator,
+    RunningNormalizer,
+    TempoDiscriminator,
+    style_reward,
+    window_for_motion,
+)
+from sb3_tempo.features import FRAME_FEATURE_SIZE
+from sb3_tempo.humanoid import NQ, STATE_SIZE
+from sb3_tempo.motion import load_motion
+
+SMALL = (64, 64)
+FPS = 30.0
+
+
+@pytest.fixture(autouse=True, scope="module")
+def one_torch_thread():
+    """Small nets train faster on one thread than on two contended ones."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+def synthetic_windows(
+    rng: np.random.Generator, count: int, window: int, tempo: float = 1.0, shuffle: bool = False
+) -> np.ndarray:
+    """Windows of a smooth periodic "walk": hinges swing at 1 Hz * tempo, the root moves forward.
+
+    Each window gets a random phase, heading and position. ``shuffle`` draws every frame at
+    an independent phase instead: single frames look exactly like the reference, windows don't.
+    """
+    t = np.arange(window) / FPS
+    phase = rng.random((count, window if shuffle else 1)) * 2 * np.pi
+    angle = 2 * np.pi * tempo * t[None, :] + phase  # (count, window)
+    amplitude = np.linspace(0.2, 0.8, 56)
+    offsets = np.linspace(0.0, np.pi, 56)
+    states = np.zeros((count, window, STATE_SIZE))
+    states[..., 7:NQ] = amplitude * np.sin(angle[..., None] + offsets)
+    states[..., NQ + 6 :] = amplitude * 2 * np.pi * tempo * np.cos(angle[..., None] + offsets)
+    yaw = rng.uniform(-np.pi, np.pi, count)
+    upright = rot.quat_from_axis_angle([1.0, 0.0, 0.0], -np.pi / 2)  # root +z forward, +y up
+    quat = rot.quat_multiply(rot.quat_from_yaw(yaw), upright)
+    states[..., 3:7] = quat[:, None, :]
+    direction = np.stack([np.cos(yaw), np.sin(yaw)], axis=-1)  # world heading of the root's +z
+    speed = 1.0 * tempo
+    start = rng.uniform(-5, 5, (count, 2))
+    states[..., 0:2] = start[:, None, :] + speed * t[None, :, None] * direction[:, None, :]
+    states[..., 2] = 0.9 + 0.02 * np.sin(2 * angle)
+    states[..., NQ : NQ + 2] = speed * direction[:, None, :]
+    return states.astype(np.float32)
+
+
+def train(disc: TempoDiscriminator, make_ref, make_policy, steps: int, seed: int = 0) -> list[dict]:
+    rng = np.random.default_rng(seed)
+    torch.manual_seed(seed)
+    optimizer = torch.optim.Adam(disc.parameters(), lr=1e-3)
+    history = []
+    for _ in range(steps):
+        ref, pol = make_ref(rng), make_policy(rng)
+        disc.update_normalizers(ref, pol)
+        loss, stats = disc.loss(ref, pol)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+        history.append(stats)
+    return history
+
+
+def mean_stat(history: list[dict], key: str, last: int = 20) -> float:
+    return float(np.mean([h[key] for h in history[-last:]]))
+
+
+# ---------------------------------------------------------------- construction
+def test_level_names_and_windows():
+    tempo = TempoDiscriminator.tempo(30, hidden_sizes=SMALL)
+    assert tempo.level_names == ["local", "global"] and tempo.windows == (1, 30) and tempo.max_window == 30
+    assert tempo.weights == (0.5, 0.5)
+    amp = TempoDiscriminator.amp(hidden_sizes=SMALL)
+    assert amp.level_names == ["amp"] and amp.windows == (2,) and amp.weights == (1.0,) and amp.max_window == 2
+    three = TempoDiscriminator(windows=(1, 10, 45), weights=(0.2, 0.3, 0.5), hidden_sizes=SMALL)
+    assert three.level_names == ["local", "w10", "global"]
+    assert isinstance(tempo.nets["local"], LocalDiscriminator) and tempo.nets["local"].in_features == FRAME_FEATURE_SIZE
+    assert isinstance(tempo.nets["global"], GlobalDiscriminator) and tempo.nets["global"].in_features == 30 * FRAME_FEATURE_SIZE
+
+
+def test_validation_names_the_argument():
+    with pytest.raises(ValueError, match="weights"):
+        TempoDiscriminator(windows=(1, 30), weights=(0.5, 0.6))
+    with pytest.raises(ValueError, match="weights"):
+        TempoDiscriminator(windows=(1, 30), weights=(1.5, -0.5))
+    with pytest.raises(ValueError, match="weights"):
+        TempoDiscriminator(windows=(1, 30), weights=(1.0,))
+    with pytest.raises(ValueError, match="windows"):
+        TempoDiscriminator(windows=(0, 30))
+    with pytest.raises(ValueError, match="windows"):
+        TempoDiscriminator(windows=(30, 30))
+    with pytest.raises(ValueError, match="grad_penalty"):
+        TempoDiscriminator(grad_penalty=-1.0)
+    with pytest.raises(ValueError, match="window"):
+        TempoDiscriminator.tempo(1)
+    disc = TempoDiscriminator.tempo(4, hidden_sizes=SMALL)
+    with pytest.raises(ValueError, match="states"):
+        disc(np.zeros((2, 3, STATE_SIZE)))  # shorter than max_window
+    with pytest.raises(ValueError, match="policy_states"):
+        disc.loss(np.zeros((2, 4, STATE_SIZE)), np.zeros((2, 4, 12)))
+    with pytest.raises(ValueError, match="in_features"):
+        MLPDiscriminator(0)
+
+
+def test_window_for_motion():
+    assert WINDOWS_BY_MOTION == {"walk": 60, "jog": 45, "run": 30}
+    assert [window_for_motion(m) for m in ("walk", "jog", "run")] == [60, 45, 30]
+    with pytest.raises(ValueError, match="'dance'.*'walk'"):
+        window_for_motion("dance")
+
+
+# ---------------------------------------------------------------- outputs
+def test_forward_outputs_and_score_match():
+    rng = np.random.default_rng(0)
+    disc = TempoDiscriminator(windows=(1, 3, 6), weights=(0.25, 0.25, 0.5), hidden_sizes=SMALL)
+    states = synthetic_windows(rng, 37, 6)
+    disc.update_normalizers(states)
+    out = disc(torch.as_tensor(states))
+    assert set(out) == {f"{k}/{n}" for n in disc.level_names for k in ("logits", "d")} | {"d"}
+    assert all(v.shape == (37,) for v in out.values())
+    expected = 0.25 * out["d/local"] + 0.25 * out["d/w3"] + 0.5 * out["d/global"]
+    torch.testing.assert_close(out["d"], expected)
+    torch.testing.assert_close(out["d/w3"], torch.sigmoid(out["logits/w3"]))
+    scored = disc.score(states, batch_size=8)  # chunked, numpy in and out
+    for key, value in out.items():
+        assert scored[key].dtype == np.float32 and scored[key].shape == (37,)
+        np.testing.assert_allclose(scored[key], value.detach().numpy(), atol=1e-6)
+
+
+def test_levels_read_the_last_frames():
+    """Changing frames before the last w_i leaves level i unchanged; the last row is the scored frame."""
+    rng = np.random.default_rng(1)
+    disc = TempoDiscriminator.tempo(5, hidden_sizes=SMALL)
+    states = torch.as_tensor(synthetic_windows(rng, 4, 5))
+    changed = states.clone()
+    changed[:, :4, 7:NQ] += 1.0
+    a, b = disc(states), disc(changed)
+    torch.testing.assert_close(a["logits/local"], b["logits/local"])
+    assert not torch.allclose(a["logits/global"], b["logits/global"])
+    longer = torch.cat([states[:, :2] * 3.0, states], dim=1)  # extra leading frames are ignored
+    torch.testing.assert_close(disc(longer)["d"], a["d"])
+
+
+def test_state_dict_and_pickle_round_trip():
+    rng = np.random.default_rng(2)
+    disc = TempoDiscriminator.tempo(4, hidden_sizes=SMALL, grad_penalty=5.0, logit_reg=0.05, weight_decay=1e-4)
+    states = synthetic_windows(rng, 10, 4)
+    disc.update_normalizers(states * 2.0)
+    twin = TempoDiscriminator(**disc.config())
+    assert twin.config() == disc.config()
+    assert not np.allclose(twin.score(states)["d"], disc.score(states)["d"])
+    twin.load_state_dict(disc.state_dict())
+    for key, value in disc.score(states).items():
+        np.testing.assert_array_equal(twin.score(states)[key], value)
+    assert "normalizers.local.mean" in disc.state_dict()
+    copy = pickle.loads(pickle.dumps(disc))
+    np.testing.assert_array_equal(copy.score(states)["d"], disc.score(states)["d"])
+
+
+# ---------------------------------------------------------------- normaliser
+def test_running_normalizer_matches_batch_statistics():
+    rng = np.random.default_rng(3)
+    data = rng.normal(loc=3.0, scale=[0.5, 2.0, 10.0], size=(1000, 3))
+    norm = RunningNormalizer(3, clip=5.0, epsilon=0.0)
+    for chunk in np.array_split(data, 7):
+        norm.update(torch.as_tensor(chunk))
+    np.testing.assert_allclose(norm.mean.numpy(), data.mean(axis=0), rtol=1e-10)
+    np.testing.assert_allclose(norm.var.numpy(), data.var(axis=0), rtol=1e-10)
+    out = norm(torch.as_tensor(data, dtype=torch.float32))
+    np.testing.assert_allclose(out.mean(dim=0).numpy(), 0.0, atol=1e-4)
+    assert float(norm(torch.full((1, 3), 1e6)).max()) == 5.0  # clipped
+    assert set(norm.state_dict()) == {"mean", "var", "count"}
+    with pytest.raises(ValueError, match="x"):
+        norm.update(torch.zeros(4, 2))
+
+
+# ---------------------------------------------------------------- loss
+def test_loss_is_stable_bce_with_optional_regularisers():
+    rng = np.random.default_rng(4)
+    ref, pol = synthetic_windows(rng, 16, 3), synthetic_windows(rng, 16, 3, tempo=2.0)
+    disc = TempoDiscriminator.tempo(3, hidden_sizes=SMALL)
+    loss, stats = disc.loss(ref, pol)
+    out_ref, out_pol = disc(ref), disc(pol)
+    expected = -torch.log(out_ref["d"]).mean() - torch.log(1 - out_pol["d"]).mean()
+    torch.testing.assert_close(loss, expected, rtol=1e-5, atol=1e-6)
+    assert {"disc_loss", "d_ref", "d_policy", "d_local_ref", "d_local_policy", "d_global_ref", "d_global_policy", "accuracy"} <= set(stats)
+    assert all(isinstance(v, float) for v in stats.values())
+    assert "grad_penalty" not in stats  # off by default (the paper's configuration)
+    # Saturated logits: the exact log-sum form stays finite where log(sigmoid) would give -inf.
+    with torch.no_grad():
+        for net in disc.nets.values():
+            net.logit_layer.bias.fill_(-200.0)
+    loss, _ = disc.loss(ref, pol)
+    assert torch.isfinite(loss) and 190 < loss.item() < 210
+    regularised = TempoDiscriminator.tempo(3, hidden_sizes=SMALL, grad_penalty=5.0, logit_reg=0.05, weight_decay=1e-4)
+    loss, stats = regularised.loss(ref, pol)
+    assert stats["grad_penalty"] > 0 and stats["logit_reg"] > 0 and stats["weight_decay"] > 0
+    assert loss.item() > stats["bce"]
+    loss.backward()  # the gradient penalty is differentiable (create_graph)
+    assert all(p.grad is not None for p in regularised.parameters())
+
+
+def test_separates_reference_from_noise_and_loss_decreases():
+    disc = TempoDiscriminator.tempo(8, hidden_sizes=SMALL)
+
+    def noisy(rng):
+        states = synthetic_windows(rng, 64, 8)
+        states[..., 7:] += rng.normal(scale=0.3, size=states[..., 7:].shape).astype(np.float32)
+        return states
+
+    history = train(disc, lambda rng: synthetic_windows(rng, 64, 8), noisy, steps=100)
+    assert mean_stat(history, "disc_loss", last=10) < 0.6 * mean_stat(history[:10], "disc_loss", last=10)
+    assert mean_stat(history, "d_ref", last=10) - mean_stat(history, "d_policy", last=10) > 0.4
+    assert mean_stat(history, "accuracy", last=10) > 0.95
+
+
+def test_global_level_sees_what_a_single_frame_cannot():
+    """Frames drawn at independent phases look real one by one: only the global level can tell."""
+    disc = TempoDiscriminator.tempo(8, hidden_sizes=SMALL)
+    history = train(
+        disc,
+        lambda rng: synthetic_windows(rng, 64, 8),
+        lambda rng: synthetic_windows(rng, 64, 8, shuffle=True),
+        steps=80,
+    )
+    global_gap = mean_stat(history, "d_global_ref") - mean_stat(history, "d_global_policy")
+    local_gap = mean_stat(history, "d_local_ref") - mean_stat(history, "d_local_policy")
+    assert global_gap > 0.6
+    assert abs(local_gap) < 0.15
+
+
+# ---------------------------------------------------------------- rewards
+def test_style_reward_transforms():
+    d = np.array([0.0, 0.5, 0.9, 1.0], dtype=np.float32)
+    np.testing.assert_array_equal(style_reward(d), d)
+    np.testing.assert_allclose(style_reward(d, "neg_log"), [0.0, np.log(2), -np.log(0.1), -np.log(1e-4)], rtol=1e-5)
+    np.testing.assert_allclose(style_reward(d, "lsgan"), [0.0, 0.75, 0.99, 1.0], rtol=1e-5, atol=1e-7)
+    tensor = style_reward(torch.as_tensor(d), "lsgan")
+    assert isinstance(tensor, torch.Tensor)
+    np.testing.assert_allclose(tensor.numpy(), style_reward(d, "lsgan"))
+    assert isinstance(style_reward(d, "neg_log"), np.ndarray)
+    with pytest.raises(ValueError, match="transform"):
+        style_reward(d, "log")
+
+
+# ---------------------------------------------------------------- real clips
+@pytest.mark.slow
+def test_separates_real_walk_from_perturbed_walk():
+    """On the retargeted walk: reference windows vs the same clip played 1.5x faster with joint noise."""
+    clip = load_motion("walk")
+    window, dt = 10, 1.0 / 30.0
+
+    def reference(rng):
+        return clip.window_states(rng.random(64) * clip.duration, window, dt).astype(np.float32)
+
+    def perturbed(rng):
+        states = clip.window_states(rng.random(64) * clip.duration, window, 1.5 * dt)
+        states[..., NQ:] *= 1.5  # consistent velocities for the faster tempo
+        states[..., 7:NQ] += rng.normal(scale=0.05, size=states[..., 7:NQ].shape)
+        return states.astype(np.float32)
+
+    disc = TempoDiscriminator.tempo(window, hidden_sizes=SMALL)
+    history = train(disc, reference, perturbed, steps=150)
+    assert mean_stat(history, "accuracy") > 0.9
+    assert mean_stat(history, "d_ref") - mean_stat(history, "d_policy") > 0.6
