@@ -63,18 +63,16 @@ KEYPOINT_BODIES = {
     "lhand": "lwrist", "rhand": "rwrist",
 }  # fmt: skip
 #: Orientation targets: CMU body -> DeepMimic joint whose world rotation drives it.
-ORIENTATION_BODIES = {
-    "root": "root", "thorax": "chest", "head": "neck", "lfoot": "left_ankle", "rfoot": "right_ankle",
-}  # fmt: skip
+ORIENTATION_BODIES = {"root": "root", "thorax": "chest", "head": "neck"}
 #: Hinges the solver leaves at 0: DeepMimic has no toes, wrists, hands or fingers.
 FIXED_HINGE_PREFIXES = ("ltoes", "rtoes", "lwrist", "rwrist", "lhand", "rhand", "lfingers", "rfingers", "lthumb", "rthumb")
 
-_POSITION_WEIGHTS = {name: 1.0 for name in KEYPOINTS} | {
-    "root": 2.0, "neck": 0.5, "head": 0.3,
-    "lshoulder": 0.5, "rshoulder": 0.5, "lelbow": 0.5, "relbow": 0.5, "lhand": 0.4, "rhand": 0.4,
-    "lankle": 2.0, "rankle": 2.0, "ltoe": 1.5, "rtoe": 1.5,
+_POSITION_WEIGHTS = {
+    "root": 4.0, "neck": 4.0, "head": 1.0,
+    "lhip": 2.0, "rhip": 2.0, "lknee": 2.0, "rknee": 2.0, "lankle": 4.0, "rankle": 4.0, "ltoe": 2.0, "rtoe": 2.0,
+    "lshoulder": 2.0, "rshoulder": 2.0, "lelbow": 0.5, "relbow": 0.5, "lhand": 0.3, "rhand": 0.3,
 }  # fmt: skip
-_ORIENTATION_WEIGHTS = {"root": 0.5, "thorax": 0.3, "head": 0.15, "lfoot": 0.0, "rfoot": 0.0}
+_ORIENTATION_WEIGHTS = {"root": 1.0, "thorax": 0.5, "head": 0.2}
 _FOOT_GEOMS = {
     "left": ("lfoot", "lfoot_ch", "ltoes0", "ltoes1", "ltoes2"),
     "right": ("rfoot", "rfoot_ch", "rtoes0", "rtoes1", "rtoes2"),
@@ -272,29 +270,59 @@ def build_targets(
     )
 
 
-def close_source_loop(motion: deepmimic.DeepMimicMotion) -> deepmimic.DeepMimicMotion:
-    """Spread the seam residual of a ``wrap`` motion over its cycle.
+def seam_blend(times: np.ndarray, window: float = 0.25) -> np.ndarray:
+    """Return the (N,) share of the seam residual to remove from each frame of a loop.
 
-    The last frame becomes exactly the first one moved by :attr:`cycle_offset`: joint
-    rotations, root height and root orientation (heading drift included) are blended in
-    linearly in time, so frame ``k`` is corrected by ``t_k / cycle`` of the residual.
+    ``times`` run from 0 to the cycle length (the last frame sits at the seam). The share is
+    ``-1/2`` at the start and ``+1/2`` at the end, tapering (cosine) to 0 within
+    ``window`` of a cycle from the seam, so subtracting ``share * (last - first)`` makes the
+    last frame equal the first while the middle of the cycle is left untouched.
+
+    :param times: frame times in seconds, first 0, last the cycle length.
+    :param window: fraction of the cycle on each side of the seam that absorbs the residual.
+    """
+    phase = times / times[-1]
+    start = np.clip(phase / window, 0.0, 1.0)
+    end = np.clip((1.0 - phase) / window, 0.0, 1.0)
+    return -0.25 * (1.0 + np.cos(np.pi * start)) + 0.25 * (1.0 + np.cos(np.pi * end))
+
+
+def close_source_loop(motion: deepmimic.DeepMimicMotion) -> deepmimic.DeepMimicMotion:
+    """Make the last frame of a ``wrap`` motion exactly its first one moved by the cycle offset.
+
+    Heading drift (a steady turn) is removed by a linear ramp over the whole cycle; the
+    remaining seam residual of the root orientation, root height and every joint rotation
+    is absorbed near the seam by :func:`seam_blend`, so a stray last frame does not bend
+    the middle of the cycle.
     """
     if not motion.is_loop:
         return motion
-    blend = (motion.times / motion.cycle_duration)[:, None]
+    ramp = (motion.times / motion.cycle_duration)[:, None]
+    blend = seam_blend(motion.times)[:, None]
 
-    def ramp(q: np.ndarray) -> np.ndarray:  # world/parent-frame residual of last vs first
+    def close(q: np.ndarray) -> np.ndarray:  # world/parent-frame residual of last vs first
         residual = _quat_log(quat_multiply(q[-1], quat_conjugate(q[0])))
         return quat_normalize(quat_multiply(_quat_exp(-blend * residual), q))
 
+    up = np.array([0.0, 1.0, 0.0])  # DeepMimic's vertical
+    heading = _heading_about(motion.root_rotation, up)
+    drift = np.angle(np.exp(1j * (heading[-1] - heading[0])))
+    root_rotation = quat_multiply(quat_from_axis_angle(up, -ramp[:, 0] * drift), motion.root_rotation)
     root = motion.root_position.copy()
     root[:, 1] -= blend[:, 0] * (root[-1, 1] - root[0, 1])
     return dataclasses.replace(
         motion,
         root_position=root,
-        root_rotation=ramp(motion.root_rotation),
-        joint_rotations={name: ramp(q) for name, q in motion.joint_rotations.items()},
+        root_rotation=close(root_rotation),
+        joint_rotations={name: close(q) for name, q in motion.joint_rotations.items()},
     )
+
+
+def _heading_about(q: np.ndarray, up: np.ndarray) -> np.ndarray:
+    """Heading angle (rad) about ``up`` of DeepMimic orientations (forward is +x)."""
+    forward = quat_rotate(q, np.broadcast_to([1.0, 0.0, 0.0], q.shape[:-1] + (3,)))
+    # DeepMimic y up: a turn by +a about y moves +x toward -z.
+    return np.arctan2(-forward[..., 2], forward[..., 0])
 
 
 # ---------------------------------------------------------------------------- solver
@@ -306,10 +334,19 @@ class KeypointIKSolver:
 
     :param model: the CMU humanoid model.
     :param damping: Levenberg-Marquardt damping added to the normal equations.
-    :param posture_weight: pull of the hinges toward zero (resolves redundancy, e.g. spine).
+    :param posture_weight: pull of the hinges toward the neutral pose (resolves redundancy,
+        e.g. along the spine).
+    :param smoothness_weight: pull of the hinges toward the previous frame's solution; arms
+        get ten times more, since their unreachable targets leave a flat, twist-prone optimum.
     """
 
-    def __init__(self, model: mujoco.MjModel, damping: float = 1e-3, posture_weight: float = 2e-4) -> None:
+    def __init__(
+        self,
+        model: mujoco.MjModel,
+        damping: float = 1e-3,
+        posture_weight: float = 2e-4,
+        smoothness_weight: float = 2e-3,
+    ) -> None:
         self.model = model
         self.data = mujoco.MjData(model)
         self.damping = damping
@@ -333,6 +370,11 @@ class KeypointIKSolver:
         self._posture[6:] = posture_weight
         self._posture[6 + np.array(fixed, dtype=int)] = 0.0
         self.neutral = neutral_hinges(model)
+        self._smoothness = np.zeros(NV)
+        self._smoothness[6:] = smoothness_weight
+        arm = [i for i, name in enumerate(HINGE_NAMES) if name[1:].startswith(("clavicle", "humerus", "radius"))]
+        self._smoothness[6 + np.array(arm)] = 10.0 * smoothness_weight
+        self._smoothness[6 + np.array(fixed, dtype=int)] = 0.0
 
     def solve(
         self,
@@ -341,6 +383,7 @@ class KeypointIKSolver:
         orientations: np.ndarray,
         max_iterations: int,
         tolerance: float = 1e-5,
+        smooth: bool = True,
     ) -> tuple[np.ndarray, int]:
         """Iterate from ``qpos`` toward one frame's targets.
 
@@ -349,21 +392,28 @@ class KeypointIKSolver:
         :param orientations: (B, 4) orientation targets in :data:`ORIENTATION_BODIES` order.
         :param max_iterations: iteration cap.
         :param tolerance: stop when the step's norm falls below this.
+        :param smooth: pull the hinges toward ``qpos`` (off for a cold start).
         :return: the solved qpos and the number of iterations used.
         """
         model, data = self.model, self.data
         q = np.array(qpos, dtype=np.float64)
+        start = np.zeros(NV)
+        start[6:] = q[ROOT_QPOS:]
+        smoothness = self._smoothness if smooth else np.zeros(NV)
+        regulariser = self._posture + smoothness
         active = self.active_dofs
         step = np.zeros(NV)
         iteration = 0
         for iteration in range(1, max_iterations + 1):
             error, jac = self._linearise(q, positions, orientations)
             hessian_full = jac.T @ jac
-            gradient_full = jac.T @ error - self._posture * self._hinge_offsets(q)
+            hinges = np.zeros(NV)
+            hinges[6:] = q[ROOT_QPOS:]
+            gradient_full = jac.T @ error - self._posture * self._hinge_offsets(q) - smoothness * (hinges - start)
             free = active
             for _ in range(3):  # drop hinges pinned at a limit that the step pushes outward
                 hessian = hessian_full[np.ix_(free, free)]
-                hessian[np.diag_indices_from(hessian)] += self.damping + self._posture[free]
+                hessian[np.diag_indices_from(hessian)] += self.damping + regulariser[free]
                 step[:] = 0.0
                 step[free] = np.linalg.solve(hessian, gradient_full[free])
                 pinned = self._pinned(q, step)
@@ -432,7 +482,8 @@ class RetargetReport:
     :param arm_error_mean: mean over frames and arm keypoints (shoulders, elbows, hands).
     :param arm_error_max: largest arm keypoint distance.
     :param penetration: deepest foot point below the floor over the clip (>= 0).
-    :param stance_float: mean height of the lowest stance foot point above the floor.
+    :param stance_float: mean height above the floor of the lowest point of planted feet
+        (moving under 0.5 m/s horizontally, within 5 cm of the floor).
     :param seam_step: largest hinge change (rad) across the loop seam (last -> first frame).
     :param max_step: largest hinge change (rad) between consecutive frames inside the clip.
     :param source_seam_gap: largest root-relative keypoint gap (m) between the source's last
@@ -516,7 +567,7 @@ def retarget_deepmimic(
 
     if motion.is_loop:
         qpos = close_solution_loop(qpos, targets)
-    qpos, heights = ground_feet(model, qpos, targets)
+    qpos, heights = ground_feet(model, qpos, targets, motion.is_loop)
     report_positions = {k: v + heights[:, None] * [0.0, 0.0, 1.0] for k, v in targets.positions.items()}
 
     loop = motion.is_loop
@@ -574,8 +625,9 @@ def solve_frames(
     q[3:7] = targets.orientations["root"][0]
     out = np.empty((count, NQ))
     for frame in range(count):
-        iterations = first_iterations if frame == 0 else warm_iterations
-        q, _ = solver.solve(q, positions[frame], orientations[frame], iterations)
+        cold = frame == 0
+        iterations = first_iterations if cold else warm_iterations
+        q, _ = solver.solve(q, positions[frame], orientations[frame], iterations, smooth=not cold)
         out[frame] = q
     return out
 
@@ -583,9 +635,10 @@ def solve_frames(
 def close_solution_loop(qpos: np.ndarray, targets: KeypointTargets) -> np.ndarray:
     """Make the last solved frame exactly frame 0 moved by the cycle offset.
 
-    The residual (hinges, root position, root orientation) is spread linearly in time.
+    What the source closure leaves (IK warm-start differences, limits) is absorbed near the
+    seam with :func:`seam_blend`: hinges, root position and root orientation.
     """
-    blend = (targets.times / targets.times[-1])[:, None]
+    blend = seam_blend(targets.times)[:, None]
     out = qpos.copy()
     out[:, ROOT_QPOS:] -= blend * (qpos[-1, ROOT_QPOS:] - qpos[0, ROOT_QPOS:])
     out[:, :3] -= blend * (qpos[-1, :3] - qpos[0, :3] - targets.cycle_offset)
@@ -618,7 +671,11 @@ def foot_heights(model: mujoco.MjModel, qpos: np.ndarray) -> dict[str, np.ndarra
 
 
 def ground_feet(
-    model: mujoco.MjModel, qpos: np.ndarray, targets: KeypointTargets, stance_band: float = 0.02
+    model: mujoco.MjModel,
+    qpos: np.ndarray,
+    targets: KeypointTargets,
+    loop: bool,
+    stance_band: float = 0.02,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Shift the root height per frame so stance feet touch the floor without penetrating it.
 
@@ -627,6 +684,8 @@ def ground_feet(
     flight frames take the shift interpolated between stance frames (periodically for loops),
     raised where needed so no foot goes below the floor.
 
+    :param loop: interpolate the shift periodically (the frames are one closed cycle).
+    :param stance_band: how far above its lowest height (m) a foot still counts as in stance.
     :return: the grounded qpos and the (N,) vertical shift applied.
     """
     heights = foot_heights(model, qpos)
@@ -635,7 +694,8 @@ def ground_feet(
     for h in heights.values():
         stance |= h <= h.min() + stance_band
     times = targets.times
-    shift = np.interp(times, times[stance], -lowest[stance])
+    period = times[-1] if loop else None  # the last frame of a closed loop repeats the first
+    shift = np.interp(times, times[stance], -lowest[stance], period=period)
     shift = np.maximum(shift, -lowest)
     out = qpos.copy()
     out[:, 2] += shift
@@ -706,6 +766,27 @@ def _source_seam_gap(character: deepmimic.DeepMimicCharacter, motion: deepmimic.
     return float(np.max(np.linalg.norm(relative[-1] - relative[0], axis=-1)))
 
 
+_PLANTED_SPEED = 0.5  # m/s: a foot moving slower than this near the floor is in stance
+_PLANTED_HEIGHT = 0.05  # m
+
+
+def _horizontal_speed(model: mujoco.MjModel, clip: MotionClip, body: int) -> np.ndarray:
+    """(T,) horizontal speed (m/s) of a body's origin, central differences, cyclic for loops."""
+    data = mujoco.MjData(model)
+    xy = np.empty((clip.num_frames, 2))
+    for frame, q in enumerate(clip.qpos):
+        data.qpos[:] = q
+        mujoco.mj_kinematics(model, data)
+        xy[frame] = data.xpos[body, :2]
+    if clip.loop:
+        after = xy[:1] + clip.cycle_offset[:2]
+        before = xy[-1:] - clip.cycle_offset[:2]
+    else:
+        after, before = xy[-1:], xy[:1]
+    padded = np.concatenate([before, xy, after])
+    return np.linalg.norm(padded[2:] - padded[:-2], axis=1) * clip.fps / 2.0
+
+
 def _measure(
     model: mujoco.MjModel,
     solver: KeypointIKSolver,
@@ -727,9 +808,12 @@ def _measure(
 
     heights = foot_heights(model, clip.qpos)
     lowest = np.minimum(heights["left"], heights["right"])
-    stance = np.zeros(len(lowest), dtype=bool)
-    for h in heights.values():
-        stance |= h <= h.min() + 0.02
+    floats = []
+    for side, body in (("left", "lfoot"), ("right", "rfoot")):
+        speed = _horizontal_speed(model, clip, _body_id(model, body))
+        planted = (speed < _PLANTED_SPEED) & (heights[side] < _PLANTED_HEIGHT)
+        floats.append(np.maximum(heights[side][planted], 0.0))
+    floats = np.concatenate(floats)
     hinges = clip.qpos[:, ROOT_QPOS:]
     steps = np.abs(np.diff(hinges, axis=0))
     seam = np.abs(hinges[0] - hinges[-1]) if clip.loop else np.zeros(1)
@@ -741,7 +825,7 @@ def _measure(
         arm_error_mean=float(arms.mean()),
         arm_error_max=float(arms.max()),
         penetration=float(max(0.0, -lowest.min())),
-        stance_float=float(np.mean(np.maximum(lowest[stance], 0.0))),
+        stance_float=float(floats.mean()) if floats.size else 0.0,
         seam_step=float(seam.max()),
         max_step=float(steps.max()),
         source_seam_gap=source_seam_gap,
