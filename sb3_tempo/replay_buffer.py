@@ -155,7 +155,8 @@ class PolicyReplayBuffer:
         picks = rng.integers(0, positions.size, size=int(batch_size))
         offsets = np.arange(self.max_window) - (self.max_window - 1)
         rows = np.maximum(positions[picks, None] + offsets[None, :], starts[picks, None])
-        return self._states[envs[picks, None], rows % self.env_capacity]
+        flat_rows = envs[picks, None] * self.env_capacity + rows % self.env_capacity
+        return np.take(self._states.reshape(-1, self.state_size), flat_rows, axis=0)
 
     def __len__(self) -> int:
         """Number of sampleable policy frames held."""
