@@ -344,7 +344,9 @@ class TempoCallback(BaseCallback):
         return stats
 
     def push_discriminator(self) -> None:
-        """Copy the discriminator's weights and normalisers into every env's wrapper."""
+        """Copy the discriminator's weights and normalisers into every env's wrapper (once attached to a model)."""
+        if getattr(self, "model", None) is None:
+            return
         state = {key: value.detach().cpu() for key, value in self.discriminator.state_dict().items()}
         self.training_env.env_method("load_discriminator_state", state)
 
@@ -465,7 +467,7 @@ class TempoCallback(BaseCallback):
                 self.replay.load_state_dict(buffer_state)
             except ValueError as exc:
                 raise ValueError(f"{path}: replay buffer: {exc}") from exc
-        if self.model is not None and not self.batched:
+        if not self.batched:
             self.push_discriminator()
 
 
