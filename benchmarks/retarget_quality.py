@@ -1,0 +1,166 @@
+"""Quality and speed of the DeepMimic -> CMU humanoid retargeter on walk, jog and run.
+
+Usage::
+
+    python benchmarks/retarget_quality.py --json            # all three clips, JSON per clip
+    python benchmarks/retarget_quality.py --quick --json    # walk only (what the test runs)
+    python benchmarks/retarget_quality.py --write-reference # regenerate reference_motions/
+
+Per clip: keypoint error (legs and arms apart, per keypoint), foot penetration, stance float,
+the loop seam step against the clip's largest frame-to-frame step, and frames solved per
+second. Baselines measured in the same run: the seam jump without loop closure and the
+solve rate without warm starts (every frame from the neutral pose), reported as ratios.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+DEFAULT_DEEPMIMIC = REPO_ROOT.parent / "shared" / "deepmimic"
+CLIPS = ("walk", "jog", "run")
+
+#: Targets from the retargeting brief (cm, rad ratios, frames/s).
+TARGETS = {
+    "leg_error_mean_cm": 1.0,
+    "leg_error_max_cm": 3.0,
+    "penetration_cm": 1.0,
+    "stance_float_mean_cm": 2.0,
+    "frames_per_second": 50.0,
+}
+
+
+def _cm(value: float) -> float:
+    return round(100.0 * float(value), 3)
+
+
+def measure_clip(deepmimic_dir: Path, name: str, fps: float, baseline_frames: int) -> dict:
+    """Retarget one clip and return its quality numbers and baselines.
+
+    :param deepmimic_dir: the DeepMimic folder.
+    :param name: ``walk``, ``jog`` or ``run``.
+    :param fps: output control rate.
+    :param baseline_frames: frames solved cold for the no-warm-start baseline.
+    """
+    from sb3_tempo import deepmimic, retarget
+    from sb3_tempo.humanoid import make_model
+
+    source = deepmimic_dir / "motions" / f"humanoid3d_{name}.txt"
+    clip, report = retarget.retarget_deepmimic(source, fps=fps)
+
+    # Baselines on the same machine, same run: the unclosed source solved as is, and cold solves.
+    model = make_model()
+    character = deepmimic.load_character(deepmimic_dir / "characters" / "humanoid3d.txt")
+    raw = deepmimic.load_motion_file(source)
+    skeleton = retarget.CMUSkeleton.from_model(model)
+    targets = retarget.build_targets(character, raw, skeleton, report.root_scale)
+    solver = retarget.KeypointIKSolver(model)
+    unclosed = retarget.solve_frames(solver, targets)
+    unclosed_seam = float(np.max(np.abs(unclosed[-1, 7:] - unclosed[0, 7:])))
+    positions = np.stack([targets.positions[k] for k in solver.position_names], axis=1)
+    orientations = np.stack([targets.orientations[b] for b in solver.orientation_names], axis=1)
+    started = time.perf_counter()
+    frames = min(baseline_frames, targets.num_frames)
+    for frame in range(frames):
+        start = np.zeros(63)
+        start[7:] = solver.neutral
+        start[:3] = positions[frame, 0]
+        start[3:7] = orientations[frame, 0]
+        solver.solve(start, positions[frame], orientations[frame], 300, smooth=False)
+    cold_fps = frames / max(time.perf_counter() - started, 1e-9)
+
+    result = {
+        "clip": name,
+        "source": source.name,
+        "frames_out": clip.num_frames,
+        "fps": clip.fps,
+        "cycle_s": round(clip.duration, 6),
+        "cycle_offset_m": [round(float(v), 4) for v in clip.cycle_offset],
+        "root_scale": round(report.root_scale, 4),
+        "leg_error_mean_cm": _cm(report.leg_error_mean),
+        "leg_error_max_cm": _cm(report.leg_error_max),
+        "arm_error_mean_cm": _cm(report.arm_error_mean),
+        "arm_error_max_cm": _cm(report.arm_error_max),
+        "keypoints_cm": {
+            k: {"mean": _cm(report.keypoint_error_mean[k]), "max": _cm(report.keypoint_error_max[k])}
+            for k in report.keypoint_error_mean
+        },
+        "penetration_cm": _cm(report.penetration),
+        "stance_float_mean_cm": _cm(report.stance_float),
+        "seam_step_rad": round(report.seam_step, 4),
+        "max_frame_step_rad": round(report.max_step, 4),
+        "source_seam_gap_cm": _cm(report.source_seam_gap),
+        "frames_per_second": round(report.frames_per_second, 1),
+        "baseline": {
+            "unclosed_seam_step_rad": round(unclosed_seam, 4),
+            "seam_step_ratio": round(report.seam_step / max(unclosed_seam, 1e-9), 3),
+            "cold_start_frames_per_second": round(cold_fps, 1),
+            "warm_start_speedup": round(report.frames_per_second / max(cold_fps, 1e-9), 2),
+        },
+    }
+    result["targets_met"] = {
+        "leg_error_mean": result["leg_error_mean_cm"] <= TARGETS["leg_error_mean_cm"],
+        "leg_error_max": result["leg_error_max_cm"] <= TARGETS["leg_error_max_cm"],
+        "penetration": result["penetration_cm"] <= TARGETS["penetration_cm"],
+        "stance_float": result["stance_float_mean_cm"] <= TARGETS["stance_float_mean_cm"],
+        "seam_step": report.seam_step <= report.max_step,
+        "frames_per_second": result["frames_per_second"] >= TARGETS["frames_per_second"],
+    }
+    return result
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the benchmark; returns the process exit status."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--json", action="store_true", help="print one JSON object with every clip")
+    parser.add_argument("--quick", action="store_true", help="walk only, small baseline")
+    parser.add_argument("--deepmimic-dir", type=Path, default=DEFAULT_DEEPMIMIC, help="DeepMimic folder")
+    parser.add_argument("--fps", type=float, default=30.0, help="output control rate")
+    parser.add_argument(
+        "--write-reference", action="store_true", help="regenerate reference_motions/ (clips + MANIFEST.json)"
+    )
+    args = parser.parse_args(argv)
+    if not (args.deepmimic_dir / "motions").is_dir():
+        print(f"retarget_quality: DeepMimic data not found at {args.deepmimic_dir}", file=sys.stderr)
+        return 2
+
+    if args.write_reference:
+        import os
+
+        from sb3_tempo.retarget import write_reference_motions
+
+        os.chdir(REPO_ROOT)  # the manifest records repository-relative commands
+        manifest = write_reference_motions(os.path.relpath(args.deepmimic_dir), "reference_motions", fps=args.fps)
+        print(json.dumps(manifest, indent=2))
+        return 0
+
+    clips = CLIPS[:1] if args.quick else CLIPS
+    results = [measure_clip(args.deepmimic_dir, name, args.fps, 3 if args.quick else 8) for name in clips]
+    summary = {
+        "quick": args.quick,
+        "targets": TARGETS,
+        "all_targets_met": all(all(r["targets_met"].values()) for r in results),
+        "clips": {r["clip"]: r for r in results},
+    }
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    else:
+        for r in results:
+            print(
+                f"{r['clip']:>5}: legs {r['leg_error_mean_cm']:.2f}/{r['leg_error_max_cm']:.2f} cm, "
+                f"arms {r['arm_error_mean_cm']:.2f}/{r['arm_error_max_cm']:.2f} cm (mean/max), "
+                f"penetration {r['penetration_cm']:.2f} cm, float {r['stance_float_mean_cm']:.2f} cm, "
+                f"seam {r['seam_step_rad']:.3f} <= {r['max_frame_step_rad']:.3f} rad, "
+                f"{r['frames_per_second']:.0f} frames/s"
+            )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
