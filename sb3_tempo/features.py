@@ -101,27 +101,18 @@ def window_features(states: np.ndarray | torch.Tensor) -> torch.Tensor:
     # Heading of the window's first frame: yaw of the root's local +z (matrix column 2).
     forward = rot[..., 0, :, 2]  # (..., 3)
     yaw = torch.atan2(forward[..., 1], forward[..., 0])
-    cos = torch.cos(yaw)[..., None]  # (..., 1): broadcasts over the window's frames
-    sin = torch.sin(yaw)[..., None]
-
-    def to_heading(v: torch.Tensor) -> torch.Tensor:
-        """Rotate world vectors ``(..., w, 3)`` by ``-yaw`` about z."""
-        vx, vy = v[..., 0], v[..., 1]
-        return torch.stack([cos * vx + sin * vy, cos * vy - sin * vx, v[..., 2]], dim=-1)
+    cos = torch.cos(yaw)[..., None, None]  # (..., 1, 1): broadcasts over frames and vectors
+    sin = torch.sin(yaw)[..., None, None]
 
     pos = x[..., _ROOT_POS]
     rel_pos = torch.cat([pos[..., :2] - pos[..., :1, :2], pos[..., 2:3]], dim=-1)
     ang_vel_world = (rot @ x[..., _ROOT_ANG_VEL, None]).squeeze(-1)
+    # Five world vectors per frame, rotated by -yaw about z in one go: (..., w, 5, 3).
+    vectors = torch.stack([rel_pos, rot[..., :, 0], rot[..., :, 2], x[..., _ROOT_LIN_VEL], ang_vel_world], dim=-2)
+    vx, vy = vectors[..., 0], vectors[..., 1]
+    heading = torch.stack([cos * vx + sin * vy, cos * vy - sin * vx, vectors[..., 2]], dim=-1).flatten(-2)
     frame_features = torch.cat(
-        [
-            to_heading(rel_pos),
-            to_heading(rot[..., :, 0]),
-            to_heading(rot[..., :, 2]),
-            x[..., _HINGE_POS],
-            to_heading(x[..., _ROOT_LIN_VEL]),
-            to_heading(ang_vel_world),
-            x[..., _HINGE_VEL],
-        ],
+        [heading[..., :9], x[..., _HINGE_POS], heading[..., 9:], x[..., _HINGE_VEL]],
         dim=-1,
     )
     return frame_features.flatten(-2)
