@@ -353,7 +353,7 @@ class CMUHumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
         if model.na:
             data.act[:] = ctrl  # the servos' filter starts settled on the reset pose
         # mj_forward leaves positions, contacts and velocities current; step() keeps it so
-        # by ending each substep with mj_step1 (dm_control's scheme).
+        # by ending with mj_step1 (dm_control's scheme).
         mujoco.mj_forward(model, data)
         self._camera_azimuth = None
         return self._observation(), self._info()
@@ -362,9 +362,12 @@ class CMUHumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
         """Apply ``action`` for one control step; see the class docstring for the outputs."""
         model, data = self.model, self.data
         np.clip(action, -1.0, 1.0, out=data.ctrl)
-        for _ in range(self._substeps):
-            mujoco.mj_step2(model, data)
-            mujoco.mj_step1(model, data)
+        # ``substeps`` full steps, split so that the state ends with mj_step1 done: positions,
+        # contacts and velocities of the new state are current for the observation.
+        mujoco.mj_step2(model, data)
+        if self._substeps > 1:
+            mujoco.mj_step(model, data, self._substeps - 1)
+        mujoco.mj_step1(model, data)
         self._step_count += 1
         if self._step_count - self._chunk_start >= _REFERENCE_CHUNK:
             self._fill_reference_chunk(self._step_count)
@@ -420,8 +423,10 @@ class CMUHumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
         ref = self._ref_qpos[self._step_count - self._chunk_start]
         delta = qpos - ref
         root_pos = math.sqrt(float(np.dot(delta[:3], delta[:3])))
-        dot = abs(float(np.dot(qpos[3:7], ref[3:7])))
-        root_rot = 2.0 * math.acos(min(dot, 1.0))  # MuJoCo keeps the root quaternion normalised
+        # geodesic angle from the chord between the unit quaternions (acos of the dot
+        # product loses precision near 0): |q - ±r| = 2 sin(angle / 4)
+        chord = delta[3:7] if np.dot(qpos[3:7], ref[3:7]) >= 0.0 else qpos[3:7] + ref[3:7]
+        root_rot = 4.0 * math.asin(min(0.5 * math.sqrt(float(np.dot(chord, chord))), 1.0))
         joints = float(np.add.reduce(np.abs(delta[ROOT_QPOS:]))) / NUM_HINGES
         w_pos, w_rot, w_joints = POSE_ERROR_WEIGHTS
         return {

@@ -1,0 +1,229 @@
+"""How fast is CMUHumanoidEnv? Side by side, in one run, on the same machine:
+
+* ``raw``: the bare ``mujoco.mj_step`` loop of one control step (same model, same
+  substeps, same actions, same start states) vs this env's ``step``;
+* this env's ``reset`` vs dm_control's composer ``reset`` and ``step`` (the V2020
+  walker on a floor, ``GoToTarget`` task, same physics and control timesteps), plus
+  dm_control's suite ``humanoid_CMU`` step for scale;
+* ``SubprocVecEnv`` with 2 workers vs 1 worker, environment steps per second.
+
+Targets: step/raw <= 1.15, reset <= 2 ms, 2-worker speedup >= 1.6 (needs 2 free cores).
+
+Usage: ``python benchmarks/env_speed.py [--json] [--quick] [--motion walk]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing
+import os
+import sys
+import time
+from typing import Callable
+
+import mujoco
+import numpy as np
+
+from sb3_tempo.envs import CMUHumanoidEnv
+
+TARGET_STEP_OVER_RAW = 1.15
+TARGET_RESET_MS = 2.0
+TARGET_SUBPROC_SPEEDUP = 1.6
+
+
+def make_env(motion: str, control_freq: float) -> CMUHumanoidEnv:
+    """Return the env under test, on a packaged clip or a ``.npz`` path."""
+    return CMUHumanoidEnv(motion, control_freq=control_freq)
+
+
+def replay_actions(env: CMUHumanoidEnv, steps: int) -> np.ndarray:
+    """Return the actions that replay the reference's hinge targets for ``steps`` control steps."""
+    times = (np.arange(steps) + 1) * env.control_dt
+    qpos, _ = env.reference_state(times)
+    return env.hinge_pose_to_action(qpos[:, 7:])
+
+
+def time_env_vs_raw(env: CMUHumanoidEnv, episodes: int, steps: int) -> dict[str, float]:
+    """Time env.step and the raw substep loop on identical trajectories, interleaved per episode.
+
+    Each episode starts from the same reset state for the three loops (env, Python loop of
+    ``mj_step``, one ``mj_step(nstep)`` call), so they integrate the same trajectory; their
+    order rotates between episodes so that load from other processes hits all three alike.
+    """
+    model, data = env.model, env.data
+    substeps = env.physics_substeps
+
+    def env_loop(actions: np.ndarray) -> None:
+        for action in actions:
+            env.step(action)
+
+    def raw_loop(actions: np.ndarray) -> None:
+        for action in actions:
+            data.ctrl[:] = action
+            for _ in range(substeps):
+                mujoco.mj_step(model, data)
+
+    def nstep_loop(actions: np.ndarray) -> None:
+        for action in actions:
+            data.ctrl[:] = action
+            mujoco.mj_step(model, data, substeps)
+
+    loops = {"env": env_loop, "raw": raw_loop, "nstep": nstep_loop}
+    seconds: dict[str, list[float]] = {name: [] for name in loops}
+    for seed in range(episodes):
+        names = list(loops)
+        names = names[seed % 3 :] + names[: seed % 3]
+        for name in names:
+            env.reset(seed=seed)
+            actions = replay_actions(env, steps)
+            start = time.perf_counter()
+            loops[name](actions)
+            seconds[name].append(time.perf_counter() - start)
+    total = {name: float(np.sum(values)) for name, values in seconds.items()}
+    per_episode = np.array(seconds["env"]) / np.array(seconds["raw"])
+    count = episodes * steps
+    return {
+        "env_step_us": 1e6 * total["env"] / count,
+        "raw_step_us": 1e6 * total["raw"] / count,
+        "raw_nstep_us": 1e6 * total["nstep"] / count,
+        "step_overhead_us": 1e6 * (total["env"] - total["raw"]) / count,
+        "step_over_raw": total["env"] / total["raw"],
+        "step_over_raw_median_episode": float(np.median(per_episode)),
+        "step_over_raw_nstep": total["env"] / total["nstep"],
+    }
+
+
+def time_resets(reset: Callable[[], object], count: int) -> float:
+    """Return the mean milliseconds of ``reset()``."""
+    reset()  # first call may build caches
+    start = time.perf_counter()
+    for _ in range(count):
+        reset()
+    return 1e3 * (time.perf_counter() - start) / count
+
+
+def time_composer(physics_timestep: float, control_timestep: float, steps: int, resets: int) -> dict[str, float]:
+    """Time dm_control's composer env with the V2020 walker on a floor."""
+    from dm_control import composer
+    from dm_control.locomotion.arenas import floors
+    from dm_control.locomotion.tasks import go_to_target
+    from dm_control.locomotion.walkers import cmu_humanoid
+
+    task = go_to_target.GoToTarget(
+        walker=cmu_humanoid.CMUHumanoidPositionControlledV2020(),
+        arena=floors.Floor(),
+        physics_timestep=physics_timestep,
+        control_timestep=control_timestep,
+    )
+    env = composer.Environment(task, random_state=np.random.RandomState(0))
+    spec = env.action_spec()
+    action = np.zeros(spec.shape, dtype=spec.dtype)
+    reset_ms = time_resets(env.reset, resets)
+    env.reset()
+    step_time = 0.0
+    for _ in range(steps):
+        start = time.perf_counter()
+        last = env.step(action).last()
+        step_time += time.perf_counter() - start
+        if last:  # the walker fell: reset outside the timed step
+            env.reset()
+    return {"composer_step_us": 1e6 * step_time / steps, "composer_reset_ms": reset_ms}
+
+
+def time_suite(steps: int) -> dict[str, float]:
+    """Time dm_control's suite ``humanoid_CMU`` run task (torque motors, its own timesteps)."""
+    from dm_control import suite
+
+    env = suite.load("humanoid_CMU", "run", task_kwargs={"random": 0})
+    spec = env.action_spec()
+    action = np.zeros(spec.shape, dtype=spec.dtype)
+    env.reset()
+    start = time.perf_counter()
+    for _ in range(steps):
+        env.step(action)
+    step_time = (time.perf_counter() - start) / steps
+    return {"suite_step_us": 1e6 * step_time, "suite_control_dt": float(env.control_timestep())}
+
+
+def _worker_factory(motion: str, control_freq: float) -> Callable[[], CMUHumanoidEnv]:
+    def factory() -> CMUHumanoidEnv:
+        return make_env(motion, control_freq)
+
+    return factory
+
+
+def time_subproc(motion: str, control_freq: float, workers: int, steps: int) -> float:
+    """Return environment steps per second of a ``SubprocVecEnv`` with ``workers`` processes."""
+    from stable_baselines3.common.vec_env import SubprocVecEnv
+
+    # fork (where available) starts workers with sb3_tempo already imported: only the
+    # steady-state stepping is timed, not the start-up.
+    start_method = "fork" if "fork" in multiprocessing.get_all_start_methods() else None
+    vec_env = SubprocVecEnv([_worker_factory(motion, control_freq) for _ in range(workers)], start_method=start_method)
+    try:
+        vec_env.seed(0)
+        vec_env.reset()
+        actions = np.zeros((workers, vec_env.action_space.shape[0]), dtype=np.float32)
+        for _ in range(5):  # warm up the pipes
+            vec_env.step(actions)
+        start = time.perf_counter()
+        for _ in range(steps):
+            vec_env.step(actions)
+        return workers * steps / (time.perf_counter() - start)
+    finally:
+        vec_env.close()
+
+
+def run(motion: str, quick: bool, control_freq: float = 30.0) -> dict[str, object]:
+    """Run every measurement and return the results with the targets they meet."""
+    episodes, steps = (2, 15) if quick else (10, 60)
+    resets = 20 if quick else 300
+    composer_steps, composer_resets = (10, 2) if quick else (300, 20)
+    subproc_steps = 30 if quick else 1500
+
+    env = make_env(motion, control_freq)
+    results: dict[str, object] = {
+        "motion": env.motion_type,
+        "control_freq": env.control_freq,
+        "physics_timestep": env.model.opt.timestep,
+        "substeps": env.physics_substeps,
+        "cpu_count": os.cpu_count(),
+        "quick": quick,
+    }
+    results.update(time_env_vs_raw(env, episodes, steps))
+    results["env_reset_ms"] = time_resets(env.reset, resets)
+    results.update(time_composer(env.model.opt.timestep, env.control_dt, composer_steps, composer_resets))
+    results.update(time_suite(composer_steps))
+    results["composer_step_over_raw"] = results["composer_step_us"] / results["raw_step_us"]
+    results["env_vs_composer_step_speedup"] = results["composer_step_us"] / results["env_step_us"]
+    results["env_vs_composer_reset_speedup"] = results["composer_reset_ms"] / results["env_reset_ms"]
+    one = time_subproc(motion, control_freq, 1, subproc_steps)
+    two = time_subproc(motion, control_freq, 2, subproc_steps)
+    results.update({"subproc_1_steps_per_s": one, "subproc_2_steps_per_s": two, "subproc_speedup": two / one})
+    results["targets_met"] = {
+        f"step_over_raw<={TARGET_STEP_OVER_RAW}": results["step_over_raw"] <= TARGET_STEP_OVER_RAW,
+        f"env_reset_ms<={TARGET_RESET_MS}": results["env_reset_ms"] <= TARGET_RESET_MS,
+        f"subproc_speedup>={TARGET_SUBPROC_SPEEDUP}": results["subproc_speedup"] >= TARGET_SUBPROC_SPEEDUP,
+    }
+    return results
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--json", action="store_true", help="print the results as one JSON object")
+    parser.add_argument("--quick", action="store_true", help="a few iterations only (for tests)")
+    parser.add_argument("--motion", default="walk", help="walk, jog, run or a clip .npz path")
+    parser.add_argument("--control-freq", type=float, default=30.0, help="control rate in Hz")
+    args = parser.parse_args(argv)
+    results = run(args.motion, args.quick, args.control_freq)
+    if args.json:
+        print(json.dumps(results, indent=2))
+    else:
+        for key, value in results.items():
+            print(f"{key:32s} {value}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
