@@ -120,16 +120,17 @@ class CMUSkeleton:
 
     :param lengths: bone name -> length in metres (thigh, shin, upper_arm, forearm, spine).
     :param offsets: rest vector name -> (3,) CMU-world vector (hip, toe, head, shoulder).
-    :param foot_rest: side -> (4,) rest orientation of the foot body.
+    :param foot_pitch: how far (rad) the CMU foot points down at zero ankle angles; the
+        toe rest vectors are turned up by it so that a flat DeepMimic foot gives a flat sole.
     """
 
     lengths: dict[str, float]
     offsets: dict[str, np.ndarray]
-    foot_rest: dict[str, np.ndarray]
+    foot_pitch: float
 
     @classmethod
     def from_model(cls, model: mujoco.MjModel) -> "CMUSkeleton":
-        """Measure the skeleton from the model at its zero pose (root at the origin, identity)."""
+        """Measure the skeleton from the model at its zero pose and its neutral pose."""
         data = mujoco.MjData(model)
         data.qpos[:] = 0.0
         data.qpos[3] = 1.0
@@ -152,21 +153,40 @@ class CMUSkeleton:
             "spine": float(np.linalg.norm(pos("lowerneck") - pos("root"))),
         }
         offsets: dict[str, np.ndarray] = {"head": to_rest(pos("head") - pos("lowerneck"))}
-        foot_rest: dict[str, np.ndarray] = {}
+        pitch = _foot_pitch(model)
+        toe_up = quat_from_axis_angle(np.array([0.0, 1.0, 0.0]), -pitch)  # +y is the left: -pitch lifts +x
         for side, s in (("left", "l"), ("right", "r")):
             # In the rest frame the tibia is aligned with the root, so the foot body's own
-            # rotation relative to the tibia is its rest orientation.
+            # rotation relative to the tibia places the toes.
             foot_quat = model.body_quat[_body_id(model, f"{s}foot")].copy()
             offsets[f"{side}_hip"] = to_rest(body_pos(f"{s}femur"))
-            offsets[f"{side}_toe"] = to_rest(quat_rotate(foot_quat, body_pos(f"{s}toes")))
+            toe = to_rest(quat_rotate(foot_quat, body_pos(f"{s}toes")))
+            offsets[f"{side}_toe"] = quat_rotate(toe_up, toe)
             offsets[f"{side}_shoulder"] = to_rest(pos(f"{s}humerus") - pos("lowerneck"))
-            foot_rest[side] = quat_multiply(CMU_UPRIGHT, foot_quat)
-        return cls(lengths=lengths, offsets=offsets, foot_rest=foot_rest)
+        return cls(lengths=lengths, offsets=offsets, foot_pitch=pitch)
 
     @property
     def leg_length(self) -> float:
         """Hip-to-ankle length of a straight leg (m)."""
         return self.lengths["thigh"] + self.lengths["shin"]
+
+
+def _foot_pitch(model: mujoco.MjModel) -> float:
+    """Angle (rad) by which the sole (heel end of the foot capsule to toe sphere) dips forward
+    in the neutral pose, upright and facing +x."""
+    data = mujoco.MjData(model)
+    data.qpos[:] = 0.0
+    data.qpos[3:7] = CMU_UPRIGHT
+    data.qpos[ROOT_QPOS:] = neutral_hinges(model)
+    mujoco.mj_kinematics(model, data)
+    foot = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, mj_name("lfoot"))
+    toe = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, mj_name("ltoes0"))
+    axis = data.geom_xmat[foot].reshape(3, 3)[:, 2] * model.geom_size[foot, 1]
+    ends = data.geom_xpos[foot] + np.stack([axis, -axis])
+    heel = ends[np.argmin(ends[:, 0])]
+    # Both shapes have the same radius, so their centres give the sole's slope.
+    drop = (heel[2] - model.geom_size[foot, 0]) - (data.geom_xpos[toe, 2] - model.geom_size[toe, 0])
+    return float(np.arctan2(drop, data.geom_xpos[toe, 0] - heel[0]))
 
 
 def neutral_hinges(model: mujoco.MjModel) -> np.ndarray:
@@ -254,11 +274,7 @@ def build_targets(
         )  # fmt: skip
     upright = np.broadcast_to(CMU_UPRIGHT, (motion.num_frames, 4))
     orientations = {
-        "root": quat_multiply(r("root"), upright),
-        "thorax": quat_multiply(r("chest"), upright),
-        "head": quat_multiply(r("neck"), upright),
-        "lfoot": quat_multiply(r("left_ankle"), np.broadcast_to(skeleton.foot_rest["left"], upright.shape)),
-        "rfoot": quat_multiply(r("right_ankle"), np.broadcast_to(skeleton.foot_rest["right"], upright.shape)),
+        body: quat_multiply(r(source), upright) for body, source in ORIENTATION_BODIES.items()
     }
     cycle_offset = _to_cmu_vectors(motion.cycle_offset) * root_scale
     cycle_offset[2] = 0.0
@@ -647,6 +663,10 @@ def close_solution_loop(qpos: np.ndarray, targets: KeypointTargets) -> np.ndarra
     return out
 
 
+_PLANTED_SPEED = 0.5  # m/s: a foot moving slower than this near the floor is in stance
+_PLANTED_HEIGHT = 0.05  # m
+
+
 def foot_heights(model: mujoco.MjModel, qpos: np.ndarray) -> dict[str, np.ndarray]:
     """Return side -> (N,) lowest point (m) of each foot's geoms (capsules and spheres) per frame."""
     data = mujoco.MjData(model)
@@ -675,31 +695,64 @@ def ground_feet(
     qpos: np.ndarray,
     targets: KeypointTargets,
     loop: bool,
-    stance_band: float = 0.02,
+    height_band: float = 0.05,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Shift the root height per frame so stance feet touch the floor without penetrating it.
+    """Shift the root height per frame so planted feet touch the floor without penetrating it.
 
-    A frame is in stance when its lowest foot point is within ``stance_band`` of the lowest
-    height that foot reaches over the clip; those frames get their lowest point on the floor,
-    flight frames take the shift interpolated between stance frames (periodically for loops),
-    raised where needed so no foot goes below the floor.
+    A foot is planted in a frame when it moves slower than 0.5 m/s horizontally and is
+    within ``height_band`` of the lowest height it reaches over the clip. Frames with a
+    planted foot get the lowest planted point on the floor; the other frames (swing,
+    flight) take the shift interpolated between them (periodically for loops), raised
+    where needed so that no foot goes below the floor.
 
     :param loop: interpolate the shift periodically (the frames are one closed cycle).
-    :param stance_band: how far above its lowest height (m) a foot still counts as in stance.
+    :param height_band: how far above its lowest height (m) a slow foot still counts as planted.
     :return: the grounded qpos and the (N,) vertical shift applied.
     """
     heights = foot_heights(model, qpos)
     lowest = np.minimum(heights["left"], heights["right"])
-    stance = np.zeros(len(qpos), dtype=bool)
-    for h in heights.values():
-        stance |= h <= h.min() + stance_band
     times = targets.times
+    planted_height = np.full(len(qpos), np.inf)
+    for side, body in (("left", "lfoot"), ("right", "rfoot")):
+        speed = _track_speed(model, qpos, times, _body_id(model, body), loop, targets.cycle_offset)
+        h = heights[side]
+        planted = (speed < _PLANTED_SPEED) & (h <= h.min() + height_band)
+        if not planted.any():  # e.g. a clip too short to measure speed: the lowest frames
+            planted = h <= h.min() + 0.02
+        planted_height = np.where(planted, np.minimum(planted_height, h), planted_height)
+    stance = np.isfinite(planted_height)
     period = times[-1] if loop else None  # the last frame of a closed loop repeats the first
-    shift = np.interp(times, times[stance], -lowest[stance], period=period)
+    shift = np.interp(times, times[stance], -planted_height[stance], period=period)
     shift = np.maximum(shift, -lowest)
     out = qpos.copy()
     out[:, 2] += shift
     return out, shift
+
+
+def _track_speed(
+    model: mujoco.MjModel, qpos: np.ndarray, times: np.ndarray, body: int, loop: bool, cycle_offset: np.ndarray
+) -> np.ndarray:
+    """(N,) horizontal speed (m/s) of a body's origin over frames at ``times`` (central differences).
+
+    For a loop the frames are one closed cycle (the last repeats the first, one offset on).
+    """
+    data = mujoco.MjData(model)
+    xy = np.empty((len(qpos), 2))
+    for frame, q in enumerate(qpos):
+        data.qpos[:] = q
+        mujoco.mj_kinematics(model, data)
+        xy[frame] = data.xpos[body, :2]
+    if loop and len(qpos) > 2:
+        cycle = times[-1]
+        xy_before = xy[-2] - cycle_offset[:2]
+        xy_after = xy[1] + cycle_offset[:2]
+        padded_xy = np.concatenate([xy_before[None], xy, xy_after[None]])
+        padded_t = np.concatenate([[times[-2] - cycle], times, [cycle + times[1]]])
+    else:
+        padded_xy = np.concatenate([xy[:1], xy, xy[-1:]])
+        padded_t = np.concatenate([times[:1], times, times[-1:]])
+    span = np.maximum(padded_t[2:] - padded_t[:-2], 1e-9)
+    return np.linalg.norm(padded_xy[2:] - padded_xy[:-2], axis=1) / span
 
 
 def resample_qpos(
@@ -764,10 +817,6 @@ def _source_seam_gap(character: deepmimic.DeepMimicCharacter, motion: deepmimic.
     positions, _ = deepmimic.forward_kinematics(character, motion)
     relative = positions - positions[:, :1]
     return float(np.max(np.linalg.norm(relative[-1] - relative[0], axis=-1)))
-
-
-_PLANTED_SPEED = 0.5  # m/s: a foot moving slower than this near the floor is in stance
-_PLANTED_HEIGHT = 0.05  # m
 
 
 def _horizontal_speed(model: mujoco.MjModel, clip: MotionClip, body: int) -> np.ndarray:
