@@ -24,6 +24,7 @@ from sb3_tempo.rotations import heading_angle
 ROOT_FORWARD = np.array([0.0, 0.0, 1.0])  # the CMU root body faces its local +z
 GHOST_RGBA = (0.35, 0.65, 1.0, 0.45)
 LOOKAT_HEIGHT = 0.9  # m; a fixed height keeps the picture steady while the body bobs
+OFFSCREEN_SIZE = (640, 480)  # the CMU humanoid model's offscreen buffer (width, height)
 
 
 class HumanoidRenderer:
@@ -44,7 +45,7 @@ class HumanoidRenderer:
         distance: float = 4.0,
         elevation: float = -12.0,
     ) -> None:
-        _check_size(model, width, height)
+        check_image_size(width, height, model)
         self.model = model
         self.width = int(width)
         self.height = int(height)
@@ -193,12 +194,24 @@ def _import_imageio():
     return imageio
 
 
-def _check_size(model: mujoco.MjModel, width: int, height: int) -> None:
-    max_w, max_h = model.vis.global_.offwidth, model.vis.global_.offheight
-    if not (isinstance(width, (int, np.integer)) and 1 <= width <= max_w):
-        raise ValueError(f"width: expected 1..{max_w} pixels (the model's offscreen buffer), got {width!r}")
-    if not (isinstance(height, (int, np.integer)) and 1 <= height <= max_h):
-        raise ValueError(f"height: expected 1..{max_h} pixels (the model's offscreen buffer), got {height!r}")
+def check_image_size(
+    width: int,
+    height: int,
+    model: mujoco.MjModel | None = None,
+    names: tuple[str, str] = ("width", "height"),
+) -> None:
+    """Raise a ValueError naming the argument unless ``width`` x ``height`` fits the offscreen buffer.
+
+    :param model: the model whose buffer counts; default the CMU humanoid's (640 x 480).
+    :param names: the argument names the error message uses.
+    """
+    if model is None:
+        limits = OFFSCREEN_SIZE
+    else:
+        limits = (model.vis.global_.offwidth, model.vis.global_.offheight)
+    for value, limit, name in zip((width, height), limits, names):
+        if isinstance(value, bool) or not (isinstance(value, (int, np.integer)) and 1 <= value <= limit):
+            raise ValueError(f"{name}: expected 1..{limit} pixels (the model's offscreen buffer), got {value!r}")
 
 
 def cli_render(args: argparse.Namespace) -> int:
@@ -220,4 +233,4 @@ def cli_render(args: argparse.Namespace) -> int:
     return 0
 
 
-__all__ = ["HumanoidRenderer", "render_clip", "cli_render", "side_azimuth"]
+__all__ = ["HumanoidRenderer", "check_image_size", "cli_render", "render_clip", "side_azimuth"]

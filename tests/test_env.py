@@ -286,6 +286,8 @@ def test_bad_arguments_name_the_argument(clip, tmp_path):
         CMUHumanoidEnv(clip, time_limit=0)
     with pytest.raises(ValueError, match="render_mode"):
         CMUHumanoidEnv(clip, render_mode="human")
+    with pytest.raises(ValueError, match="render_width"):
+        CMUHumanoidEnv(clip, render_mode="rgb_array", render_width=4096)
     with pytest.raises(ValueError, match="hinge_angles"):
         CMUHumanoidEnv(clip).hinge_pose_to_action(np.zeros(55))
 

@@ -16,8 +16,9 @@ import mujoco
 import numpy as np
 from gymnasium import spaces
 
-from sb3_tempo.humanoid import NQ, NUM_HINGES, ROOT_QPOS, ROOT_QVEL, make_model, mj_name
+from sb3_tempo.humanoid import NQ, NUM_HINGES, NV, ROOT_QPOS, ROOT_QVEL, make_model, mj_name
 from sb3_tempo.motion import MotionClip, load_motion
+from sb3_tempo.render import check_image_size
 from sb3_tempo.rotations import heading_angle, quat_from_yaw, quat_multiply
 
 ROOT_FORWARD = np.array([0.0, 0.0, 1.0])  # the CMU root body faces its local +z
@@ -142,6 +143,7 @@ class CMUHumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode: expected None or 'rgb_array', got {render_mode!r}")
         self.render_mode = render_mode
+        check_image_size(render_width, render_height, names=("render_width", "render_height"))
         self.render_width = render_width
         self.render_height = render_height
         self.render_reference = bool(render_reference)
@@ -167,6 +169,7 @@ class CMUHumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
         self._frame_quat = np.array([1.0, 0.0, 0.0, 0.0])
         self._chunk_start = 0
         self._ref_qpos = np.zeros((0, NQ))
+        self._ref_qvel = np.zeros((0, NV))
         self._ref_velocity = np.zeros((0, 2))
         self._renderer = None
         self._camera_azimuth: float | None = None
@@ -323,6 +326,7 @@ class CMUHumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
         velocity = np.stack([c * qvel[:, 0] + s * qvel[:, 1], -s * qvel[:, 0] + c * qvel[:, 1]], axis=1)
         self._chunk_start = first_step
         self._ref_qpos = qpos
+        self._ref_qvel = qvel
         self._ref_velocity = velocity
 
     # ------------------------------------------------------------------ gym API
@@ -342,12 +346,11 @@ class CMUHumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
         )
         self._step_count = 0
         self._fill_reference_chunk(0)
-        _, qvel = self.reference_state(0.0)
 
         model, data = self.model, self.data
         mujoco.mj_resetData(model, data)
         data.qpos[:] = self._ref_qpos[0]
-        data.qvel[:] = qvel
+        data.qvel[:] = self._ref_qvel[0]
         ctrl = self.hinge_pose_to_action(self._ref_qpos[0, ROOT_QPOS:])
         data.ctrl[:] = ctrl
         if model.na:
