@@ -94,6 +94,8 @@ def test_level_names_and_windows():
     assert amp.level_names == ["amp"] and amp.windows == (2,) and amp.weights == (1.0,) and amp.max_window == 2
     three = TempoDiscriminator(windows=(1, 10, 45), weights=(0.2, 0.3, 0.5), hidden_sizes=SMALL)
     assert three.level_names == ["local", "w10", "global"]
+    assert TempoDiscriminator(windows=(1,), weights=(1.0,), hidden_sizes=SMALL).level_names == ["local"]
+    assert TempoDiscriminator(windows=(30,), weights=(1.0,), hidden_sizes=SMALL).level_names == ["global"]
     assert isinstance(tempo.nets["local"], LocalDiscriminator) and tempo.nets["local"].in_features == FRAME_FEATURE_SIZE
     assert isinstance(tempo.nets["global"], GlobalDiscriminator) and tempo.nets["global"].in_features == 30 * FRAME_FEATURE_SIZE
 
@@ -255,9 +257,10 @@ def test_style_reward_transforms():
     np.testing.assert_array_equal(style_reward(d), d)
     np.testing.assert_allclose(style_reward(d, "neg_log"), [0.0, np.log(2), -np.log(0.1), -np.log(1e-4)], rtol=1e-5)
     np.testing.assert_allclose(style_reward(d, "lsgan"), [0.0, 0.75, 0.99, 1.0], rtol=1e-5, atol=1e-7)
-    tensor = style_reward(torch.as_tensor(d), "lsgan")
-    assert isinstance(tensor, torch.Tensor)
-    np.testing.assert_allclose(tensor.numpy(), style_reward(d, "lsgan"))
+    for transform in ("d", "neg_log", "lsgan"):
+        tensor = style_reward(torch.as_tensor(d), transform)
+        assert isinstance(tensor, torch.Tensor)
+        np.testing.assert_allclose(tensor.numpy(), style_reward(d, transform), rtol=1e-6)
     assert isinstance(style_reward(d, "neg_log"), np.ndarray)
     with pytest.raises(ValueError, match="transform"):
         style_reward(d, "log")
@@ -280,6 +283,6 @@ def test_separates_real_walk_from_perturbed_walk():
         return states.astype(np.float32)
 
     disc = TempoDiscriminator.tempo(window, hidden_sizes=SMALL)
-    history = train(disc, reference, perturbed, steps=150)
+    history = train(disc, reference, perturbed, steps=100)
     assert mean_stat(history, "accuracy") > 0.9
     assert mean_stat(history, "d_ref") - mean_stat(history, "d_policy") > 0.6
