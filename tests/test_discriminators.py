@@ -220,6 +220,12 @@ def test_loss_is_stable_bce_with_optional_regularisers():
     assert loss.item() > stats["bce"]
     loss.backward()  # the gradient penalty is differentiable (create_graph)
     assert all(p.grad is not None for p in regularised.parameters())
+    # A level with weight 0 (log weight -inf) leaves the loss and every gradient finite.
+    local_only = TempoDiscriminator(windows=(1, 3), weights=(1.0, 0.0), hidden_sizes=SMALL, grad_penalty=1.0)
+    loss, stats = local_only.loss(ref, pol)
+    loss.backward()
+    assert stats["d_ref"] == pytest.approx(stats["d_local_ref"])
+    assert all(torch.isfinite(p.grad).all() for p in local_only.parameters() if p.grad is not None)
 
 
 def test_separates_reference_from_noise_and_loss_decreases():
