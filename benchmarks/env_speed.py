@@ -44,19 +44,17 @@ def replay_actions(env: CMUHumanoidEnv, steps: int) -> np.ndarray:
     return env.hinge_pose_to_action(qpos[:, 7:])
 
 
-def time_env_vs_raw(env: CMUHumanoidEnv, episodes: int, steps: int) -> dict[str, float]:
-    """Time env.step and the raw substep loop on identical trajectories, interleaved per episode.
+def time_env_vs_raw(env: CMUHumanoidEnv, episodes: int, steps: int, block: int = 3) -> dict[str, float]:
+    """Time env.step and the raw substep loops on identical trajectories, interleaved in short blocks.
 
-    Each episode starts from the same reset state for the three loops (env, Python loop of
-    ``mj_step``, one ``mj_step(nstep)`` call), so they integrate the same trajectory; their
-    order rotates between episodes so that load from other processes hits all three alike.
+    Every ``block`` control steps the simulator state is saved; the env, the Python loop of
+    ``mj_step`` and one ``mj_step(nstep)`` call per control step each run the block from
+    that same state (restored between them, untimed), in an order that rotates. Blocks last
+    a few milliseconds, so load from other processes hits the three loops alike.
     """
     model, data = env.model, env.data
     substeps = env.physics_substeps
-
-    def env_loop(actions: np.ndarray) -> None:
-        for action in actions:
-            env.step(action)
+    start_state, env_state = mujoco.MjData(model), mujoco.MjData(model)
 
     def raw_loop(actions: np.ndarray) -> None:
         for action in actions:
@@ -69,27 +67,41 @@ def time_env_vs_raw(env: CMUHumanoidEnv, episodes: int, steps: int) -> dict[str,
             data.ctrl[:] = action
             mujoco.mj_step(model, data, substeps)
 
+    def env_loop(actions: np.ndarray) -> None:
+        for action in actions:
+            env.step(action)
+
     loops = {"env": env_loop, "raw": raw_loop, "nstep": nstep_loop}
-    seconds: dict[str, list[float]] = {name: [] for name in loops}
+    seconds = {name: [] for name in loops}
+    count = 0
     for seed in range(episodes):
-        names = list(loops)
-        names = names[seed % 3 :] + names[: seed % 3]
-        for name in names:
-            env.reset(seed=seed)
-            actions = replay_actions(env, steps)
-            start = time.perf_counter()
-            loops[name](actions)
-            seconds[name].append(time.perf_counter() - start)
+        env.reset(seed=seed)
+        actions = replay_actions(env, steps)
+        for first in range(0, steps, block):
+            chunk = actions[first : first + block]
+            names = list(loops)
+            rotate = count % len(names)
+            names = names[rotate:] + names[:rotate]
+            mujoco.mj_copyData(start_state, model, data)
+            for name in names:
+                mujoco.mj_copyData(data, model, start_state)
+                tic = time.perf_counter()
+                loops[name](chunk)
+                seconds[name].append(time.perf_counter() - tic)
+                if name == "env":
+                    mujoco.mj_copyData(env_state, model, data)
+            mujoco.mj_copyData(data, model, env_state)  # go on from the env's own state
+            count += 1
     total = {name: float(np.sum(values)) for name, values in seconds.items()}
-    per_episode = np.array(seconds["env"]) / np.array(seconds["raw"])
-    count = episodes * steps
+    per_block = np.array(seconds["env"]) / np.array(seconds["raw"])
+    steps_timed = episodes * steps
     return {
-        "env_step_us": 1e6 * total["env"] / count,
-        "raw_step_us": 1e6 * total["raw"] / count,
-        "raw_nstep_us": 1e6 * total["nstep"] / count,
-        "step_overhead_us": 1e6 * (total["env"] - total["raw"]) / count,
+        "env_step_us": 1e6 * total["env"] / steps_timed,
+        "raw_step_us": 1e6 * total["raw"] / steps_timed,
+        "raw_nstep_us": 1e6 * total["nstep"] / steps_timed,
+        "step_overhead_us": 1e6 * (total["env"] - total["raw"]) / steps_timed,
         "step_over_raw": total["env"] / total["raw"],
-        "step_over_raw_median_episode": float(np.median(per_episode)),
+        "step_over_raw_median_block": float(np.median(per_block)),
         "step_over_raw_nstep": total["env"] / total["nstep"],
     }
 

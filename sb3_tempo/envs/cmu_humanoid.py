@@ -160,6 +160,10 @@ class CMUHumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
         self.observation_space = spaces.Box(-np.inf, np.inf, shape=(obs_size,), dtype=np.float32)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(self.model.nu,), dtype=np.float32)
         self._obs = np.zeros(obs_size, dtype=np.float64)
+        self._hinge_error = np.zeros(NUM_HINGES)
+        # obs[0] is the root height and the end effectors' z are relative to the root
+        head = END_EFFECTORS.index("head")
+        self._head_z_index = 10 + 2 * NUM_HINGES + 3 * head + 2
 
         # Episode state.
         self._step_count = 0
@@ -170,7 +174,8 @@ class CMUHumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
         self._chunk_start = 0
         self._ref_qpos = np.zeros((0, NQ))
         self._ref_qvel = np.zeros((0, NV))
-        self._ref_velocity = np.zeros((0, 2))
+        self._ref_root: list[list[float]] = []
+        self._ref_velocity: list[list[float]] = []
         self._renderer = None
         self._camera_azimuth: float | None = None
 
@@ -179,7 +184,6 @@ class CMUHumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
         model = self.model
         body = lambda name: mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, mj_name(name))  # noqa: E731
         self._root_body = body("root")
-        self._head_body = body("head")
         self._end_effector_bodies = np.array([body(name) for name in END_EFFECTORS])
         floor = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, FLOOR_GEOM)
         if floor < 0:
@@ -189,21 +193,24 @@ class CMUHumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
         on_walker = model.geom_bodyid > 0
         allowed = np.isin(model.geom_bodyid, [body(name) for name in FOOT_BODIES])
         may_not_touch = on_walker & ~allowed
-        # fall_pair[g1 * ngeom + g2]: a contact between geoms g1 and g2 is a fall
-        fall_pair = np.outer(is_floor, may_not_touch) | np.outer(may_not_touch, is_floor)
-        self._fall_pair = fall_pair.ravel()
-        self._pair_code = np.array([model.ngeom, 1])
+        ngeom = model.ngeom
+        # codes g1 * ngeom + g2 of the geom pairs whose contact counts as a fall
+        fall_pairs = set()
+        for floor_geom in np.flatnonzero(is_floor).tolist():
+            for body_geom in np.flatnonzero(may_not_touch).tolist():
+                fall_pairs.update((floor_geom * ngeom + body_geom, body_geom * ngeom + floor_geom))
+        self._fall_pairs = frozenset(fall_pairs)
+        self._ngeom = ngeom
         # Cached views into the simulator state (they stay valid for the MjData's lifetime).
         data = self.data
         self._qpos = data.qpos
         self._qvel = data.qvel
         self._xpos = data.xpos
-        self._root_rot = data.xmat[self._root_body].reshape(3, 3)  # body-to-world, row-major
-        # Scratch arrays of the observation: 7 vectors (linear and angular velocity, end
-        # effectors) turned into the heading frame with one product.
-        self._world_vectors = np.zeros((2 + len(END_EFFECTORS), 3))
-        self._heading_vectors = np.zeros((2 + len(END_EFFECTORS), 3))
-        self._world_to_heading_t = np.eye(3)  # transposed, for row vectors
+        self._root_xmat = data.xmat[self._root_body]  # (9,) body-to-world, row-major
+        self._hinge_qpos = data.qpos[ROOT_QPOS:]
+        self._hinge_qvel = data.qvel[ROOT_QVEL:]
+        self._root_qpos = data.qpos[:ROOT_QPOS]
+        self._root_qvel = data.qvel[:ROOT_QVEL]
         self._heading_cos_sin = (1.0, 0.0)
 
     def _init_servo_mapping(self) -> None:
@@ -327,7 +334,8 @@ class CMUHumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
         self._chunk_start = first_step
         self._ref_qpos = qpos
         self._ref_qvel = qvel
-        self._ref_velocity = velocity
+        self._ref_root = qpos[:, :ROOT_QPOS].tolist()  # Python floats for the per-step pose error
+        self._ref_velocity = velocity.tolist()
 
     # ------------------------------------------------------------------ gym API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
@@ -364,7 +372,7 @@ class CMUHumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
     def step(self, action: np.ndarray):
         """Apply ``action`` for one control step; see the class docstring for the outputs."""
         model, data = self.model, self.data
-        np.clip(action, -1.0, 1.0, out=data.ctrl)
+        data.ctrl[:] = action  # MuJoCo clamps ctrl to the actuators' ctrlrange [-1, 1]
         # ``substeps`` full steps, split so that the state ends with mj_step1 done: positions,
         # contacts and velocities of the new state are current for the observation.
         mujoco.mj_step2(model, data)
@@ -382,35 +390,37 @@ class CMUHumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
         reward = 0.0 if terminated else self._reward()
         return observation, reward, terminated, truncated, info
 
+    # The hot path below reads small vectors as Python floats (``tolist``) and does the
+    # 3-D maths in plain Python: a handful of numpy calls per step instead of dozens.
     def _observation(self) -> np.ndarray:
         """Fill the observation; also leaves the heading's cos/sin for :meth:`_reward`."""
-        obs, qpos, qvel, rot = self._obs, self._qpos, self._qvel, self._root_rot
-        forward_x, forward_y = rot[0, 2], rot[1, 2]  # the root's local +z in world x, y
-        norm = math.hypot(forward_x, forward_y)
-        c, s = (forward_x / norm, forward_y / norm) if norm > 1e-9 else (1.0, 0.0)
+        obs, n = self._obs, NUM_HINGES
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = self._root_xmat.tolist()
+        vx, vy, vz, wx, wy, wz = self._root_qvel.tolist()
+        norm = math.hypot(r02, r12)  # the root's forward axis (local +z) in world x, y
+        c, s = (r02 / norm, r12 / norm) if norm > 1e-9 else (1.0, 0.0)
         self._heading_cos_sin = (c, s)
-        to_heading_t = self._world_to_heading_t
-        to_heading_t[0, 0] = c
-        to_heading_t[1, 0] = s
-        to_heading_t[0, 1] = -s
-        to_heading_t[1, 1] = c
-        vectors = self._world_vectors
-        vectors[0] = qvel[:3]
-        np.dot(rot, qvel[3:6], out=vectors[1])  # body-frame angular velocity to world
-        np.subtract(self._xpos[self._end_effector_bodies], self._xpos[self._root_body], out=vectors[2:])
-        heading = np.dot(vectors, to_heading_t, out=self._heading_vectors)
-        n = NUM_HINGES
-        obs[0] = qpos[2]
-        np.negative(rot[2], out=obs[1:4])  # world gravity direction (0, 0, -1) in the root frame
-        obs[4:10] = heading[:2].ravel()
-        obs[10 : 10 + n] = qpos[ROOT_QPOS:]
-        obs[10 + n : 10 + 2 * n] = qvel[ROOT_QVEL:]
+        # body-frame angular velocity to world
+        ax, ay, az = r00 * wx + r01 * wy + r02 * wz, r10 * wx + r11 * wy + r12 * wz, r20 * wx + r21 * wy + r22 * wz
+        obs[:10] = (
+            self._root_qpos[2],
+            -r20, -r21, -r22,  # world gravity direction (0, 0, -1) in the root frame
+            c * vx + s * vy, -s * vx + c * vy, vz,
+            c * ax + s * ay, -s * ax + c * ay, az,
+        )  # fmt: skip
+        obs[10 : 10 + n] = self._hinge_qpos
+        obs[10 + n : 10 + 2 * n] = self._hinge_qvel
+        xpos = self._xpos
+        rx, ry, rz = xpos[self._root_body].tolist()
         end = 10 + 2 * n + 3 * len(END_EFFECTORS)
-        obs[10 + 2 * n : end] = heading[2:].ravel()
+        obs[10 + 2 * n : end] = [
+            value
+            for x, y, z in xpos[self._end_effector_bodies].tolist()
+            for value in (c * (x - rx) + s * (y - ry), -s * (x - rx) + c * (y - ry), z - rz)
+        ]
         if self.observe_phase:
             phase = 2.0 * math.pi * self._clip_phase()
-            obs[end] = math.sin(phase)
-            obs[end + 1] = math.cos(phase)
+            obs[end : end + 2] = (math.sin(phase), math.cos(phase))
         return obs.astype(np.float32)
 
     def _clip_phase(self) -> float:
@@ -422,18 +432,21 @@ class CMUHumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
         return min(max(t / clip.duration, 0.0), 1.0)
 
     def _info(self) -> dict[str, Any]:
-        qpos = self._qpos.copy()
-        ref = self._ref_qpos[self._step_count - self._chunk_start]
-        delta = qpos - ref
-        root_pos = math.sqrt(float(np.dot(delta[:3], delta[:3])))
+        k = self._step_count - self._chunk_start
+        x, y, z, qw, qx, qy, qz = self._root_qpos.tolist()
+        rx, ry, rz, rw, rqx, rqy, rqz = self._ref_root[k]
+        root_pos = math.sqrt((x - rx) ** 2 + (y - ry) ** 2 + (z - rz) ** 2)
         # geodesic angle from the chord between the unit quaternions (acos of the dot
-        # product loses precision near 0): |q - ±r| = 2 sin(angle / 4)
-        chord = delta[3:7] if np.dot(qpos[3:7], ref[3:7]) >= 0.0 else qpos[3:7] + ref[3:7]
-        root_rot = 4.0 * math.asin(min(0.5 * math.sqrt(float(np.dot(chord, chord))), 1.0))
-        joints = float(np.add.reduce(np.abs(delta[ROOT_QPOS:]))) / NUM_HINGES
+        # product loses precision near 0): |q - r| = 2 sin(angle / 4), with r's sign matched
+        sign = 1.0 if qw * rw + qx * rqx + qy * rqy + qz * rqz >= 0.0 else -1.0
+        chord = math.sqrt((qw - sign * rw) ** 2 + (qx - sign * rqx) ** 2 + (qy - sign * rqy) ** 2 + (qz - sign * rqz) ** 2)
+        root_rot = 4.0 * math.asin(min(0.5 * chord, 1.0))
+        error = self._hinge_error
+        np.subtract(self._hinge_qpos, self._ref_qpos[k, ROOT_QPOS:], out=error)
+        joints = float(np.abs(error, out=error).sum()) / NUM_HINGES
         w_pos, w_rot, w_joints = POSE_ERROR_WEIGHTS
         return {
-            "qpos": qpos,
+            "qpos": self._qpos.copy(),
             "qvel": self._qvel.copy(),
             "pose_error": w_pos * root_pos + w_rot * root_rot + w_joints * joints,
             "pose_error/root_pos": root_pos,
@@ -443,21 +456,22 @@ class CMUHumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
         }
 
     def _has_fallen(self) -> bool:
-        data = self.data
-        if self.min_head_height is not None and self._xpos[self._head_body, 2] < self.min_head_height:
+        obs = self._obs  # filled by _observation for this step
+        if self.min_head_height is not None and obs[0] + obs[self._head_z_index] < self.min_head_height:
             return True
-        if self.terminate_on_contact and data.ncon:
-            if self._fall_pair[data.contact.geom @ self._pair_code].any():
-                return True
-        qvel = self._qvel
-        return not math.isfinite(float(np.dot(qvel, qvel)))  # MuJoCo's own checks catch most blow-ups
+        if self.terminate_on_contact and self.data.ncon:
+            ngeom, fall_pairs = self._ngeom, self._fall_pairs
+            for g1, g2 in self.data.contact.geom.tolist():
+                if g1 * ngeom + g2 in fall_pairs:
+                    return True
+        # MuJoCo resets a diverging simulation itself; this catches what slips through.
+        return not math.isfinite(obs[:10].sum())
 
     def _reward(self) -> float:
         """Return the native reward; needs :meth:`_observation`'s heading of this step."""
-        c, s = self._heading_cos_sin
-        vx, vy = self._qvel[0], self._qvel[1]
+        obs = self._obs  # obs[4:6]: the root's horizontal velocity in its heading frame
         ref_vx, ref_vy = self._ref_velocity[self._step_count - self._chunk_start]
-        error_sq = (c * vx + s * vy - ref_vx) ** 2 + (-s * vx + c * vy - ref_vy) ** 2
+        error_sq = (obs[4] - ref_vx) ** 2 + (obs[5] - ref_vy) ** 2
         return self.alive_bonus + math.exp(-error_sq / self.velocity_scale**2)
 
     # ------------------------------------------------------------------ rendering
