@@ -73,6 +73,8 @@ _POSITION_WEIGHTS = {
     "lshoulder": 2.0, "rshoulder": 2.0, "lelbow": 0.5, "relbow": 0.5, "lhand": 0.3, "rhand": 0.3,
 }  # fmt: skip
 _ORIENTATION_WEIGHTS = {"root": 1.0, "thorax": 0.5, "head": 0.2}
+#: Harmonics of the cycle kept in the root/chest/neck heading of loops (see :func:`smooth_yaw`).
+TORSO_YAW_HARMONICS = 3
 _FOOT_GEOMS = {
     "left": ("lfoot", "lfoot_ch", "ltoes0", "ltoes1", "ltoes2"),
     "right": ("rfoot", "rfoot_ch", "rtoes0", "rtoes1", "rtoes2"),
@@ -237,6 +239,7 @@ def build_targets(
     motion: deepmimic.DeepMimicMotion,
     skeleton: CMUSkeleton,
     root_scale: float,
+    torso_yaw_harmonics: "int | None" = None,
 ) -> KeypointTargets:
     """Build CMU keypoint targets keeping DeepMimic's bone directions and the CMU bone lengths.
 
@@ -245,9 +248,17 @@ def build_targets(
     :param skeleton: the CMU bone lengths and rest offsets.
     :param root_scale: factor applied to the root trajectory (CMU/DeepMimic leg length keeps
         the stance feet from sliding).
+    :param torso_yaw_harmonics: for loops, keep only this many harmonics of the world yaw of
+        the root, chest and neck (see :func:`smooth_yaw`); ``None`` keeps the source's yaw.
     """
     positions_dm, rotations_dm = deepmimic.forward_kinematics(character, motion)
     joint = {name: k for k, name in enumerate(character.names)}
+    if torso_yaw_harmonics is None:
+        torso_yaw_harmonics = TORSO_YAW_HARMONICS
+    if motion.is_loop and torso_yaw_harmonics > 0:
+        rotations_dm = rotations_dm.copy()
+        for name in ("root", "chest", "neck"):
+            rotations_dm[:, joint[name]] = smooth_yaw(rotations_dm[:, joint[name]], motion.times, torso_yaw_harmonics)
 
     def p(name: str) -> np.ndarray:
         return _to_cmu_vectors(positions_dm[:, joint[name]])
@@ -303,17 +314,43 @@ def seam_blend(times: np.ndarray, window: float = 0.25) -> np.ndarray:
     return -0.25 * (1.0 + np.cos(np.pi * start)) + 0.25 * (1.0 + np.cos(np.pi * end))
 
 
+def smooth_yaw(rotations: np.ndarray, times: np.ndarray, harmonics: int) -> np.ndarray:
+    """Low-pass the heading (yaw about DeepMimic's vertical) of one cycle of world rotations.
+
+    The DeepMimic walk, jog and run cycles are built from two mirrored halves whose root
+    and chest headings restart at the half-cycle: a 4-14 degree yaw jump in one frame that
+    the legs hide but a physical character cannot make. A periodic least-squares Fourier fit
+    with ``harmonics`` harmonics keeps the pelvis and chest swing and removes the jumps;
+    only yaw changes, tilt is kept.
+
+    :param rotations: (N, 4) world rotations; the last frame closes the loop (same phase as frame 0).
+    :param times: (N,) frame times, the last one the cycle length.
+    :param harmonics: how many harmonics of the cycle frequency to keep.
+    """
+    up = np.array([0.0, 1.0, 0.0])
+    heading = np.unwrap(_heading_about(rotations, up))
+    phase = 2.0 * np.pi * times / times[-1]
+    orders = np.arange(1, harmonics + 1)
+    basis = np.concatenate(
+        [np.ones((len(times), 1)), np.cos(phase[:, None] * orders), np.sin(phase[:, None] * orders)], axis=1
+    )
+    coefficients, *_ = np.linalg.lstsq(basis[:-1], heading[:-1], rcond=None)
+    change = basis @ coefficients - heading
+    return quat_normalize(quat_multiply(quat_from_axis_angle(up, change), rotations))
+
+
 def close_source_loop(motion: deepmimic.DeepMimicMotion) -> deepmimic.DeepMimicMotion:
     """Make the last frame of a ``wrap`` motion exactly its first one moved by the cycle offset.
 
-    Heading drift (a steady turn) is removed by a linear ramp over the whole cycle; the
+    Heading drift (a steady turn) is removed by a linear ramp over the whole cycle, centred
+    so that the mean heading of the cycle is kept; the
     remaining seam residual of the root orientation, root height and every joint rotation
     is absorbed near the seam by :func:`seam_blend`, so a stray last frame does not bend
     the middle of the cycle.
     """
     if not motion.is_loop:
         return motion
-    ramp = (motion.times / motion.cycle_duration)[:, None]
+    ramp = (motion.times / motion.cycle_duration - 0.5)[:, None]  # centred: keeps the mean heading
     blend = seam_blend(motion.times)[:, None]
 
     def close(q: np.ndarray) -> np.ndarray:  # world/parent-frame residual of last vs first
@@ -500,6 +537,8 @@ class RetargetReport:
     :param penetration: deepest foot point below the floor over the clip (>= 0).
     :param stance_float: mean height above the floor of the lowest point of planted feet
         (moving under 0.5 m/s horizontally, within 5 cm of the floor).
+    :param contact_foot_speed: mean horizontal speed (m/s) of the foot shapes (heel capsules,
+        toe spheres) that touch the floor (within 1 cm): foot skating.
     :param seam_step: largest hinge change (rad) across the loop seam (last -> first frame).
     :param max_step: largest hinge change (rad) between consecutive frames inside the clip.
     :param source_seam_gap: largest root-relative keypoint gap (m) between the source's last
@@ -517,6 +556,7 @@ class RetargetReport:
     arm_error_max: float
     penetration: float
     stance_float: float
+    contact_foot_speed: float
     seam_step: float
     max_step: float
     source_seam_gap: float
@@ -529,7 +569,8 @@ class RetargetReport:
         return (
             f"legs: mean {100 * self.leg_error_mean:.2f} cm, max {100 * self.leg_error_max:.2f} cm; "
             f"arms: mean {100 * self.arm_error_mean:.2f} cm, max {100 * self.arm_error_max:.2f} cm\n"
-            f"feet: penetration {100 * self.penetration:.2f} cm, stance float {100 * self.stance_float:.2f} cm; "
+            f"feet: penetration {100 * self.penetration:.2f} cm, stance float {100 * self.stance_float:.2f} cm, "
+            f"contact speed {self.contact_foot_speed:.2f} m/s; "
             f"seam step {self.seam_step:.3f} rad (largest frame step {self.max_step:.3f} rad)\n"
             f"solved {self.num_source_frames} frames at {self.frames_per_second:.0f} frames/s"
         )
@@ -665,6 +706,7 @@ def close_solution_loop(qpos: np.ndarray, targets: KeypointTargets) -> np.ndarra
 
 _PLANTED_SPEED = 0.5  # m/s: a foot moving slower than this near the floor is in stance
 _PLANTED_HEIGHT = 0.05  # m
+_CONTACT_HEIGHT = 0.01  # m: a foot this close to the floor touches it
 
 
 def foot_heights(model: mujoco.MjModel, qpos: np.ndarray) -> dict[str, np.ndarray]:
@@ -836,6 +878,32 @@ def _horizontal_speed(model: mujoco.MjModel, clip: MotionClip, body: int) -> np.
     return np.linalg.norm(padded[2:] - padded[:-2], axis=1) * clip.fps / 2.0
 
 
+def _contact_slide_speeds(model: mujoco.MjModel, clip: MotionClip) -> np.ndarray:
+    """Horizontal speeds (m/s) of every foot shape (heel capsules, toe spheres) while it touches
+    the floor (its lowest point within 1 cm), central differences, cyclic for loops."""
+    data = mujoco.MjData(model)
+    ids = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, mj_name(g)) for names in _FOOT_GEOMS.values() for g in names]
+    centres = np.empty((clip.num_frames, len(ids), 3))
+    lowest = np.empty((clip.num_frames, len(ids)))
+    for frame, q in enumerate(clip.qpos):
+        data.qpos[:] = q
+        mujoco.mj_kinematics(model, data)
+        for k, g in enumerate(ids):
+            centres[frame, k] = data.geom_xpos[g]
+            z = data.geom_xpos[g, 2] - model.geom_size[g, 0]
+            if model.geom_type[g] == mujoco.mjtGeom.mjGEOM_CAPSULE:
+                z -= model.geom_size[g, 1] * abs(data.geom_xmat[g, 8])
+            lowest[frame, k] = z
+    xy = centres[..., :2]
+    if clip.loop:
+        before, after = xy[-1:] - clip.cycle_offset[:2], xy[:1] + clip.cycle_offset[:2]
+    else:
+        before, after = xy[:1], xy[-1:]
+    padded = np.concatenate([before, xy, after])
+    speed = np.linalg.norm(padded[2:] - padded[:-2], axis=-1) * clip.fps / 2.0
+    return speed[lowest < _CONTACT_HEIGHT]
+
+
 def _measure(
     model: mujoco.MjModel,
     solver: KeypointIKSolver,
@@ -863,6 +931,7 @@ def _measure(
         planted = (speed < _PLANTED_SPEED) & (heights[side] < _PLANTED_HEIGHT)
         floats.append(np.maximum(heights[side][planted], 0.0))
     floats = np.concatenate(floats)
+    slides = _contact_slide_speeds(model, clip)
     hinges = clip.qpos[:, ROOT_QPOS:]
     steps = np.abs(np.diff(hinges, axis=0))
     seam = np.abs(hinges[0] - hinges[-1]) if clip.loop else np.zeros(1)
@@ -875,6 +944,7 @@ def _measure(
         arm_error_max=float(arms.max()),
         penetration=float(max(0.0, -lowest.min())),
         stance_float=float(floats.mean()) if floats.size else 0.0,
+        contact_foot_speed=float(slides.mean()) if slides.size else 0.0,
         seam_step=float(seam.max()),
         max_step=float(steps.max()),
         source_seam_gap=source_seam_gap,
