@@ -116,7 +116,12 @@ def time_resets(reset: Callable[[], object], count: int) -> float:
 
 
 def time_composer(physics_timestep: float, control_timestep: float, steps: int, resets: int) -> dict[str, float]:
-    """Time dm_control's composer env with the V2020 walker on a floor."""
+    """Time dm_control's composer env with the V2020 walker on a floor, and its own raw physics.
+
+    After each timed composer step its physics state is copied (untimed) to a spare
+    ``MjData`` that then runs the same substeps with the bare ``mj_step`` loop: the
+    composer's overhead over its own physics, measured step by step.
+    """
     from dm_control import composer
     from dm_control.locomotion.arenas import floors
     from dm_control.locomotion.tasks import go_to_target
@@ -131,16 +136,30 @@ def time_composer(physics_timestep: float, control_timestep: float, steps: int, 
     env = composer.Environment(task, random_state=np.random.RandomState(0))
     spec = env.action_spec()
     action = np.zeros(spec.shape, dtype=spec.dtype)
+    substeps = int(round(control_timestep / physics_timestep))
     reset_ms = time_resets(env.reset, resets)
     env.reset()
-    step_time = 0.0
+    step_time = raw_time = 0.0
     for _ in range(steps):
-        start = time.perf_counter()
+        model, data = env.physics.model.ptr, env.physics.data.ptr  # a reset may rebuild them
+        spare = mujoco.MjData(model)
+        mujoco.mj_copyData(spare, model, data)
+        tic = time.perf_counter()
         last = env.step(action).last()
-        step_time += time.perf_counter() - start
+        step_time += time.perf_counter() - tic
+        spare.ctrl[:] = data.ctrl
+        tic = time.perf_counter()
+        for _ in range(substeps):
+            mujoco.mj_step(model, spare)
+        raw_time += time.perf_counter() - tic
         if last:  # the walker fell: reset outside the timed step
             env.reset()
-    return {"composer_step_us": 1e6 * step_time / steps, "composer_reset_ms": reset_ms}
+    return {
+        "composer_step_us": 1e6 * step_time / steps,
+        "composer_raw_step_us": 1e6 * raw_time / steps,
+        "composer_step_over_raw": step_time / raw_time,
+        "composer_reset_ms": reset_ms,
+    }
 
 
 def time_suite(steps: int) -> dict[str, float]:
@@ -207,7 +226,6 @@ def run(motion: str, quick: bool, control_freq: float = 30.0) -> dict[str, objec
     results["env_reset_ms"] = time_resets(env.reset, resets)
     results.update(time_composer(env.model.opt.timestep, env.control_dt, composer_steps, composer_resets))
     results.update(time_suite(composer_steps))
-    results["composer_step_over_raw"] = results["composer_step_us"] / results["raw_step_us"]
     results["env_vs_composer_step_speedup"] = results["composer_step_us"] / results["env_step_us"]
     results["env_vs_composer_reset_speedup"] = results["composer_reset_ms"] / results["env_reset_ms"]
     one = time_subproc(motion, control_freq, 1, subproc_steps)

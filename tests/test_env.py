@@ -60,6 +60,10 @@ def test_registered_ids_pass_gymnasium_and_sb3_checkers(env_id):
     sb3_check_env(env.unwrapped, warn=False)
     motion = next(name for name, value in ENV_IDS.items() if value == env_id)
     assert env.unwrapped.motion_type == motion
+    _, info = env.reset(seed=0)  # reference state initialisation on the real clip
+    clip = env.unwrapped.motion_clip
+    np.testing.assert_allclose(info["qpos"][7:], clip.qpos_at(info["ref_time"])[7:], atol=1e-9)
+    assert info["pose_error"] < 1e-9
     env.close()
 
 
@@ -72,9 +76,10 @@ def test_spaces_rates_and_phase_observation(clip):
     assert env.model.opt.timestep <= 0.005
     fast = CMUHumanoidEnv(clip, control_freq=60, observe_phase=True)
     assert (fast.physics_substeps, fast.max_episode_steps) == (4, 600)
-    obs, _ = fast.reset(seed=0)
+    obs, info = fast.reset(seed=0)
     assert obs.shape == (env.observation_space.shape[0] + 2,)
-    assert math.isclose(float(obs[-2] ** 2 + obs[-1] ** 2), 1.0, rel_tol=1e-5)
+    phase = 2 * np.pi * info["ref_time"] / clip.duration
+    np.testing.assert_allclose(obs[-2:], [np.sin(phase), np.cos(phase)], atol=1e-6)
     assert fast.metadata["render_fps"] == 60.0
 
 

@@ -211,7 +211,6 @@ class CMUHumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
         self._hinge_qvel = data.qvel[ROOT_QVEL:]
         self._root_qpos = data.qpos[:ROOT_QPOS]
         self._root_qvel = data.qvel[:ROOT_QVEL]
-        self._heading_cos_sin = (1.0, 0.0)
 
     def _init_servo_mapping(self) -> None:
         """Precompute the affine map between hinge target angles and actuator controls."""
@@ -393,13 +392,12 @@ class CMUHumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
     # The hot path below reads small vectors as Python floats (``tolist``) and does the
     # 3-D maths in plain Python: a handful of numpy calls per step instead of dozens.
     def _observation(self) -> np.ndarray:
-        """Fill the observation; also leaves the heading's cos/sin for :meth:`_reward`."""
+        """Fill the observation buffer (which :meth:`_has_fallen` and :meth:`_reward` read) and return a copy."""
         obs, n = self._obs, NUM_HINGES
         r00, r01, r02, r10, r11, r12, r20, r21, r22 = self._root_xmat.tolist()
         vx, vy, vz, wx, wy, wz = self._root_qvel.tolist()
         norm = math.hypot(r02, r12)  # the root's forward axis (local +z) in world x, y
         c, s = (r02 / norm, r12 / norm) if norm > 1e-9 else (1.0, 0.0)
-        self._heading_cos_sin = (c, s)
         # body-frame angular velocity to world
         ax, ay, az = r00 * wx + r01 * wy + r02 * wz, r10 * wx + r11 * wy + r12 * wz, r20 * wx + r21 * wy + r22 * wz
         obs[:10] = (
@@ -468,7 +466,7 @@ class CMUHumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
         return not math.isfinite(obs[:10].sum())
 
     def _reward(self) -> float:
-        """Return the native reward; needs :meth:`_observation`'s heading of this step."""
+        """Return the native reward (reads this step's observation buffer)."""
         obs = self._obs  # obs[4:6]: the root's horizontal velocity in its heading frame
         ref_vx, ref_vy = self._ref_velocity[self._step_count - self._chunk_start]
         error_sq = (obs[4] - ref_vx) ** 2 + (obs[5] - ref_vy) ** 2
