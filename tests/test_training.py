@@ -107,3 +107,22 @@ def test_each_configuration_trains_2000_steps_and_logs_every_key(name, tmp_path)
     late = tempo_rows[-1]
     assert late["tempo/d_ref"] > late["tempo/d_policy"]  # the discriminator learned something
     assert 0.0 <= late["tempo/reward_mean"] <= 1.0
+
+
+@pytest.mark.slow
+def test_throughput_benchmark_quick_mode(capsys):
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parent.parent / "benchmarks" / "throughput.py"
+    spec = importlib.util.spec_from_file_location("throughput_benchmark", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    assert module.main(["--quick", "--json", "--steps", "512"]) == 0
+    results = json.loads(capsys.readouterr().out)
+    assert set(results["training_steps_per_s"]) == {"bare", "amp", "tempo_per_step", "tempo_batched"}
+    assert all(value > 0 for value in results["training_steps_per_s"].values())
+    assert results["ratios"]["bytes_per_frame_w60_over_w30"] == 1.0 and results["targets"]["bytes_per_frame_w60_over_w30"][2]
+    for run in results["training_runs"]["tempo_batched"]:
+        assert run["disc_updates"] == CONFIGS["run4"].disc_updates  # trained once: after the second rollout
+    assert results["scoring_us_per_sample"]["tempo_w30_batched_us"] < results["scoring_us_per_sample"]["tempo_w30_batch1_us"]

@@ -1,0 +1,201 @@
+"""How much does Tempo-Match cost in training throughput? Side by side, in one run, on the run motion:
+
+* whole-training env steps/s (rollouts + PPO updates + discriminator updates) of
+  ``TempoPPO`` on the bare env, + baseline AMP (run0), + Tempo-Match per-step path (run4),
+  + Tempo-Match batched path (run4); discriminators at the paper's 2x1024 sizes, PPO at the
+  paper's settings (clip 0.2, actor 2e-4, critic 1e-3, batch 32), SB3's default policy net;
+* discriminator scoring time per sample at batch 1 and batched, vs one bare env step;
+* replay-buffer bytes per frame for global windows of 30 and 60 frames.
+
+Targets: tempo_batched / amp steps/s >= 0.87; batched scoring per sample / env step <= 10 %;
+bytes per frame w60 / w30 = 1.0.
+
+The per-step path scores in the env's process on the CPU; ``--device cuda`` puts the
+callback's discriminator (training and batched scoring) on a GPU.
+
+Usage: ``python benchmarks/throughput.py [--json] [--quick] [--steps N] [--repeats R] [--device cuda]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from typing import Any
+
+import numpy as np
+import torch
+
+from sb3_tempo.callback import TempoCallback
+from sb3_tempo.configs import CONFIGS, PAPER_PPO, TempoConfig
+from sb3_tempo.envs import CMUHumanoidEnv
+from sb3_tempo.ppo import TempoPPO
+from sb3_tempo.replay_buffer import PolicyReplayBuffer
+from sb3_tempo.wrapper import TempoRewardWrapper
+
+TARGET_BATCHED_OVER_AMP = 0.87
+TARGET_SCORE_OVER_STEP = 0.10
+TARGET_BYTES_RATIO = 1.0
+MOTION = "run"
+VARIANTS = ("bare", "amp", "tempo_per_step", "tempo_batched")
+
+
+def make_variant(variant: str, n_steps: int, seed: int, device: str = "cpu") -> tuple[TempoPPO, TempoCallback | None]:
+    """Build the model (and callback) of one variant on a fresh env; ``device`` holds the trained discriminator."""
+    env: Any = CMUHumanoidEnv(MOTION)
+    callback = None
+    if variant != "bare":
+        config: TempoConfig = CONFIGS["run0" if variant == "amp" else "run4"]
+        env = TempoRewardWrapper(env, config)
+        callback = TempoCallback(env, batched=variant != "tempo_per_step", seed=seed, device=device)
+    model = TempoPPO("MlpPolicy", env, n_steps=n_steps, seed=seed, device="cpu", **PAPER_PPO.ppo_kwargs())
+    return model, callback
+
+
+def time_training(variant: str, steps: int, n_steps: int, seed: int, device: str = "cpu") -> dict[str, float]:
+    """Return steps/s of ``model.learn(steps)`` for one variant (construction not timed)."""
+    model, callback = make_variant(variant, n_steps, seed, device)
+    start = time.perf_counter()
+    model.learn(steps, callback=callback)
+    seconds = time.perf_counter() - start
+    result = {"steps_per_s": steps / seconds, "seconds": seconds}
+    if callback is not None:
+        result["disc_updates"] = callback.disc_updates_done
+    return result
+
+
+def time_env_step(steps: int) -> float:
+    """Return the mean microseconds of one bare env step under random actions (resets excluded)."""
+    env = CMUHumanoidEnv(MOTION)
+    env.reset(seed=0)
+    env.action_space.seed(0)
+    actions = [env.action_space.sample() for _ in range(steps)]
+    total = 0.0
+    for action in actions:
+        start = time.perf_counter()
+        _, _, terminated, truncated, _ = env.step(action)
+        total += time.perf_counter() - start
+        if terminated or truncated:
+            env.reset()
+    return 1e6 * total / steps
+
+
+def time_scoring(config: TempoConfig, batch: int, repeats: int, device: str = "cpu") -> float:
+    """Return microseconds per sample of ``TempoDiscriminator.score`` at ``batch`` windows per call (numpy in, numpy out)."""
+    disc = config.build_discriminator(MOTION).to(device).eval()
+    rng = np.random.default_rng(0)
+    windows = rng.normal(size=(batch, disc.max_window, 125)).astype(np.float32)
+    windows[..., 3] = 1.0  # a valid root quaternion
+    disc.score(windows, batch_size=batch)  # warm up
+    start = time.perf_counter()
+    for _ in range(repeats):
+        disc.score(windows, batch_size=batch)
+    return 1e6 * (time.perf_counter() - start) / (repeats * batch)
+
+
+def replay_bytes_per_frame(window: int) -> float:
+    """Return ``PolicyReplayBuffer.bytes_per_frame`` at the paper's capacity for ``window``."""
+    return PolicyReplayBuffer(capacity=CONFIGS["run4"].replay_capacity, max_window=window).bytes_per_frame
+
+
+def run(quick: bool, steps: int | None, repeats: int | None, device: str = "cpu") -> dict[str, Any]:
+    torch.set_num_threads(1)  # a shared 2-core machine: one thread for every variant alike
+    steps = steps or (768 if quick else 4096)
+    n_steps = 256 if quick else 1024
+    repeats = repeats or (1 if quick else 2)
+    if steps % n_steps:
+        raise ValueError(f"--steps: expected a multiple of n_steps={n_steps}, got {steps}")
+    training: dict[str, list[dict[str, float]]] = {variant: [] for variant in VARIANTS}
+    for repeat in range(repeats):
+        order = VARIANTS if repeat % 2 == 0 else VARIANTS[::-1]  # alternate so drift hits all alike
+        for variant in order:
+            training[variant].append(time_training(variant, steps, n_steps, seed=repeat, device=device))
+    best = {variant: max(runs, key=lambda r: r["steps_per_s"]) for variant, runs in training.items()}
+
+    env_step_us = time_env_step(300 if quick else 2000)
+    score_repeats = 20 if quick else 200
+    batched_repeats = max(2, score_repeats // 20)
+    scoring = {
+        # batch 1 is the per-step path, which scores in the env's process on the CPU
+        "tempo_w30_batch1_us": time_scoring(CONFIGS["run4"], 1, score_repeats * 5),
+        "tempo_w30_batched_us": time_scoring(CONFIGS["run4"], 1024, batched_repeats, device),
+        "tempo_w60_batched_us": time_scoring(CONFIGS["run3"], 1024, batched_repeats, device),
+        "amp_batch1_us": time_scoring(CONFIGS["run0"], 1, score_repeats * 5),
+        "amp_batched_us": time_scoring(CONFIGS["run0"], 1024, batched_repeats, device),
+    }
+    bytes_per_frame = {"w30": replay_bytes_per_frame(30), "w60": replay_bytes_per_frame(60)}
+
+    ratios = {
+        "tempo_batched_over_amp": best["tempo_batched"]["steps_per_s"] / best["amp"]["steps_per_s"],
+        "tempo_per_step_over_amp": best["tempo_per_step"]["steps_per_s"] / best["amp"]["steps_per_s"],
+        "amp_over_bare": best["amp"]["steps_per_s"] / best["bare"]["steps_per_s"],
+        "tempo_batched_over_bare": best["tempo_batched"]["steps_per_s"] / best["bare"]["steps_per_s"],
+        "batched_score_over_env_step": scoring["tempo_w30_batched_us"] / env_step_us,
+        "batch1_score_over_env_step": scoring["tempo_w30_batch1_us"] / env_step_us,
+        "bytes_per_frame_w60_over_w30": bytes_per_frame["w60"] / bytes_per_frame["w30"],
+    }
+    targets = {
+        "tempo_batched_over_amp": [">=", TARGET_BATCHED_OVER_AMP, ratios["tempo_batched_over_amp"] >= TARGET_BATCHED_OVER_AMP],
+        "batched_score_over_env_step": [
+            "<=", TARGET_SCORE_OVER_STEP, ratios["batched_score_over_env_step"] <= TARGET_SCORE_OVER_STEP
+        ],
+        "bytes_per_frame_w60_over_w30": [
+            "==", TARGET_BYTES_RATIO, abs(ratios["bytes_per_frame_w60_over_w30"] - TARGET_BYTES_RATIO) < 1e-9
+        ],
+    }
+    return {
+        "benchmark": "throughput",
+        "motion": MOTION,
+        "quick": quick,
+        "settings": {
+            "timesteps_per_variant": steps,
+            "n_steps": n_steps,
+            "repeats": repeats,
+            "ppo": PAPER_PPO.ppo_kwargs(),
+            "disc_hidden_sizes": list(CONFIGS["run4"].hidden_sizes),
+            "disc_updates_per_rollout": CONFIGS["run4"].disc_updates,
+            "torch_threads": torch.get_num_threads(),
+            "discriminator_device": device,
+            "gpu": torch.cuda.get_device_name(0) if device.startswith("cuda") else None,
+            "cpu_count": os.cpu_count(),
+            "python": platform.python_version(),
+        },
+        "training_steps_per_s": {variant: best[variant]["steps_per_s"] for variant in VARIANTS},
+        "training_runs": training,
+        "env_step_us": env_step_us,
+        "scoring_us_per_sample": scoring,
+        "replay_bytes_per_frame": bytes_per_frame,
+        "ratios": ratios,
+        "targets": targets,
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--json", action="store_true", help="print the results as JSON")
+    parser.add_argument("--quick", action="store_true", help="a short run (for tests)")
+    parser.add_argument("--steps", type=int, default=None, help="timesteps per variant (a multiple of n_steps)")
+    parser.add_argument("--repeats", type=int, default=None, help="runs per variant (the best is reported)")
+    parser.add_argument("--device", default="cpu", help="torch device of the trained discriminator (e.g. cuda)")
+    args = parser.parse_args(argv)
+    results = run(args.quick, args.steps, args.repeats, args.device)
+    if args.json:
+        print(json.dumps(results, indent=2))
+    else:
+        for variant, value in results["training_steps_per_s"].items():
+            print(f"{variant:>16}: {value:8.1f} env steps/s")
+        print(f"{'env step':>16}: {results['env_step_us']:8.1f} us")
+        for key, value in results["scoring_us_per_sample"].items():
+            print(f"{key:>24}: {value:8.2f} us/sample")
+        for key, value in results["ratios"].items():
+            print(f"{key:>30}: {value:.3f}")
+        for key, (op, target, ok) in results["targets"].items():
+            print(f"target {key} {op} {target}: {'met' if ok else 'MISSED'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
