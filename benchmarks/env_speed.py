@@ -2,12 +2,13 @@
 
 * ``raw``: the bare ``mujoco.mj_step`` loop of one control step (same model, same
   substeps, same actions, same start states) vs this env's ``step``;
-* this env's ``reset`` vs dm_control's composer ``reset`` and ``step`` (the V2020
-  walker on a floor, ``GoToTarget`` task, same physics and control timesteps), plus
-  dm_control's suite ``humanoid_CMU`` step for scale;
+* this env's ``reset`` and ``step`` vs dm_control's composer ``reset`` and ``step`` (the
+  V2020 walker on a floor, ``GoToTarget`` task, same physics and control timesteps; its
+  step also against its own raw physics), plus dm_control's suite ``humanoid_CMU`` step;
 * ``SubprocVecEnv`` with 2 workers vs 1 worker, environment steps per second.
 
-Targets: step/raw <= 1.15, reset <= 2 ms, 2-worker speedup >= 1.6 (needs 2 free cores).
+Targets: step/raw <= 1.15, reset <= 2 ms, 2-worker speedup >= 1.6 (needs 2 free cores:
+the JSON records the load average, since other processes on the machine cap the speedup).
 
 Usage: ``python benchmarks/env_speed.py [--json] [--quick] [--motion walk]``
 """
@@ -220,6 +221,7 @@ def run(motion: str, quick: bool, control_freq: float = 30.0) -> dict[str, objec
         "physics_timestep": env.model.opt.timestep,
         "substeps": env.physics_substeps,
         "cpu_count": os.cpu_count(),
+        "load_average_1min_at_start": os.getloadavg()[0],
         "quick": quick,
     }
     results.update(time_env_vs_raw(env, episodes, steps))
@@ -231,6 +233,7 @@ def run(motion: str, quick: bool, control_freq: float = 30.0) -> dict[str, objec
     one = time_subproc(motion, control_freq, 1, subproc_steps)
     two = time_subproc(motion, control_freq, 2, subproc_steps)
     results.update({"subproc_1_steps_per_s": one, "subproc_2_steps_per_s": two, "subproc_speedup": two / one})
+    results["load_average_1min_at_end"] = os.getloadavg()[0]
     results["targets_met"] = {
         f"step_over_raw<={TARGET_STEP_OVER_RAW}": results["step_over_raw"] <= TARGET_STEP_OVER_RAW,
         f"env_reset_ms<={TARGET_RESET_MS}": results["env_reset_ms"] <= TARGET_RESET_MS,
