@@ -78,7 +78,8 @@ class CMUHumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
       ``info["pose_error/root_pos"]`` (m, Euclidean distance of the root positions),
       ``info["pose_error/root_rot"]`` (rad, geodesic angle between the root orientations)
       and ``info["pose_error/joints"]`` (rad, mean absolute hinge angle error);
-    * ``info["ref_time"]``: the clip time (s) the episode's reference is at now;
+    * ``info["ref_time"]``: the clip time (s) the episode's reference is at now, i.e. the
+      reset's clip time plus :attr:`time_since_reset` (not wrapped: a looping clip repeats);
     * :attr:`motion_clip`, :attr:`motion_type`, :attr:`control_freq` (Hz),
       :attr:`control_dt` (s), :attr:`time_since_reset` (s);
     * :meth:`reference_state` ``(time_since_reset) -> (qpos, qvel)``: the reference in the
