@@ -94,6 +94,7 @@ def measure_clip(deepmimic_dir: Path, name: str, fps: float, baseline_frames: in
         "penetration_cm": _cm(report.penetration),
         "stance_float_mean_cm": _cm(report.stance_float),
         "contact_foot_speed_m_s": round(report.contact_foot_speed, 3),
+        "foot_lock_shift_cm": _cm(report.foot_lock_shift),
         "seam_step_rad": round(report.seam_step, 4),
         "max_frame_step_rad": round(report.max_step, 4),
         "source_seam_gap_cm": _cm(report.source_seam_gap),

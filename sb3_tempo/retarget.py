@@ -75,6 +75,11 @@ _POSITION_WEIGHTS = {
 _ORIENTATION_WEIGHTS = {"root": 1.0, "thorax": 0.5, "head": 0.2}
 #: Harmonics of the cycle kept in the root/chest/neck heading of loops (see :func:`smooth_yaw`).
 TORSO_YAW_HARMONICS = 3
+_FOOT_PART_GEOMS = {
+    "lheel": ("lfoot", "lfoot_ch"), "ltoes": ("ltoes0", "ltoes1", "ltoes2"),
+    "rheel": ("rfoot", "rfoot_ch"), "rtoes": ("rtoes0", "rtoes1", "rtoes2"),
+}  # fmt: skip
+_PART_KEYPOINTS = {"lheel": "lankle", "ltoes": "ltoe", "rheel": "rankle", "rtoes": "rtoe"}
 _FOOT_GEOMS = {
     "left": ("lfoot", "lfoot_ch", "ltoes0", "ltoes1", "ltoes2"),
     "right": ("rfoot", "rfoot_ch", "rtoes0", "rtoes1", "rtoes2"),
@@ -466,7 +471,7 @@ class KeypointIKSolver:
             free = active
             for _ in range(3):  # drop hinges pinned at a limit that the step pushes outward
                 hessian = hessian_full[np.ix_(free, free)]
-                hessian[np.diag_indices_from(hessian)] += self.damping + regulariser[free]
+                hessian.flat[:: len(free) + 1] += self.damping + regulariser[free]
                 step[:] = 0.0
                 step[free] = np.linalg.solve(hessian, gradient_full[free])
                 pinned = self._pinned(q, step)
@@ -546,6 +551,8 @@ class RetargetReport:
     :param frames_per_second: IK frames solved per second of wall time.
     :param num_source_frames: frames solved (the source's).
     :param root_scale: factor applied to the source root trajectory.
+    :param foot_lock_shift: largest horizontal move (m) of a foot target made to pin its
+        contact phases; keypoint errors are measured against the moved targets.
     """
 
     keypoint_error_mean: dict[str, float]
@@ -563,6 +570,7 @@ class RetargetReport:
     frames_per_second: float
     num_source_frames: int
     root_scale: float
+    foot_lock_shift: float = 0.0
 
     def summary(self) -> str:
         """One line per group for the command line."""
@@ -587,6 +595,7 @@ def retarget_deepmimic(
     motion_type: str | None = None,
     character_path: str | os.PathLike | None = None,
     root_scale: float | None = None,
+    lock_feet: bool = True,
 ) -> tuple[MotionClip, RetargetReport]:
     """Retarget a DeepMimic humanoid3d motion onto the CMU humanoid.
 
@@ -596,6 +605,8 @@ def retarget_deepmimic(
     :param character_path: DeepMimic character file; default ``<motions dir>/../characters/humanoid3d.txt``.
     :param root_scale: factor for the root trajectory; default the CMU/DeepMimic leg length
         ratio, which keeps stance feet still (1.0 keeps DeepMimic's distance per cycle).
+    :param lock_feet: pin each foot's contact phases to one spot (:func:`lock_contact_feet`)
+        and solve again, removing the foot skating the source and the retargeting leave.
     :return: the clip and its quality report.
     """
     source_path = Path(source_path)
@@ -620,10 +631,21 @@ def retarget_deepmimic(
 
     started = time.perf_counter()
     qpos = solve_frames(solver, targets)
-    solve_seconds = time.perf_counter() - started
-
     if motion.is_loop:
         qpos = close_solution_loop(qpos, targets)
+    lock_shift = 0.0
+    if lock_feet:
+        grounded, _ = ground_feet(model, qpos, targets, motion.is_loop)
+        heights = foot_heights(model, grounded, _FOOT_PART_GEOMS)
+        contact = {
+            part: (h < _LOCK_CONTACT_HEIGHT) & (_target_speed(targets, _PART_KEYPOINTS[part], motion.is_loop) < _LOCK_SPEED)
+            for part, h in heights.items()
+        }
+        targets, lock_shift = lock_contact_feet(targets, contact, skeleton, motion.is_loop)
+        qpos = refine_frames(solver, targets, qpos)
+        if motion.is_loop:
+            qpos = close_solution_loop(qpos, targets)
+    solve_seconds = time.perf_counter() - started
     qpos, heights = ground_feet(model, qpos, targets, motion.is_loop)
     report_positions = {k: v + heights[:, None] * [0.0, 0.0, 1.0] for k, v in targets.positions.items()}
 
@@ -642,7 +664,7 @@ def retarget_deepmimic(
     )
     report = _measure(
         model, solver, qpos, report_positions, clip, solve_seconds, root_scale,
-        _source_seam_gap(character, raw_motion),
+        _source_seam_gap(character, raw_motion), lock_shift,
     )  # fmt: skip
     return clip, report
 
@@ -689,6 +711,122 @@ def solve_frames(
     return out
 
 
+def refine_frames(
+    solver: KeypointIKSolver, targets: KeypointTargets, qpos: np.ndarray, iterations: int = 12
+) -> np.ndarray:
+    """Solve every frame again from its previous solution (after the targets moved a little).
+
+    :param solver: the IK solver.
+    :param targets: the new targets.
+    :param qpos: (N, 63) earlier solutions, one warm start per frame.
+    :param iterations: iteration cap per frame.
+    """
+    positions = np.stack([targets.positions[k] for k in solver.position_names], axis=1)
+    orientations = np.stack([targets.orientations[b] for b in solver.orientation_names], axis=1)
+    out = np.empty_like(qpos)
+    for frame in range(targets.num_frames):
+        out[frame], _ = solver.solve(qpos[frame], positions[frame], orientations[frame], iterations)
+    return out
+
+
+def lock_contact_feet(
+    targets: KeypointTargets,
+    contact: dict[str, np.ndarray],
+    skeleton: CMUSkeleton,
+    loop: bool,
+    blend_frames: int = 2,
+) -> tuple[KeypointTargets, float]:
+    """Pin heels and toes to one horizontal spot during each of their contact phases.
+
+    While a heel touches the floor its ankle target moves horizontally to the phase's mean
+    ankle position; while the toes touch, the toe target likewise (a rolling foot pivots on
+    the part that is down). Pins fade in and out over ``blend_frames`` frames; the knee
+    target is recomputed from hip, ankle and the CMU bone lengths, in the source's knee plane.
+
+    :param targets: the targets to adjust.
+    :param contact: ``"lheel"``, ``"ltoes"``, ``"rheel"``, ``"rtoes"`` -> (N,) contact masks.
+    :param skeleton: CMU bone lengths.
+    :param loop: the frames are one closed cycle (the last repeats the first, one offset on).
+    :param blend_frames: frames over which a pin fades in before and out after a phase.
+    :return: the new targets and the largest horizontal move (m) made.
+    """
+    positions = {key: value.copy() for key, value in targets.positions.items()}
+    largest = 0.0
+    for part, keypoint in _PART_KEYPOINTS.items():
+        shift = _pin_shift(positions[keypoint][:, :2], contact[part], targets.cycle_offset[:2], loop, blend_frames)
+        positions[keypoint][:, :2] += shift
+        largest = max(largest, float(np.linalg.norm(shift, axis=1).max()))
+    for s in "lr":
+        positions[f"{s}knee"] = _knee_between(
+            positions[f"{s}hip"], positions[f"{s}ankle"], positions[f"{s}knee"],
+            skeleton.lengths["thigh"], skeleton.lengths["shin"],
+        )  # fmt: skip
+    return dataclasses.replace(targets, positions=positions), largest
+
+
+def _target_speed(targets: KeypointTargets, keypoint: str, loop: bool) -> np.ndarray:
+    """(N,) horizontal speed (m/s) of a keypoint target, central differences (cyclic for loops)."""
+    xy = targets.positions[keypoint][:, :2]
+    times = targets.times
+    if loop and len(xy) > 2:
+        cycle = times[-1]
+        padded = np.concatenate([[xy[-2] - targets.cycle_offset[:2]], xy, [xy[1] + targets.cycle_offset[:2]]])
+        padded_t = np.concatenate([[times[-2] - cycle], times, [cycle + times[1]]])
+    else:
+        padded = np.concatenate([xy[:1], xy, xy[-1:]])
+        padded_t = np.concatenate([times[:1], times, times[-1:]])
+    span = np.maximum(padded_t[2:] - padded_t[:-2], 1e-9)
+    return np.linalg.norm(padded[2:] - padded[:-2], axis=1) / span
+
+
+def _pin_shift(
+    xy: np.ndarray, contact: np.ndarray, cycle_offset: np.ndarray, loop: bool, blend_frames: int
+) -> np.ndarray:
+    """(N, 2) horizontal moves that hold ``xy`` at its phase mean during each contact phase."""
+    count = len(xy)
+    unique = count - 1 if loop else count
+    mask = np.asarray(contact[:unique], dtype=bool)
+    if not mask.any() or mask.all():
+        return np.zeros((count, 2))
+    # Walk the cycle from a free frame so that no contact phase wraps around the seam.
+    start = int(np.flatnonzero(~mask)[0]) if loop else 0
+    order = (np.arange(unique) + start) % unique
+    later = (order < start)[:, None]  # frames past the seam: one cycle further on
+    walked = xy[order] + later * cycle_offset
+    in_contact = mask[order]
+    shift = np.zeros((unique, 2))
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], in_contact.astype(int), [0]])))
+    for first, end in zip(edges[::2], edges[1::2]):
+        shift[first:end] = walked[first:end].mean(axis=0) - walked[first:end]
+        for k in range(1, blend_frames + 1):
+            fade = 1.0 - k / (blend_frames + 1)
+            before, after = first - k, end - 1 + k
+            if loop:  # fades may cross the ends of the walk, never the phase itself
+                before, after = before % unique, after % unique
+            if 0 <= before < unique and not in_contact[before]:
+                shift[before] += fade * shift[first]
+            if 0 <= after < unique and not in_contact[after]:
+                shift[after] += fade * shift[end - 1]
+    out = np.zeros((unique, 2))
+    out[order] = shift
+    return np.concatenate([out, out[:1]]) if loop else out
+
+
+def _knee_between(hip: np.ndarray, ankle: np.ndarray, knee: np.ndarray, thigh: float, shin: float) -> np.ndarray:
+    """Knee positions joining ``hip`` and ``ankle`` with the given bone lengths, in the plane
+    of the old ``knee`` (two-bone IK; out-of-reach ankles get a straight leg toward them)."""
+    reach = ankle - hip
+    distance = np.linalg.norm(reach, axis=-1, keepdims=True)
+    along = reach / np.maximum(distance, 1e-9)
+    distance = np.clip(distance, abs(thigh - shin) + 1e-6, thigh + shin - 1e-9)
+    a = (thigh**2 - shin**2 + distance**2) / (2.0 * distance)
+    b = np.sqrt(np.maximum(thigh**2 - a**2, 0.0))
+    bend = knee - hip
+    bend = bend - np.sum(bend * along, axis=-1, keepdims=True) * along
+    bend = bend / np.maximum(np.linalg.norm(bend, axis=-1, keepdims=True), 1e-9)
+    return hip + a * along + b * bend
+
+
 def close_solution_loop(qpos: np.ndarray, targets: KeypointTargets) -> np.ndarray:
     """Make the last solved frame exactly frame 0 moved by the cycle offset.
 
@@ -707,14 +845,21 @@ def close_solution_loop(qpos: np.ndarray, targets: KeypointTargets) -> np.ndarra
 _PLANTED_SPEED = 0.5  # m/s: a foot moving slower than this near the floor is in stance
 _PLANTED_HEIGHT = 0.05  # m
 _CONTACT_HEIGHT = 0.01  # m: a foot this close to the floor touches it
+_LOCK_CONTACT_HEIGHT = 0.015  # m: contact phases pinned by lock_contact_feet ...
+_LOCK_SPEED = 1.0  # m/s: ... are low and slow (a swinging foot may skim the floor fast)
 
 
-def foot_heights(model: mujoco.MjModel, qpos: np.ndarray) -> dict[str, np.ndarray]:
-    """Return side -> (N,) lowest point (m) of each foot's geoms (capsules and spheres) per frame."""
+def foot_heights(
+    model: mujoco.MjModel, qpos: np.ndarray, groups: dict[str, tuple[str, ...]] | None = None
+) -> dict[str, np.ndarray]:
+    """Return side -> (N,) lowest point (m) of each foot's geoms (capsules and spheres) per frame.
+
+    :param groups: name -> geom names to measure instead of whole feet (e.g. heels, toes).
+    """
     data = mujoco.MjData(model)
     geoms = {
         side: [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, mj_name(g)) for g in names]
-        for side, names in _FOOT_GEOMS.items()
+        for side, names in (groups or _FOOT_GEOMS).items()
     }
     out = {side: np.empty(len(qpos)) for side in geoms}
     for frame, q in enumerate(qpos):
@@ -862,20 +1007,15 @@ def _source_seam_gap(character: deepmimic.DeepMimicCharacter, motion: deepmimic.
 
 
 def _horizontal_speed(model: mujoco.MjModel, clip: MotionClip, body: int) -> np.ndarray:
-    """(T,) horizontal speed (m/s) of a body's origin, central differences, cyclic for loops."""
-    data = mujoco.MjData(model)
-    xy = np.empty((clip.num_frames, 2))
-    for frame, q in enumerate(clip.qpos):
-        data.qpos[:] = q
-        mujoco.mj_kinematics(model, data)
-        xy[frame] = data.xpos[body, :2]
-    if clip.loop:
-        after = xy[:1] + clip.cycle_offset[:2]
-        before = xy[-1:] - clip.cycle_offset[:2]
-    else:
-        after, before = xy[-1:], xy[:1]
-    padded = np.concatenate([before, xy, after])
-    return np.linalg.norm(padded[2:] - padded[:-2], axis=1) * clip.fps / 2.0
+    """(T,) horizontal speed (m/s) of a body's origin over a clip's frames (cyclic for loops)."""
+    qpos, times = clip.qpos, np.arange(clip.num_frames) / clip.fps
+    if clip.loop:  # append the closing frame: _track_speed expects one closed cycle
+        closing = clip.qpos[:1].copy()
+        closing[0, :3] += clip.cycle_offset
+        qpos = np.concatenate([qpos, closing])
+        times = np.arange(clip.num_frames + 1) / clip.fps
+    speed = _track_speed(model, qpos, times, body, clip.loop, clip.cycle_offset)
+    return speed[: clip.num_frames]
 
 
 def _contact_slide_speeds(model: mujoco.MjModel, clip: MotionClip) -> np.ndarray:
@@ -913,6 +1053,7 @@ def _measure(
     solve_seconds: float,
     root_scale: float,
     source_seam_gap: float,
+    lock_shift: float,
 ) -> RetargetReport:
     errors = np.empty((len(qpos), len(KEYPOINTS)))
     for frame, q in enumerate(qpos):
@@ -951,6 +1092,7 @@ def _measure(
         frames_per_second=len(qpos) / max(solve_seconds, 1e-9),
         num_source_frames=len(qpos),
         root_scale=float(root_scale),
+        foot_lock_shift=float(lock_shift),
     )
 
 

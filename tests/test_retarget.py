@@ -245,3 +245,44 @@ def test_benchmark_quick_mode_prints_json(deepmimic_dir: Path, capsys) -> None:
     assert walk["leg_error_mean_cm"] < 1.0 and walk["seam_step_rad"] <= walk["max_frame_step_rad"]
     assert walk["baseline"]["warm_start_speedup"] > 1.0
     assert set(walk["keypoints_cm"]) == set(retarget.KEYPOINTS)
+
+
+def test_contact_pins_hold_a_sliding_foot_still() -> None:
+    count = 13  # a closed loop: frame 12 repeats frame 0 one cycle on
+    times = np.arange(count) / 12.0
+    offset = np.array([1.2, 0.0])
+    xy = np.stack([1.2 * times + 0.05 * np.sin(2 * np.pi * times), np.zeros(count)], axis=1)
+    contact = np.zeros(count, dtype=bool)
+    contact[[11, 12, 0, 1, 2]] = True  # a contact phase across the seam
+    xy[[11, 12, 0, 1, 2], 0] = [1.2 * 11 / 12 - 0.05, 1.2 - 0.1, -0.1, -0.08, -0.06]  # the foot slides
+    shift = retarget._pin_shift(xy, contact, offset, loop=True, blend_frames=2)
+    pinned = xy + shift
+    walked = np.r_[pinned[11, 0] - 1.2, pinned[0, 0], pinned[1, 0], pinned[2, 0]]
+    np.testing.assert_allclose(walked, walked[0], atol=1e-12)  # one spot for the whole phase
+    np.testing.assert_allclose(pinned[12], pinned[0] + offset)  # still a closed loop
+    np.testing.assert_allclose(shift[5:9], 0.0)  # swing frames far from contact are untouched
+    assert 0.0 < np.abs(shift[3, 0]) < np.abs(shift[2, 0])  # faded out after the phase
+
+
+def test_knee_between_keeps_bone_lengths_and_bend_plane() -> None:
+    hip = np.array([[0.0, 0.0, 1.0]])
+    ankle = np.array([[0.1, 0.0, 0.2]])
+    old_knee = np.array([[0.3, 0.0, 0.6]])
+    knee = retarget._knee_between(hip, ankle, old_knee, 0.45, 0.45)
+    assert np.linalg.norm(knee - hip) == pytest.approx(0.45) and np.linalg.norm(ankle - knee) == pytest.approx(0.45)
+    assert knee[0, 1] == pytest.approx(0.0) and knee[0, 0] > 0.05  # same plane, bent forward
+
+
+def test_smooth_yaw_removes_a_one_frame_heading_jump() -> None:
+    times = np.linspace(0.0, 1.0, 25)
+    yaw = np.radians(4.0) * np.sin(2 * np.pi * times)
+    yaw[12:] += np.radians(7.0)  # a mirrored half-cycle restarting its heading
+    yaw[-1] = yaw[0]
+    tilt = quat_from_axis_angle(np.array([0.0, 0.0, 1.0]), 0.1)  # keep a lean about DeepMimic's z
+    rotations = quat_multiply(quat_from_axis_angle(np.array([0.0, 1.0, 0.0]), yaw), tilt)
+    smooth = retarget.smooth_yaw(rotations, times, harmonics=3)
+    heading = np.unwrap(retarget._heading_about(smooth, np.array([0.0, 1.0, 0.0])))
+    assert np.max(np.abs(np.diff(heading))) < np.radians(3.0)  # the raw jump is 7+ degrees
+    assert heading[-1] == pytest.approx(heading[0])  # periodic
+    lean = quat_distance(smooth, quat_from_axis_angle(np.array([0.0, 1.0, 0.0]), heading))
+    np.testing.assert_allclose(lean, 0.1, atol=1e-6)  # tilt untouched
