@@ -3,20 +3,27 @@
 Pipeline (:func:`retarget_deepmimic`):
 
 1. read the DeepMimic motion and character (:mod:`sb3_tempo.deepmimic`) and close the
-   source loop (the last frame of a ``wrap`` clip should be the first one moved by the
-   cycle's root translation; the residual is spread over the cycle);
-2. build CMU keypoint targets (:class:`KeypointTargets`): DeepMimic's bone directions with
-   the CMU humanoid's own bone lengths, chained from the root, plus orientation targets for
-   the root, thorax, head and feet, all converted from DeepMimic's y-up/+x-facing world to
-   the CMU world (z up, facing +x);
+   source loop (:func:`close_source_loop`): the last frame of a ``wrap`` clip becomes the
+   first one moved by the cycle's root translation (heading drift by a centred ramp over
+   the cycle, the rest of the residual near the seam);
+2. build CMU keypoint targets (:func:`build_targets`): DeepMimic's bone directions with the
+   CMU humanoid's own bone lengths, chained from the root (root trajectory scaled by the
+   leg-length ratio), plus orientation targets for the root, thorax and head, converted
+   from DeepMimic's y-up/+x-facing world to the CMU world (z up, facing +x). The torso
+   heading of loops is low-passed (:func:`smooth_yaw`): the mirrored half-cycles of the
+   DeepMimic clips restart their heading with a one-frame jump;
 3. solve every source frame by damped least squares with MuJoCo Jacobians
-   (:class:`KeypointIKSolver`), warm-started from the previous frame, hinges clipped to
+   (:class:`KeypointIKSolver`), warm-started from the previous frame, hinges kept within
    their ranges;
-4. close the loop on the solution, ground the feet, resample to the control rate
-   (slerp for the root) and derive velocities with ``mj_differentiatePos``.
+4. close the loop on the solution, pin heels and toes during their contact phases
+   (:func:`lock_contact_feet`) and solve again, ground the feet (:func:`ground_feet`),
+   resample to the control rate (slerp for the root) and derive velocities with
+   ``mj_differentiatePos`` (:func:`finite_difference_velocities`).
 
-The CMU shoulders cannot reach DeepMimic's jog/run arm swing within their ranges: the
-solver respects the limits and :class:`RetargetReport` states the residual per keypoint.
+The CMU ankle has no roll hinge, so the feet get position targets (ankle, toes), not an
+orientation target. The CMU shoulders cannot reach DeepMimic's jog/run arm swing within
+their ranges: the solver respects the limits and :class:`RetargetReport` states the
+residual per keypoint.
 """
 
 from __future__ import annotations
@@ -244,7 +251,7 @@ def build_targets(
     motion: deepmimic.DeepMimicMotion,
     skeleton: CMUSkeleton,
     root_scale: float,
-    torso_yaw_harmonics: "int | None" = None,
+    torso_yaw_harmonics: int = TORSO_YAW_HARMONICS,
 ) -> KeypointTargets:
     """Build CMU keypoint targets keeping DeepMimic's bone directions and the CMU bone lengths.
 
@@ -254,12 +261,10 @@ def build_targets(
     :param root_scale: factor applied to the root trajectory (CMU/DeepMimic leg length keeps
         the stance feet from sliding).
     :param torso_yaw_harmonics: for loops, keep only this many harmonics of the world yaw of
-        the root, chest and neck (see :func:`smooth_yaw`); ``None`` keeps the source's yaw.
+        the root, chest and neck (see :func:`smooth_yaw`); 0 keeps the source's yaw.
     """
     positions_dm, rotations_dm = deepmimic.forward_kinematics(character, motion)
     joint = {name: k for k, name in enumerate(character.names)}
-    if torso_yaw_harmonics is None:
-        torso_yaw_harmonics = TORSO_YAW_HARMONICS
     if motion.is_loop and torso_yaw_harmonics > 0:
         rotations_dm = rotations_dm.copy()
         for name in ("root", "chest", "neck"):
@@ -322,9 +327,10 @@ def seam_blend(times: np.ndarray, window: float = 0.25) -> np.ndarray:
 def smooth_yaw(rotations: np.ndarray, times: np.ndarray, harmonics: int) -> np.ndarray:
     """Low-pass the heading (yaw about DeepMimic's vertical) of one cycle of world rotations.
 
-    The DeepMimic walk, jog and run cycles are built from two mirrored halves whose root
-    and chest headings restart at the half-cycle: a 4-14 degree yaw jump in one frame that
-    the legs hide but a physical character cannot make. A periodic least-squares Fourier fit
+    The DeepMimic walk and run cycles are built from two mirrored halves whose root and
+    chest headings restart at the half-cycle: a 4-14 degree yaw jump in one frame that the
+    legs hide but a physical character cannot make (jog drifts 8 degrees and jumps back at
+    the seam). A periodic least-squares Fourier fit
     with ``harmonics`` harmonics keeps the pelvis and chest swing and removes the jumps;
     only yaw changes, tilt is kept.
 
@@ -388,7 +394,8 @@ class KeypointIKSolver:
     """Damped least squares IK over the CMU humanoid's root and (most) hinges.
 
     Minimises weighted keypoint position and body orientation errors per frame, Jacobians
-    from ``mujoco.mj_jacBody``; hinges are clipped to their ranges after every step.
+    from ``mujoco.mj_jacBody``; hinges are clipped to their ranges after every step, and a
+    hinge resting on a limit that the step would push past leaves the step (an active set).
 
     :param model: the CMU humanoid model.
     :param damping: Levenberg-Marquardt damping added to the normal equations.
@@ -635,12 +642,7 @@ def retarget_deepmimic(
         qpos = close_solution_loop(qpos, targets)
     lock_shift = 0.0
     if lock_feet:
-        grounded, _ = ground_feet(model, qpos, targets, motion.is_loop)
-        heights = foot_heights(model, grounded, _FOOT_PART_GEOMS)
-        contact = {
-            part: (h < _LOCK_CONTACT_HEIGHT) & (_target_speed(targets, _PART_KEYPOINTS[part], motion.is_loop) < _LOCK_SPEED)
-            for part, h in heights.items()
-        }
+        contact = contact_phases(model, qpos, targets, motion.is_loop)
         targets, lock_shift = lock_contact_feet(targets, contact, skeleton, motion.is_loop)
         qpos = refine_frames(solver, targets, qpos)
         if motion.is_loop:
@@ -727,6 +729,23 @@ def refine_frames(
     for frame in range(targets.num_frames):
         out[frame], _ = solver.solve(qpos[frame], positions[frame], orientations[frame], iterations)
     return out
+
+
+def contact_phases(
+    model: mujoco.MjModel, qpos: np.ndarray, targets: KeypointTargets, loop: bool
+) -> dict[str, np.ndarray]:
+    """Return ``"lheel"``, ``"ltoes"``, ``"rheel"``, ``"rtoes"`` -> (N,) masks of floor contact.
+
+    A heel or toe touches the floor in a frame when, once the clip is grounded, it is within
+    1.5 cm of the floor and its keypoint target (ankle, toe) moves slower than 1 m/s: a
+    swinging foot may skim the floor, but fast.
+    """
+    grounded, _ = ground_feet(model, qpos, targets, loop)
+    heights = foot_heights(model, grounded, _FOOT_PART_GEOMS)
+    return {
+        part: (h < _LOCK_CONTACT_HEIGHT) & (_target_speed(targets, _PART_KEYPOINTS[part], loop) < _LOCK_SPEED)
+        for part, h in heights.items()
+    }
 
 
 def lock_contact_feet(
