@@ -8,8 +8,9 @@ Usage::
 
 Per clip: keypoint error (legs and arms apart, per keypoint), foot penetration, stance float,
 the loop seam step against the clip's largest frame-to-frame step, and frames solved per
-second. Baselines measured in the same run: the seam jump without loop closure and the
-solve rate without warm starts (every frame from the neutral pose), reported as ratios.
+second. Baselines measured in the same run: the seam step of a naive loop of the unclosed
+source (frames 0..N-2 then frame 0 again) and the solve rate without warm starts (every
+frame from the neutral pose), reported as ratios.
 """
 
 from __future__ import annotations
@@ -62,7 +63,9 @@ def measure_clip(deepmimic_dir: Path, name: str, fps: float, baseline_frames: in
     targets = retarget.build_targets(character, raw, skeleton, report.root_scale)
     solver = retarget.KeypointIKSolver(model)
     unclosed = retarget.solve_frames(solver, targets)
-    unclosed_seam = float(np.max(np.abs(unclosed[-1, 7:] - unclosed[0, 7:])))
+    # A naive loop plays the unique frames 0..N-2 and wraps to frame 0.
+    unclosed_seam = float(np.max(np.abs(unclosed[0, 7:] - unclosed[-2, 7:])))
+    unclosed_max_step = float(np.max(np.abs(np.diff(unclosed[:-1, 7:], axis=0))))
     positions = np.stack([targets.positions[k] for k in solver.position_names], axis=1)
     orientations = np.stack([targets.orientations[b] for b in solver.orientation_names], axis=1)
     started = time.perf_counter()
@@ -101,6 +104,7 @@ def measure_clip(deepmimic_dir: Path, name: str, fps: float, baseline_frames: in
         "frames_per_second": round(report.frames_per_second, 1),
         "baseline": {
             "unclosed_seam_step_rad": round(unclosed_seam, 4),
+            "unclosed_max_frame_step_rad": round(unclosed_max_step, 4),
             "seam_step_ratio": round(report.seam_step / max(unclosed_seam, 1e-9), 3),
             "cold_start_frames_per_second": round(cold_fps, 1),
             "warm_start_speedup": round(report.frames_per_second / max(cold_fps, 1e-9), 2),
