@@ -24,7 +24,10 @@ Two reward paths:
   after each discriminator update.
 
 Both paths give the same rewards for the same weights and trajectory (up to float32
-round-off). Note: with ``VecNormalize(norm_reward=True)`` the batched path writes
+round-off). A ``Monitor`` outside the wrapper (SB3 adds one when given a bare gymnasium env)
+sums the placeholders on the batched path, so ``rollout/ep_rew_mean`` reads 0 there; watch
+``tempo/reward_mean`` instead (``make_vec_env`` puts its Monitor inside the wrapper, so
+``ep_rew_mean`` shows the env's own reward). Note: with ``VecNormalize(norm_reward=True)`` the batched path writes
 *unnormalised* rewards (the style reward ``D`` is already in [0, 1]); use
 ``norm_reward=False`` or the per-step path if you want VecNormalize to scale them.
 """
