@@ -121,7 +121,14 @@ class TempoCallback(BaseCallback):
                         f"env: env {index} has {key}={other[key]!r} but env 0 has {spec[key]!r}; "
                         "all envs of one TempoCallback must share the motion, control rate and configuration"
                     )
-        self.config: TempoConfig = TempoConfig.from_dict(spec["config"]) if config is None else get_config(config)
+        wrapper_config = TempoConfig.from_dict(spec["config"])
+        self.config: TempoConfig = wrapper_config if config is None else get_config(config)
+        for field in ("task_weight", "style_weight", "reward_transform"):
+            if getattr(self.config, field) != getattr(wrapper_config, field):
+                raise ValueError(
+                    f"config: {field}={getattr(self.config, field)!r} but the env's TempoRewardWrapper uses "
+                    f"{getattr(wrapper_config, field)!r}; both reward paths must combine rewards alike"
+                )
         self.motion_type: str = spec["motion_type"]
         self.control_dt: float = float(spec["control_dt"])
         self.n_envs: int = len(specs)
@@ -196,6 +203,7 @@ class TempoCallback(BaseCallback):
                 self.replay.start_episode(index, history)
         self._last_train_step = self.num_timesteps
         self._next_log_step = (self.num_timesteps // self.log_interval + 1) * self.log_interval
+        self._pending = []  # a new learn() may restart the step count
 
     def _on_rollout_start(self) -> None:
         self._reset_rollout_storage()

@@ -13,6 +13,9 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNormalize
 
+import gymnasium as gym
+from stable_baselines3 import PPO
+
 from sb3_tempo.callback import LOG_KEYS, TempoCallback, TempoCheckpointCallback, level_log_keys, load_discriminator
 from sb3_tempo.envs import CMUHumanoidEnv
 from sb3_tempo.ppo import TempoPPO
@@ -206,6 +209,9 @@ def test_clear_errors():
         TempoCallback(env, motions=[synthetic_clip("walk")])
     with pytest.raises(ValueError, match="same config"):
         TempoCallback(env, config=small("run3"))
+    with pytest.raises(ValueError, match="task_weight=0.5 but the env's TempoRewardWrapper uses 0.0"):
+        TempoCallback(env, config=small("run1", task_weight=0.5))
+    TempoCallback(env, config=small("run1", disc_updates=3, warm_start=10))  # training settings may differ
     with pytest.raises(ValueError, match="not wrapped with TempoRewardWrapper"):
         TempoCallback(make_vec_env("Pendulum-v1", n_envs=1))
     mixed = DummyVecEnv([lambda: make_env("run1"), lambda: make_env("run3")])
@@ -247,3 +253,19 @@ def test_vec_normalize_uses_raw_states_from_infos(tmp_path):
     normalised = VecNormalize(vec_env("run1", n_envs=1))
     with pytest.warns(UserWarning, match="norm_reward"):
         ppo(normalised, n_steps=32).learn(32, callback=TempoCallback(normalised))
+
+
+def test_quickstart_with_plain_sb3_ppo_gym_make_and_make_vec_env(tmp_path):
+    # The README's two lines, with plain SB3 PPO on the registered id.
+    env = TempoRewardWrapper(gym.make("sb3_tempo/CMUHumanoid-Run-v0"), small("run4"))
+    model = PPO("MlpPolicy", env, n_steps=64, batch_size=32, n_epochs=1, policy_kwargs=POLICY)
+    callback = TempoCallback(env, discriminator_updates=1)
+    model.learn(128, callback=callback)
+    assert callback.batched and callback.disc_updates_done == 2 and len(callback.replay) == 128  # warm at 64 (40 needed)
+    assert all(info["r"] == 0.0 for info in model.ep_info_buffer)  # SB3's Monitor outside: batched placeholders
+    venv = make_vec_env(
+        "sb3_tempo/CMUHumanoid-Run-v0", n_envs=2, wrapper_class=TempoRewardWrapper, wrapper_kwargs=dict(config=small("run4"))
+    )
+    model = PPO("MlpPolicy", venv, n_steps=32, batch_size=32, n_epochs=1, policy_kwargs=POLICY)
+    model.learn(128, callback=TempoCallback(venv, discriminator_updates=1))
+    assert model.ep_info_buffer and np.mean([info["r"] for info in model.ep_info_buffer]) > 0.5  # Monitor inside: env reward
