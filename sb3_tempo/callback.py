@@ -267,10 +267,14 @@ class TempoCallback(BaseCallback):
         self._rollout_env_rewards: list[np.ndarray] = []
         self._rollout_records: list[dict[str, Any]] = []
 
-    def rollout_windows(self, env_index: int) -> np.ndarray:
-        """Return the ``(n_steps, max_window, 125)`` windows of the current rollout for one env."""
+    def rollout_windows(self, env_index: int, start: int = 0, stop: int | None = None) -> np.ndarray:
+        """Return the ``(steps, max_window, 125)`` windows ending at rollout steps ``start:stop`` of one env.
+
+        Window ``t`` is the state history the env's wrapper scored at step ``t``: the episode's
+        reference-filled start rows, then the states after each step.
+        """
         frames = np.concatenate(self._frames[env_index])
-        ends = np.array([e[env_index] for e in self._rollout_ends], dtype=np.int64)
+        ends = np.array([e[env_index] for e in self._rollout_ends[start:stop]], dtype=np.int64)
         offsets = np.arange(self.max_window) - (self.max_window - 1)
         return frames[ends[:, None] + offsets[None, :]]
 
@@ -279,16 +283,12 @@ class TempoCallback(BaseCallback):
         n_steps = len(self._rollout_ends)
         outputs: dict[str, np.ndarray] = {}
         for env_index in range(self.n_envs):
-            frames = np.concatenate(self._frames[env_index])
-            ends = np.array([e[env_index] for e in self._rollout_ends], dtype=np.int64)
-            offsets = np.arange(self.max_window) - (self.max_window - 1)
             for start in range(0, n_steps, _SCORE_CHUNK):
-                chunk = ends[start : start + _SCORE_CHUNK]
-                scores = self.discriminator.score(frames[chunk[:, None] + offsets[None, :]], batch_size=_SCORE_CHUNK)
-                for key, value in scores.items():
+                windows = self.rollout_windows(env_index, start, start + _SCORE_CHUNK)
+                for key, value in self.discriminator.score(windows, batch_size=_SCORE_CHUNK).items():
                     if key not in outputs:
                         outputs[key] = np.empty((n_steps, self.n_envs), dtype=np.float32)
-                    outputs[key][start : start + len(chunk), env_index] = value
+                    outputs[key][start : start + len(windows), env_index] = value
         return outputs
 
     def _write_batched_rewards(self) -> None:
