@@ -13,7 +13,7 @@ bytes per frame w60 / w30 = 1.0.
 The per-step path scores in the env's process on the CPU; ``--device cuda`` puts the
 callback's discriminator (training and batched scoring) on a GPU.
 
-Usage: ``python benchmarks/throughput.py [--json] [--quick] [--steps N] [--repeats R] [--device cuda]``
+Usage: ``python benchmarks/throughput.py [--json] [--quick] [--steps N] [--repeats R] [--device cuda] [--threads T]``
 """
 
 from __future__ import annotations
@@ -101,8 +101,8 @@ def replay_bytes_per_frame(window: int) -> float:
     return PolicyReplayBuffer(capacity=CONFIGS["run4"].replay_capacity, max_window=window).bytes_per_frame
 
 
-def run(quick: bool, steps: int | None, repeats: int | None, device: str = "cpu") -> dict[str, Any]:
-    torch.set_num_threads(1)  # a shared 2-core machine: one thread for every variant alike
+def run(quick: bool, steps: int | None, repeats: int | None, device: str = "cpu", threads: int = 1) -> dict[str, Any]:
+    torch.set_num_threads(threads)  # default 1: a shared machine, one thread for every variant alike
     steps = steps or (768 if quick else 4096)
     n_steps = 256 if quick else 1024
     repeats = repeats or (1 if quick else 2)
@@ -180,8 +180,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--steps", type=int, default=None, help="timesteps per variant (a multiple of n_steps)")
     parser.add_argument("--repeats", type=int, default=None, help="runs per variant (the best is reported)")
     parser.add_argument("--device", default="cpu", help="torch device of the trained discriminator (e.g. cuda)")
+    parser.add_argument("--threads", type=int, default=1, help="torch CPU threads")
     args = parser.parse_args(argv)
-    results = run(args.quick, args.steps, args.repeats, args.device)
+    results = run(args.quick, args.steps, args.repeats, args.device, args.threads)
     if args.json:
         print(json.dumps(results, indent=2))
     else:

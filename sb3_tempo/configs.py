@@ -48,7 +48,8 @@ class TempoConfig:
     :param disc_lr: discriminator Adam learning rate.
     :param disc_batch_size: reference and policy windows per discriminator update (each).
     :param disc_updates: discriminator updates after each rollout (on-policy) or per
-        ``disc_train_freq`` steps (off-policy).
+        ``disc_train_freq`` steps (off-policy). The paper gives no count; 10 keeps the
+        discriminator's cost below the rollout's at ``n_steps >= 1024`` on a CPU.
     :param replay_capacity: policy frames kept in the replay buffer.
     :param warm_start: policy frames needed before the discriminator trains.
     :param reward_transform: how a D probability becomes a reward: ``"d"`` (the paper: the
