@@ -1,0 +1,32 @@
+# rl-zoo3 hyperparameters: Tempo-Match Run 4 (adaptive global windows 60 walk / 45 jog / 30 run)
+# on the CMU humanoid, with the paper's PPO settings where the zoo allows them.
+#
+#   python -m rl_zoo3.train --algo ppo --env sb3_tempo/CMUHumanoid-Run-v0 --gym-packages sb3_tempo \
+#       -conf benchmarks/zoo/tempo_ppo.yml
+#
+# * env_wrapper: the zoo applies it inside make_vec_env (after Monitor), with these kwargs.
+# * callback: the zoo builds callbacks without the env, so this is LazyTempoCallback, which
+#   builds the TempoCallback from model.get_env() when learning starts.
+# * learning_rate: `--algo ppo` is SB3's PPO, with ONE learning rate for actor and critic;
+#   the paper's separate rates (actor 2e-4, critic 1e-3) need sb3_tempo.TempoPPO (see the
+#   examples/). 2e-4 is the paper's actor rate.
+# * The zoo's EvalCallback (--eval-freq, default 25,000 > n_timesteps) scores with the eval
+#   env's own, untrained discriminator copy: its rewards mean nothing; read tempo/reward_mean.
+sb3_tempo/CMUHumanoid-Run-v0: &tempo_run4
+  n_envs: 1
+  n_timesteps: !!float 1e4
+  policy: 'MlpPolicy'
+  n_steps: 2048
+  batch_size: 32
+  n_epochs: 10
+  clip_range: 0.2
+  learning_rate: !!float 2e-4
+  env_wrapper:
+    - sb3_tempo.wrapper.TempoRewardWrapper:
+        config: run4
+  callback:
+    - sb3_tempo.experiment.LazyTempoCallback:
+        log_interval: 100
+
+sb3_tempo/CMUHumanoid-Jog-v0: *tempo_run4
+sb3_tempo/CMUHumanoid-Walk-v0: *tempo_run4

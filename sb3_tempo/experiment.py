@@ -1,0 +1,309 @@
+"""One training job of the paper's study, and the metrics it records.
+
+:class:`TrainingJob` names a run (configuration x motion x seed, with the paper's PPO
+settings by default); :func:`run_training_job` trains it and returns a plain-Python result
+(metrics every ``log_interval`` steps, final values, wall time, errors). The study
+(``benchmarks/paper.py``) sends jobs to worker processes or to Ray workers, which import this
+installed module (not the benchmark script), so a job and its result are plain dicts.
+
+:class:`RecordingTempoCallback` is a :class:`~sb3_tempo.callback.TempoCallback` that also keeps
+the rows it logs in memory (``history``), and :class:`LazyTempoCallback` builds its
+TempoCallback from the model's env when training starts, for tools that instantiate callbacks
+without an env (rl-zoo3's ``callback:`` entries).
+
+The examples in ``examples/`` do not use this module: they show the plain SB3 calls.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import time
+import traceback
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from sb3_tempo.callback import TempoCallback
+from sb3_tempo.configs import CONFIGS, PAPER_PPO, get_config
+from sb3_tempo.envs import ENV_IDS
+
+#: Columns of a metrics row, in order (``d_local``/``d_global`` are NaN for baseline AMP, ``d_amp``
+#: is NaN for Tempo-Match). ``reward`` is the mean style reward (D) the policy received over the
+#: last ``log_interval`` steps; ``d_<level>`` are each level's D on the discriminator's policy
+#: batch; ``disc_loss`` is the discriminator's BCE loss of its last update.
+METRIC_COLUMNS: tuple[str, ...] = (
+    "step",
+    "reward",
+    "pose_error",
+    "disc_loss",
+    "d_ref",
+    "d_policy",
+    "accuracy",
+    "d_local",
+    "d_global",
+    "d_amp",
+)
+_LOG_KEY_TO_COLUMN = {
+    "tempo/reward_mean": "reward",
+    "tempo/pose_error": "pose_error",
+    "tempo/disc_loss": "disc_loss",
+    "tempo/d_ref": "d_ref",
+    "tempo/d_policy": "d_policy",
+    "tempo/accuracy": "accuracy",
+    "tempo/d_local_policy": "d_local",
+    "tempo/d_global_policy": "d_global",
+    "tempo/d_amp_policy": "d_amp",
+}
+#: Final values are means over the rows of the last this many steps (10 rows at the paper's 100).
+FINAL_WINDOW_STEPS = 1000
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainingJob:
+    """One run of the study: a configuration trained on one motion with one seed.
+
+    :param config: configuration name, ``"run0"`` ... ``"run4"``.
+    :param motion: ``"walk"``, ``"jog"`` or ``"run"``.
+    :param seed: seed of PPO, the env and the discriminator's sampling.
+    :param total_timesteps: environment steps (the paper: 10,000).
+    :param n_steps: PPO rollout length (SB3's default 2048).
+    :param n_epochs: PPO epochs per rollout (SB3's default 10).
+    :param batch_size: PPO minibatch size (the paper: 32).
+    :param disc_hidden: discriminator hidden sizes; ``None`` keeps the configuration's (1024, 1024).
+    :param warm_start: policy frames before the discriminator trains; ``None`` keeps the configuration's.
+    :param log_interval: metrics every this many steps (the paper: 100).
+    :param torch_threads: torch CPU threads in the job's process (1 when several jobs share a machine).
+    """
+
+    config: str
+    motion: str
+    seed: int = 0
+    total_timesteps: int = PAPER_PPO.total_timesteps
+    n_steps: int = 2048
+    n_epochs: int = 10
+    batch_size: int = PAPER_PPO.batch_size
+    disc_hidden: tuple[int, ...] | None = None
+    warm_start: int | None = None
+    log_interval: int = PAPER_PPO.log_interval
+    torch_threads: int = 1
+
+    def __post_init__(self) -> None:
+        if self.config not in CONFIGS:
+            raise ValueError(f"config: expected one of {', '.join(CONFIGS)}, got {self.config!r}")
+        if self.motion not in ENV_IDS:
+            raise ValueError(f"motion: expected one of {', '.join(ENV_IDS)}, got {self.motion!r}")
+        for name in ("total_timesteps", "n_steps", "n_epochs", "batch_size", "log_interval", "torch_threads"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"{name}: expected a positive int, got {value!r}")
+        if self.disc_hidden is not None:
+            object.__setattr__(self, "disc_hidden", tuple(int(h) for h in self.disc_hidden))
+
+    @property
+    def name(self) -> str:
+        """The run's folder name, e.g. ``run4-run-seed0``."""
+        return f"{self.config}-{self.motion}-seed{self.seed}"
+
+    def to_dict(self) -> dict[str, Any]:
+        """The fields as plain Python values (what travels to a worker)."""
+        data = dataclasses.asdict(self)
+        if data["disc_hidden"] is not None:
+            data["disc_hidden"] = list(data["disc_hidden"])
+        return data
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> "TrainingJob":
+        """Inverse of :meth:`to_dict`."""
+        values = dict(data)
+        if values.get("disc_hidden") is not None:
+            values["disc_hidden"] = tuple(values["disc_hidden"])
+        return cls(**values)
+
+
+class RecordingTempoCallback(TempoCallback):
+    """A :class:`TempoCallback` that also keeps every logged row in :attr:`history`.
+
+    Each entry is ``{"step": int, "tempo/...": float, ...}``: the same values the callback
+    writes to SB3's logger every ``log_interval`` steps.
+    """
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.history: list[dict[str, float]] = []
+
+    def _write_row(self, values: dict[str, float], step: int) -> None:
+        self.history.append({"step": int(step), **{key: float(value) for key, value in values.items()}})
+        super()._write_row(values, step)
+
+
+class LazyTempoCallback(TempoCallback):
+    """A :class:`TempoCallback` built from the model's env when training starts.
+
+    For tools that create callbacks without an env, such as rl-zoo3's ``callback:`` entries
+    (``sb3_tempo.experiment.LazyTempoCallback: {log_interval: 100}``). The keyword arguments
+    are :class:`TempoCallback`'s, less ``env``; the env is ``model.get_env()`` (its envs must
+    be wrapped with :class:`~sb3_tempo.wrapper.TempoRewardWrapper`).
+
+    :param kwargs: forwarded to :class:`TempoCallback` once the env is known.
+    """
+
+    def __init__(self, **kwargs: Any) -> None:
+        if "env" in kwargs:
+            raise TypeError("LazyTempoCallback: takes the env from the model; use TempoCallback(env, ...) to pass one")
+        self._tempo_kwargs = kwargs
+        self._built = False
+        # Only BaseCallback's state until the model (and its env) is known.
+        super(TempoCallback, self).__init__(kwargs.get("verbose", 0))
+
+    def init_callback(self, model: Any) -> None:
+        if not self._built:
+            env = model.get_env()
+            if env is None:
+                raise ValueError("LazyTempoCallback: the model has no env; create it with env=... before learn()")
+            TempoCallback.__init__(self, env, **self._tempo_kwargs)
+            self._built = True
+        super().init_callback(model)
+
+
+def _rows_from_history(history: Sequence[dict[str, float]]) -> list[dict[str, float]]:
+    rows = []
+    for entry in history:
+        row = {column: math.nan for column in METRIC_COLUMNS}
+        row["step"] = int(entry["step"])
+        for key, column in _LOG_KEY_TO_COLUMN.items():
+            if key in entry:
+                row[column] = float(entry[key])
+        rows.append(row)
+    return rows
+
+
+def final_values(rows: Sequence[dict[str, float]], window_steps: int = FINAL_WINDOW_STEPS) -> dict[str, float]:
+    """Mean of each metric over the rows of the last ``window_steps`` steps (NaNs ignored).
+
+    :param rows: metric rows (``METRIC_COLUMNS``) in step order.
+    :param window_steps: how many final steps count.
+    """
+    if not rows:
+        return {column: math.nan for column in METRIC_COLUMNS if column != "step"}
+    last = rows[-1]["step"]
+    tail = [row for row in rows if row["step"] > last - window_steps] or [rows[-1]]
+    values = {}
+    for column in METRIC_COLUMNS:
+        if column == "step":
+            continue
+        data = np.array([row[column] for row in tail], dtype=np.float64)
+        values[column] = float(np.nanmean(data)) if np.isfinite(data).any() else math.nan
+    return values
+
+
+def build_job(job: TrainingJob, tensorboard_log: str | None = None) -> tuple[Any, RecordingTempoCallback]:
+    """Return the ``(TempoPPO model, callback)`` of ``job``, ready for ``model.learn``.
+
+    The env is ``gym.make(ENV_IDS[motion])`` wrapped with :class:`TempoRewardWrapper`; PPO has
+    the paper's settings (clip 0.2, actor lr 2e-4, critic lr 1e-3, batch 32) and SB3's
+    default policy network.
+    """
+    import gymnasium as gym
+
+    from sb3_tempo.ppo import TempoPPO
+    from sb3_tempo.wrapper import TempoRewardWrapper
+
+    changes: dict[str, Any] = {}
+    if job.disc_hidden is not None:
+        changes["hidden_sizes"] = job.disc_hidden
+    if job.warm_start is not None:
+        changes["warm_start"] = job.warm_start
+    config = get_config(job.config).replace(**changes) if changes else get_config(job.config)
+    env = TempoRewardWrapper(gym.make(ENV_IDS[job.motion]), config)
+    env.reset(seed=job.seed)
+    ppo_kwargs = PAPER_PPO.ppo_kwargs()
+    ppo_kwargs["batch_size"] = job.batch_size
+    model = TempoPPO(
+        "MlpPolicy",
+        env,
+        n_steps=job.n_steps,
+        n_epochs=job.n_epochs,
+        seed=job.seed,
+        tensorboard_log=tensorboard_log,
+        verbose=0,
+        **ppo_kwargs,
+    )
+    callback = RecordingTempoCallback(env, log_interval=job.log_interval, seed=job.seed)
+    return model, callback
+
+
+def run_training_job(job: TrainingJob | dict[str, Any], save_dir: str | os.PathLike | None = None) -> dict[str, Any]:
+    """Train one job and return its result as plain Python values; never raises for a failed run.
+
+    :param job: the job (or its :meth:`TrainingJob.to_dict`).
+    :param save_dir: if given, ``model.zip`` and ``tempo.pt`` are written there.
+    :return: ``{"job", "status": "ok"|"error", "rows", "final", "wall_time_s", "steps",
+        "steps_per_s", "error", "traceback", "host", "pid"}``; ``rows`` holds one dict per
+        ``log_interval`` steps with :data:`METRIC_COLUMNS`.
+    """
+    started = time.perf_counter()
+    result: dict[str, Any] = {
+        "job": job.to_dict() if isinstance(job, TrainingJob) else dict(job),
+        "status": "error",
+        "rows": [],
+        "final": {},
+        "wall_time_s": math.nan,
+        "steps": 0,
+        "steps_per_s": math.nan,
+        "error": None,
+        "traceback": None,
+        "host": os.uname().nodename,
+        "pid": os.getpid(),
+    }
+    callback: RecordingTempoCallback | None = None
+    try:
+        job = job if isinstance(job, TrainingJob) else TrainingJob.from_dict(job)
+        import torch
+
+        torch.set_num_threads(job.torch_threads)
+        model, callback = build_job(job)
+        model.learn(job.total_timesteps, callback=callback)
+        if save_dir is not None:
+            save_dir = Path(save_dir)
+            save_dir.mkdir(parents=True, exist_ok=True)
+            model.save(save_dir / "model.zip")
+            callback.save(save_dir / "tempo.pt")
+        result["steps"] = int(model.num_timesteps)
+        result["status"] = "ok"
+    except Exception as exc:  # a failed run is reported, not raised: the study goes on
+        result["error"] = f"{type(exc).__name__}: {exc}"
+        result["traceback"] = traceback.format_exc()
+    wall = time.perf_counter() - started
+    rows = _rows_from_history(callback.history) if callback is not None else []
+    result["rows"] = rows
+    result["final"] = final_values(rows)
+    result["wall_time_s"] = wall
+    if result["status"] == "ok" and wall > 0:
+        result["steps_per_s"] = result["steps"] / wall
+    return result
+
+
+def send_training_job_result(job: dict[str, Any], connection: Any) -> None:
+    """Run :func:`run_training_job` and send its result through ``connection`` (a worker process's target).
+
+    :param job: a :meth:`TrainingJob.to_dict`.
+    :param connection: the writing end of a ``multiprocessing.Pipe``.
+    """
+    connection.send(run_training_job(job))
+    connection.close()
+
+
+__all__ = [
+    "FINAL_WINDOW_STEPS",
+    "METRIC_COLUMNS",
+    "LazyTempoCallback",
+    "RecordingTempoCallback",
+    "TrainingJob",
+    "build_job",
+    "final_values",
+    "run_training_job",
+    "send_training_job_result",
+]
