@@ -28,9 +28,15 @@ def build_parser() -> argparse.ArgumentParser:
 
     render = commands.add_parser("render", help="draw a clip on the CMU humanoid as a PNG filmstrip or a GIF")
     render.add_argument("clip", nargs="?", help="clip name (walk, jog, run) or .npz path")
+    render.add_argument(
+        "--model", default=None, help="a trained model.zip: draw the policy beside the reference ghost (GIF)"
+    )
+    render.add_argument(
+        "--motion", default=None, help="with --model: walk, jog, run or a clip path (default: from tempo.pt beside the model)"
+    )
     render.add_argument("-o", "--output", required=True, help="out.png (filmstrip) or out.gif (animation)")
     render.add_argument("--frames", type=int, default=8, help="frames in a PNG filmstrip")
-    render.add_argument("--seconds", type=float, default=None, help="length of a GIF (default: one cycle)")
+    render.add_argument("--seconds", type=float, default=None, help="length of a GIF (default: one cycle; with --model 5 s)")
     render.add_argument("--width", type=int, default=320)
     render.add_argument("--height", type=int, default=240)
     render.set_defaults(handler=_render)
@@ -44,6 +50,12 @@ def _retarget(args: argparse.Namespace) -> int:
 
 
 def _render(args: argparse.Namespace) -> int:
+    if args.model is not None:
+        if args.clip:
+            raise ValueError("clip: give either a clip or --model, not both (use --motion to pick the policy's clip)")
+        from sb3_tempo.render_policy import cli_render_policy
+
+        return cli_render_policy(args)
     from sb3_tempo.render import cli_render
 
     return cli_render(args)
