@@ -6,6 +6,11 @@ own :class:`RunningNormalizer` and scores them with its own :class:`MLPDiscrimin
 combined discriminator is ``D = sum_i lambda_i * sigmoid(logit_i)``; Tempo-Match's default
 is a local level over one frame and a global level over ``w`` frames, ``D = 0.5 D_L + 0.5 D_G``,
 trained with binary cross-entropy on ``D`` (reference -> 1, policy -> 0).
+
+The level weights ``lambda_i`` are constant by default (``weighting="fixed"``, the paper).
+Two motion-aware schemes let them follow the data instead (see :class:`TempoDiscriminator`):
+``"separation"`` gives more weight to the levels that still tell the policy from the
+reference, ``"learned"`` learns a softmax over the levels with the discriminator's BCE.
 """
 
 from __future__ import annotations
@@ -22,6 +27,8 @@ from sb3_tempo.features import FRAME_FEATURE_SIZE, as_state_tensor, window_featu
 
 WINDOWS_BY_MOTION: dict[str, int] = {"walk": 60, "jog": 45, "run": 30}
 STYLE_REWARD_TRANSFORMS: tuple[str, ...] = ("d", "neg_log", "lsgan")
+#: How a :class:`TempoDiscriminator` sets its level weights.
+LEVEL_WEIGHTINGS: tuple[str, ...] = ("fixed", "separation", "learned")
 
 
 def window_for_motion(motion_type: str) -> int:
@@ -181,13 +188,51 @@ class TempoDiscriminator(nn.Module):
     samples, a logit-layer L2 penalty and an L2 weight decay on every linear weight. Since the
     weight decay is part of the loss, train with a plain optimizer (e.g. ``Adam``).
 
+    **Level weights** (``weighting``; :meth:`current_weights` gives them, :meth:`loss` reports
+    them as ``weight_<name>``, ``state_dict`` carries them). With ``L`` levels, prior weights
+    ``p`` (``weights``), floor ``f`` and temperature ``tau``, both adaptive schemes use
+
+    ``lambda = f + (1 - L f) * softmax(log p + s / tau)``
+
+    so every level keeps at least ``f``, equal scores ``s`` give the prior (``f + (1 - L f) p``,
+    exactly ``p`` when it is uniform or ``f = 0``), and a level with prior 0 keeps only ``f``.
+
+    * ``"fixed"`` (default, the paper): ``lambda = weights``, constant.
+    * ``"separation"``: ``s_i`` is an exponential moving average (momentum
+      ``weight_momentum``, bias-corrected like Adam's moments) of level ``i``'s separation
+      ``mean d_i(ref) - mean d_i(policy)`` in [-1, 1], measured on every training batch. The
+      rationale: the style reward is ``D``, so the weights decide what the policy is paid
+      for; paying it mostly on the time scales where it is still unlike the reference
+      (large separation) and little on those it already matches (separation near 0) pushes
+      it where it is wrong, while a match at one scale is kept by the floor. Edge cases: at
+      the start (no batch yet) and whenever all levels separate alike, the weights are the
+      prior; a level whose separation is negative (it prefers the policy: a level that lags or
+      overfits) falls towards the floor; one level always has weight 1. A level with more
+      weight also gets a larger share of the BCE gradient (``d BCE / d logit_i`` scales with
+      ``lambda_i``), a discriminator-side rich-get-richer effect that the floor and the
+      temperature bound; on the policy side the feedback is negative (a level it learns to
+      match loses its weight). Updates happen in :meth:`loss` while training (module in
+      train mode and gradients enabled, i.e. not in ``score`` or under ``torch.no_grad``),
+      or explicitly with :meth:`update_level_weights`.
+    * ``"learned"``: ``s = weight_scores``, a parameter (initially 0, so the prior) trained by
+      the optimizer with the rest of the discriminator on the BCE of the combined ``D``: the
+      mixture moves towards the levels that separate best (the most informative ones).
+      Dividing by ``tau`` makes Adam move the logits ``1 / tau`` times faster than a plain
+      parameter.
+
     :param windows: frames per level, each at least 1, all different.
-    :param weights: level weights ``lambda_i``, non-negative, summing to 1.
+    :param weights: level weights ``lambda_i``, non-negative, summing to 1 (the prior of the
+        adaptive weightings).
     :param hidden_sizes: hidden layer widths of every level's MLP.
     :param grad_penalty: weight of ``mean ||d logit_i / d x_i||^2`` on reference samples,
         ``x_i`` the normalised input of level ``i``, summed over levels.
     :param logit_reg: weight of the squared L2 norm of every level's logit-layer weights.
     :param weight_decay: weight of the squared L2 norm of every linear weight matrix.
+    :param weighting: ``"fixed"``, ``"separation"`` or ``"learned"`` (:data:`LEVEL_WEIGHTINGS`).
+    :param weight_temperature: ``tau`` of the adaptive weightings (> 0; smaller is sharper).
+    :param weight_floor: ``f``, the least weight of any level under an adaptive weighting
+        (``0 <= f``, ``L f < 1``).
+    :param weight_momentum: EMA momentum of the separations (``"separation"``), in [0, 1).
     """
 
     def __init__(
@@ -198,6 +243,10 @@ class TempoDiscriminator(nn.Module):
         grad_penalty: float = 0.0,
         logit_reg: float = 0.0,
         weight_decay: float = 0.0,
+        weighting: str = "fixed",
+        weight_temperature: float = 0.25,
+        weight_floor: float = 0.05,
+        weight_momentum: float = 0.9,
     ) -> None:
         super().__init__()
         windows = tuple(int(w) for w in windows)
@@ -213,12 +262,26 @@ class TempoDiscriminator(nn.Module):
         for name, value in (("grad_penalty", grad_penalty), ("logit_reg", logit_reg), ("weight_decay", weight_decay)):
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"{name}: expected a non-negative number, got {value!r}")
+        if weighting not in LEVEL_WEIGHTINGS:
+            raise ValueError(f"weighting: expected one of {LEVEL_WEIGHTINGS}, got {weighting!r}")
+        if not (math.isfinite(weight_temperature) and weight_temperature > 0):
+            raise ValueError(f"weight_temperature: expected a positive number, got {weight_temperature!r}")
+        if not (math.isfinite(weight_floor) and weight_floor >= 0 and len(windows) * weight_floor < 1):
+            raise ValueError(
+                f"weight_floor: expected 0 <= floor < 1 / levels = {1 / len(windows):.4g}, got {weight_floor!r}"
+            )
+        if not (math.isfinite(weight_momentum) and 0 <= weight_momentum < 1):
+            raise ValueError(f"weight_momentum: expected a value in [0, 1), got {weight_momentum!r}")
         self.windows: tuple[int, ...] = windows
         self.weights: tuple[float, ...] = weights
         self.hidden_sizes: tuple[int, ...] = tuple(int(h) for h in hidden_sizes)
         self.grad_penalty = float(grad_penalty)
         self.logit_reg = float(logit_reg)
         self.weight_decay = float(weight_decay)
+        self.weighting: str = weighting
+        self.weight_temperature = float(weight_temperature)
+        self.weight_floor = float(weight_floor)
+        self.weight_momentum = float(weight_momentum)
         self.max_window: int = max(windows)
         self.level_names: list[str] = [self._level_name(w) for w in windows]
         self.normalizers = nn.ModuleDict(
@@ -231,6 +294,13 @@ class TempoDiscriminator(nn.Module):
             }
         )
         self.register_buffer("_log_weights", torch.log(torch.tensor(weights, dtype=torch.float32)), persistent=False)
+        # Adaptive weightings keep their state in state_dict; "fixed" adds nothing (old checkpoints still load).
+        if weighting == "separation":
+            self.register_buffer("separation_ema", torch.zeros(len(windows), dtype=torch.float64))
+            self.register_buffer("separation_updates", torch.zeros((), dtype=torch.float64))
+            self.register_buffer("level_weights", self._mix(torch.zeros(len(windows))).float())
+        elif weighting == "learned":
+            self.weight_scores = nn.Parameter(torch.zeros(len(windows)))
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -254,6 +324,10 @@ class TempoDiscriminator(nn.Module):
             "grad_penalty": self.grad_penalty,
             "logit_reg": self.logit_reg,
             "weight_decay": self.weight_decay,
+            "weighting": self.weighting,
+            "weight_temperature": self.weight_temperature,
+            "weight_floor": self.weight_floor,
+            "weight_momentum": self.weight_momentum,
         }
 
     def _level_name(self, window: int) -> str:
@@ -268,6 +342,54 @@ class TempoDiscriminator(nn.Module):
     @property
     def device(self) -> torch.device:
         return self._log_weights.device
+
+    # ------------------------------------------------------------------ level weights
+    def _mix(self, scores: torch.Tensor) -> torch.Tensor:
+        """``f + (1 - L f) * softmax(log p + scores / tau)`` (see the class docstring)."""
+        logits = self._log_weights.to(scores) + scores / self.weight_temperature
+        spread = 1.0 - len(self.windows) * self.weight_floor
+        return self.weight_floor + spread * torch.softmax(logits, dim=-1)
+
+    def _weight_tensor(self) -> torch.Tensor:
+        """The current level weights ``(L,)`` (differentiable for ``"learned"``)."""
+        if self.weighting == "separation":
+            return self.level_weights
+        if self.weighting == "learned":
+            return self._mix(self.weight_scores)
+        return self._log_weights.exp()
+
+    def _log_weight_tensor(self) -> torch.Tensor:
+        if self.weighting == "fixed":
+            return self._log_weights  # exact, -inf for a zero weight
+        if self.weighting == "learned" and self.weight_floor == 0:
+            return torch.log_softmax(self._log_weights + self.weight_scores / self.weight_temperature, dim=-1)
+        return torch.log(self._weight_tensor())
+
+    def current_weights(self) -> tuple[float, ...]:
+        """Return the level weights ``lambda_i`` in use now, in :attr:`level_names` order (they sum to 1)."""
+        with torch.no_grad():
+            return tuple(float(w) for w in self._weight_tensor().detach().cpu())
+
+    @torch.no_grad()
+    def update_level_weights(self, separations: Sequence[float] | torch.Tensor) -> tuple[float, ...]:
+        """Feed one batch's per-level separations ``mean d_i(ref) - mean d_i(policy)`` (``"separation"`` only).
+
+        :meth:`loss` calls this on every training batch; call it yourself to drive the
+        weights from other measurements. Returns :meth:`current_weights`.
+
+        :param separations: one value per level, in :attr:`level_names` order.
+        """
+        if self.weighting != "separation":
+            raise ValueError(f"weighting: update_level_weights needs weighting='separation', this one is {self.weighting!r}")
+        gaps = torch.as_tensor(separations, dtype=torch.float64).reshape(-1).to(self.separation_ema.device)
+        if gaps.shape != (len(self.windows),) or not torch.isfinite(gaps).all():
+            raise ValueError(f"separations: expected {len(self.windows)} finite values, got {separations!r}")
+        momentum = self.weight_momentum
+        self.separation_ema.mul_(momentum).add_((1.0 - momentum) * gaps)
+        self.separation_updates.add_(1.0)
+        corrected = self.separation_ema / (1.0 - momentum ** float(self.separation_updates))
+        self.level_weights.copy_(self._mix(corrected.float()))
+        return self.current_weights()
 
     # ------------------------------------------------------------------ inference
     def _check_states(self, states: np.ndarray | torch.Tensor, name: str) -> torch.Tensor:
@@ -290,7 +412,8 @@ class TempoDiscriminator(nn.Module):
     def _outputs(self, logits: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         out: dict[str, torch.Tensor] = {}
         combined = 0.0
-        for name, lam in zip(self.level_names, self.weights):
+        weights = self.weights if self.weighting == "fixed" else self._weight_tensor().unbind(0)
+        for name, lam in zip(self.level_names, weights):
             d_level = torch.sigmoid(logits[name])
             out[f"logits/{name}"] = logits[name]
             out[f"d/{name}"] = d_level
@@ -338,7 +461,10 @@ class TempoDiscriminator(nn.Module):
 
     # ------------------------------------------------------------------ training
     def loss(
-        self, ref_states: np.ndarray | torch.Tensor, policy_states: np.ndarray | torch.Tensor
+        self,
+        ref_states: np.ndarray | torch.Tensor,
+        policy_states: np.ndarray | torch.Tensor,
+        update_weights: bool | None = None,
     ) -> tuple[torch.Tensor, dict[str, float]]:
         """Return the discriminator loss and statistics for one batch of each kind.
 
@@ -348,9 +474,13 @@ class TempoDiscriminator(nn.Module):
 
         :param ref_states: ``(B_ref, max_window, 125)`` reference windows (target 1).
         :param policy_states: ``(B_pol, max_window, 125)`` policy windows (target 0).
+        :param update_weights: feed this batch's separations to the ``"separation"`` weights;
+            default: when training (train mode and gradients enabled). The loss itself uses
+            the weights from before the update.
         :return: the scalar loss (BCE plus the enabled regularisers) and floats: ``disc_loss``,
-            ``bce``, ``d_ref``, ``d_policy``, ``d_<name>_ref``, ``d_<name>_policy``, ``accuracy``,
-            and ``grad_penalty`` / ``logit_reg`` / ``weight_decay`` when enabled.
+            ``bce``, ``d_ref``, ``d_policy``, ``d_<name>_ref``, ``d_<name>_policy``,
+            ``weight_<name>`` (the level weights after this call), ``accuracy``, and
+            ``grad_penalty`` / ``logit_reg`` / ``weight_decay`` when enabled.
         """
         ref_inputs = self.level_inputs(self._check_states(ref_states, "ref_states"))
         pol_inputs = self.level_inputs(self._check_states(policy_states, "policy_states"))
@@ -395,9 +525,15 @@ class TempoDiscriminator(nn.Module):
                 stats[f"d_{name}_policy"] = float(pol_out[f"d/{name}"].mean())
             correct = (ref_out["d"] > 0.5).sum() + (pol_out["d"] < 0.5).sum()
             stats["accuracy"] = float(correct) / (ref_out["d"].numel() + pol_out["d"].numel())
+        if update_weights is None:
+            update_weights = self.training and torch.is_grad_enabled()
+        if update_weights and self.weighting == "separation":
+            self.update_level_weights([stats[f"d_{n}_ref"] - stats[f"d_{n}_policy"] for n in self.level_names])
+        for name, lam in zip(self.level_names, self.current_weights()):
+            stats[f"weight_{name}"] = lam
         return total, stats
 
     def _log_combined(self, logits: dict[str, torch.Tensor], sign: float) -> torch.Tensor:
         """``log sum_i lambda_i sigmoid(sign * l_i)``, stable for any logits."""
         terms = torch.stack([F.logsigmoid(sign * logits[name]) for name in self.level_names], dim=-1)
-        return torch.logsumexp(terms + self._log_weights, dim=-1)
+        return torch.logsumexp(terms + self._log_weight_tensor(), dim=-1)

@@ -292,3 +292,138 @@ def test_separates_real_walk_from_perturbed_walk():
     history = train(disc, reference, perturbed, steps=100)
     assert mean_stat(history, "accuracy") > 0.9
     assert mean_stat(history, "d_ref") - mean_stat(history, "d_policy") > 0.6
+
+
+# ---------------------------------------------------------------- motion-aware level weights
+def shuffled_policy_history(weighting: str, steps: int = 80, **kwargs) -> tuple[TempoDiscriminator, list[dict]]:
+    """Train against frames drawn at independent phases: only the global level can separate them."""
+    disc = TempoDiscriminator.tempo(8, hidden_sizes=SMALL, weighting=weighting, **kwargs)
+    history = train(
+        disc,
+        lambda rng: synthetic_windows(rng, 64, 8),
+        lambda rng: synthetic_windows(rng, 64, 8, shuffle=True),
+        steps=steps,
+    )
+    return disc, history
+
+
+def test_fixed_weighting_is_the_default_and_unchanged():
+    disc = TempoDiscriminator.tempo(4, weights=(0.7, 0.3), hidden_sizes=SMALL)
+    assert disc.weighting == "fixed" and disc.current_weights() == pytest.approx((0.7, 0.3))
+    assert not any(key.startswith(("level_weights", "separation", "weight_scores")) for key in disc.state_dict())
+    rng = np.random.default_rng(6)
+    ref, pol = synthetic_windows(rng, 8, 4), synthetic_windows(rng, 8, 4, tempo=2.0)
+    _, stats = disc.loss(ref, pol)
+    assert stats["weight_local"] == pytest.approx(0.7) and stats["weight_global"] == pytest.approx(0.3)
+    assert disc.config()["weighting"] == "fixed"
+    with pytest.raises(ValueError, match="weighting"):
+        disc.update_level_weights([0.1, 0.2])
+
+
+def test_weighting_validation_names_the_argument():
+    for kwargs, field in (
+        (dict(weighting="adaptive"), "weighting"),
+        (dict(weighting="separation", weight_temperature=0.0), "weight_temperature"),
+        (dict(weighting="separation", weight_floor=0.5), "weight_floor"),
+        (dict(weighting="learned", weight_floor=-0.1), "weight_floor"),
+        (dict(weighting="separation", weight_momentum=1.0), "weight_momentum"),
+    ):
+        with pytest.raises(ValueError, match=field):
+            TempoDiscriminator.tempo(4, hidden_sizes=SMALL, **kwargs)
+    disc = TempoDiscriminator.tempo(4, hidden_sizes=SMALL, weighting="separation")
+    with pytest.raises(ValueError, match="separations"):
+        disc.update_level_weights([0.1, 0.2, 0.3])
+    with pytest.raises(ValueError, match="separations"):
+        disc.update_level_weights([0.1, float("nan")])
+
+
+def test_separation_weights_follow_the_formula():
+    """lambda = f + (1 - L f) softmax(log p + EMA(separation) / tau), the EMA bias-corrected."""
+    disc = TempoDiscriminator(
+        windows=(1, 4, 8), weights=(0.5, 0.25, 0.25), hidden_sizes=SMALL,
+        weighting="separation", weight_temperature=0.5, weight_floor=0.1, weight_momentum=0.5,
+    )
+    prior = np.array([0.5, 0.25, 0.25])
+    np.testing.assert_allclose(disc.current_weights(), 0.1 + 0.7 * prior, rtol=1e-6)  # no batch yet: the prior
+    first = np.array([0.6, 0.0, -0.4])
+    weights = np.array(disc.update_level_weights(first))
+    expected = 0.1 + 0.7 * np.exp(np.log(prior) + first / 0.5) / np.exp(np.log(prior) + first / 0.5).sum()
+    np.testing.assert_allclose(weights, expected, rtol=1e-5)  # bias correction: the first EMA is the batch
+    second = np.array([0.0, 0.0, 0.8])
+    weights = np.array(disc.update_level_weights(second))
+    ema = (0.5 * 0.5 * first + 0.5 * second) / (1 - 0.25)
+    logits = np.log(prior) + ema / 0.5
+    np.testing.assert_allclose(weights, 0.1 + 0.7 * np.exp(logits) / np.exp(logits).sum(), rtol=1e-5)
+    assert sum(weights) == pytest.approx(1.0) and min(weights) >= 0.1
+    disc.update_level_weights([-1.0, -1.0, 1.0])
+    for _ in range(30):
+        weights = disc.update_level_weights([-1.0, -1.0, 1.0])
+    assert 0.1 <= min(weights[:2]) and max(weights[:2]) < 0.13 and weights[2] > 0.75  # near the floor, not below
+    one_level = TempoDiscriminator(windows=(4,), weights=(1.0,), hidden_sizes=SMALL, weighting="separation")
+    assert one_level.update_level_weights([0.7]) == pytest.approx((1.0,))
+
+
+def test_separation_weight_goes_to_the_level_that_separates():
+    """Shuffled frames: the global level separates, the local one cannot; the global level gets the weight."""
+    disc, history = shuffled_policy_history("separation")
+    weights = dict(zip(disc.level_names, disc.current_weights()))
+    assert sum(weights.values()) == pytest.approx(1.0)
+    assert weights["global"] > 0.75 and weights["local"] >= disc.weight_floor - 1e-6
+    assert history[-1]["weight_global"] == pytest.approx(weights["global"])
+    assert history[0]["weight_global"] < history[-1]["weight_global"]
+    # The reward follows the weights: D is the weighted mix of the level outputs.
+    rng = np.random.default_rng(9)
+    out = disc(synthetic_windows(rng, 5, 8))
+    expected = weights["local"] * out["d/local"] + weights["global"] * out["d/global"]
+    torch.testing.assert_close(out["d"], expected)
+
+
+def test_separation_weights_do_not_move_outside_training():
+    disc = TempoDiscriminator.tempo(4, hidden_sizes=SMALL, weighting="separation")
+    rng = np.random.default_rng(7)
+    ref, pol = synthetic_windows(rng, 16, 4), synthetic_windows(rng, 16, 4, tempo=2.0)
+    with torch.no_grad():
+        disc.loss(ref, pol)  # evaluation statistics
+    disc.eval()
+    disc.loss(ref, pol)
+    disc.score(ref)
+    assert float(disc.separation_updates) == 0
+    disc.loss(ref, pol, update_weights=True)
+    assert float(disc.separation_updates) == 1
+    disc.train()
+    loss, _ = disc.loss(ref, pol)
+    loss.backward()  # the in-place weight update does not break the graph
+    assert float(disc.separation_updates) == 2
+
+
+def test_learned_weights_move_towards_the_informative_level():
+    disc, history = shuffled_policy_history("learned", weight_temperature=0.05)
+    weights = dict(zip(disc.level_names, disc.current_weights()))
+    assert sum(weights.values()) == pytest.approx(1.0)
+    assert weights["global"] > 0.6 and weights["local"] >= disc.weight_floor - 1e-6
+    assert disc.weight_scores.grad is not None and disc.weight_scores[1] > disc.weight_scores[0]
+    assert history[-1]["weight_global"] > history[0]["weight_global"]
+    assert "weight_scores" in dict(disc.named_parameters())
+    # With no floor the log-weights come from log_softmax: exact and finite.
+    no_floor = TempoDiscriminator.tempo(4, hidden_sizes=SMALL, weighting="learned", weight_floor=0.0)
+    rng = np.random.default_rng(8)
+    loss, stats = no_floor.loss(synthetic_windows(rng, 8, 4), synthetic_windows(rng, 8, 4, tempo=2.0))
+    loss.backward()
+    assert torch.isfinite(no_floor.weight_scores.grad).all()
+    assert stats["weight_local"] + stats["weight_global"] == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize("weighting", ["separation", "learned"])
+def test_adaptive_weights_round_trip(weighting):
+    disc, _ = shuffled_policy_history(weighting, steps=15, weight_temperature=0.05)
+    weights = disc.current_weights()
+    assert weights != pytest.approx((0.5, 0.5))
+    twin = TempoDiscriminator(**disc.config())
+    assert twin.config() == disc.config() and twin.config()["weighting"] == weighting
+    assert twin.current_weights() == pytest.approx((0.5, 0.5))
+    twin.load_state_dict(disc.state_dict())
+    assert twin.current_weights() == pytest.approx(weights)
+    states = synthetic_windows(np.random.default_rng(3), 6, 8)
+    np.testing.assert_array_equal(twin.score(states)["d"], disc.score(states)["d"])
+    copy = pickle.loads(pickle.dumps(disc))
+    assert copy.current_weights() == pytest.approx(weights)
