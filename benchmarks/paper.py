@@ -113,12 +113,15 @@ class LocalBackend:
     no fork server), so each job gets a clean process without paying the imports again.
 
     :param workers: concurrent jobs.
+    :param target: what each process runs, ``target(job, connection)``; it must send one result
+        dict through the connection (default :func:`sb3_tempo.experiment.send_training_job_result`).
     """
 
-    def __init__(self, workers: int) -> None:
+    def __init__(self, workers: int, target: Callable[[dict[str, Any], Any], None] = send_training_job_result) -> None:
         if workers < 1:
             raise ValueError(f"workers: expected a positive number of processes, got {workers!r}")
         self.workers = int(workers)
+        self.target = target
         methods = multiprocessing.get_all_start_methods()
         self.context = multiprocessing.get_context("forkserver" if "forkserver" in methods else "spawn")
         if "forkserver" in methods:
@@ -131,7 +134,7 @@ class LocalBackend:
             while queue and len(running) < self.workers:
                 job = queue.pop(0)
                 reader, writer = self.context.Pipe(duplex=False)
-                process = self.context.Process(target=send_training_job_result, args=(job, writer), daemon=True)
+                process = self.context.Process(target=self.target, args=(job, writer), daemon=True)
                 process.start()
                 writer.close()  # the reader sees EOF if the child dies without sending
                 running[reader] = (process, job)

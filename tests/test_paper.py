@@ -1,0 +1,230 @@
+"""benchmarks/paper.py: job plan, run folders and resuming, failures, Ray dispatch, summary/table/figure, --quick."""
+
+from __future__ import annotations
+
+import csv
+import importlib.util
+import json
+import math
+import os
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from sb3_tempo.experiment import METRIC_COLUMNS, TrainingJob, final_values, run_training_job
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def load_paper() -> Any:
+    spec = importlib.util.spec_from_file_location("paper_benchmark", ROOT / "benchmarks" / "paper.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+paper = load_paper()
+
+
+def synthetic_result(job: dict[str, Any], reward: float = 0.5, pose_error: float = 0.3, status: str = "ok") -> dict[str, Any]:
+    """The result run_training_job would return, with constant metrics (no training)."""
+    steps = np.arange(100, job["total_timesteps"] + 1, 100)
+    rows = [
+        {**{c: math.nan for c in METRIC_COLUMNS}, "step": int(s), "reward": reward, "pose_error": pose_error, "disc_loss": 1.0 - reward}
+        for s in steps
+    ]
+    result = paper.failed_result(job, "boom", "Traceback: boom") if status != "ok" else {
+        "job": job, "status": "ok", "rows": rows, "final": final_values(rows), "wall_time_s": 2.0,
+        "steps": job["total_timesteps"], "steps_per_s": job["total_timesteps"] / 2.0, "error": None, "traceback": None,
+        "host": "test", "pid": 0,
+    }  # fmt: skip
+    return result
+
+
+class FakeBackend:
+    """Records the jobs it is given; answers each with a synthetic result (or a failure for names in ``fail``)."""
+
+    def __init__(self, rewards: dict[str, float] | None = None, fail: tuple[str, ...] = ()) -> None:
+        self.rewards = rewards or {}
+        self.fail = fail
+        self.received: list[str] = []
+
+    def run(self, jobs, on_result) -> None:
+        for job in jobs:
+            name = TrainingJob.from_dict(job).name
+            self.received.append(name)
+            status = "error" if name in self.fail else "ok"
+            on_result(synthetic_result(job, reward=self.rewards.get(job["config"], 0.5), status=status))
+
+
+def test_plan_covers_every_configuration_motion_and_seed():
+    jobs = paper.plan_jobs(["run0", "run4"], ["walk", "run"], [0, 1, 2], total_timesteps=500)
+    assert len(jobs) == 12 and len({job.name for job in jobs}) == 12
+    assert jobs[0].name == "run0-walk-seed0" and jobs[-1].name == "run4-run-seed2"
+    assert all(job.total_timesteps == 500 and job.n_steps == 2048 and job.batch_size == 32 for job in jobs)
+    with pytest.raises(ValueError, match="config: expected one of"):
+        TrainingJob("run9", "walk")
+    with pytest.raises(ValueError, match="motion: expected one of"):
+        TrainingJob("run0", "skip")
+    job = jobs[5]
+    assert TrainingJob.from_dict(json.loads(json.dumps(job.to_dict()))) == job
+
+
+def test_paper_claims_stated_and_implied():
+    assert paper.paper_values("run0", "run")["reward"] == 0.54
+    run1 = paper.paper_values("run1", "walk")
+    assert run1["reward"] == 0.85 and run1["reward_change_vs_run0_pct"] == pytest.approx(100 * (0.85 / 1.02 - 1))
+    run3 = paper.paper_values("run3", "jog")  # only a percentage is stated
+    assert run3["reward_implied_by_change"] and run3["reward"] == pytest.approx(1.01 * (1 - 0.711))
+    run4 = paper.paper_values("run4", "run")
+    assert run4["reward"] == 1.12 and run4["reward_change_vs_run0_pct"] == 110.0 and run4["pose_error_change_vs_run0_pct"] == -47.0
+    assert paper.paper_values("run2", "walk")["reward"] is None
+
+
+def test_study_stores_runs_resumes_and_reports_failures(tmp_path):
+    jobs = paper.plan_jobs(["run0", "run1"], ["run"], [0, 1], total_timesteps=300)
+    backend = FakeBackend(rewards={"run0": 0.4, "run1": 0.6}, fail=("run1-run-seed1",))
+    logs: list[str] = []
+    status = paper.run_study(jobs, tmp_path, backend, log=logs.append)
+    assert backend.received == [job.name for job in jobs]
+    assert status["failed"] == {"run1-run-seed1": "boom"} and any("FAILED" in line for line in logs)
+    ok = tmp_path / "runs" / "run0-run-seed0"
+    assert {p.name for p in ok.iterdir()} == {"metrics.json", "metrics.csv", "done.json"}
+    with open(ok / "metrics.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert [int(r["step"]) for r in rows] == [100, 200, 300] and list(rows[0]) == list(METRIC_COLUMNS)
+    failed = tmp_path / "runs" / "run1-run-seed1"
+    assert not (failed / "done.json").exists()
+    assert json.loads((failed / "error.json").read_text())["error"] == "boom"
+    assert "Traceback" in (failed / "traceback.txt").read_text()
+
+    # Run again: only the failed run goes out, and it now succeeds.
+    again = FakeBackend(rewards={"run0": 0.4, "run1": 0.6})
+    status = paper.run_study(jobs, tmp_path, again, log=logs.append)
+    assert again.received == ["run1-run-seed1"] and len(status["skipped"]) == 3 and status["failed"] == {}
+    assert (failed / "done.json").exists() and not (failed / "error.json").exists()
+    # Other settings are another job: a finished 300-step run does not count for 400 steps.
+    longer = paper.plan_jobs(["run0"], ["run"], [0], total_timesteps=400)
+    assert not paper.is_done(tmp_path, longer[0])
+
+    summary = paper.summarize(jobs, tmp_path)
+    run1 = summary["cells"]["run1"]["run"]
+    assert run1["reward"]["mean"] == pytest.approx(0.6) and run1["reward"]["n"] == 2 and run1["seeds"] == [0, 1]
+    assert run1["reward_change_vs_run0_pct"] == pytest.approx(50.0)
+    assert run1["disc_loss"]["mean"] == pytest.approx(0.4) and run1["steps_per_s"]["mean"] == pytest.approx(150.0)
+    table = paper.write_table(summary, ["run0", "run1"], ["run"])
+    assert "| Run 1: fixed 30 | 0.600 ± 0.000 | 0.87 |" in table
+    assert "| Run 1: fixed 30 | +50.0% | +61.1% |" in table
+    assert "sum or rescaled" in table  # the metric definition that differs from the paper's
+    figure = paper.write_figure(jobs, summary, tmp_path / "figure1.png")
+    assert Image.open(figure).size[0] > 800
+
+
+class FakeRay:
+    """Stands in for the ``ray`` module: tasks run when ray.get asks for them."""
+
+    def __init__(self, crash_config: str | None = None) -> None:
+        self.initialized = False
+        self.init_address = "unset"
+        self.remote_options: dict[str, Any] = {}
+        self.crash_config = crash_config
+
+    def is_initialized(self) -> bool:
+        return self.initialized
+
+    def init(self, address=None) -> None:
+        self.initialized, self.init_address = True, address
+
+    def remote(self, **options):
+        self.remote_options = options
+
+        def decorate(function):
+            class Task:
+                def remote(self, job):
+                    return FakeObjectRef(function, job)
+
+            return Task()
+
+        return decorate
+
+    def wait(self, refs, num_returns=1):
+        return refs[:num_returns], refs[num_returns:]
+
+    def get(self, ref):
+        if ref.job["config"] == self.crash_config:
+            raise RuntimeError("node died")
+        return ref.function(ref.job)
+
+
+class FakeObjectRef:
+    """Hashable, like Ray's ObjectRef."""
+
+    def __init__(self, function, job) -> None:
+        self.function, self.job = function, job
+
+
+def test_ray_backend_dispatches_every_job_and_reports_a_lost_task(monkeypatch):
+    monkeypatch.setenv("RAY_ADDRESS", "ray://head:10001")
+    fake = FakeRay(crash_config="run4")
+    jobs = [TrainingJob("run0", "run", 0, total_timesteps=100).to_dict(), TrainingJob("run4", "run", 0, total_timesteps=100).to_dict()]
+    monkeypatch.setattr(paper, "run_training_job", lambda job: synthetic_result(job))
+    backend = paper.RayBackend(ray_module=fake)
+    results: list[dict[str, Any]] = []
+    backend.run(jobs, results.append)
+    assert fake.init_address == "ray://head:10001" and fake.remote_options == {"num_cpus": 1}
+    assert [r["job"]["config"] for r in results] == ["run0", "run4"]
+    assert results[0]["status"] == "ok"
+    assert results[1]["status"] == "error" and "node died" in results[1]["error"]
+
+
+def test_ray_backend_without_ray_says_how_to_install(monkeypatch):
+    monkeypatch.setitem(sys.modules, "ray", None)
+    with pytest.raises(ImportError, match="pip install 'ray"):
+        paper.make_backend("ray", 1)
+
+
+def test_a_failing_job_returns_its_error_instead_of_raising():
+    result = run_training_job({"config": "run0", "motion": "run", "seed": 0, "n_steps": 0})
+    assert result["status"] == "error" and "n_steps" in result["error"] and "Traceback" in result["traceback"]
+    assert result["rows"] == [] and math.isnan(result["steps_per_s"])
+
+
+@pytest.mark.slow
+def test_quick_study_in_worker_processes_writes_every_output_and_resumes(tmp_path, capsys):
+    argv = ["--quick", "--configs", "run0", "run4", "--motions", "run", "--steps", "200", "--workers", "2", "--out", str(tmp_path), "--json"]
+    summary = paper.main(argv)
+    assert summary["failed"] == {} and sorted(summary["ran"]) == ["run0-run-seed0", "run4-run-seed0"]
+    printed = json.loads(capsys.readouterr().out)
+    assert printed["cells"].keys() == {"run0", "run4"}
+    for name in ("summary.json", "table.md", "figure1.png"):
+        assert (tmp_path / name).is_file()
+    metrics = json.loads((tmp_path / "runs" / "run4-run-seed0" / "metrics.json").read_text())
+    assert [row["step"] for row in metrics["rows"]] == [100, 200] and metrics["steps"] == 256  # two 128-step rollouts
+    assert metrics["job"]["n_steps"] == 128 and metrics["job"]["disc_hidden"] is None  # the paper's 1024x1024 nets
+    last = metrics["rows"][-1]
+    assert all(math.isfinite(last[key]) for key in ("reward", "pose_error", "disc_loss", "d_local", "d_global"))
+    assert 0.0 <= last["reward"] <= 1.0 and math.isnan(last["d_amp"])
+    cell = summary["cells"]["run4"]["run"]
+    assert cell["steps_per_s"]["mean"] > 0 and math.isfinite(cell["reward_change_vs_run0_pct"])
+    # Run again: nothing to do; a worker's failure is one failed run.
+    again = paper.main(argv)
+    assert again["ran"] == [] and len(again["skipped"]) == 2
+    results: list[dict[str, Any]] = []
+    paper.LocalBackend(1).run([{"config": "run9", "motion": "run"}], results.append)
+    assert results[0]["status"] == "error" and "run9" in results[0]["error"]
+
+
+def die_without_result(job, connection) -> None:
+    os._exit(7)
+
+
+def test_a_worker_that_dies_fails_only_its_own_job():
+    jobs = [TrainingJob("run0", "run", seed).to_dict() for seed in range(3)]
+    results: list[dict[str, Any]] = []
+    paper.LocalBackend(2, target=die_without_result).run(jobs, results.append)
+    assert sorted(r["job"]["seed"] for r in results) == [0, 1, 2]
+    assert all(r["status"] == "error" and "exited with code 7" in r["error"] for r in results)
