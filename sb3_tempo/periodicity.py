@@ -35,14 +35,17 @@ Choices worth knowing:
   signal like in any other; a loop that holds two strides yields half its length, a loop at
   another playback speed or frame rate yields the scaled period.
 * **Short, non-looping signals.** Lags up to ``len / min_cycles`` samples are searched
-  (``min_cycles = 1.5``: a period must be seen at least one and a half times), so a signal
-  shorter than 1.5 periods cannot be measured; the error says so.
+  (``min_cycles = 1.5``: a period must be seen one and a half times), so a signal of 1.5
+  periods or less cannot be measured (1.6 noisy periods are enough); the error says so. A
+  signal whose best peak stays below ``min_score`` (noise, a random walk) is refused too.
 * **DeepMimic files** are read directly (no retargeting): each spherical joint's local
   quaternion becomes a rotation vector (log map, hemisphere ``w >= 0``) and each revolute
   joint its angle, resampled linearly onto a uniform grid at the file's frame rate
   (``1 / median duration``). Retargeting first (:func:`sb3_tempo.retarget.retarget_deepmimic`)
-  takes seconds of IK per clip and would only change the angles' parametrisation, not their
-  timing.
+  would cost about a second of IK per clip (``benchmarks/periodicity.py`` times the walk:
+  0.8 s against ~10 ms for parsing and estimating) and only change the angles'
+  parametrisation, not their timing; both give the same cycles (the benchmark shows both
+  for walk, jog and run).
 """
 
 from __future__ import annotations
@@ -56,7 +59,7 @@ from typing import Union
 
 import numpy as np
 
-from sb3_tempo.deepmimic import DeepMimicMotion, load_motion_file
+from sb3_tempo.deepmimic import FRAME_JOINTS, DeepMimicMotion, load_motion_file
 from sb3_tempo.motion import MotionClip, load_motion
 
 logger = logging.getLogger(__name__)
@@ -116,6 +119,7 @@ def estimate_cycle(
     max_period: float | None = None,
     tolerance: float = 0.15,
     min_cycles: float = 1.5,
+    min_score: float = 0.25,
 ) -> CycleEstimate:
     """Estimate the cycle length of a motion from the periodicity of its joint angles.
 
@@ -124,17 +128,20 @@ def estimate_cycle(
         or a ``.txt`` path; joint rotation vectors), or an array ``(T,)`` / ``(T, channels)``
         of signals sampled at ``fps``.
     :param fps: frame rate of an array (required then); for clips, ``None`` uses the clip's
-        own and a value resamples the clip's signal to that rate first.
+        own (DeepMimic: ``1 / median frame duration``) and a value resamples the clip's
+        signal to that rate first.
     :param cyclic: treat the signal as one loop and play it over several cycles; default:
         the clip's ``loop`` flag (DeepMimic: ``Loop == "wrap"``), ``False`` for arrays.
     :param min_period: shortest period searched, seconds.
     :param max_period: longest period searched, seconds; default: half the played loop
         (two loop lengths) for loops, ``len / min_cycles`` for other signals.
     :param tolerance: a shorter-lag peak wins if its ``r`` is within this of the best peak's.
-    :param min_cycles: a non-looping signal must hold this many periods.
+    :param min_cycles: a non-looping signal must hold this many periods (a little more, in
+        practice: the peak at the period must have a neighbour on each side).
+    :param min_score: the best peak's ``r`` must reach this, or nothing repeats.
     :return: the estimate; the period is also logged at DEBUG level.
-    :raises ValueError: bad arguments, or no repeating motion between ``min_period`` and
-        ``max_period`` (the message names the clip and the range).
+    :raises ValueError: bad arguments, a signal that does not move, or no repeating motion
+        between ``min_period`` and ``max_period`` (the message names the clip and the range).
     """
     signal, name = _motion_signal(clip, fps)
     cyclic = signal.loops if cyclic is None else bool(cyclic)
@@ -170,6 +177,11 @@ def estimate_cycle(
             f"(the joint-angle autocorrelation has no peak there)"
         )
     best = max(r[k] for k in peaks)
+    if best < min_score:
+        raise ValueError(
+            f"{name}: no repeating motion found between {shortest / rate:.3g} s and {longest / rate:.3g} s "
+            f"(the best autocorrelation peak has r={best:.3f} < min_score={min_score:g})"
+        )
     chosen = next(k for k in peaks if r[k] >= best - tolerance)
     lag = chosen + _parabolic_offset(r[chosen - 1], r[chosen], r[chosen + 1])
     half = _interpolate(r, lag / 2.0)
@@ -310,13 +322,14 @@ def _motion_signal(clip: MotionSource, fps: float | None) -> tuple[_Signal, str]
 def _deepmimic_rotation_vectors(motion: DeepMimicMotion) -> np.ndarray:
     """``(N, C)`` joint rotation vectors (spherical joints, 3 each) and angles (revolute joints, 1 each)."""
     channels = []
-    for quats in motion.joint_rotations.values():
+    sizes = dict(FRAME_JOINTS)
+    for name, quats in motion.joint_rotations.items():
+        if sizes.get(name) == 1:  # revolute (stored as a rotation about local z): the signed angle
+            channels.append(2.0 * np.arctan2(quats[:, 3:4], quats[:, 0:1]))
+            continue
         q = np.where(quats[:, :1] < 0, -quats, quats)  # hemisphere w >= 0: rotations below pi stay continuous
         norm = np.linalg.norm(q[:, 1:], axis=1, keepdims=True)
-        rotvec = q[:, 1:] / np.maximum(norm, 1e-12) * (2.0 * np.arctan2(norm, q[:, :1]))
-        if np.allclose(quats[:, 1:3], 0.0):  # revolute (about local z): the signed angle alone
-            rotvec = 2.0 * np.arctan2(quats[:, 3:4], quats[:, 0:1])
-        channels.append(rotvec)
+        channels.append(q[:, 1:] / np.maximum(norm, 1e-12) * (2.0 * np.arctan2(norm, q[:, :1])))
     return np.concatenate(channels, axis=1)
 
 

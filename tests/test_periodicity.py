@@ -70,6 +70,28 @@ def test_synthetic_periods_within_5_percent(fps, period):
     json.dumps(estimate.to_dict())  # plain values
 
 
+def test_not_exactly_periodic_and_short_signals():
+    """A tempo that wanders by 4% and amplitudes that swell: the mean period; 1.6 noisy periods suffice."""
+    rng = np.random.default_rng(11)
+    period, fps = 1.1, 30.0
+    t = np.arange(int(6 * period * fps)) / fps
+    phase = 2 * np.pi * np.cumsum((1 + 0.04 * np.sin(2 * np.pi * t / 5.1)) / period) / fps
+    channels = [
+        (1 + 0.3 * np.sin(2 * np.pi * t / 6.6 + c)) * np.sin(phase + o) + 0.3 * np.sin(2 * phase + 2 * o)
+        for c, o in enumerate(rng.uniform(0, 2 * np.pi, 10))
+    ]
+    signals = np.stack(channels, axis=1) + rng.normal(scale=0.2, size=(t.size, 10))
+    assert estimate_cycle(signals, fps=fps).period == pytest.approx(period, rel=0.05)
+    for seed in range(5):
+        short_rng = np.random.default_rng(seed)
+        short = gait_signals(short_rng, period, fps, duration=1.6 * period)
+        short += short_rng.normal(scale=0.15, size=short.shape)
+        assert estimate_cycle(short, fps=fps).period == pytest.approx(period, rel=0.05)
+    walk = load_motion("walk")
+    played = walk.qpos_at(np.arange(int(2.2 * walk.duration * fps)) / fps)[:, 7:]  # not a loop: 2.2 strides
+    assert estimate_cycle(played, fps=fps).period == pytest.approx(walk.duration, rel=0.05)
+
+
 def test_subharmonics_and_noise_do_not_win():
     """A clean signal has equal peaks at P, 2P, 3P: the shortest is chosen; parabolic refinement is sub-frame."""
     period, fps = 0.9137, 30.0
@@ -129,6 +151,9 @@ def test_validation_and_failures_are_named():
         estimate_cycle(np.linspace(0.0, 1.0, 90), fps=30.0)  # a ramp: nothing but the trend
     with pytest.raises(ValueError, match="signal array.*no repeating motion"):
         estimate_cycle(np.exp(np.linspace(0.0, 3.0, 90)), fps=30.0)  # grows, never repeats
+    random_walk = np.cumsum(np.random.default_rng(0).normal(size=(200, 5)), axis=0)
+    with pytest.raises(ValueError, match="no repeating motion.*min_score"):
+        estimate_cycle(random_walk, fps=30.0)
     with pytest.raises(ValueError, match="too short"):
         estimate_cycle(signals[:40], fps=30.0, min_period=1.0)  # 1.3 s cannot show a 1 s period 1.5 times
 
