@@ -6,7 +6,10 @@ cycle in seconds, in frames at 30 Hz and at the clip's own rate, next to the cli
 length (the sum of its frame durations), and their ratio (target: within 5%). The same
 clip replayed at 0.5x and 2x speed (frame durations scaled) must get 2x and 0.5x the
 window. For the packaged retargeted clips (walk, jog, run) the same on the CMU hinge angles,
-with the speed-scaled clips resampled to 30 fps. Without ``--quick``, one retargeting of the
+with the speed-scaled clips resampled to 30 fps (``MotionClip.resampled`` rounds a loop to
+whole frames, e.g. the 2x jog's 12.5 frames to 12: that clip's loop is then 0.400 s, not
+0.417 s, and ``loop_s`` of each speed row says so). Windows are whole frames, so
+``window_ratio`` carries rounding (12 / 25 = 0.48); ``frames_ratio`` is the unrounded one. Without ``--quick``, one retargeting of the
 walk is timed to show what estimating on retargeted clips would cost per clip.
 
 Usage: ``python benchmarks/periodicity.py [--json] [--quick] [--motions DIR]``
@@ -47,8 +50,14 @@ def clip_at_speed(clip: MotionClip, speed: float, fps: float = CONTROL_FREQ) -> 
     return dataclasses.replace(clip, fps=clip.fps * speed, qvel=clip.qvel * speed).resampled(fps)
 
 
-def measure(source, loop_seconds: float, scaled: dict[float, object]) -> dict:
+def loop_seconds(source: DeepMimicMotion | MotionClip) -> float:
+    """The clip's own loop length: the sum of the frame durations (DeepMimic) or ``T / fps``."""
+    return source.cycle_duration if isinstance(source, DeepMimicMotion) else source.duration
+
+
+def measure(source, scaled: dict[float, object]) -> dict:
     """Estimate one clip and its speed-scaled versions; ratios against the clip's loop and its 1x window."""
+    loop = loop_seconds(source)
     started = time.perf_counter()
     estimate = estimate_cycle(source)
     elapsed = time.perf_counter() - started
@@ -59,16 +68,19 @@ def measure(source, loop_seconds: float, scaled: dict[float, object]) -> dict:
         other_window = auto_window(version, control_freq=CONTROL_FREQ)
         speeds[_speed_key(speed)] = {
             "period_s": other.period,
-            "expected_period_s": loop_seconds / speed,
+            "loop_s": loop_seconds(version),  # resampling a loop rounds it to whole frames at 30 Hz
+            "nominal_period_s": loop / speed,
+            "frames_30hz": other.frames_at(CONTROL_FREQ),
+            "frames_ratio": other.frames_at(CONTROL_FREQ) / estimate.frames_at(CONTROL_FREQ),
             "window_30hz": other_window,
             "window_ratio": other_window / window,
-            "expected_window_ratio": 1.0 / speed,
+            "expected_ratio": 1.0 / speed,
             "score": other.score,
         }
     return {
-        "loop_s": loop_seconds,
+        "loop_s": loop,
         "period_s": estimate.period,
-        "ratio_to_loop": estimate.period / loop_seconds,
+        "ratio_to_loop": estimate.period / loop,
         "frames_own_rate": estimate.period_frames,
         "own_fps": estimate.fps,
         "frames_30hz": estimate.frames_at(CONTROL_FREQ),
@@ -89,12 +101,12 @@ def run_benchmark(motions_dir: str | Path, quick: bool = False) -> dict:
     clips = []
     for name in deepmimic_names:
         motion = load_motion_file(motions_dir / f"humanoid3d_{name}.txt")
-        row = measure(motion, motion.cycle_duration, {s: deepmimic_at_speed(motion, s) for s in SPEEDS})
+        row = measure(motion, {s: deepmimic_at_speed(motion, s) for s in SPEEDS})
         clips.append({"name": name, "source": "deepmimic", **row})
     retargeted = []
     for name in packaged_names:
         clip = load_motion(name)
-        row = measure(clip, clip.duration, {s: clip_at_speed(clip, s) for s in SPEEDS})
+        row = measure(clip, {s: clip_at_speed(clip, s) for s in SPEEDS})
         retargeted.append({"name": name, "source": "retargeted", **row})
     report: dict = {
         "control_freq": CONTROL_FREQ,
@@ -104,10 +116,13 @@ def run_benchmark(motions_dir: str | Path, quick: bool = False) -> dict:
     }
     rows = clips + retargeted
     report["max_error_to_loop"] = max(abs(row["ratio_to_loop"] - 1.0) for row in rows)
-    report["max_speed_window_error"] = max(
-        abs(v["window_ratio"] * float(k) - 1.0) for row in rows for k, v in row["speed"].items()
+    report["max_speed_error_to_loop"] = max(
+        abs(v["period_s"] / v["loop_s"] - 1.0) for row in rows for v in row["speed"].values()
     )
-    report["all_within_tolerance"] = bool(report["max_error_to_loop"] <= TOLERANCE)
+    report["max_speed_window_error"] = max(
+        abs(v["window_ratio"] / v["expected_ratio"] - 1.0) for row in rows for v in row["speed"].values()
+    )
+    report["all_within_tolerance"] = bool(max(report["max_error_to_loop"], report["max_speed_error_to_loop"]) <= TOLERANCE)
     if not quick:
         from sb3_tempo.retarget import retarget_deepmimic
 

@@ -249,5 +249,6 @@ def test_benchmark_quick_json(deepmimic_dir):
     assert set(rows) >= {"walk", "zombie_walk"}
     for row in rows.values():
         assert abs(row["ratio_to_loop"] - 1.0) < 0.05
-        assert row["speed"]["0.5"]["window_ratio"] == pytest.approx(2.0, abs=0.1)
-        assert row["speed"]["2"]["window_ratio"] == pytest.approx(0.5, abs=0.05)
+        assert row["speed"]["0.5"]["frames_ratio"] == pytest.approx(2.0, rel=0.02)
+        assert row["speed"]["2"]["frames_ratio"] == pytest.approx(0.5, rel=0.02)
+    assert report["all_within_tolerance"] and report["max_speed_error_to_loop"] < 0.05
