@@ -285,7 +285,8 @@ class TempoCallback(BaseCallback):
         for env_index in range(self.n_envs):
             for start in range(0, n_steps, _SCORE_CHUNK):
                 windows = self.rollout_windows(env_index, start, start + _SCORE_CHUNK)
-                for key, value in self.discriminator.score(windows, batch_size=_SCORE_CHUNK).items():
+                scores = self.discriminator.score(windows, batch_size=_SCORE_CHUNK, dtype=self.config.score_dtype)
+                for key, value in scores.items():
                     if key not in outputs:
                         outputs[key] = np.empty((n_steps, self.n_envs), dtype=np.float32)
                     outputs[key][start : start + len(windows), env_index] = value

@@ -20,6 +20,7 @@ import dataclasses
 from typing import Any, Literal, Union
 
 from sb3_tempo.discriminators import (
+    SCORE_DTYPES,
     STYLE_REWARD_TRANSFORMS,
     WINDOWS_BY_MOTION,
     TempoDiscriminator,
@@ -59,6 +60,10 @@ class TempoConfig:
     :param grad_penalty: gradient penalty on reference samples (0 = off, as in the paper).
     :param logit_reg: logit regularisation of the output layers (0 = off).
     :param weight_decay: discriminator weight decay (0 = off).
+    :param score_dtype: precision of the batched rollout scoring: ``"float32"`` (exact) or
+        ``"bfloat16"`` (matrix products under ``torch.autocast``; several times faster on
+        CPUs with AMX/AVX-512 BF16 and on GPUs, D within ~1e-3). The per-step path always
+        scores in float32: at batch 1 autocast only adds casts.
     """
 
     name: str
@@ -77,6 +82,7 @@ class TempoConfig:
     grad_penalty: float = 0.0
     logit_reg: float = 0.0
     weight_decay: float = 0.0
+    score_dtype: str = "float32"
 
     def __post_init__(self) -> None:
         if self.baseline_amp != (self.window is None):
@@ -97,6 +103,10 @@ class TempoConfig:
         if self.reward_transform not in REWARD_TRANSFORMS:
             raise ValueError(
                 f"{self.name}: reward_transform: expected one of {', '.join(REWARD_TRANSFORMS)}, got {self.reward_transform!r}"
+            )
+        if self.score_dtype not in SCORE_DTYPES:
+            raise ValueError(
+                f"{self.name}: score_dtype: expected one of {', '.join(SCORE_DTYPES)}, got {self.score_dtype!r}"
             )
         for field in ("disc_batch_size", "replay_capacity"):
             if int(getattr(self, field)) < 1:

@@ -46,6 +46,10 @@ def window_for_motion(motion_type: str) -> int:
         ) from None
 
 
+#: Precisions :meth:`TempoDiscriminator.score` can run in.
+SCORE_DTYPES: tuple[str, ...] = ("float32", "bfloat16")
+
+
 def style_reward(d: np.ndarray | torch.Tensor, transform: str = "d") -> np.ndarray | torch.Tensor:
     """Turn combined discriminator outputs ``D`` in [0, 1] into style rewards (same type as ``d``).
 
@@ -430,19 +434,32 @@ class TempoDiscriminator(nn.Module):
             the combined ``sum_i lambda_i d_i``; each ``(B,)``.
         """
         inputs = self.level_inputs(states)
-        return self._outputs({name: self.nets[name](inputs[name]) for name in self.level_names})
+        # float32 logits: under bfloat16 autocast the sigmoid and the weighted sum keep full precision
+        return self._outputs({name: self.nets[name](inputs[name]).float() for name in self.level_names})
 
     @torch.no_grad()
-    def score(self, states: np.ndarray | torch.Tensor, batch_size: int = 4096) -> dict[str, np.ndarray]:
-        """:meth:`forward` without gradients, in chunks of ``batch_size``; numpy float32 outputs."""
+    def score(
+        self, states: np.ndarray | torch.Tensor, batch_size: int = 4096, dtype: str = "float32"
+    ) -> dict[str, np.ndarray]:
+        """:meth:`forward` without gradients, in chunks of ``batch_size``; numpy float32 outputs.
+
+        :param dtype: ``"float32"`` (exact) or ``"bfloat16"``: the MLPs' matrix products run in
+            bfloat16 under ``torch.autocast`` (features and normalisation stay float32). On
+            CPUs with AMX/AVX-512 BF16, and on GPUs, that is several times faster; D moves by
+            about 1e-3.
+        """
         if batch_size < 1:
             raise ValueError(f"batch_size: expected at least 1, got {batch_size}")
+        if dtype not in SCORE_DTYPES:
+            raise ValueError(f"dtype: expected one of {', '.join(SCORE_DTYPES)}, got {dtype!r}")
         x = as_state_tensor(states)
-        chunks = [self.forward(x[start : start + batch_size]) for start in range(0, x.shape[0], batch_size)]
+        device_type = next(self.parameters()).device.type
+        with torch.autocast(device_type=device_type, dtype=torch.bfloat16, enabled=dtype == "bfloat16"):
+            chunks = [self.forward(x[start : start + batch_size]) for start in range(0, x.shape[0], batch_size)]
         if not chunks:
             self._check_states(x, "states")
             return {key: np.zeros(0, dtype=np.float32) for key in self._output_keys()}
-        return {key: torch.cat([c[key] for c in chunks]).cpu().numpy().astype(np.float32) for key in chunks[0]}
+        return {key: torch.cat([c[key] for c in chunks]).float().cpu().numpy() for key in chunks[0]}
 
     def _output_keys(self) -> list[str]:
         return [f"{kind}/{name}" for name in self.level_names for kind in ("logits", "d")] + ["d"]

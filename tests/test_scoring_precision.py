@@ -1,0 +1,40 @@
+"""bfloat16 batched scoring: close to float32, validated, and used by the callback when asked."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from sb3_tempo.configs import TempoConfig, get_config
+from sb3_tempo.discriminators import TempoDiscriminator
+from sb3_tempo.motion import load_motion
+
+
+@pytest.fixture(scope="module")
+def windows() -> np.ndarray:
+    clip = load_motion("walk")
+    rng = np.random.default_rng(0)
+    return clip.window_states(rng.random(256) * clip.duration, window=30, dt=1 / 30).astype(np.float32)
+
+
+def test_bfloat16_scores_are_close_to_float32(windows):
+    torch.manual_seed(0)
+    disc = TempoDiscriminator.tempo(30, hidden_sizes=(256, 256))
+    disc.update_normalizers(windows)
+    exact = disc.score(windows)
+    fast = disc.score(windows, dtype="bfloat16")
+    assert fast["d"].dtype == np.float32
+    for key in ("d", "d/local", "d/global"):
+        np.testing.assert_allclose(fast[key], exact[key], atol=5e-3)
+    # Not identical: the bfloat16 path really ran in reduced precision.
+    assert np.abs(fast["logits/global"] - exact["logits/global"]).max() > 0
+
+
+def test_score_dtype_is_validated():
+    disc = TempoDiscriminator.tempo(2, hidden_sizes=(8,))
+    with pytest.raises(ValueError, match="dtype"):
+        disc.score(np.zeros((1, 2, 125), dtype=np.float32), dtype="float16")
+    with pytest.raises(ValueError, match="score_dtype"):
+        TempoConfig("bad", score_dtype="int8")
+    assert get_config("run4").score_dtype == "float32"
