@@ -218,7 +218,6 @@ def build_job(job: TrainingJob, tensorboard_log: str | None = None) -> tuple[Any
         changes["warm_start"] = job.warm_start
     config = get_config(job.config).replace(**changes) if changes else get_config(job.config)
     env = TempoRewardWrapper(gym.make(ENV_IDS[job.motion]), config)
-    env.reset(seed=job.seed)
     ppo_kwargs = PAPER_PPO.ppo_kwargs()
     ppo_kwargs["batch_size"] = job.batch_size
     model = TempoPPO(

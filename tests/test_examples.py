@@ -9,7 +9,6 @@ from typing import Any
 import gymnasium as gym
 import pytest
 import torch
-import yaml
 from stable_baselines3 import PPO
 from stable_baselines3.common.env_util import make_vec_env
 
@@ -73,6 +72,11 @@ def test_examples_progress_bar_needs_tqdm_and_rich(capsys):
 
 
 # ---------------------------------------------------------------------- rl-zoo3
+def zoo_hyperparams() -> dict[str, Any]:
+    yaml = pytest.importorskip("yaml")  # rl-zoo3's own dependency, not one of sb3-tempo's
+    return yaml.safe_load(ZOO_FILE.read_text())
+
+
 def resolve_zoo_entries(entries: Any) -> list[tuple[type, dict[str, Any]]]:
     """rl-zoo3's parsing of ``env_wrapper``/``callback``: a name or a list of names / one-key {name: kwargs} dicts."""
     entries = entries if isinstance(entries, list) else [entries]
@@ -86,7 +90,7 @@ def resolve_zoo_entries(entries: Any) -> list[tuple[type, dict[str, Any]]]:
 
 
 def test_zoo_file_resolves_for_every_motion():
-    hyperparams = yaml.safe_load(ZOO_FILE.read_text())
+    hyperparams = zoo_hyperparams()
     assert set(hyperparams) == {"sb3_tempo/CMUHumanoid-Walk-v0", "sb3_tempo/CMUHumanoid-Jog-v0", "sb3_tempo/CMUHumanoid-Run-v0"}
     for env_id, params in hyperparams.items():
         assert env_id in gym.registry
@@ -101,7 +105,7 @@ def test_zoo_file_resolves_for_every_motion():
 def test_zoo_style_training_builds_the_callback_from_the_models_env():
     # What rl_zoo3.train does with the file: wrapper inside make_vec_env, callbacks built without
     # an env, SB3's PPO with the remaining hyperparameters.
-    params = dict(yaml.safe_load(ZOO_FILE.read_text())["sb3_tempo/CMUHumanoid-Run-v0"])
+    params = dict(zoo_hyperparams()["sb3_tempo/CMUHumanoid-Run-v0"])
     (wrapper, wrapper_kwargs), = resolve_zoo_entries(params.pop("env_wrapper"))
     callbacks = [cls(**kwargs) for cls, kwargs in resolve_zoo_entries(params.pop("callback"))]
     for key in ("n_timesteps", "n_envs"):
