@@ -4,7 +4,9 @@
   ``TempoPPO`` on the bare env, + baseline AMP (run0), + Tempo-Match per-step path (run4),
   + Tempo-Match batched path (run4); discriminators at the paper's 2x1024 sizes, PPO at the
   paper's settings (clip 0.2, actor 2e-4, critic 1e-3, batch 32), SB3's default policy net;
-* discriminator scoring time per sample at batch 1 and batched, vs one bare env step;
+  + the batched path scoring in bfloat16 (``TempoConfig.score_dtype="bfloat16"``);
+* discriminator scoring time per sample at batch 1 and batched (float32 and bfloat16), vs
+  one bare env step;
 * replay-buffer bytes per frame for global windows of 30 and 60 frames.
 
 Targets: tempo_batched / amp steps/s >= 0.87; batched scoring per sample / env step <= 10 %;
@@ -40,7 +42,7 @@ TARGET_BATCHED_OVER_AMP = 0.87
 TARGET_SCORE_OVER_STEP = 0.10
 TARGET_BYTES_RATIO = 1.0
 MOTION = "run"
-VARIANTS = ("bare", "amp", "tempo_per_step", "tempo_batched")
+VARIANTS = ("bare", "amp", "tempo_per_step", "tempo_batched", "tempo_batched_bf16")
 
 
 def make_variant(variant: str, n_steps: int, seed: int, device: str = "cpu") -> tuple[TempoPPO, TempoCallback | None]:
@@ -49,6 +51,8 @@ def make_variant(variant: str, n_steps: int, seed: int, device: str = "cpu") -> 
     callback = None
     if variant != "bare":
         config: TempoConfig = CONFIGS["run0" if variant == "amp" else "run4"]
+        if variant == "tempo_batched_bf16":
+            config = config.replace(score_dtype="bfloat16")
         env = TempoRewardWrapper(env, config)
         callback = TempoCallback(env, batched=variant != "tempo_per_step", seed=seed, device=device)
     model = TempoPPO("MlpPolicy", env, n_steps=n_steps, seed=seed, device="cpu", **PAPER_PPO.ppo_kwargs())
@@ -83,16 +87,16 @@ def time_env_step(steps: int) -> float:
     return 1e6 * total / steps
 
 
-def time_scoring(config: TempoConfig, batch: int, repeats: int, device: str = "cpu") -> float:
+def time_scoring(config: TempoConfig, batch: int, repeats: int, device: str = "cpu", dtype: str = "float32") -> float:
     """Return microseconds per sample of ``TempoDiscriminator.score`` at ``batch`` windows per call (numpy in, numpy out)."""
     disc = config.build_discriminator(MOTION).to(device).eval()
     rng = np.random.default_rng(0)
     windows = rng.normal(size=(batch, disc.max_window, 125)).astype(np.float32)
     windows[..., 3] = 1.0  # a valid root quaternion
-    disc.score(windows, batch_size=batch)  # warm up
+    disc.score(windows, batch_size=batch, dtype=dtype)  # warm up
     start = time.perf_counter()
     for _ in range(repeats):
-        disc.score(windows, batch_size=batch)
+        disc.score(windows, batch_size=batch, dtype=dtype)
     return 1e6 * (time.perf_counter() - start) / (repeats * batch)
 
 
@@ -122,6 +126,7 @@ def run(quick: bool, steps: int | None, repeats: int | None, device: str = "cpu"
         # batch 1 is the per-step path, which scores in the env's process on the CPU
         "tempo_w30_batch1_us": time_scoring(CONFIGS["run4"], 1, score_repeats * 5),
         "tempo_w30_batched_us": time_scoring(CONFIGS["run4"], 1024, batched_repeats, device),
+        "tempo_w30_batched_bf16_us": time_scoring(CONFIGS["run4"], 1024, batched_repeats, device, "bfloat16"),
         "tempo_w60_batched_us": time_scoring(CONFIGS["run3"], 1024, batched_repeats, device),
         "amp_batch1_us": time_scoring(CONFIGS["run0"], 1, score_repeats * 5),
         "amp_batched_us": time_scoring(CONFIGS["run0"], 1024, batched_repeats, device),
@@ -130,17 +135,25 @@ def run(quick: bool, steps: int | None, repeats: int | None, device: str = "cpu"
 
     ratios = {
         "tempo_batched_over_amp": best["tempo_batched"]["steps_per_s"] / best["amp"]["steps_per_s"],
+        "tempo_batched_bf16_over_amp": best["tempo_batched_bf16"]["steps_per_s"] / best["amp"]["steps_per_s"],
         "tempo_per_step_over_amp": best["tempo_per_step"]["steps_per_s"] / best["amp"]["steps_per_s"],
         "amp_over_bare": best["amp"]["steps_per_s"] / best["bare"]["steps_per_s"],
         "tempo_batched_over_bare": best["tempo_batched"]["steps_per_s"] / best["bare"]["steps_per_s"],
         "batched_score_over_env_step": scoring["tempo_w30_batched_us"] / env_step_us,
+        "batched_bf16_score_over_env_step": scoring["tempo_w30_batched_bf16_us"] / env_step_us,
         "batch1_score_over_env_step": scoring["tempo_w30_batch1_us"] / env_step_us,
         "bytes_per_frame_w60_over_w30": bytes_per_frame["w60"] / bytes_per_frame["w30"],
     }
     targets = {
         "tempo_batched_over_amp": [">=", TARGET_BATCHED_OVER_AMP, ratios["tempo_batched_over_amp"] >= TARGET_BATCHED_OVER_AMP],
+        "tempo_batched_bf16_over_amp": [
+            ">=", TARGET_BATCHED_OVER_AMP, ratios["tempo_batched_bf16_over_amp"] >= TARGET_BATCHED_OVER_AMP
+        ],
         "batched_score_over_env_step": [
             "<=", TARGET_SCORE_OVER_STEP, ratios["batched_score_over_env_step"] <= TARGET_SCORE_OVER_STEP
+        ],
+        "batched_bf16_score_over_env_step": [
+            "<=", TARGET_SCORE_OVER_STEP, ratios["batched_bf16_score_over_env_step"] <= TARGET_SCORE_OVER_STEP
         ],
         "bytes_per_frame_w60_over_w30": [
             "==", TARGET_BYTES_RATIO, abs(ratios["bytes_per_frame_w60_over_w30"] - TARGET_BYTES_RATIO) < 1e-9

@@ -120,9 +120,9 @@ def test_throughput_benchmark_quick_mode(capsys):
     spec.loader.exec_module(module)
     assert module.main(["--quick", "--json", "--steps", "512"]) == 0
     results = json.loads(capsys.readouterr().out)
-    assert set(results["training_steps_per_s"]) == {"bare", "amp", "tempo_per_step", "tempo_batched"}
+    assert set(results["training_steps_per_s"]) == {"bare", "amp", "tempo_per_step", "tempo_batched", "tempo_batched_bf16"}
     assert all(value > 0 for value in results["training_steps_per_s"].values())
     assert results["ratios"]["bytes_per_frame_w60_over_w30"] == 1.0 and results["targets"]["bytes_per_frame_w60_over_w30"][2]
-    for run in results["training_runs"]["tempo_batched"]:
+    for run in results["training_runs"]["tempo_batched"] + results["training_runs"]["tempo_batched_bf16"]:
         assert run["disc_updates"] == CONFIGS["run4"].disc_updates  # trained once: after the second rollout
     assert results["scoring_us_per_sample"]["tempo_w30_batched_us"] < results["scoring_us_per_sample"]["tempo_w30_batch1_us"]
