@@ -7,8 +7,8 @@ address comes from ``RAY_ADDRESS`` as usual, Ray is an optional extra). Output u
 (default ``benchmarks/results/paper/``):
 
 * ``runs/<config>-<motion>-seed<seed>/``: ``metrics.json`` and ``metrics.csv`` (one row per
-  100 steps: step, reward, pose_error, disc_loss, d_ref, d_policy, accuracy, d_local, d_global,
-  d_amp), then ``done.json`` written last (atomically); a failed run leaves ``error.json`` with
+  100 steps: step, reward, reward_neg_log, pose_error, disc_loss, d_ref, d_policy, accuracy,
+  d_local, d_global, d_amp), then ``done.json`` written last (atomically); a failed run leaves ``error.json`` with
   the error and its traceback instead, and the other runs go on;
 * ``summary.json``: mean ± std over seeds per configuration x motion of the final reward,
   pose error and discriminator loss, wall time and steps/s, and the changes relative to Run 0;
@@ -25,7 +25,9 @@ the command is run again; failed or missing runs are (re)run. ``--force`` reruns
   paper's reward transform is the combined ``D = w_L·D_L + w_G·D_G`` (a probability in
   [0, 1]); the paper reports rewards above 1 (1.37 for Run 1 jog), so its quantity must be a
   sum or a rescaled value. Absolute values are therefore not comparable; the *relative change
-  versus Run 0* (same motion) is.
+  versus Run 0* (same motion) is. ``reward_neg_log`` is the mean of ``-log(1 - D)`` over the
+  same steps, AMP's usual reward, which also exceeds 1 (a guess at the paper's scale, shown
+  in its own table).
 * *final* values: the mean of the rows of the last 1,000 steps (10 rows).
 * *pose error*: ``0.1·root position (m) + 0.2·root rotation (rad) + 0.7·mean |hinge error|
   (rad)`` against the reference at the same time, averaged per 100 steps.
@@ -65,7 +67,7 @@ DEFAULT_OUT = Path(__file__).resolve().parent / "results" / "paper"
 MOTIONS: tuple[str, ...] = ("walk", "jog", "run")
 DONE_FILE = "done.json"
 ERROR_FILE = "error.json"
-SUMMARY_METRICS: tuple[str, ...] = ("reward", "pose_error", "disc_loss", "wall_time_s", "steps_per_s")
+SUMMARY_METRICS: tuple[str, ...] = ("reward", "reward_neg_log", "pose_error", "disc_loss", "wall_time_s", "steps_per_s")
 CONFIG_LABELS = {
     "run0": "Run 0: baseline AMP",
     "run1": "Run 1: fixed 30",
@@ -318,7 +320,7 @@ def summarize(jobs: Sequence[TrainingJob], out: Path) -> dict[str, Any]:
     for config, by_motion in cells.items():
         for motion, cell in by_motion.items():
             base = cells.get("run0", {}).get(motion)
-            for metric in ("reward", "pose_error"):
+            for metric in ("reward", "reward_neg_log", "pose_error"):
                 ours = _change(cell[metric]["mean"], base[metric]["mean"]) if base else math.nan
                 cell[f"{metric}_change_vs_run0_pct"] = ours
             cell["paper"] = paper_values(config, motion)
@@ -353,7 +355,9 @@ def paper_values(config: str, motion: str) -> dict[str, float | None]:
 METRIC_NOTES = (
     "reward: mean per-step style reward = combined discriminator output D in [0, 1] (the paper's values exceed 1, "
     "so the paper's 'discriminator reward' is a sum or rescaled quantity: compare relative changes vs Run 0, not "
-    "absolute values); final = mean over the last 1,000 steps; pose_error = 0.1 root position (m) + 0.2 root "
+    "absolute values); reward_neg_log: mean per-step -log(1 - D), AMP's usual reward, which can exceed 1 (a guess "
+    "at the paper's scale: D = 0.75 gives 1.39), computed from the same per-step D; final = mean over the last "
+    "1,000 steps; pose_error = 0.1 root position (m) + 0.2 root "
     "rotation (rad) + 0.7 mean |hinge error| (rad); disc_loss = BCE of the last discriminator update (trained "
     "after each rollout, 2,048 steps by default, so its curve is a step function)"
 )
@@ -410,6 +414,20 @@ def write_table(summary: dict[str, Any], configs: Sequence[str], motions: Sequen
         for motion in motions:
             cell = cells.get(config, {}).get(motion)
             row += [_pct(cell["reward_change_vs_run0_pct"]) if cell else "–", _pct(paper_values(config, motion)["reward_change_vs_run0_pct"])]
+        lines.append("| " + " | ".join(row) + " |")
+    lines += [
+        "",
+        "## The reward on AMP's scale, mean of −log(1 − D) per step (unbounded, like the paper's values)",
+        "",
+        "| Configuration | " + " | ".join(f"{m} (ours) | {m} vs Run 0" for m in motions) + " |",
+        "|---|" + "---:|---:|" * len(motions),
+    ]
+    for config in configs:
+        row = [CONFIG_LABELS.get(config, config)]
+        for motion in motions:
+            cell = cells.get(config, {}).get(motion)
+            change = "" if config == "run0" else _pct(cell["reward_neg_log_change_vs_run0_pct"]) if cell else "–"
+            row += [_fmt(cell["reward_neg_log"]) if cell else "–", change]
         lines.append("| " + " | ".join(row) + " |")
     lines += [
         "",

@@ -32,11 +32,14 @@ from sb3_tempo.envs import ENV_IDS
 
 #: Columns of a metrics row, in order (``d_local``/``d_global`` are NaN for baseline AMP, ``d_amp``
 #: is NaN for Tempo-Match). ``reward`` is the mean style reward (D) the policy received over the
-#: last ``log_interval`` steps; ``d_<level>`` are each level's D on the discriminator's policy
-#: batch; ``disc_loss`` is the discriminator's BCE loss of its last update.
+#: last ``log_interval`` steps; ``reward_neg_log`` the mean of ``-log(1 - D)`` over the same
+#: steps (AMP's reward scale, unbounded above; NaN unless the reward is D itself);
+#: ``d_<level>`` are each level's D on the discriminator's policy batch; ``disc_loss`` is the
+#: discriminator's BCE loss of its last update.
 METRIC_COLUMNS: tuple[str, ...] = (
     "step",
     "reward",
+    "reward_neg_log",
     "pose_error",
     "disc_loss",
     "d_ref",
@@ -48,6 +51,7 @@ METRIC_COLUMNS: tuple[str, ...] = (
 )
 _LOG_KEY_TO_COLUMN = {
     "tempo/reward_mean": "reward",
+    "reward_neg_log": "reward_neg_log",
     "tempo/pose_error": "pose_error",
     "tempo/disc_loss": "disc_loss",
     "tempo/d_ref": "d_ref",
@@ -128,14 +132,33 @@ class RecordingTempoCallback(TempoCallback):
 
     Each entry is ``{"step": int, "tempo/...": float, ...}``: the same values the callback
     writes to SB3's logger every ``log_interval`` steps.
+
+    Each entry also has ``reward_neg_log``: the mean of ``-log(1 - D)`` over the row's steps
+    when the reward is D itself (the paper's configurations: transform ``"d"``, task weight 0,
+    style weight 1), else NaN.
     """
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
         self.history: list[dict[str, float]] = []
+        config = self.config
+        self._reward_is_d = config.reward_transform == "d" and config.task_weight == 0 and config.style_weight == 1
+        self._row_neg_log = math.nan
+
+    def _row(self, records: list[dict[str, Any]]) -> dict[str, float]:
+        values = super()._row(records)
+        self._row_neg_log = math.nan
+        if self._reward_is_d:
+            d = np.concatenate([record["reward"] for record in records]).astype(np.float64)
+            d = d[np.isfinite(d)]
+            if len(d):
+                self._row_neg_log = float(np.mean(-np.log1p(-np.clip(d, 0.0, 1.0 - 1e-6))))
+        return values
 
     def _write_row(self, values: dict[str, float], step: int) -> None:
-        self.history.append({"step": int(step), **{key: float(value) for key, value in values.items()}})
+        entry = {"step": int(step), **{key: float(value) for key, value in values.items()}}
+        entry["reward_neg_log"] = self._row_neg_log
+        self.history.append(entry)
         super()._write_row(values, step)
 
 

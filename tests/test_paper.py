@@ -208,6 +208,7 @@ def test_quick_study_in_worker_processes_writes_every_output_and_resumes(tmp_pat
     last = metrics["rows"][-1]
     assert all(math.isfinite(last[key]) for key in ("reward", "pose_error", "disc_loss", "d_local", "d_global"))
     assert 0.0 <= last["reward"] <= 1.0 and math.isnan(last["d_amp"])
+    assert last["reward_neg_log"] >= last["reward"]  # -log(1 - D) >= D step by step
     cell = summary["cells"]["run4"]["run"]
     assert cell["steps_per_s"]["mean"] > 0 and math.isfinite(cell["reward_change_vs_run0_pct"])
     # Run again: nothing to do; a worker's failure is one failed run.
