@@ -155,6 +155,10 @@ class LocalBackend:
 class RayBackend:
     """Each job a Ray task (1 CPU) on the cluster at ``address`` (default: ``RAY_ADDRESS``, as ``ray.init`` reads it).
 
+    The tasks run :func:`sb3_tempo.experiment.run_training_job`, so every Ray worker needs
+    sb3-tempo installed (the results travel back as plain dicts; nothing is written on the
+    workers). Each task sets torch to one thread.
+
     :param address: Ray cluster address; ``None`` lets ``ray.init()`` use ``RAY_ADDRESS`` or start a local Ray.
     :param ray_module: the ``ray`` module (tests pass a stand-in); imported lazily by default.
     """
@@ -312,7 +316,10 @@ def summarize(jobs: Sequence[TrainingJob], out: Path) -> dict[str, Any]:
         groups.setdefault((job.config, job.motion), []).append(run)
     cells: dict[str, dict[str, Any]] = {}
     for (config, motion), runs in groups.items():
-        cell: dict[str, Any] = {"seeds": sorted(run["job"]["seed"] for run in runs)}
+        cell: dict[str, Any] = {
+            "seeds": sorted(run["job"]["seed"] for run in runs),
+            "steps_done": sorted({int(run["steps"]) for run in runs}),  # SB3 finishes the last rollout
+        }
         for metric in SUMMARY_METRICS:
             values = [run[metric] if metric in ("wall_time_s", "steps_per_s") else run["final"].get(metric) for run in runs]
             cell[metric] = _mean_std(values)
@@ -380,10 +387,12 @@ def write_table(summary: dict[str, Any], configs: Sequence[str], motions: Sequen
     """Markdown in the layout of the paper's results, with the paper's numbers beside ours."""
     cells = summary["cells"]
     seeds = sorted({s for c in cells.values() for cell in c.values() for s in cell["seeds"]})
+    done = sorted({n for c in cells.values() for cell in c.values() for n in cell["steps_done"]})
     lines = [
         "# Tempo-Match: the paper's study reproduced",
         "",
-        f"{len(seeds)} seed(s) ({', '.join(map(str, seeds))}), {', '.join(map(str, summary['total_timesteps']))} steps per run; "
+        f"{len(seeds)} seed(s) ({', '.join(map(str, seeds))}), {', '.join(map(str, summary['total_timesteps']))} steps per run "
+        f"({', '.join(map(str, done))} done: PPO finishes its last rollout); "
         "ours = mean ± std over seeds of the final 1,000 steps (all steps if fewer).",
         "",
         "## Mean discriminator reward",
