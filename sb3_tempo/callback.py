@@ -80,6 +80,8 @@ class TempoCallback(BaseCallback):
 
     :param env: the training env: a :class:`~sb3_tempo.wrapper.TempoRewardWrapper`-wrapped
         gymnasium env, or a VecEnv (VecNormalize, DummyVecEnv, SubprocVecEnv) whose envs are.
+        ``None``: taken from the model when learning starts (for tools such as rl-zoo3 that
+        create callbacks without an env); :meth:`save`/:meth:`load` need it first.
     :param config: the configuration (default: the wrappers' own, which must then all agree).
     :param discriminator_updates: discriminator updates (batch ``config.disc_batch_size``)
         each time it trains (default: ``config.disc_updates``).
@@ -99,7 +101,7 @@ class TempoCallback(BaseCallback):
 
     def __init__(
         self,
-        env: gym.Env | VecEnv,
+        env: gym.Env | VecEnv | None = None,
         config: TempoConfig | str | None = None,
         discriminator_updates: int | None = None,
         batched: bool = True,
@@ -112,6 +114,43 @@ class TempoCallback(BaseCallback):
         verbose: int = 0,
     ) -> None:
         super().__init__(verbose)
+        self._options: dict[str, Any] = dict(
+            config=config,
+            discriminator_updates=discriminator_updates,
+            batched=batched,
+            disc_train_freq=disc_train_freq,
+            motions=motions,
+            device=device,
+            seed=seed,
+            save_buffer=save_buffer,
+            log_interval=log_interval,
+        )
+        #: One row per ``log_interval`` mark: ``{"step": int, "tempo/disc_loss": float, ...}``,
+        #: the values written to SB3's logger (kept in memory for scripts and studies).
+        self.history: list[dict[str, float]] = []
+        self._built = False
+        if env is not None:
+            self._build(env, **self._options)
+
+    @property
+    def built(self) -> bool:
+        """Whether the discriminator, buffer and library exist (after ``env`` is known)."""
+        return self._built
+
+    def _build(
+        self,
+        env: gym.Env | VecEnv,
+        config: TempoConfig | str | None,
+        discriminator_updates: int | None,
+        batched: bool,
+        disc_train_freq: int | None,
+        motions: Sequence[str | os.PathLike | MotionClip] | None,
+        device: str | torch.device,
+        seed: int | None,
+        save_buffer: bool,
+        log_interval: int,
+    ) -> None:
+        """Create the discriminator, optimiser, replay buffer and reference library for ``env``."""
         specs = _env_specs(env)
         spec = specs[0]
         for index, other in enumerate(specs[1:], start=1):
@@ -173,10 +212,20 @@ class TempoCallback(BaseCallback):
         self._pending: list[dict[str, Any]] = []  # per-step records not yet logged
         self._reset_rollout_storage()
         self._history = np.zeros((self.n_envs, self.max_window, STATE_SIZE), dtype=np.float32)
+        self._built = True
+
+    def _require_built(self, what: str) -> None:
+        if not self._built:
+            raise RuntimeError(
+                f"TempoCallback.{what}: the callback has no env yet; pass TempoCallback(env) or call it after "
+                "model.learn() has started"
+            )
 
     # ------------------------------------------------------------------ SB3 hooks
     def _init_callback(self) -> None:
         env = self.training_env
+        if not self._built:  # created without an env (e.g. by rl-zoo3): use the model's
+            self._build(env, **self._options)
         if env.num_envs != self.n_envs:
             raise ValueError(
                 f"env: the model's env has {env.num_envs} envs but TempoCallback was built for {self.n_envs}; "
@@ -393,6 +442,7 @@ class TempoCallback(BaseCallback):
         return values
 
     def _write_row(self, values: dict[str, float], step: int) -> None:
+        self.history.append({"step": int(step), **{key: float(value) for key, value in values.items()}})
         # Rows go to the file outputs (CSV/JSON/TensorBoard) at their own step; the latest
         # values also join SB3's next console table.
         logger = self._get_file_logger()
@@ -421,6 +471,7 @@ class TempoCallback(BaseCallback):
 
         :return: the file written.
         """
+        self._require_built("save")
         path = Path(path)
         if path.is_dir():
             path = path / "tempo.pt"
@@ -452,6 +503,7 @@ class TempoCallback(BaseCallback):
         Raises a ``ValueError`` naming the mismatch (window, levels, hidden sizes, ...) when
         the file was saved for another configuration.
         """
+        self._require_built("load")
         path = Path(path)
         if path.is_dir():
             path = path / "tempo.pt"

@@ -6,10 +6,8 @@ settings by default); :func:`run_training_job` trains it and returns a plain-Pyt
 (``benchmarks/paper.py``) sends jobs to worker processes or to Ray workers, which import this
 installed module (not the benchmark script), so a job and its result are plain dicts.
 
-:class:`RecordingTempoCallback` is a :class:`~sb3_tempo.callback.TempoCallback` that also keeps
-the rows it logs in memory (``history``), and :class:`LazyTempoCallback` builds its
-TempoCallback from the model's env when training starts, for tools that instantiate callbacks
-without an env (rl-zoo3's ``callback:`` entries).
+:class:`RecordingTempoCallback` is a :class:`~sb3_tempo.callback.TempoCallback` whose
+``history`` rows also carry ``reward_neg_log`` (see below).
 
 The examples in ``examples/`` do not use this module: they show the plain SB3 calls.
 """
@@ -128,67 +126,28 @@ class TrainingJob:
 
 
 class RecordingTempoCallback(TempoCallback):
-    """A :class:`TempoCallback` that also keeps every logged row in :attr:`history`.
+    """A :class:`TempoCallback` whose :attr:`history` rows also carry ``reward_neg_log``.
 
-    Each entry is ``{"step": int, "tempo/...": float, ...}``: the same values the callback
-    writes to SB3's logger every ``log_interval`` steps.
-
-    Each entry also has ``reward_neg_log``: the mean of ``-log(1 - D)`` over the row's steps
-    when the reward is D itself (the paper's configurations: transform ``"d"``, task weight 0,
-    style weight 1), else NaN.
+    ``reward_neg_log`` is the mean of ``-log(1 - D)`` over the row's steps when the reward is D
+    itself (the paper's configurations: transform ``"d"``, task weight 0, style weight 1),
+    else NaN: a guess at the scale of the paper's "discriminator reward", which exceeds 1.
     """
-
-    def __init__(self, *args: Any, **kwargs: Any) -> None:
-        super().__init__(*args, **kwargs)
-        self.history: list[dict[str, float]] = []
-        config = self.config
-        self._reward_is_d = config.reward_transform == "d" and config.task_weight == 0 and config.style_weight == 1
-        self._row_neg_log = math.nan
 
     def _row(self, records: list[dict[str, Any]]) -> dict[str, float]:
         values = super()._row(records)
-        self._row_neg_log = math.nan
-        if self._reward_is_d:
+        config = self.config
+        neg_log = math.nan
+        if config.reward_transform == "d" and config.task_weight == 0 and config.style_weight == 1:
             d = np.concatenate([record["reward"] for record in records]).astype(np.float64)
             d = d[np.isfinite(d)]
             if len(d):
-                self._row_neg_log = float(np.mean(-np.log1p(-np.clip(d, 0.0, 1.0 - 1e-6))))
+                neg_log = float(np.mean(-np.log1p(-np.clip(d, 0.0, 1.0 - 1e-6))))
+        self._row_neg_log = neg_log
         return values
 
     def _write_row(self, values: dict[str, float], step: int) -> None:
-        entry = {"step": int(step), **{key: float(value) for key, value in values.items()}}
-        entry["reward_neg_log"] = self._row_neg_log
-        self.history.append(entry)
         super()._write_row(values, step)
-
-
-class LazyTempoCallback(TempoCallback):
-    """A :class:`TempoCallback` built from the model's env when training starts.
-
-    For tools that create callbacks without an env, such as rl-zoo3's ``callback:`` entries
-    (``sb3_tempo.experiment.LazyTempoCallback: {log_interval: 100}``). The keyword arguments
-    are :class:`TempoCallback`'s, less ``env``; the env is ``model.get_env()`` (its envs must
-    be wrapped with :class:`~sb3_tempo.wrapper.TempoRewardWrapper`).
-
-    :param kwargs: forwarded to :class:`TempoCallback` once the env is known.
-    """
-
-    def __init__(self, **kwargs: Any) -> None:
-        if "env" in kwargs:
-            raise TypeError("LazyTempoCallback: takes the env from the model; use TempoCallback(env, ...) to pass one")
-        self._tempo_kwargs = kwargs
-        self._built = False
-        # Only BaseCallback's state until the model (and its env) is known.
-        super(TempoCallback, self).__init__(kwargs.get("verbose", 0))
-
-    def init_callback(self, model: Any) -> None:
-        if not self._built:
-            env = model.get_env()
-            if env is None:
-                raise ValueError("LazyTempoCallback: the model has no env; create it with env=... before learn()")
-            TempoCallback.__init__(self, env, **self._tempo_kwargs)
-            self._built = True
-        super().init_callback(model)
+        self.history[-1]["reward_neg_log"] = self._row_neg_log
 
 
 def _rows_from_history(history: Sequence[dict[str, float]]) -> list[dict[str, float]]:
@@ -321,7 +280,6 @@ def send_training_job_result(job: dict[str, Any], connection: Any) -> None:
 __all__ = [
     "FINAL_WINDOW_STEPS",
     "METRIC_COLUMNS",
-    "LazyTempoCallback",
     "RecordingTempoCallback",
     "TrainingJob",
     "build_job",

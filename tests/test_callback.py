@@ -156,6 +156,28 @@ def test_logs_every_key_to_csv_and_json(tmp_path):
     assert set(LOG_KEYS) <= set(header)
 
 
+def test_callback_without_env_builds_from_the_model_and_keeps_history():
+    env = vec_env("run1", n_envs=1)
+    callback = TempoCallback(discriminator_updates=1)
+    assert not callback.built
+    with pytest.raises(RuntimeError, match="no env yet"):
+        callback.save("unused.pt")
+    model = ppo(env, n_steps=64)
+    model.learn(256, callback=callback)
+    assert callback.built and callback.n_envs == 1 and callback.disc_updates_done > 0
+    assert [row["step"] for row in callback.history] == [100, 200]
+    assert set(LOG_KEYS) <= set(callback.history[-1])
+
+
+def test_bfloat16_batched_scoring_stays_close_to_the_per_step_rewards():
+    env = vec_env(small("run1").replace(score_dtype="bfloat16"), n_envs=1, time_limit=0.2)
+    model = ppo(env, n_steps=32)
+    callback = RecordingTempoCallback(env, discriminator_updates=3)
+    model.learn(64, callback=callback)
+    for before, after in zip(callback.rewards_before, callback.rewards_after):
+        np.testing.assert_allclose(after, before, atol=5e-3)
+
+
 def test_save_load_round_trip_gives_identical_outputs(tmp_path):
     env = vec_env("run1", n_envs=1)
     model = ppo(env, n_steps=64)

@@ -13,7 +13,7 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_tempo.callback import load_tempo_file
-from sb3_tempo.experiment import LazyTempoCallback
+from sb3_tempo.callback import TempoCallback
 from sb3_tempo.ppo import TempoPPO
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -97,7 +97,7 @@ def test_zoo_file_resolves_for_every_motion():
         (wrapper, wrapper_kwargs), = resolve_zoo_entries(params["env_wrapper"])
         (callback, callback_kwargs), = resolve_zoo_entries(params["callback"])
         assert wrapper.__name__ == "TempoRewardWrapper" and wrapper_kwargs == {"config": "run4"}
-        assert callback is LazyTempoCallback and callback_kwargs == {"log_interval": 100}
+        assert callback is TempoCallback and callback_kwargs == {"log_interval": 100}
         assert (params["n_timesteps"], params["batch_size"], params["clip_range"], params["learning_rate"]) == (1e4, 32, 0.2, 2e-4)
 
 
@@ -118,5 +118,4 @@ def test_zoo_style_training_builds_the_callback_from_the_models_env():
     assert callback.config.name == "run4" and callback.motion_type == "run"
     assert tuple(callback.discriminator.windows) == (1, 30)  # run4 on run: the 30-frame global window
     assert callback.disc_updates_done > 0
-    with pytest.raises(TypeError, match="takes the env from the model"):
-        LazyTempoCallback(env=env)
+    assert callback.history and callback.history[-1]["step"] % 100 == 0

@@ -5,8 +5,8 @@
 #       -conf benchmarks/zoo/tempo_ppo.yml
 #
 # * env_wrapper: the zoo applies it inside make_vec_env (after Monitor), with these kwargs.
-# * callback: the zoo builds callbacks without the env, so this is LazyTempoCallback, which
-#   builds the TempoCallback from model.get_env() when learning starts.
+# * callback: the zoo builds callbacks without the env; TempoCallback() with no env takes the
+#   model's env when learning starts.
 # * learning_rate: `--algo ppo` is SB3's PPO, with ONE learning rate for actor and critic;
 #   the paper's separate rates (actor 2e-4, critic 1e-3) need sb3_tempo.TempoPPO (see the
 #   examples/). 2e-4 is the paper's actor rate.
@@ -25,7 +25,7 @@ sb3_tempo/CMUHumanoid-Run-v0: &tempo_run4
     - sb3_tempo.wrapper.TempoRewardWrapper:
         config: run4
   callback:
-    - sb3_tempo.experiment.LazyTempoCallback:
+    - sb3_tempo.callback.TempoCallback:
         log_interval: 100
 
 sb3_tempo/CMUHumanoid-Jog-v0: *tempo_run4
