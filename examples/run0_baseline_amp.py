@@ -13,8 +13,6 @@ Writes ``model.zip`` (the policy) and ``tempo.pt`` (the discriminator) to ``--ou
 
 from __future__ import annotations
 
-import argparse
-import importlib.util
 from pathlib import Path
 
 import gymnasium as gym
@@ -22,81 +20,42 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
+from _common import ENV_IDS, parse_args
 from sb3_tempo import CONFIGS, TempoCallback, TempoPPO, TempoRewardWrapper
 
 CONFIG = "run0"
-ENV_IDS = {
-    "walk": "sb3_tempo/CMUHumanoid-Walk-v0",
-    "jog": "sb3_tempo/CMUHumanoid-Jog-v0",
-    "run": "sb3_tempo/CMUHumanoid-Run-v0",
-}
-
-
-def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--motion", choices=sorted(ENV_IDS), default="run", help="reference motion (default: run)")
-    parser.add_argument("--steps", type=int, default=10_000, help="environment steps (the paper: 10,000)")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--n-envs", type=int, default=1, help="parallel envs (make_vec_env when > 1)")
-    parser.add_argument("--subproc", action="store_true", help="one process per env (with --n-envs > 1)")
-    parser.add_argument("--n-steps", type=int, default=2048, help="PPO rollout length per env")
-    parser.add_argument("--logdir", default=None, help="TensorBoard folder (default: none)")
-    parser.add_argument("--out", default=None, help="output folder (default: runs/run0-MOTION-seedSEED)")
-    parser.add_argument("--disc-hidden", type=int, nargs="+", default=None, help="discriminator hidden sizes (default: 1024 1024)")
-    parser.add_argument("--no-progress-bar", action="store_true")
-    return parser.parse_args(argv)
-
-
-def progress_bar_available() -> bool:
-    """SB3's progress bar needs both tqdm and rich."""
-    missing = [name for name in ("tqdm", "rich") if importlib.util.find_spec(name) is None]
-    if missing:
-        print(f"(no progress bar: pip install {' '.join(missing)})")
-    return not missing
 
 
 def main(argv: list[str] | None = None) -> Path:
-    args = parse_args(argv)
+    args = parse_args(__doc__, CONFIG, argv)
     config = CONFIGS[CONFIG]
     if args.disc_hidden:
         config = config.replace(hidden_sizes=tuple(args.disc_hidden))
-    env_id = ENV_IDS[args.motion]
+
     if args.n_envs == 1:
         # Monitor inside the wrapper: rollout/ep_rew_mean shows the env's own reward, as with make_vec_env.
-        env = TempoRewardWrapper(Monitor(gym.make(env_id)), config)
+        env = TempoRewardWrapper(Monitor(gym.make(ENV_IDS[args.motion])), config)
     else:
+        vec_env_cls = SubprocVecEnv if args.subproc else DummyVecEnv
         env = make_vec_env(
-            env_id,
-            n_envs=args.n_envs,
-            seed=args.seed,
-            wrapper_class=TempoRewardWrapper,
-            wrapper_kwargs=dict(config=config),
-            vec_env_cls=SubprocVecEnv if args.subproc else DummyVecEnv,
-        )
+            ENV_IDS[args.motion], n_envs=args.n_envs, seed=args.seed, vec_env_cls=vec_env_cls,
+            wrapper_class=TempoRewardWrapper, wrapper_kwargs=dict(config=config),
+        )  # fmt: skip
 
+    # The paper's PPO: actor lr 2e-4, critic lr 1e-3, batch 32, clip 0.2.
     model = TempoPPO(
-        "MlpPolicy",
-        env,
-        actor_lr=2e-4,
-        critic_lr=1e-3,
-        batch_size=32,
-        clip_range=0.2,
-        n_steps=args.n_steps,
-        seed=args.seed,
-        tensorboard_log=args.logdir,
-        verbose=1,
-    )
-    callback = TempoCallback(env, seed=args.seed)
-    progress_bar = not args.no_progress_bar and progress_bar_available()
-    model.learn(args.steps, callback=callback, tb_log_name=f"{CONFIG}-{args.motion}", progress_bar=progress_bar)
+        "MlpPolicy", env, actor_lr=2e-4, critic_lr=1e-3, batch_size=32, clip_range=0.2,
+        n_steps=args.n_steps, seed=args.seed, tensorboard_log=args.logdir, verbose=1,
+    )  # fmt: skip
+    callback = TempoCallback(env, seed=args.seed)  # trains the discriminator after each rollout
+    model.learn(args.steps, callback=callback, tb_log_name=f"{CONFIG}-{args.motion}", progress_bar=args.progress_bar)
 
-    out = Path(args.out or f"runs/{CONFIG}-{args.motion}-seed{args.seed}")
-    out.mkdir(parents=True, exist_ok=True)
-    model.save(out / "model.zip")
-    callback.save(out / "tempo.pt")
-    print(f"saved {out / 'model.zip'} and {out / 'tempo.pt'}")
+    args.out.mkdir(parents=True, exist_ok=True)
+    model.save(args.out / "model.zip")
+    callback.save(args.out / "tempo.pt")
+    print(f"saved {args.out / 'model.zip'} and {args.out / 'tempo.pt'}")
     env.close()
-    return out
+    return args.out
 
 
 if __name__ == "__main__":

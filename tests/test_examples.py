@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib.util
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -30,6 +31,8 @@ torch.set_num_threads(1)
 
 
 def load_example(stem: str) -> Any:
+    if str(ROOT / "examples") not in sys.path:  # as when run as `python examples/<stem>.py`
+        sys.path.insert(0, str(ROOT / "examples"))
     spec = importlib.util.spec_from_file_location(f"example_{stem}", ROOT / "examples" / f"{stem}.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
@@ -41,8 +44,9 @@ def test_every_configuration_has_an_example_with_the_papers_defaults():
     for stem, config in EXAMPLES.items():
         module = load_example(stem)
         assert module.CONFIG == config
-        args = module.parse_args([])
+        args = module.parse_args(module.__doc__, module.CONFIG, [])
         assert (args.motion, args.steps, args.n_envs, args.n_steps, args.disc_hidden) == ("run", 10_000, 1, 2048, None)
+        assert str(args.out) == f"runs/{config}-run-seed0"
 
 
 @pytest.mark.slow
@@ -64,11 +68,16 @@ def test_example_trains_and_saves_model_and_discriminator(stem, tmp_path):
     assert [group["lr"] for group in model.policy.optimizer.param_groups] == [2e-4, 1e-3]
 
 
-def test_examples_progress_bar_needs_tqdm_and_rich(capsys):
-    module = load_example("run1_fixed30")
-    expected = all(importlib.util.find_spec(name) is not None for name in ("tqdm", "rich"))
-    assert module.progress_bar_available() == expected
-    assert ("no progress bar" in capsys.readouterr().out) == (not expected)
+def test_examples_progress_bar_needs_tqdm_and_rich(capsys, monkeypatch):
+    load_example("run1_fixed30")
+    common = sys.modules["_common"]  # examples/_common.py
+    real_find_spec = importlib.util.find_spec
+    assert common.progress_bar_available() == all(real_find_spec(n) is not None for n in ("tqdm", "rich"))
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name: None if name == "rich" else real_find_spec(name))
+    capsys.readouterr()
+    assert common.progress_bar_available() is False
+    assert "no progress bar: pip install rich" in capsys.readouterr().out
+    assert common.parse_args("x", "run1", []).progress_bar is False
 
 
 # ---------------------------------------------------------------------- rl-zoo3
