@@ -1,4 +1,4 @@
-"""The ``sb3-tempo`` command line: ``retarget`` DeepMimic clips, ``render`` clips and policies."""
+"""The ``sb3-tempo`` command line: ``retarget`` DeepMimic clips, ``train`` a configuration, ``render`` clips and policies."""
 
 from __future__ import annotations
 
@@ -40,6 +40,17 @@ def build_parser() -> argparse.ArgumentParser:
     render.add_argument("--width", type=int, default=320)
     render.add_argument("--height", type=int, default=240)
     render.set_defaults(handler=_render)
+
+    train = commands.add_parser(
+        "train", help="train one configuration on a packaged motion with the paper's PPO settings"
+    )
+    train.add_argument("--config", default="run4", help="run0 ... run4 (default: run4, adaptive windows)")
+    train.add_argument("--motion", default="run", choices=("walk", "jog", "run"), help="reference motion")
+    train.add_argument("--steps", type=int, default=2048, help="environment steps (the paper: 10000)")
+    train.add_argument("--seed", type=int, default=0)
+    train.add_argument("--n-steps", type=int, default=1024, help="PPO rollout length")
+    train.add_argument("-o", "--out", default=None, help="folder for model.zip, tempo.pt, metrics.json (default: runs/CONFIG-MOTION-seedSEED)")
+    train.set_defaults(handler=_train)
     return parser
 
 
@@ -59,6 +70,29 @@ def _render(args: argparse.Namespace) -> int:
     from sb3_tempo.render import cli_render
 
     return cli_render(args)
+
+
+def _train(args: argparse.Namespace) -> int:
+    import json
+    from pathlib import Path
+
+    from sb3_tempo.experiment import TrainingJob, run_training_job
+
+    job = TrainingJob(args.config, args.motion, seed=args.seed, total_timesteps=args.steps, n_steps=args.n_steps)
+    out = Path(args.out or f"runs/{job.name}")
+    print(f"training {job.name}: {args.steps} steps -> {out}/", flush=True)
+    result = run_training_job(job, save_dir=out)
+    if result["status"] != "ok":
+        print(result["traceback"], file=sys.stderr)
+        raise ValueError(f"training {job.name} failed: {result['error']}")
+    (out / "metrics.json").write_text(json.dumps(result, indent=2))
+    final = result["final"]
+    print(
+        f"done in {result['wall_time_s']:.1f} s ({result['steps_per_s']:.0f} steps/s): "
+        f"discriminator reward {final['reward']:.3f}, pose error {final['pose_error']:.3f}, "
+        f"discriminator loss {final['disc_loss']:.3f} (means over the last 1000 steps)"
+    )
+    return 0
 
 
 def main(argv: Sequence[str] | None = None) -> int:
