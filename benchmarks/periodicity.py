@@ -23,7 +23,6 @@ import json
 import time
 from pathlib import Path
 
-import numpy as np
 
 from sb3_tempo.deepmimic import DeepMimicMotion, load_motion_file
 from sb3_tempo.motion import MotionClip, load_motion

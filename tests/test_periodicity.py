@@ -13,7 +13,7 @@ import pytest
 
 from sb3_tempo import rotations as rot
 from sb3_tempo.deepmimic import load_motion_file
-from sb3_tempo.humanoid import HINGE_NAMES, NQ, NV
+from sb3_tempo.humanoid import NQ, NV
 from sb3_tempo.motion import MotionClip, load_motion
 from sb3_tempo.periodicity import CycleEstimate, auto_window, estimate_cycle
 
