@@ -59,7 +59,7 @@ from typing import Any, Callable, Iterable, Protocol, Sequence
 
 import numpy as np
 
-from sb3_tempo.configs import CONFIGS
+from sb3_tempo.configs import ALL_CONFIGS, CONFIGS
 from sb3_tempo.envs import ENV_IDS
 from sb3_tempo.experiment import METRIC_COLUMNS, TrainingJob, run_training_job, send_training_job_result
 
@@ -493,7 +493,7 @@ def write_figure(jobs: Sequence[TrainingJob], summary: dict[str, Any], out_path:
     configs = list(dict.fromkeys(job.config for job in jobs))
     motions = list(dict.fromkeys(job.motion for job in jobs))
     out = out_path.parent
-    colors = {config: plt.cm.tab10(i) for i, config in enumerate(CONFIGS)}
+    colors = {config: plt.cm.tab10(i) for i, config in enumerate(ALL_CONFIGS)}
     styles = {"walk": ":", "jog": "--", "run": "-"}
     figure = plt.figure(figsize=(12, 8))
     grid = figure.add_gridspec(2, 2)
@@ -553,7 +553,7 @@ def make_backend(name: str, workers: int) -> Backend:
 
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--configs", nargs="+", choices=list(CONFIGS), default=list(CONFIGS))
+    parser.add_argument("--configs", nargs="+", choices=list(ALL_CONFIGS), default=list(CONFIGS))
     parser.add_argument("--motions", nargs="+", choices=list(MOTIONS), default=list(MOTIONS))
     parser.add_argument("--seeds", nargs="+", type=int, default=None, help="default 0 1 2 (--quick: 0)")
     parser.add_argument("--steps", type=int, default=None, help="steps per run (default 10,000; --quick: 384)")

@@ -71,8 +71,10 @@ _FILE_FORMATS = ("tensorboard", "csv", "json")
 
 
 def level_log_keys(level_names: Sequence[str]) -> list[str]:
-    """Return the per-level keys logged for ``level_names``, e.g. ``tempo/d_local_ref``."""
-    return [f"tempo/d_{name}_{side}" for name in level_names for side in ("ref", "policy")]
+    """Return the per-level keys logged for ``level_names``: ``tempo/d_<name>_ref``, ``tempo/d_<name>_policy``
+    and ``tempo/weight_<name>`` (the level's weight in ``D``)."""
+    keys = [f"tempo/d_{name}_{side}" for name in level_names for side in ("ref", "policy")]
+    return keys + [f"tempo/weight_{name}" for name in level_names]
 
 
 class TempoCallback(BaseCallback):
@@ -171,7 +173,9 @@ class TempoCallback(BaseCallback):
         self.motion_type: str = spec["motion_type"]
         self.control_dt: float = float(spec["control_dt"])
         self.n_envs: int = len(specs)
-        self.discriminator: TempoDiscriminator = self.config.build_discriminator(self.motion_type).to(device)
+        self.discriminator: TempoDiscriminator = self.config.build_discriminator(
+            self.motion_type, clip=spec["clip"], control_freq=1.0 / self.control_dt
+        ).to(device)
         if self.discriminator.config() != spec["discriminator"]:
             raise ValueError(
                 f"config: {self.config.name} builds a discriminator {self.discriminator.config()} but the env's "
@@ -436,9 +440,10 @@ class TempoCallback(BaseCallback):
                 "tempo/pose_error": float(np.nanmean(np.concatenate([r["pose_error"] for r in records]))),
                 "tempo/buffer_size": float(records[-1]["buffer_size"]),
             }
-        for name in self.discriminator.level_names:
+        for name, weight in zip(self.discriminator.level_names, self.discriminator.current_weights()):
             for side in ("ref", "policy"):
                 values[f"tempo/d_{name}_{side}"] = stats.get(f"d_{name}_{side}", nan)
+            values[f"tempo/weight_{name}"] = weight  # the weights the next rewards use
         return values
 
     def _write_row(self, values: dict[str, float], step: int) -> None:

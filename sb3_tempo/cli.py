@@ -44,7 +44,7 @@ def build_parser() -> argparse.ArgumentParser:
     train = commands.add_parser(
         "train", help="train one configuration on a packaged motion with the paper's PPO settings"
     )
-    train.add_argument("--config", default="run4", help="run0 ... run4 (default: run4, adaptive windows)")
+    train.add_argument("--config", default="run4", help="run0 ... run4, or beyond the paper run5_auto, run6_multiscale, run7_adaptive_weights (default: run4, adaptive windows)")
     train.add_argument("--motion", default="run", choices=("walk", "jog", "run"), help="reference motion")
     train.add_argument("--steps", type=int, default=2048, help="environment steps (the paper: 10000)")
     train.add_argument("--seed", type=int, default=0)

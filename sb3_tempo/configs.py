@@ -12,6 +12,18 @@ name       discriminator                                                        
 
 ``run2``: the paper's Run 2 is the 30-frame hierarchy of Run 1 with the level weights
 changed; it is stored here as a fixed 30-frame window with local 0.7 / global 0.3.
+
+Beyond the paper (:data:`BEYOND_PAPER_CONFIGS`; :func:`get_config` knows them too):
+
+=========================  ===========================================================  ==================
+name                       discriminator                                                weights
+=========================  ===========================================================  ==================
+``run5_auto``              local + global, the window spans one cycle measured from     0.5 / 0.5
+                           the clip (:func:`sb3_tempo.periodicity.auto_window`)
+``run6_multiscale``        four levels over 1, 15, 30, 60 frames                        0.25 each, fixed
+``run7_adaptive_weights``  run6's four levels, weights following each level's           ``"separation"``
+                           separation of reference and policy
+=========================  ===========================================================  ==================
 """
 
 from __future__ import annotations
@@ -20,19 +32,21 @@ import dataclasses
 from typing import Any, Literal, Union
 
 from sb3_tempo.discriminators import (
+    LEVEL_WEIGHTINGS,
     SCORE_DTYPES,
     STYLE_REWARD_TRANSFORMS,
     WINDOWS_BY_MOTION,
     TempoDiscriminator,
     window_for_motion,
 )
+from sb3_tempo.motion import MotionClip
 
 #: Adaptive global windows (frames at the control rate) by motion type: 60 walk, 45 jog, 30 run.
 ADAPTIVE_WINDOWS: dict[str, int] = WINDOWS_BY_MOTION
 
 REWARD_TRANSFORMS: tuple[str, ...] = STYLE_REWARD_TRANSFORMS
 
-WindowSpec = Union[int, Literal["adaptive"], None]
+WindowSpec = Union[int, Literal["adaptive", "auto"], None]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -41,9 +55,19 @@ class TempoConfig:
 
     :param name: a label, e.g. ``"run4"``.
     :param window: global window in frames: an int, ``"adaptive"`` (by motion type, see
-        :data:`ADAPTIVE_WINDOWS`), or ``None`` for the baseline AMP discriminator.
+        :data:`ADAPTIVE_WINDOWS`), ``"auto"`` (``auto_cycles`` motion cycles measured from
+        the clip, :func:`sb3_tempo.periodicity.auto_window`), or ``None`` for the baseline AMP
+        discriminator.
     :param weights: (local, global) weights of the combined ``D = w_L·D_L + w_G·D_G``, summing
-        to 1 (unused by baseline AMP).
+        to 1 (unused by baseline AMP); with ``windows``, one weight per level.
+    :param windows: every level's window (e.g. ``(1, 15, 30, 60)``) for a deeper hierarchy,
+        or ``None`` for the local/global pair of ``window``; ``window`` must then be the largest.
+    :param weighting: level weights ``"fixed"``, ``"separation"`` or ``"learned"`` (see
+        :class:`~sb3_tempo.discriminators.TempoDiscriminator`).
+    :param weight_temperature: softmax temperature of the adaptive weightings.
+    :param weight_floor: least weight of any level under an adaptive weighting.
+    :param weight_momentum: EMA momentum of the ``"separation"`` weighting.
+    :param auto_cycles: cycles spanned by a ``window="auto"`` global window.
     :param baseline_amp: use one AMP discriminator instead of the local/global hierarchy.
     :param hidden_sizes: hidden layer sizes of each discriminator MLP.
     :param disc_lr: discriminator Adam learning rate.
@@ -68,7 +92,7 @@ class TempoConfig:
 
     name: str
     window: WindowSpec = "adaptive"
-    weights: tuple[float, float] = (0.5, 0.5)
+    weights: tuple[float, ...] = (0.5, 0.5)
     baseline_amp: bool = False
     hidden_sizes: tuple[int, ...] = (1024, 1024)
     disc_lr: float = 1e-3
@@ -83,6 +107,12 @@ class TempoConfig:
     logit_reg: float = 0.0
     weight_decay: float = 0.0
     score_dtype: str = "float32"
+    windows: tuple[int, ...] | None = None
+    weighting: str = "fixed"
+    weight_temperature: float = 0.25
+    weight_floor: float = 0.05
+    weight_momentum: float = 0.9
+    auto_cycles: float = 1.0
 
     def __post_init__(self) -> None:
         if self.baseline_amp != (self.window is None):
@@ -90,15 +120,34 @@ class TempoConfig:
                 f"{self.name}: window must be None exactly when baseline_amp is True "
                 f"(got window={self.window!r}, baseline_amp={self.baseline_amp})"
             )
-        if self.window is not None and self.window != "adaptive":
+        if self.window is not None and self.window not in ("adaptive", "auto"):
             if isinstance(self.window, bool) or not isinstance(self.window, int) or self.window < 1:
-                raise ValueError(f"{self.name}: window: expected a positive int, 'adaptive' or None, got {self.window!r}")
+                raise ValueError(
+                    f"{self.name}: window: expected a positive int, 'adaptive' or None, or 'auto' (a measured cycle), "
+                    f"got {self.window!r}"
+                )
         weights = tuple(float(w) for w in self.weights)
-        if len(weights) != 2 or min(weights) < 0 or abs(sum(weights) - 1.0) > 1e-6:
+        if self.windows is not None:
+            windows = tuple(int(w) for w in self.windows)
+            if self.baseline_amp or not windows or min(windows) < 1 or len(set(windows)) != len(windows):
+                raise ValueError(
+                    f"{self.name}: windows: expected different positive windows for a Tempo hierarchy, got {self.windows!r}"
+                )
+            if self.window != max(windows):
+                raise ValueError(
+                    f"{self.name}: window: with windows={windows} the global window is {max(windows)}, got {self.window!r}"
+                )
+            object.__setattr__(self, "windows", windows)
+        levels = 2 if self.windows is None else len(self.windows)
+        if len(weights) != levels or min(weights) < 0 or abs(sum(weights) - 1.0) > 1e-6:
             raise ValueError(
-                f"{self.name}: weights: expected two non-negative (local, global) weights summing to 1, got {self.weights!r}"
+                f"{self.name}: weights: expected {levels} non-negative level weights summing to 1, got {self.weights!r}"
             )
         object.__setattr__(self, "weights", weights)
+        if self.weighting not in LEVEL_WEIGHTINGS:
+            raise ValueError(f"{self.name}: weighting: expected one of {', '.join(LEVEL_WEIGHTINGS)}, got {self.weighting!r}")
+        if not self.auto_cycles > 0:
+            raise ValueError(f"{self.name}: auto_cycles: expected a positive number of cycles, got {self.auto_cycles!r}")
         object.__setattr__(self, "hidden_sizes", tuple(int(h) for h in self.hidden_sizes))
         if self.reward_transform not in REWARD_TRANSFORMS:
             raise ValueError(
@@ -115,10 +164,23 @@ class TempoConfig:
             if int(getattr(self, field)) < 0:
                 raise ValueError(f"{self.name}: {field}: expected a non-negative int, got {getattr(self, field)!r}")
 
-    def window_for(self, motion_type: str) -> int | None:
-        """Return the global window (frames) for ``motion_type``, or ``None`` for baseline AMP."""
+    def window_for(
+        self, motion_type: str, clip: MotionClip | None = None, control_freq: float = 30.0
+    ) -> int | None:
+        """Return the global window (frames) for ``motion_type``, or ``None`` for baseline AMP.
+
+        :param motion_type: selects the ``"adaptive"`` window.
+        :param clip: the reference clip, needed by ``window="auto"`` (its cycle is measured).
+        :param control_freq: the rate the discriminator sees frames at (``"auto"`` only).
+        """
         if self.window is None:
             return None
+        if self.window == "auto":
+            if clip is None:
+                raise ValueError(f"{self.name} (window='auto'): clip: the reference clip is needed to measure its cycle")
+            from sb3_tempo.periodicity import auto_window
+
+            return auto_window(clip, control_freq=control_freq, cycles=self.auto_cycles)
         if self.window == "adaptive":
             try:
                 return window_for_motion(motion_type)
@@ -126,8 +188,10 @@ class TempoConfig:
                 raise ValueError(f"{self.name} (window='adaptive'): {exc}") from None
         return int(self.window)
 
-    def build_discriminator(self, motion_type: str) -> TempoDiscriminator:
-        """Return a fresh (untrained) discriminator for ``motion_type``."""
+    def build_discriminator(
+        self, motion_type: str, clip: MotionClip | None = None, control_freq: float = 30.0
+    ) -> TempoDiscriminator:
+        """Return a fresh (untrained) discriminator for ``motion_type`` (``clip``: see :meth:`window_for`)."""
         common: dict[str, Any] = dict(
             hidden_sizes=self.hidden_sizes,
             grad_penalty=self.grad_penalty,
@@ -136,7 +200,15 @@ class TempoConfig:
         )
         if self.baseline_amp:
             return TempoDiscriminator.amp(**common)
-        return TempoDiscriminator.tempo(self.window_for(motion_type), self.weights, **common)
+        common.update(
+            weighting=self.weighting,
+            weight_temperature=self.weight_temperature,
+            weight_floor=self.weight_floor,
+            weight_momentum=self.weight_momentum,
+        )
+        if self.windows is not None:
+            return TempoDiscriminator(windows=self.windows, weights=self.weights, **common)
+        return TempoDiscriminator.tempo(self.window_for(motion_type, clip, control_freq), self.weights, **common)
 
     def replace(self, **changes: Any) -> "TempoConfig":
         """Return a copy with ``changes`` applied (e.g. smaller ``hidden_sizes`` for tests)."""
@@ -154,8 +226,8 @@ class TempoConfig:
         if unknown:
             raise ValueError(f"TempoConfig: unknown field(s) {', '.join(unknown)}")
         values = dict(data)
-        for key in ("weights", "hidden_sizes"):
-            if key in values:
+        for key in ("weights", "hidden_sizes", "windows"):
+            if values.get(key) is not None:
                 values[key] = tuple(values[key])
         return cls(**values)
 
@@ -168,14 +240,34 @@ CONFIGS: dict[str, TempoConfig] = {
     "run4": TempoConfig(name="run4", window="adaptive", weights=(0.5, 0.5)),
 }
 
+#: Configurations beyond the paper: measured windows, a deeper hierarchy, motion-aware weights.
+BEYOND_PAPER_CONFIGS: dict[str, TempoConfig] = {
+    "run5_auto": TempoConfig(name="run5_auto", window="auto", weights=(0.5, 0.5)),
+    "run6_multiscale": TempoConfig(
+        name="run6_multiscale", window=60, windows=(1, 15, 30, 60), weights=(0.25, 0.25, 0.25, 0.25)
+    ),
+    "run7_adaptive_weights": TempoConfig(
+        name="run7_adaptive_weights",
+        window=60,
+        windows=(1, 15, 30, 60),
+        weights=(0.25, 0.25, 0.25, 0.25),
+        weighting="separation",
+    ),
+}
+
+#: The paper's five and the ones beyond it.
+ALL_CONFIGS: dict[str, TempoConfig] = {**CONFIGS, **BEYOND_PAPER_CONFIGS}
+
 
 def get_config(config: str | TempoConfig) -> TempoConfig:
-    """Return the configuration named ``config`` (``"run0"`` ... ``"run4"``); a config passes through."""
+    """Return the configuration named ``config`` (:data:`ALL_CONFIGS`: ``"run0"`` ... ``"run7_adaptive_weights"``); a config passes through."""
     if isinstance(config, TempoConfig):
         return config
-    if config not in CONFIGS:
-        raise ValueError(f"config: unknown Tempo-Match configuration {config!r}; expected one of {', '.join(CONFIGS)}")
-    return CONFIGS[config]
+    if config not in ALL_CONFIGS:
+        raise ValueError(
+            f"config: unknown Tempo-Match configuration {config!r}; expected one of {', '.join(ALL_CONFIGS)}"
+        )
+    return ALL_CONFIGS[config]
 
 
 @dataclasses.dataclass(frozen=True)

@@ -25,7 +25,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from sb3_tempo.callback import TempoCallback
-from sb3_tempo.configs import CONFIGS, PAPER_PPO, get_config
+from sb3_tempo.configs import ALL_CONFIGS, PAPER_PPO, get_config
 from sb3_tempo.envs import ENV_IDS
 
 #: Columns of a metrics row, in order (``d_local``/``d_global`` are NaN for baseline AMP, ``d_amp``
@@ -67,7 +67,8 @@ FINAL_WINDOW_STEPS = 1000
 class TrainingJob:
     """One run of the study: a configuration trained on one motion with one seed.
 
-    :param config: configuration name, ``"run0"`` ... ``"run4"``.
+    :param config: configuration name, ``"run0"`` ... ``"run4"`` or one beyond the paper
+        (``"run5_auto"``, ``"run6_multiscale"``, ``"run7_adaptive_weights"``).
     :param motion: ``"walk"``, ``"jog"`` or ``"run"``.
     :param seed: seed of PPO, the env and the discriminator's sampling.
     :param total_timesteps: environment steps (the paper: 10,000).
@@ -93,8 +94,8 @@ class TrainingJob:
     torch_threads: int = 1
 
     def __post_init__(self) -> None:
-        if self.config not in CONFIGS:
-            raise ValueError(f"config: expected one of {', '.join(CONFIGS)}, got {self.config!r}")
+        if self.config not in ALL_CONFIGS:
+            raise ValueError(f"config: expected one of {', '.join(ALL_CONFIGS)}, got {self.config!r}")
         if self.motion not in ENV_IDS:
             raise ValueError(f"motion: expected one of {', '.join(ENV_IDS)}, got {self.motion!r}")
         for name in ("total_timesteps", "n_steps", "n_epochs", "batch_size", "log_interval", "torch_threads"):

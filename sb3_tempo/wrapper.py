@@ -140,7 +140,9 @@ class TempoRewardWrapper(gym.Wrapper):
         self.control_dt: float = float(base.control_dt)
         self.motion_clip: MotionClip = base.motion_clip
         if discriminator is None:
-            discriminator = self.config.build_discriminator(self.motion_type)
+            discriminator = self.config.build_discriminator(
+                self.motion_type, clip=self.motion_clip, control_freq=1.0 / self.control_dt
+            )
         self.discriminator: TempoDiscriminator = discriminator.eval()
         self.max_window: int = int(discriminator.max_window)
         check_window_fits(self.motion_clip, self.max_window, self.control_dt)
