@@ -499,12 +499,17 @@ class TempoDiscriminator(nn.Module):
             ``weight_<name>`` (the level weights after this call), ``accuracy``, and
             ``grad_penalty`` / ``logit_reg`` / ``weight_decay`` when enabled.
         """
-        ref_inputs = self.level_inputs(self._check_states(ref_states, "ref_states"))
-        pol_inputs = self.level_inputs(self._check_states(policy_states, "policy_states"))
+        ref = self._check_states(ref_states, "ref_states")
+        pol = self._check_states(policy_states, "policy_states")
+        # One pass over reference and policy together: half the matrix calls of two passes,
+        # and no accumulation of two weight gradients.
+        n_ref = ref.shape[0]
+        inputs = self.level_inputs(torch.cat([ref, pol.to(ref.dtype)]))
         if self.grad_penalty > 0:
-            ref_inputs = {name: x.detach().requires_grad_(True) for name, x in ref_inputs.items()}
-        ref_logits = {name: self.nets[name](ref_inputs[name]) for name in self.level_names}
-        pol_logits = {name: self.nets[name](pol_inputs[name]) for name in self.level_names}
+            inputs = {name: x.detach().requires_grad_(True) for name, x in inputs.items()}
+        logits = {name: self.nets[name](inputs[name]) for name in self.level_names}
+        ref_logits = {name: value[:n_ref] for name, value in logits.items()}
+        pol_logits = {name: value[n_ref:] for name, value in logits.items()}
 
         log_d_ref = self._log_combined(ref_logits, sign=1.0)
         log_not_d_pol = self._log_combined(pol_logits, sign=-1.0)
@@ -515,10 +520,10 @@ class TempoDiscriminator(nn.Module):
         if self.grad_penalty > 0:
             grads = torch.autograd.grad(
                 [ref_logits[name].sum() for name in self.level_names],
-                [ref_inputs[name] for name in self.level_names],
+                [inputs[name] for name in self.level_names],
                 create_graph=True,
-            )
-            penalty = sum(g.square().sum(dim=-1).mean() for g in grads)
+            )  # rows are independent: the policy rows' gradients are zero and are left out
+            penalty = sum(g[:n_ref].square().sum(dim=-1).mean() for g in grads)
             total = total + self.grad_penalty * penalty
             stats["grad_penalty"] = float(penalty.detach())
         if self.logit_reg > 0:

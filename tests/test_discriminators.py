@@ -228,6 +228,19 @@ def test_loss_is_stable_bce_with_optional_regularisers():
     assert all(torch.isfinite(p.grad).all() for p in local_only.parameters() if p.grad is not None)
 
 
+def test_gradient_penalty_is_the_reference_input_gradient_norm():
+    rng = np.random.default_rng(3)
+    ref, pol = synthetic_windows(rng, 6, 3), synthetic_windows(rng, 5, 3) + 0.1
+    disc = TempoDiscriminator.tempo(3, hidden_sizes=SMALL, grad_penalty=2.0)
+    _, stats = disc.loss(ref, pol)
+    expected = 0.0
+    for name, x in disc.level_inputs(torch.as_tensor(ref)).items():
+        x = x.detach().requires_grad_(True)
+        (grad,) = torch.autograd.grad(disc.nets[name](x).sum(), x)
+        expected += float(grad.square().sum(dim=-1).mean())
+    assert stats["grad_penalty"] == pytest.approx(expected, rel=1e-5)
+
+
 def test_separates_reference_from_noise_and_loss_decreases():
     disc = TempoDiscriminator.tempo(8, hidden_sizes=SMALL)
 
