@@ -35,6 +35,7 @@ sums the placeholders on the batched path, so ``rollout/ep_rew_mean`` reads 0 th
 from __future__ import annotations
 
 import os
+import threading
 import warnings
 from pathlib import Path
 from typing import Any, Sequence
@@ -98,6 +99,11 @@ class TempoCallback(BaseCallback):
     :param seed: seed of the sampling generator (default: random).
     :param save_buffer: include the policy replay buffer in :meth:`save` files.
     :param log_interval: record metrics every this many env steps (the paper: 100).
+    :param background_training: on the batched path, run each rollout's discriminator updates
+        in a background thread while SB3 trains the policy and collects the next rollout
+        (their batches are drawn first, so the result is the same as training in line; the
+        updates are joined before the next rollout is scored). Uses a second CPU core or
+        overlaps with the GPU; ``False`` trains in line.
     :param verbose: 0 silent, 1 prints when the discriminator starts training.
     """
 
@@ -113,9 +119,12 @@ class TempoCallback(BaseCallback):
         seed: int | None = None,
         save_buffer: bool = False,
         log_interval: int = 100,
+        background_training: bool = True,
         verbose: int = 0,
     ) -> None:
         super().__init__(verbose)
+        self.background_training = bool(background_training)
+        self._pending_training: _BackgroundUpdates | None = None
         self._options: dict[str, Any] = dict(
             config=config,
             discriminator_updates=discriminator_updates,
@@ -300,6 +309,7 @@ class TempoCallback(BaseCallback):
         return True
 
     def _on_rollout_end(self) -> None:
+        self.finish_training()  # the updates started after the last rollout score this one
         self._history = np.stack([np.concatenate(frames)[-self.max_window :] for frames in self._frames])
         if self.batched and self._rollout_ends:
             self._write_batched_rewards()
@@ -308,7 +318,13 @@ class TempoCallback(BaseCallback):
             freq = 1 if isinstance(self.model, OnPolicyAlgorithm) else 1000
         if self.num_timesteps - self._last_train_step >= freq:
             self._last_train_step = self.num_timesteps
+            if self.batched and self.background_training and self._start_background_training():
+                return  # this rollout's rows are logged once its updates finish
             self.train_discriminator()
+        self._flush_logs()
+
+    def _on_training_end(self) -> None:
+        self.finish_training()
         self._flush_logs()
 
     # ------------------------------------------------------------------ batched rewards
@@ -370,17 +386,43 @@ class TempoCallback(BaseCallback):
         policy windows from the buffer, updates the input normalisers on both and takes one
         Adam step on the BCE loss. Afterwards per-step wrappers get the new weights.
         """
-        updates = self.discriminator_updates if updates is None else int(updates)
-        if updates == 0 or not self.replay.ready:
+        self.finish_training()
+        batches = self._draw_training_batches(updates)
+        if batches is None:
             self.last_stats = self._evaluate_stats()
             return self.last_stats
+        self._training_done(self._run_updates(batches), len(batches))
+        return self.last_stats
+
+    def finish_training(self) -> None:
+        """Wait for background discriminator updates (if any), take their stats and log their rows."""
+        job, self._pending_training = self._pending_training, None
+        if job is not None:
+            self._training_done(job.result(), job.updates)
+            self._flush_logs(up_to_step=job.started_at_step)
+
+    def _start_background_training(self) -> bool:
+        """Start this rollout's updates in a thread; ``False`` when there is nothing to train yet."""
+        batches = self._draw_training_batches(None)
+        if batches is None:
+            return False
+        self._pending_training = _BackgroundUpdates(self._run_updates, batches, self.num_timesteps)
+        return True
+
+    def _draw_training_batches(self, updates: int | None) -> list[tuple[torch.Tensor, torch.Tensor]] | None:
+        """The (reference, policy) batches of ``updates`` updates, or ``None`` before the warm start."""
+        updates = self.discriminator_updates if updates is None else int(updates)
+        if updates == 0 or not self.replay.ready:
+            return None
         if self.disc_updates_done == 0 and self.verbose >= 1:
             print(f"TempoCallback: discriminator training starts at {self.num_timesteps} steps")
-        batch = self.config.disc_batch_size
+        return [self._sample_batches(self.config.disc_batch_size) for _ in range(updates)]
+
+    def _run_updates(self, batches: list[tuple[torch.Tensor, torch.Tensor]]) -> dict[str, float]:
+        """Normaliser update + one Adam step on the BCE loss per batch; return the mean stats."""
         totals: dict[str, float] = {}
         self.discriminator.train()
-        for _ in range(updates):
-            ref, policy = self._sample_batches(batch)
+        for ref, policy in batches:
             self.discriminator.update_normalizers(ref, policy)
             loss, stats = self.discriminator.loss(ref, policy)
             self.optimizer.zero_grad(set_to_none=True)
@@ -389,11 +431,13 @@ class TempoCallback(BaseCallback):
             for key, value in stats.items():
                 totals[key] = totals.get(key, 0.0) + value
         self.discriminator.eval()
+        return {key: value / len(batches) for key, value in totals.items()}
+
+    def _training_done(self, stats: dict[str, float], updates: int) -> None:
         self.disc_updates_done += updates
-        self.last_stats = {key: value / updates for key, value in totals.items()}
+        self.last_stats = stats
         if not self.batched:
             self.push_discriminator()
-        return self.last_stats
 
     def _sample_batches(self, batch: int) -> tuple[torch.Tensor, torch.Tensor]:
         _, ref = self.library.sample_windows(batch, self.max_window, self.control_dt, self.rng)
@@ -417,11 +461,11 @@ class TempoCallback(BaseCallback):
         self.training_env.env_method("load_discriminator_state", state)
 
     # ------------------------------------------------------------------ logging
-    def _flush_logs(self) -> None:
-        """Write one row per ``log_interval`` mark reached, aggregating the steps since the last row."""
+    def _flush_logs(self, up_to_step: int | None = None) -> None:
+        """Write one row per ``log_interval`` mark reached (up to ``up_to_step``), aggregating the steps since the last row."""
         while True:
             cut = next((i for i, r in enumerate(self._pending) if "buffer_size" in r), None)
-            if cut is None:
+            if cut is None or (up_to_step is not None and self._pending[cut]["step"] > up_to_step):
                 return
             records, self._pending = self._pending[: cut + 1], self._pending[cut + 1 :]
             self._write_row(self._row(records), records[-1]["step"])
@@ -477,6 +521,7 @@ class TempoCallback(BaseCallback):
         :return: the file written.
         """
         self._require_built("save")
+        self.finish_training()
         path = Path(path)
         if path.is_dir():
             path = path / "tempo.pt"
@@ -509,6 +554,7 @@ class TempoCallback(BaseCallback):
         the file was saved for another configuration.
         """
         self._require_built("load")
+        self.finish_training()
         path = Path(path)
         if path.is_dir():
             path = path / "tempo.pt"
@@ -589,6 +635,32 @@ def load_discriminator(path: str | os.PathLike) -> TempoDiscriminator:
 
 
 # ---------------------------------------------------------------------- helpers
+class _BackgroundUpdates:
+    """Discriminator updates running in a thread (torch and MuJoCo release the GIL)."""
+
+    def __init__(self, run: Any, batches: list[tuple[torch.Tensor, torch.Tensor]], started_at_step: int) -> None:
+        self.updates = len(batches)
+        self.started_at_step = started_at_step
+        self._result: dict[str, float] | None = None
+        self._error: BaseException | None = None
+        self._thread = threading.Thread(target=self._target, args=(run, batches), name="tempo-discriminator", daemon=True)
+        self._thread.start()
+
+    def _target(self, run: Any, batches: list[tuple[torch.Tensor, torch.Tensor]]) -> None:
+        try:
+            self._result = run(batches)
+        except BaseException as exc:  # re-raised in the main thread by result()
+            self._error = exc
+
+    def result(self) -> dict[str, float]:
+        """Wait for the updates; re-raise their exception, if any."""
+        self._thread.join()
+        if self._error is not None:
+            raise self._error
+        assert self._result is not None
+        return self._result
+
+
 def _env_specs(env: gym.Env | VecEnv) -> list[dict[str, Any]]:
     """Return every env's ``tempo_spec()`` (one per sub-env of a VecEnv)."""
     if isinstance(env, VecEnv):

@@ -70,10 +70,9 @@ class RecordingTempoCallback(TempoCallback):
         super()._on_rollout_end()
         self.rollouts += 1
 
-    def train_discriminator(self, updates=None):
-        stats = super().train_discriminator(updates)
+    def _training_done(self, stats, updates):
+        super()._training_done(stats, updates)
         self.push_discriminator()  # a batched callback pushes nothing; these wrappers score per step
-        return stats
 
     def _write_batched_rewards(self) -> None:
         buffer = self.model.rollout_buffer
@@ -102,7 +101,8 @@ class RecordingTempoCallback(TempoCallback):
 def test_batched_rewards_equal_per_step_rewards_and_keep_the_timeout_bootstrap():
     env = vec_env("run1", n_envs=2, time_limit=0.2)  # 6 steps: many truncations
     model = ppo(env, n_steps=32)
-    callback = RecordingTempoCallback(env, discriminator_updates=3)
+    # In line: the per-step wrappers must score with the weights the batched path scores with.
+    callback = RecordingTempoCallback(env, discriminator_updates=3, background_training=False)
     model.learn(128, callback=callback)  # 2 rollouts of 64 frames; D trains after each (warm start 40 frames)
     assert callback.batched and callback.disc_updates_done == 6
     assert len(callback.truncations) > 4
@@ -126,6 +126,39 @@ def test_batched_rewards_equal_per_step_rewards_and_keep_the_timeout_bootstrap()
         gae = delta + gamma * lam * next_non_terminal * gae
         advantages[step] = gae
     np.testing.assert_allclose(g["advantages"], advantages, atol=1e-4)
+
+
+def test_background_training_gives_the_same_discriminator_rewards_and_logs_as_in_line():
+    results = []
+    for background in (False, True):
+        env = vec_env("run1", n_envs=2, time_limit=0.5)
+        model = ppo(env, n_steps=64)
+        callback = TempoCallback(env, discriminator_updates=4, seed=3, background_training=background)
+        model.learn(384, callback=callback)  # 3 rollouts: D trains after each (the last joined at the end)
+        assert callback._pending_training is None and callback.disc_updates_done == 12
+        results.append((callback.discriminator.state_dict(), model.rollout_buffer.rewards.copy(), callback.history))
+    (state_a, rewards_a, history_a), (state_b, rewards_b, history_b) = results
+    for key in state_a:
+        torch.testing.assert_close(state_a[key], state_b[key], rtol=0, atol=0)
+    np.testing.assert_array_equal(rewards_a, rewards_b)
+    assert [row["step"] for row in history_b] == [100, 200, 300] and len(history_a) == len(history_b)
+    for row_a, row_b in zip(history_a, history_b):
+        assert row_a.keys() == row_b.keys()
+        for key in row_a:
+            assert row_a[key] == row_b[key] or (np.isnan(row_a[key]) and np.isnan(row_b[key])), key
+
+
+def test_background_training_errors_reach_the_main_thread():
+    env = vec_env("run1", n_envs=1)
+    model = ppo(env, n_steps=64)
+    callback = TempoCallback(env, discriminator_updates=1)
+
+    def broken_updates(batches):
+        raise FloatingPointError("diverged")
+
+    callback._run_updates = broken_updates
+    with pytest.raises(FloatingPointError, match="diverged"):
+        model.learn(192, callback=callback)
 
 
 def test_batched_rewrite_changes_placeholders_into_style_rewards():
