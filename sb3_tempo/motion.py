@@ -161,12 +161,22 @@ class MotionClip:
         return self.state_at(times)
 
     def resampled(self, fps: float) -> "MotionClip":
-        """Return this clip resampled to ``fps`` (velocities interpolated, not re-derived)."""
-        frames = self.duration * fps
-        count = int(round(frames)) if self.loop else int(np.floor(frames + 1e-9)) + 1
-        times = np.arange(count) / fps
+        """Return this clip resampled to about ``fps`` (velocities interpolated, not re-derived).
+
+        A loop must hold a whole number of frames per cycle, so its new rate is
+        ``round(duration * fps) / duration``: the cycle keeps its exact length and the rate
+        moves slightly where the cycle is not a whole number of frames at ``fps`` (time-based
+        access, :meth:`qpos_at`, is unaffected). A non-looping clip keeps ``fps`` exactly and
+        ends at the last whole frame.
+        """
+        if not fps > 0:
+            raise ValueError(f"fps: expected a positive frame rate, got {fps!r}")
         if self.loop:
-            times = times * (self.duration / (count / fps))  # keep the cycle length exact
+            count = max(2, int(round(self.duration * fps)))
+            fps = count / self.duration
+        else:
+            count = int(np.floor(self.duration * fps + 1e-9)) + 1
+        times = np.arange(count) / fps
         return dataclasses.replace(self, qpos=self.qpos_at(times), qvel=self.qvel_at(times), fps=fps)
 
     # ------------------------------------------------------------------ files

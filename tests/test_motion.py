@@ -71,9 +71,18 @@ def test_window_states_end_at_the_given_time():
 def test_resampled_keeps_duration():
     clip = make_clip(10, 10.0)
     fast = clip.resampled(30.0)
-    assert fast.num_frames == 30
+    assert fast.num_frames == 30 and fast.fps == pytest.approx(30.0)
     assert fast.duration == pytest.approx(clip.duration)
     np.testing.assert_allclose(fast.qpos[3], clip.qpos[1], atol=1e-12)
+    # 12.5 frames per cycle at 25 Hz: 12 whole frames, the rate moves, the cycle does not.
+    odd = make_clip(5, 10.0).resampled(25.0)
+    assert odd.num_frames == 12 and odd.duration == pytest.approx(0.5) and odd.fps == pytest.approx(24.0)
+    np.testing.assert_allclose(odd.qpos_at(0.25), make_clip(5, 10.0).qpos_at(0.25), atol=1e-12)
+    # Not a loop: the rate is kept and the clip ends at its last whole frame.
+    once = make_clip(10, 10.0, loop=False).resampled(25.0)
+    assert once.fps == 25.0 and once.num_frames == 23 and once.duration == pytest.approx(0.88)
+    with pytest.raises(ValueError, match="fps"):
+        clip.resampled(0.0)
 
 
 def test_save_load_round_trip(tmp_path):
