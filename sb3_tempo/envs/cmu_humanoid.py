@@ -1,4 +1,4 @@
-"""A fast gymnasium environment of the CMU humanoid imitating one reference clip.
+"""A fast gymnasium environment of the CMU humanoid imitating a reference clip (or a library of clips).
 
 The simulator is the plain ``mujoco`` bindings on :func:`sb3_tempo.humanoid.make_model`;
 dm_control is only used once per process to build the model XML.
@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 import numbers
 import os
-from typing import Any
+from typing import Any, Sequence
 
 import gymnasium as gym
 import mujoco
@@ -17,7 +17,7 @@ import numpy as np
 from gymnasium import spaces
 
 from sb3_tempo.humanoid import NQ, NUM_HINGES, NV, ROOT_QPOS, ROOT_QVEL, make_model, mj_name
-from sb3_tempo.motion import MotionClip, load_motion
+from sb3_tempo.motion import MotionClip, MotionLibrary, load_motion
 from sb3_tempo.render import check_image_size
 from sb3_tempo.rotations import heading_angle, quat_from_yaw, quat_multiply
 
@@ -49,6 +49,14 @@ class CMUHumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
     is the yaw of the root body's forward axis (its local +z): x forward, y left, z up.
     Nothing global (no absolute x/y or yaw) is observed.
 
+    **Many clips**: ``motion`` may also be a :class:`~sb3_tempo.motion.MotionLibrary` or a
+    list of motions (names, paths, clips) with ``motion_weights``. Each reset then first draws
+    the episode's clip by weight (from the env's ``np_random``, so seeded resets repeat) and
+    the rest of the reset follows that clip; :attr:`motion_clip`, :attr:`motion_type`,
+    :meth:`reference_state` and ``info["clip_index"]`` (the clip's index in
+    :attr:`motion_library`) follow it for the whole episode. A single motion is a library of
+    one (``clip_index`` 0) and draws nothing, so its resets are as before.
+
     **Reset** (reference state initialisation): a clip time uniform in ``[0, duration)``
     (``random_start=False``: 0); ``qpos``/``qvel`` from the clip at that time, turned by a
     uniform random yaw (``randomize_heading``) about the root and moved so the root starts at
@@ -78,14 +86,17 @@ class CMUHumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
       ``info["pose_error/root_pos"]`` (m, Euclidean distance of the root positions),
       ``info["pose_error/root_rot"]`` (rad, geodesic angle between the root orientations)
       and ``info["pose_error/joints"]`` (rad, mean absolute hinge angle error);
+    * ``info["clip_index"]``: the index in :attr:`motion_library` of the episode's clip;
     * ``info["ref_time"]``: the clip time (s) the episode's reference is at now, i.e. the
       reset's clip time plus :attr:`time_since_reset` (not wrapped: a looping clip repeats);
-    * :attr:`motion_clip`, :attr:`motion_type`, :attr:`control_freq` (Hz),
+    * :attr:`motion_clip`, :attr:`motion_type` (the episode's clip), :attr:`motion_library`,
+      :attr:`clip_index`, :attr:`control_freq` (Hz),
       :attr:`control_dt` (s), :attr:`time_since_reset` (s);
     * :meth:`reference_state` ``(time_since_reset) -> (qpos, qvel)``: the reference in the
       episode's frame at any time relative to the reset (vectorised, negative times too).
 
-    :param motion: ``"walk"``, ``"jog"``, ``"run"``, a path to a clip ``.npz`` or a :class:`MotionClip`.
+    :param motion: ``"walk"``, ``"jog"``, ``"run"``, a path to a clip ``.npz`` or a :class:`MotionClip`;
+        or several: a :class:`MotionLibrary` or a list of those (see "Many clips").
     :param control_freq: control steps per second (Hz); ``1 / control_freq`` must be an
         integer number of ``physics_timestep``.
     :param physics_timestep: MuJoCo timestep in seconds (at most 5 ms).
@@ -103,6 +114,8 @@ class CMUHumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
     :param render_height: height of rendered images (pixels).
     :param render_reference: draw the reference pose as a translucent ghost beside the agent.
     :param reference_offset: sideways distance (m) of the ghost, to the reference's left.
+    :param motion_weights: sampling weights of the clips when ``motion`` is a list (default
+        uniform); a :class:`MotionLibrary` brings its own weights.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 30}
@@ -126,9 +139,12 @@ class CMUHumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
         render_height: int = 240,
         render_reference: bool = False,
         reference_offset: float = 1.0,
+        motion_weights: Sequence[float] | None = None,
     ) -> None:
         super().__init__()
-        self._clip = _load_clip(motion)
+        self._library = _load_library(motion, motion_weights)
+        self._clip_index = 0
+        self._clip = self._library[0]
         self._control_freq, self._substeps = _control_schedule(control_freq, physics_timestep)
         self._control_dt = 1.0 / self._control_freq
         self._max_steps = _max_steps(time_limit, self._control_freq)
@@ -236,13 +252,23 @@ class CMUHumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
     # ------------------------------------------------------------------ properties
     @property
     def motion_clip(self) -> MotionClip:
-        """The reference clip."""
+        """The reference clip of the current episode (before the first reset: the library's first)."""
         return self._clip
 
     @property
     def motion_type(self) -> str:
-        """The clip's label, e.g. ``"walk"``."""
+        """The current clip's label, e.g. ``"walk"``."""
         return self._clip.motion_type
+
+    @property
+    def motion_library(self) -> MotionLibrary:
+        """All clips the env draws its episodes from, with their weights (one clip: a library of one)."""
+        return self._library
+
+    @property
+    def clip_index(self) -> int:
+        """Index in :attr:`motion_library` of the current episode's clip."""
+        return self._clip_index
 
     @property
     def control_freq(self) -> float:
@@ -342,6 +368,9 @@ class CMUHumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
         """Reset to the reference at a (random) clip time; see the class docstring."""
         super().reset(seed=seed)
         rng = self.np_random
+        if len(self._library) > 1:  # a single clip draws nothing: its resets stay as they were
+            self._clip_index = int(rng.choice(len(self._library), p=self._library.weights))
+            self._clip = self._library[self._clip_index]
         clip = self._clip
         self._start_time = float(rng.uniform(0.0, clip.duration)) if self.random_start else 0.0
         self._yaw = float(rng.uniform(-math.pi, math.pi)) if self.randomize_heading else 0.0
@@ -452,6 +481,7 @@ class CMUHumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
             "pose_error/root_rot": root_rot,
             "pose_error/joints": joints,
             "ref_time": self._start_time + self.time_since_reset,
+            "clip_index": self._clip_index,
         }
 
     def _has_fallen(self) -> bool:
@@ -507,6 +537,33 @@ class CMUHumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
 
 
 # ---------------------------------------------------------------------- argument checks
+def _load_library(
+    motion: str | os.PathLike | MotionClip | MotionLibrary | Sequence[str | os.PathLike | MotionClip],
+    weights: Sequence[float] | None,
+) -> MotionLibrary:
+    """Return the env's clips as a library: one motion, a list of motions, or a library."""
+    if isinstance(motion, MotionLibrary):
+        if weights is not None:
+            raise ValueError("motion_weights: a MotionLibrary brings its own weights; pass motion_weights only with a list")
+        return motion
+    if isinstance(motion, (list, tuple)):
+        if len(motion) == 0:
+            raise ValueError("motion: expected at least one motion, got an empty list")
+        clips = []
+        for index, item in enumerate(motion):
+            try:
+                clips.append(_load_clip(item))
+            except (TypeError, ValueError, FileNotFoundError) as exc:
+                raise type(exc)(f"motion[{index}]: {exc}") from exc
+        try:
+            return MotionLibrary(clips, weights)
+        except ValueError as exc:
+            raise ValueError(f"motion_weights: {exc}") from exc
+    if weights is not None and len(weights) != 1:
+        raise ValueError(f"motion_weights: expected one weight for a single motion, got {len(weights)}")
+    return MotionLibrary([_load_clip(motion)])
+
+
 def _load_clip(motion: str | os.PathLike | MotionClip) -> MotionClip:
     if isinstance(motion, MotionClip):
         return motion
