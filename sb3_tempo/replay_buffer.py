@@ -8,6 +8,11 @@ Episode starts: :meth:`PolicyReplayBuffer.start_episode` stores *history* rows (
 reference frames before the reset, then the reset state) that are never sampled as window
 ends but fill the start of windows ending in the episode's first frames, so that a
 discriminator sees a full window from the first step on.
+
+Many clips: each episode remembers the index of the reference clip it followed
+(``start_episode(..., clip_index=i)``), and ``sample_windows(..., return_clip_indices=True)``
+returns every window's clip index, so a multi-clip discriminator can judge each window
+against its own clip.
 """
 
 from __future__ import annotations
@@ -15,6 +20,8 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+
+_MAX_CLIP_INDEX = np.iinfo(np.int16).max
 
 
 class PolicyReplayBuffer:
@@ -63,19 +70,26 @@ class PolicyReplayBuffer:
         # Absolute position of the first stored row of each slot's episode (its "episode id").
         self._episode_start = np.full((self.n_envs, self.env_capacity), -1, dtype=np.int64)
         self._is_policy = np.zeros((self.n_envs, self.env_capacity), dtype=bool)
+        # each row's episode's clip; int16 keeps the bookkeeping at a few bytes per frame
+        self._clip_index = np.zeros((self.n_envs, self.env_capacity), dtype=np.int16)
+        self._current_clip = np.zeros(self.n_envs, dtype=np.int64)
         self._n_written = np.zeros(self.n_envs, dtype=np.int64)
         self._current_start = np.full(self.n_envs, -1, dtype=np.int64)  # -1: no episode begun
         self._sampleable: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # cache
 
     # ------------------------------------------------------------------ writing
-    def start_episode(self, env_index: int, history: np.ndarray) -> None:
+    def start_episode(self, env_index: int, history: np.ndarray, clip_index: int = 0) -> None:
         """Begin a new episode in env ``env_index``.
 
         :param env_index: which environment.
         :param history: ``(k, state_size)`` rows, ``k >= 1``: the reference frames before the
             reset followed by the reset state. Only the last ``max_window`` rows are kept.
+        :param clip_index: the reference clip the episode follows (its index in the motion library).
         """
         env_index = self._check_env_index(env_index)
+        if int(clip_index) != clip_index or not 0 <= clip_index <= _MAX_CLIP_INDEX:
+            raise ValueError(f"clip_index: expected an integer in [0, {_MAX_CLIP_INDEX}], got {clip_index!r}")
+        self._current_clip[env_index] = int(clip_index)
         history = np.asarray(history, dtype=np.float32)
         if history.ndim != 2 or history.shape[0] < 1 or history.shape[1] != self.state_size:
             raise ValueError(f"history: expected shape (k >= 1, {self.state_size}), got {history.shape}")
@@ -102,6 +116,7 @@ class PolicyReplayBuffer:
         self._states[envs, slots] = states
         self._episode_start[envs, slots] = self._current_start
         self._is_policy[envs, slots] = True
+        self._clip_index[envs, slots] = self._current_clip
         self._n_written += 1
         self._sampleable = None
 
@@ -124,6 +139,7 @@ class PolicyReplayBuffer:
         self._states[env_index, slot] = row
         self._episode_start[env_index, slot] = self._current_start[env_index]
         self._is_policy[env_index, slot] = is_policy
+        self._clip_index[env_index, slot] = self._current_clip[env_index]
         self._n_written[env_index] += 1
         self._sampleable = None
 
@@ -141,11 +157,15 @@ class PolicyReplayBuffer:
             self._sampleable = (envs, position[envs, slot_index], self._episode_start[envs, slot_index])
         return self._sampleable
 
-    def sample_windows(self, batch_size: int, rng: np.random.Generator) -> np.ndarray:
+    def sample_windows(
+        self, batch_size: int, rng: np.random.Generator, return_clip_indices: bool = False
+    ) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
         """Return ``(batch_size, max_window, state_size)`` float32 windows ending at uniformly drawn sampleable frames.
 
         :param batch_size: number of windows.
         :param rng: the random generator (e.g. ``np.random.default_rng(seed)``).
+        :param return_clip_indices: also return the ``(batch_size,)`` clip index of each
+            window's episode (the draws are the same either way).
         """
         if int(batch_size) != batch_size or batch_size < 1:
             raise ValueError(f"batch_size: expected a positive integer, got {batch_size!r}")
@@ -156,7 +176,10 @@ class PolicyReplayBuffer:
         offsets = np.arange(self.max_window) - (self.max_window - 1)
         rows = np.maximum(positions[picks, None] + offsets[None, :], starts[picks, None])
         flat_rows = envs[picks, None] * self.env_capacity + rows % self.env_capacity
-        return np.take(self._states.reshape(-1, self.state_size), flat_rows, axis=0)
+        windows = np.take(self._states.reshape(-1, self.state_size), flat_rows, axis=0)
+        if return_clip_indices:
+            return windows, self._clip_index.reshape(-1)[flat_rows[:, -1]].astype(np.int64)
+        return windows
 
     def __len__(self) -> int:
         """Number of sampleable policy frames held."""
@@ -170,7 +193,15 @@ class PolicyReplayBuffer:
     @property
     def nbytes(self) -> int:
         """Bytes of storage (states, episode starts, policy flags, counters)."""
-        arrays = (self._states, self._episode_start, self._is_policy, self._n_written, self._current_start)
+        arrays = (
+            self._states,
+            self._episode_start,
+            self._is_policy,
+            self._clip_index,
+            self._n_written,
+            self._current_start,
+            self._current_clip,
+        )
         return int(sum(a.nbytes for a in arrays))
 
     @property
@@ -192,6 +223,8 @@ class PolicyReplayBuffer:
             "is_policy": self._is_policy.copy(),
             "n_written": self._n_written.copy(),
             "current_start": self._current_start.copy(),
+            "clip_index": self._clip_index.copy(),
+            "current_clip": self._current_clip.copy(),
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -212,8 +245,15 @@ class PolicyReplayBuffer:
             value = np.asarray(state.get(key))
             if value.shape != target.shape:
                 raise ValueError(f"state: {key} expected shape {target.shape}, got {value.shape}")
+        # Clip indices came later: a state without them is of single-clip episodes (clip 0).
+        optional = {"clip_index": self._clip_index, "current_clip": self._current_clip}
+        for key, target in optional.items():
+            if key in state and np.asarray(state[key]).shape != target.shape:
+                raise ValueError(f"state: {key} expected shape {target.shape}, got {np.asarray(state[key]).shape}")
         for key, target in arrays.items():
             target[...] = state[key]
+        for key, target in optional.items():
+            target[...] = state[key] if key in state else 0
         self.warm_start = int(state.get("warm_start", self.warm_start))
         self._sampleable = None
 
