@@ -29,7 +29,7 @@ name                       discriminator                                        
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Literal, Union
+from typing import TYPE_CHECKING, Any, Literal, Sequence, Union
 
 from sb3_tempo.discriminators import (
     LEVEL_WEIGHTINGS,
@@ -40,6 +40,9 @@ from sb3_tempo.discriminators import (
     window_for_motion,
 )
 from sb3_tempo.motion import MotionClip
+
+if TYPE_CHECKING:
+    from sb3_tempo.multiclip import MultiClipDiscriminator
 
 #: Adaptive global windows (frames at the control rate) by motion type: 60 walk, 45 jog, 30 run.
 ADAPTIVE_WINDOWS: dict[str, int] = WINDOWS_BY_MOTION
@@ -209,6 +212,44 @@ class TempoConfig:
         if self.windows is not None:
             return TempoDiscriminator(windows=self.windows, weights=self.weights, **common)
         return TempoDiscriminator.tempo(self.window_for(motion_type, clip, control_freq), self.weights, **common)
+
+    def clip_windows(self, clips: Sequence[MotionClip], control_freq: float = 30.0) -> list[int | None]:
+        """Return the global window of each clip (by its motion type, its measured cycle or the fixed int)."""
+        return [self.window_for(clip.motion_type, clip, control_freq) for clip in clips]
+
+    def build_library_discriminator(
+        self, clips: Sequence[MotionClip], control_freq: float = 30.0
+    ) -> "TempoDiscriminator | MultiClipDiscriminator":
+        """Return a fresh discriminator for a library of ``clips`` (library order).
+
+        When every clip gets the same windows (one clip, a fixed window, a ``windows``
+        hierarchy or baseline AMP) this is :meth:`build_discriminator` for the first clip: one
+        set of levels judges every clip. When the windows differ (``"adaptive"``/``"auto"``
+        over different motions) it is a
+        :class:`~sb3_tempo.multiclip.MultiClipDiscriminator`: a shared local net and one
+        global net per distinct window, each clip judged by its own window's net.
+        """
+        clips = list(clips)
+        if not clips:
+            raise ValueError(f"{self.name}: clips: expected at least one clip")
+        windows = self.clip_windows(clips, control_freq)
+        if self.windows is not None or len(set(windows)) == 1:
+            return self.build_discriminator(clips[0].motion_type, clips[0], control_freq)
+        if self.weighting != "fixed":
+            raise ValueError(
+                f"{self.name}: weighting: clips with different windows ({windows}) support only weighting='fixed', "
+                f"got {self.weighting!r}"
+            )
+        from sb3_tempo.multiclip import MultiClipDiscriminator
+
+        return MultiClipDiscriminator(
+            clip_windows=windows,
+            weights=self.weights,
+            hidden_sizes=self.hidden_sizes,
+            grad_penalty=self.grad_penalty,
+            logit_reg=self.logit_reg,
+            weight_decay=self.weight_decay,
+        )
 
     def replace(self, **changes: Any) -> "TempoConfig":
         """Return a copy with ``changes`` applied (e.g. smaller ``hidden_sizes`` for tests)."""
