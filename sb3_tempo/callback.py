@@ -30,6 +30,15 @@ sums the placeholders on the batched path, so ``rollout/ep_rew_mean`` reads 0 th
 ``ep_rew_mean`` shows the env's own reward). Note: with ``VecNormalize(norm_reward=True)`` the batched path writes
 *unnormalised* rewards (the style reward ``D`` is already in [0, 1]); use
 ``norm_reward=False`` or the per-step path if you want VecNormalize to scale them.
+
+Many clips: with envs that draw their episodes from a library of clips
+(``CMUHumanoidEnv(motion=["walk", "run"], motion_weights=[3, 1])``) the reference library is
+the envs' own (clips and weights), every rollout step and replay episode keeps the index of
+the clip its episode follows, and a :class:`~sb3_tempo.multiclip.MultiClipDiscriminator`
+(clips with different windows) is trained on reference windows drawn by clip weight and
+policy windows of each clip's episodes, each judged by its clip's global net. The logs add
+``tempo/clip_<i>_steps`` (the share of the interval's steps that followed clip ``i``) and,
+for a MultiClipDiscriminator, ``tempo/clip_<i>_d_ref`` / ``tempo/clip_<i>_d_policy``.
 """
 
 from __future__ import annotations
@@ -53,6 +62,7 @@ from sb3_tempo.configs import TempoConfig, get_config
 from sb3_tempo.discriminators import TempoDiscriminator
 from sb3_tempo.humanoid import STATE_SIZE
 from sb3_tempo.motion import MotionClip, MotionLibrary, load_motion
+from sb3_tempo.multiclip import build_discriminator_from_config, is_multiclip
 from sb3_tempo.replay_buffer import PolicyReplayBuffer
 from sb3_tempo.wrapper import check_window_fits, combine_rewards, find_tempo_wrapper
 
@@ -94,7 +104,8 @@ class TempoCallback(BaseCallback):
     :param disc_train_freq: train the discriminator every this many env steps; ``None``: after
         each rollout (on-policy) or every 1000 steps (off-policy).
     :param motions: reference clips for the discriminator (names, paths or clips); default:
-        the envs' own clip. Must contain the envs' motion type.
+        the envs' own clip. Must contain the envs' motion type. Envs with several clips
+        always use their own library (pass ``None``).
     :param device: torch device of the discriminator.
     :param seed: seed of the sampling generator (default: random).
     :param save_buffer: include the policy replay buffer in :meth:`save` files.
@@ -165,10 +176,10 @@ class TempoCallback(BaseCallback):
         specs = _env_specs(env)
         spec = specs[0]
         for index, other in enumerate(specs[1:], start=1):
-            for key in ("motion_type", "control_dt", "discriminator", "config"):
-                if other[key] != spec[key]:
+            for key in ("motion_type", "control_dt", "discriminator", "config", "library_weights"):
+                if other.get(key) != spec.get(key):
                     raise ValueError(
-                        f"env: env {index} has {key}={other[key]!r} but env 0 has {spec[key]!r}; "
+                        f"env: env {index} has {key}={other.get(key)!r} but env 0 has {spec.get(key)!r}; "
                         "all envs of one TempoCallback must share the motion, control rate and configuration"
                     )
         wrapper_config = TempoConfig.from_dict(spec["config"])
@@ -182,9 +193,15 @@ class TempoCallback(BaseCallback):
         self.motion_type: str = spec["motion_type"]
         self.control_dt: float = float(spec["control_dt"])
         self.n_envs: int = len(specs)
-        self.discriminator: TempoDiscriminator = self.config.build_discriminator(
-            self.motion_type, clip=spec["clip"], control_freq=1.0 / self.control_dt
-        ).to(device)
+        env_clips = list(spec.get("library_clips", [spec["clip"]]))
+        #: Whether the envs draw their episodes from several clips.
+        self.multi_clip: bool = len(env_clips) > 1
+        if self.multi_clip:
+            self.discriminator = self.config.build_library_discriminator(env_clips, 1.0 / self.control_dt).to(device)
+        else:
+            self.discriminator: TempoDiscriminator = self.config.build_discriminator(
+                self.motion_type, clip=spec["clip"], control_freq=1.0 / self.control_dt
+            ).to(device)
         if self.discriminator.config() != spec["discriminator"]:
             raise ValueError(
                 f"config: {self.config.name} builds a discriminator {self.discriminator.config()} but the env's "
@@ -192,9 +209,19 @@ class TempoCallback(BaseCallback):
             )
         self.discriminator.eval()
         self.max_window: int = self.discriminator.max_window
-        self.library: MotionLibrary = _reference_library(motions, spec["clip"], self.motion_type)
-        for clip in self.library.clips:
-            check_window_fits(clip, self.max_window, self.control_dt)
+        if self.multi_clip:
+            if motions is not None:
+                raise ValueError(
+                    "motions: the envs draw their episodes from several clips, and each window is judged against "
+                    "its episode's clip: the reference library is the envs' own; pass motions=None"
+                )
+            self.library: MotionLibrary = MotionLibrary(env_clips, spec["library_weights"])
+        else:
+            self.library = _reference_library(motions, spec["clip"], self.motion_type)
+        self._multiclip_discriminator = is_multiclip(self.discriminator)
+        for index, clip in enumerate(self.library.clips):
+            window = self.discriminator.clip_windows[index] if self._multiclip_discriminator else self.max_window
+            check_window_fits(clip, window, self.control_dt)
         self.optimizer = _adam(self.discriminator, self.config.disc_lr)
         self.replay = PolicyReplayBuffer(
             capacity=max(self.config.replay_capacity, self.max_window * self.n_envs),
@@ -225,6 +252,7 @@ class TempoCallback(BaseCallback):
         self._pending: list[dict[str, Any]] = []  # per-step records not yet logged
         self._reset_rollout_storage()
         self._history = np.zeros((self.n_envs, self.max_window, STATE_SIZE), dtype=np.float32)
+        self._episode_clip = np.zeros(self.n_envs, dtype=np.int64)  # each env's current episode's clip
         self._built = True
 
     def _require_built(self, what: str) -> None:
@@ -261,8 +289,9 @@ class TempoCallback(BaseCallback):
         for index, current in enumerate(env.env_method("tempo_history")):
             history = np.asarray(current["history"], dtype=np.float32)
             self._history[index] = history
+            self._episode_clip[index] = int(current.get("clip_index", 0))
             if not current["pending"]:  # mid-episode: the next step will not send the history
-                self.replay.start_episode(index, history)
+                self.replay.start_episode(index, history, clip_index=int(self._episode_clip[index]))
         self._last_train_step = self.num_timesteps
         self._next_log_step = (self.num_timesteps // self.log_interval + 1) * self.log_interval
         self._pending = []  # a new learn() may restart the step count
@@ -284,9 +313,10 @@ class TempoCallback(BaseCallback):
         for index, info in enumerate(infos):
             if "tempo/state" not in info:
                 raise KeyError(f"info: env {index} sent no 'tempo/state'; is it wrapped with TempoRewardWrapper?")
+            self._episode_clip[index] = int(info.get("tempo/clip_index", self._episode_clip[index]))
             history = info.get("tempo/episode_history")
             if history is not None:
-                self.replay.start_episode(index, history)
+                self.replay.start_episode(index, history, clip_index=int(self._episode_clip[index]))
                 self._frames[index].append(history)
                 self._frame_count[index] += len(history)
             states[index] = info["tempo/state"]
@@ -300,7 +330,10 @@ class TempoCallback(BaseCallback):
         self._rollout_placeholders.append(rewards)
         self._rollout_ends.append(ends)
         self._rollout_env_rewards.append(env_rewards)
+        self._rollout_clips.append(self._episode_clip.copy())
         record: dict[str, Any] = {"step": self.num_timesteps, "reward": style, "pose_error": pose_errors}
+        if self.multi_clip:
+            record["clip"] = self._episode_clip.copy()
         if self.num_timesteps >= self._next_log_step:  # a log mark: this record closes a row
             record["buffer_size"] = len(self.replay)
             self._next_log_step = (self.num_timesteps // self.log_interval + 1) * self.log_interval
@@ -334,6 +367,7 @@ class TempoCallback(BaseCallback):
         self._rollout_ends: list[np.ndarray] = []
         self._rollout_placeholders: list[np.ndarray] = []
         self._rollout_env_rewards: list[np.ndarray] = []
+        self._rollout_clips: list[np.ndarray] = []  # (n_envs,) clip index of each step's episode
         self._rollout_records: list[dict[str, Any]] = []
 
     def rollout_windows(self, env_index: int, start: int = 0, stop: int | None = None) -> np.ndarray:
@@ -347,14 +381,23 @@ class TempoCallback(BaseCallback):
         offsets = np.arange(self.max_window) - (self.max_window - 1)
         return frames[ends[:, None] + offsets[None, :]]
 
+    def rollout_clip_indices(self, env_index: int, start: int = 0, stop: int | None = None) -> np.ndarray:
+        """Return the clip index of the episode each rollout step ``start:stop`` of one env followed."""
+        return np.array([c[env_index] for c in self._rollout_clips[start:stop]], dtype=np.int64)
+
     def score_rollout(self) -> dict[str, np.ndarray]:
-        """Score every window of the current rollout: ``"d"`` and ``"d/<level>"``, each ``(n_steps, n_envs)``."""
+        """Score every window of the current rollout: ``"d"`` and ``"d/<level>"``, each ``(n_steps, n_envs)``.
+
+        With a :class:`~sb3_tempo.multiclip.MultiClipDiscriminator` each window is judged
+        against its episode's clip (the discriminator gathers the windows by clip).
+        """
         n_steps = len(self._rollout_ends)
         outputs: dict[str, np.ndarray] = {}
         for env_index in range(self.n_envs):
             for start in range(0, n_steps, _SCORE_CHUNK):
                 windows = self.rollout_windows(env_index, start, start + _SCORE_CHUNK)
-                scores = self.discriminator.score(windows, batch_size=_SCORE_CHUNK, dtype=self.config.score_dtype)
+                clips = self._clip_kwargs(self.rollout_clip_indices(env_index, start, start + _SCORE_CHUNK))
+                scores = self.discriminator.score(windows, batch_size=_SCORE_CHUNK, dtype=self.config.score_dtype, **clips)
                 for key, value in scores.items():
                     if key not in outputs:
                         outputs[key] = np.empty((n_steps, self.n_envs), dtype=np.float32)
@@ -409,7 +452,11 @@ class TempoCallback(BaseCallback):
         self._pending_training = _BackgroundUpdates(self._run_updates, batches, self.num_timesteps)
         return True
 
-    def _draw_training_batches(self, updates: int | None) -> list[tuple[torch.Tensor, torch.Tensor]] | None:
+    def _clip_kwargs(self, clip_indices: np.ndarray) -> dict[str, Any]:
+        """``clip_indices=`` for a MultiClipDiscriminator; nothing for a TempoDiscriminator (one set of levels)."""
+        return {"clip_indices": clip_indices} if self._multiclip_discriminator else {}
+
+    def _draw_training_batches(self, updates: int | None) -> list[tuple[torch.Tensor, ...]] | None:
         """The (reference, policy) batches of ``updates`` updates, or ``None`` before the warm start."""
         updates = self.discriminator_updates if updates is None else int(updates)
         if updates == 0 or not self.replay.ready:
@@ -418,20 +465,37 @@ class TempoCallback(BaseCallback):
             print(f"TempoCallback: discriminator training starts at {self.num_timesteps} steps")
         return [self._sample_batches(self.config.disc_batch_size) for _ in range(updates)]
 
-    def _run_updates(self, batches: list[tuple[torch.Tensor, torch.Tensor]]) -> dict[str, float]:
-        """Normaliser update + one Adam step on the BCE loss per batch; return the mean stats."""
+    def _run_updates(self, batches: list[tuple[torch.Tensor, ...]]) -> dict[str, float]:
+        """Normaliser update + one Adam step on the BCE loss per batch; return the mean stats.
+
+        A batch is ``(ref, policy)``, or ``(ref, policy, ref_clips, policy_clips)`` for a
+        MultiClipDiscriminator. A statistic is averaged over the batches that report it (a
+        clip's ``clip_<i>_d_*`` only where the batch holds that clip).
+        """
         totals: dict[str, float] = {}
+        counts: dict[str, int] = {}
         self.discriminator.train()
-        for ref, policy in batches:
-            self.discriminator.update_normalizers(ref, policy)
-            loss, stats = self.discriminator.loss(ref, policy)
+        for batch in batches:
+            loss, stats = self._batch_loss(batch, update_normalizers=True)
             self.optimizer.zero_grad(set_to_none=True)
             loss.backward()
             self.optimizer.step()
             for key, value in stats.items():
                 totals[key] = totals.get(key, 0.0) + value
+                counts[key] = counts.get(key, 0) + 1
         self.discriminator.eval()
-        return {key: value / len(batches) for key, value in totals.items()}
+        return {key: value / counts[key] for key, value in totals.items()}
+
+    def _batch_loss(self, batch: tuple[torch.Tensor, ...], update_normalizers: bool) -> tuple[torch.Tensor, dict[str, float]]:
+        if self._multiclip_discriminator:
+            ref, policy, ref_clips, policy_clips = batch
+            if update_normalizers:
+                self.discriminator.update_normalizers(torch.cat([ref, policy]), np.concatenate([ref_clips, policy_clips]))
+            return self.discriminator.loss(ref, policy, ref_clips, policy_clips)
+        ref, policy = batch
+        if update_normalizers:
+            self.discriminator.update_normalizers(ref, policy)
+        return self.discriminator.loss(ref, policy)
 
     def _training_done(self, stats: dict[str, float], updates: int) -> None:
         self.disc_updates_done += updates
@@ -439,18 +503,27 @@ class TempoCallback(BaseCallback):
         if not self.batched:
             self.push_discriminator()
 
-    def _sample_batches(self, batch: int) -> tuple[torch.Tensor, torch.Tensor]:
-        _, ref = self.library.sample_windows(batch, self.max_window, self.control_dt, self.rng)
-        policy = self.replay.sample_windows(batch, self.rng)
-        return torch.as_tensor(ref, device=self.device), torch.as_tensor(policy, device=self.device)
+    def _sample_batches(self, batch: int) -> tuple[torch.Tensor, ...]:
+        """Reference windows (clips by weight) and policy windows; with their clip indices for a MultiClipDiscriminator."""
+        ref_clips, ref = self.library.sample_windows(batch, self.max_window, self.control_dt, self.rng)
+        if not self._multiclip_discriminator:
+            policy = self.replay.sample_windows(batch, self.rng)
+            return torch.as_tensor(ref, device=self.device), torch.as_tensor(policy, device=self.device)
+        policy, policy_clips = self.replay.sample_windows(batch, self.rng, return_clip_indices=True)
+        return (
+            torch.as_tensor(ref, device=self.device),
+            torch.as_tensor(policy, device=self.device),
+            np.asarray(ref_clips, dtype=np.int64),
+            policy_clips,
+        )
 
     def _evaluate_stats(self) -> dict[str, float]:
         """Discriminator statistics on one batch, without training (before warm start)."""
         if len(self.replay) == 0:
             return {}
-        ref, policy = self._sample_batches(self.config.disc_batch_size)
+        batch = self._sample_batches(self.config.disc_batch_size)
         with torch.no_grad():
-            _, stats = self.discriminator.loss(ref, policy)
+            _, stats = self._batch_loss(batch, update_normalizers=False)
         return stats
 
     def push_discriminator(self) -> None:
@@ -488,6 +561,13 @@ class TempoCallback(BaseCallback):
             for side in ("ref", "policy"):
                 values[f"tempo/d_{name}_{side}"] = stats.get(f"d_{name}_{side}", nan)
             values[f"tempo/weight_{name}"] = weight  # the weights the next rewards use
+        if self.multi_clip:
+            clips = np.concatenate([r["clip"] for r in records if "clip" in r])
+            for index in range(len(self.library)):
+                values[f"tempo/clip_{index}_steps"] = float(np.mean(clips == index)) if clips.size else nan
+                if self._multiclip_discriminator:
+                    for side in ("ref", "policy"):
+                        values[f"tempo/clip_{index}_d_{side}"] = stats.get(f"clip_{index}_d_{side}", nan)
         return values
 
     def _write_row(self, values: dict[str, float], step: int) -> None:
@@ -627,9 +707,10 @@ def load_tempo_file(path: str | os.PathLike) -> dict[str, Any]:
 
 
 def load_discriminator(path: str | os.PathLike) -> TempoDiscriminator:
-    """Return the trained discriminator stored in a :meth:`TempoCallback.save` file (for evaluation)."""
+    """Return the trained discriminator stored in a :meth:`TempoCallback.save` file (for evaluation):
+    a TempoDiscriminator, or a :class:`~sb3_tempo.multiclip.MultiClipDiscriminator` if it was one."""
     payload = load_tempo_file(path)
-    discriminator = TempoDiscriminator(**payload["discriminator_config"])
+    discriminator = build_discriminator_from_config(payload["discriminator_config"])
     discriminator.load_state_dict(payload["discriminator"])
     return discriminator.eval()
 
@@ -638,7 +719,7 @@ def load_discriminator(path: str | os.PathLike) -> TempoDiscriminator:
 class _BackgroundUpdates:
     """Discriminator updates running in a thread (torch and MuJoCo release the GIL)."""
 
-    def __init__(self, run: Any, batches: list[tuple[torch.Tensor, torch.Tensor]], started_at_step: int) -> None:
+    def __init__(self, run: Any, batches: list[tuple[torch.Tensor, ...]], started_at_step: int) -> None:
         self.updates = len(batches)
         self.started_at_step = started_at_step
         self._result: dict[str, float] | None = None
@@ -646,7 +727,7 @@ class _BackgroundUpdates:
         self._thread = threading.Thread(target=self._target, args=(run, batches), name="tempo-discriminator", daemon=True)
         self._thread.start()
 
-    def _target(self, run: Any, batches: list[tuple[torch.Tensor, torch.Tensor]]) -> None:
+    def _target(self, run: Any, batches: list[tuple[torch.Tensor, ...]]) -> None:
         try:
             self._result = run(batches)
         except BaseException as exc:  # re-raised in the main thread by result()

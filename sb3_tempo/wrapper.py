@@ -23,11 +23,20 @@ What the wrapper adds to ``info`` on every step:
 ``tempo/episode_history``      (max_window, 125) float32, only on the FIRST step after a reset:
                                reference rows before the reset + the reset state (reset infos do
                                not reach callbacks through SB3's auto-resetting VecEnvs)
+``tempo/clip_index``           the index of the episode's clip in ``env.unwrapped.motion_library``
+                               (0 for a single-clip env; also in the reset info)
 ``tempo/d``                    combined D of the window (per-step path only)
 ``tempo/d_<level>``            each level's D, e.g. ``tempo/d_local``, ``tempo/d_global``
                                (``tempo/d_amp`` for baseline AMP) (per-step path only)
 ``tempo/reward``               the reward returned (per-step path only)
 =============================  ==================================================================
+
+Many clips: when the env draws its episodes from a library of clips (``motion_library``,
+``info["clip_index"]``, see :class:`~sb3_tempo.envs.CMUHumanoidEnv`), the default
+discriminator comes from :meth:`TempoConfig.build_library_discriminator
+<sb3_tempo.configs.TempoConfig.build_library_discriminator>`: with different clip windows a
+:class:`~sb3_tempo.multiclip.MultiClipDiscriminator`, which judges each window with the
+global net of the episode's clip. The history then holds the longest clip window.
 """
 
 from __future__ import annotations
@@ -42,7 +51,8 @@ from sb3_tempo.configs import TempoConfig, get_config
 from sb3_tempo.discriminators import TempoDiscriminator, style_reward
 from sb3_tempo.features import pack_states
 from sb3_tempo.humanoid import STATE_SIZE
-from sb3_tempo.motion import MotionClip
+from sb3_tempo.motion import MotionClip, MotionLibrary
+from sb3_tempo.multiclip import is_multiclip
 
 PLACEHOLDER_REWARD = 0.0
 _REQUIRED_ENV_ATTRIBUTES = ("motion_clip", "motion_type", "control_dt", "reference_state")
@@ -139,13 +149,25 @@ class TempoRewardWrapper(gym.Wrapper):
         self.motion_type: str = str(base.motion_type)
         self.control_dt: float = float(base.control_dt)
         self.motion_clip: MotionClip = base.motion_clip
-        if discriminator is None:
+        library = getattr(base, "motion_library", None)
+        self.motion_library: MotionLibrary = library if isinstance(library, MotionLibrary) else MotionLibrary([self.motion_clip])
+        if discriminator is None and len(self.motion_library) == 1:
             discriminator = self.config.build_discriminator(
                 self.motion_type, clip=self.motion_clip, control_freq=1.0 / self.control_dt
             )
+        elif discriminator is None:
+            discriminator = self.config.build_library_discriminator(self.motion_library.clips, 1.0 / self.control_dt)
         self.discriminator: TempoDiscriminator = discriminator.eval()
         self.max_window: int = int(discriminator.max_window)
-        check_window_fits(self.motion_clip, self.max_window, self.control_dt)
+        if is_multiclip(discriminator) and discriminator.num_clips != len(self.motion_library):
+            raise ValueError(
+                f"discriminator: judges {discriminator.num_clips} clips but the env's motion library has "
+                f"{len(self.motion_library)}"
+            )
+        for index, clip in enumerate(self.motion_library.clips):
+            window = discriminator.clip_windows[index] if is_multiclip(discriminator) else self.max_window
+            check_window_fits(clip, window, self.control_dt)
+        self._clip_index = 0  # the current episode's clip in motion_library
         self.per_step: bool = bool(per_step)
         self._history = np.zeros((self.max_window, STATE_SIZE), dtype=np.float32)
         self._history_pending = False  # True until the first step after a reset has sent the history
@@ -153,9 +175,11 @@ class TempoRewardWrapper(gym.Wrapper):
     # ------------------------------------------------------------------ gym API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
         obs, info = self.env.reset(seed=seed, options=options)
+        self._clip_index = int(info.get("clip_index", 0))
         self._history = self._episode_start_history(info)
         self._history_pending = True
         info["tempo/state"] = self._history[-1].copy()
+        info["tempo/clip_index"] = self._clip_index
         return obs, info
 
     def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
@@ -172,9 +196,11 @@ class TempoRewardWrapper(gym.Wrapper):
         self._history = np.concatenate([self._history[1:], state[None]], axis=0)
         info["tempo/state"] = state
         info["tempo/env_reward"] = float(env_reward)
+        info["tempo/clip_index"] = self._clip_index
         if not self.per_step:
             return obs, PLACEHOLDER_REWARD, terminated, truncated, info
-        outputs = self.discriminator.score(self._history[None], batch_size=1)
+        clips = {"clip_indices": [self._clip_index]} if is_multiclip(self.discriminator) else {}
+        outputs = self.discriminator.score(self._history[None], batch_size=1, **clips)
         reward = self.combine_rewards(np.float32(env_reward), outputs["d"])
         info["tempo/d"] = float(outputs["d"][0])
         for name in self.discriminator.level_names:
@@ -211,11 +237,13 @@ class TempoRewardWrapper(gym.Wrapper):
             "discriminator": self.discriminator.config(),
             "max_window": self.max_window,
             "clip": self.motion_clip,
+            "library_clips": list(self.motion_library.clips),
+            "library_weights": self.motion_library.weights.tolist(),
         }
 
     def tempo_history(self) -> dict[str, Any]:
-        """Return the current window history and whether the next step will still send it."""
-        return {"history": self._history.copy(), "pending": self._history_pending}
+        """Return the current window history, whether the next step will still send it, and the episode's clip."""
+        return {"history": self._history.copy(), "pending": self._history_pending, "clip_index": self._clip_index}
 
     def load_discriminator_state(self, state_dict: dict[str, torch.Tensor]) -> None:
         """Load discriminator weights and normaliser statistics (from the trainer's copy)."""
