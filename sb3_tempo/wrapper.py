@@ -116,6 +116,11 @@ class TempoRewardWrapper(gym.Wrapper):
     :param reward_transform: ``"d"``, ``"neg_log"`` or ``"lsgan"`` (default: the config's, ``"d"``).
     :param per_step: score every step here (``True``) or leave placeholders for a batched
         scorer (``False``).
+
+    Attributes read from the env at construction: ``motion_type`` and ``motion_clip`` (for a
+    library of clips: its first clip's), ``motion_library`` (every clip, with weights; a
+    single clip is a library of one) and ``control_dt``. The episode's clip is followed at
+    each reset through ``info["clip_index"]``.
     """
 
     def __init__(

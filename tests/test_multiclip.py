@@ -17,12 +17,11 @@ from sb3_tempo.features import pack_states, window_features
 from sb3_tempo.humanoid import STATE_SIZE
 from sb3_tempo.motion import MotionLibrary
 from sb3_tempo.multiclip import MultiClipDiscriminator
+from sb3_tempo.ppo import TempoPPO
 from sb3_tempo.replay_buffer import PolicyReplayBuffer
 from sb3_tempo.wrapper import TempoRewardWrapper
 from test_callback import POLICY, RecordingTempoCallback
 from test_wrapper import reference_clip, small, synthetic_clip
-
-from sb3_tempo.ppo import TempoPPO
 
 WALK_RUN = (reference_clip("walk"), reference_clip("run"))
 
@@ -245,3 +244,15 @@ def test_multiclip_training_run_trains_logs_saves_and_loads(tmp_path):
     assert stats_a["disc_loss"] == pytest.approx(stats_b["disc_loss"], rel=1e-6)
     with pytest.raises(ValueError, match="motions=None"):
         TempoCallback(env, motions=["walk"])
+
+
+def test_clips_sharing_a_window_train_one_plain_discriminator():
+    env = multiclip_vec_env("run1", n_envs=2, time_limit=0.5)
+    model = TempoPPO("MlpPolicy", env, n_steps=64, n_epochs=1, policy_kwargs=POLICY, seed=0)
+    callback = TempoCallback(env, discriminator_updates=2, seed=0)
+    assert type(callback.discriminator) is TempoDiscriminator and callback.multi_clip
+    model.learn(256, callback=callback)
+    assert callback.disc_updates_done >= 2
+    last = callback.history[-1]
+    assert last["tempo/clip_0_steps"] + last["tempo/clip_1_steps"] == pytest.approx(1.0)
+    assert "tempo/clip_0_d_policy" not in last and np.isfinite(last["tempo/d_global_policy"])
