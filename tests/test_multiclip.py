@@ -57,6 +57,10 @@ def test_env_draws_each_clip_in_proportion_to_its_weight():
     first = [env.reset(seed=5)[1]["clip_index"]] + [env.reset()[1]["clip_index"] for _ in range(20)]
     second = [other.reset(seed=5)[1]["clip_index"]] + [other.reset()[1]["clip_index"] for _ in range(20)]
     assert first == second and len(set(first)) == 2
+    # a chosen clip, e.g. for evaluation
+    assert {env.reset(seed=s, options={"clip_index": 1})[1]["clip_index"] for s in range(5)} == {1}
+    with pytest.raises(ValueError, match="clip_index"):
+        env.reset(options={"clip_index": 2})
     # weight 0: never drawn
     never = CMUHumanoidEnv(motion=list(WALK_RUN), motion_weights=[1, 0])
     assert {never.reset(seed=s)[1]["clip_index"] for s in range(30)} == {0}

@@ -365,12 +365,21 @@ class CMUHumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
 
     # ------------------------------------------------------------------ gym API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
-        """Reset to the reference at a (random) clip time; see the class docstring."""
+        """Reset to the reference at a (random) clip time; see the class docstring.
+
+        :param options: ``{"clip_index": i}`` follows clip ``i`` of :attr:`motion_library` this
+            episode instead of drawing one (e.g. to evaluate or render one clip).
+        """
         super().reset(seed=seed)
         rng = self.np_random
-        if len(self._library) > 1:  # a single clip draws nothing: its resets stay as they were
+        forced = None if options is None else options.get("clip_index")
+        if forced is not None:
+            if isinstance(forced, bool) or not isinstance(forced, numbers.Integral) or not 0 <= forced < len(self._library):
+                raise ValueError(f"options['clip_index']: expected an int in [0, {len(self._library)}), got {forced!r}")
+            self._clip_index = int(forced)
+        elif len(self._library) > 1:  # a single clip draws nothing: its resets stay as they were
             self._clip_index = int(rng.choice(len(self._library), p=self._library.weights))
-            self._clip = self._library[self._clip_index]
+        self._clip = self._library[self._clip_index]
         clip = self._clip
         self._start_time = float(rng.uniform(0.0, clip.duration)) if self.random_start else 0.0
         self._yaw = float(rng.uniform(-math.pi, math.pi)) if self.randomize_heading else 0.0
