@@ -298,8 +298,13 @@ def _mean_std(values: Sequence[float]) -> dict[str, float]:
     return {"mean": float(data.mean()), "std": float(data.std(ddof=1)) if len(data) > 1 else 0.0, "n": int(len(data))}
 
 
+#: Below this, Run 0's value is treated as zero and no relative change is given (a saturated
+#: baseline discriminator pays ~1e-5 per step: any ratio to it would be meaningless).
+MIN_BASELINE = 1e-3
+
+
 def _change(value: float, base: float) -> float:
-    if not (math.isfinite(value) and math.isfinite(base)) or base == 0:
+    if not (math.isfinite(value) and math.isfinite(base)) or abs(base) < MIN_BASELINE:
         return math.nan
     return 100.0 * (value / base - 1.0)
 
@@ -474,6 +479,10 @@ def write_table(summary: dict[str, Any], configs: Sequence[str], motions: Sequen
         lines.append("| " + " | ".join(row) + " |")
     lines += ["", "## How the metrics are defined", ""]
     lines += [f"* {note.strip()}" for note in METRIC_NOTES.split("; ")]
+    lines += [
+        f"* a relative change is '–' where Run 0's value is below {MIN_BASELINE:g} (its discriminator saturated: "
+        "the ratio to a near-zero reward means nothing)",
+    ]
     lines += [
         "* the paper's Run 3 values (≈) are implied by its stated percentages and Run 0's rewards; its Run 4 run change "
         "(+110%) is stated, 1.12 / 0.54 would be +107%.",
