@@ -16,7 +16,7 @@ reference, ``"learned"`` learns a softmax over the levels with the discriminator
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from typing import Iterable, Sequence
 
 import numpy as np
 import torch
@@ -155,6 +155,59 @@ class MLPDiscriminator(nn.Module):
     def linear_weights(self) -> list[torch.Tensor]:
         """Return the weight matrices of every linear layer (for weight decay)."""
         return [m.weight for m in self.modules() if isinstance(m, nn.Linear)]
+
+
+def log_combined(
+    logits: dict[str, torch.Tensor], level_names: Sequence[str], log_weights: torch.Tensor, sign: float
+) -> torch.Tensor:
+    """``log sum_i lambda_i sigmoid(sign * l_i)`` over levels, exact and stable for any logits.
+
+    ``sign=1`` gives ``log D``, ``sign=-1`` gives ``log(1 - D)`` of the combined ``D``; a zero
+    weight (``log_weights`` entry ``-inf``) drops its level.
+    """
+    terms = torch.stack([F.logsigmoid(sign * logits[name]) for name in level_names], dim=-1)
+    return torch.logsumexp(terms + log_weights, dim=-1)
+
+
+def regularisation(
+    nets: Iterable[MLPDiscriminator], logit_reg: float, weight_decay: float, stats: dict[str, float]
+) -> torch.Tensor | float:
+    """The enabled L2 penalties: on the output layers (``logit_reg``) and on every weight
+    (``weight_decay``); their raw norms go into ``stats``. Returns 0 when both are off."""
+    nets = list(nets)
+    total: torch.Tensor | float = 0.0
+    if logit_reg > 0:
+        logit_norm = sum(net.logit_layer.weight.square().sum() for net in nets)
+        total = total + logit_reg * logit_norm
+        stats["logit_reg"] = float(logit_norm.detach())
+    if weight_decay > 0:
+        weight_norm = sum(w.square().sum() for net in nets for w in net.linear_weights())
+        total = total + weight_decay * weight_norm
+        stats["weight_decay"] = float(weight_norm.detach())
+    return total
+
+
+def batch_stats(
+    ref_out: dict[str, torch.Tensor],
+    pol_out: dict[str, torch.Tensor],
+    level_names: Sequence[str],
+    total: torch.Tensor,
+    bce: torch.Tensor,
+) -> dict[str, float]:
+    """The logged statistics of one training batch: ``disc_loss``, ``bce``, ``d_ref``,
+    ``d_policy``, ``d_<level>_ref``/``_policy`` and ``accuracy`` (D > 0.5 on reference, < 0.5 on policy)."""
+    stats = {
+        "disc_loss": float(total.detach()),
+        "bce": float(bce.detach()),
+        "d_ref": float(ref_out["d"].mean()),
+        "d_policy": float(pol_out["d"].mean()),
+    }
+    for name in level_names:
+        stats[f"d_{name}_ref"] = float(ref_out[f"d/{name}"].mean())
+        stats[f"d_{name}_policy"] = float(pol_out[f"d/{name}"].mean())
+    correct = (ref_out["d"] > 0.5).sum() + (pol_out["d"] < 0.5).sum()
+    stats["accuracy"] = float(correct) / (ref_out["d"].numel() + pol_out["d"].numel())
+    return stats
 
 
 class LocalDiscriminator(MLPDiscriminator):
@@ -526,27 +579,11 @@ class TempoDiscriminator(nn.Module):
             penalty = sum(g[:n_ref].square().sum(dim=-1).mean() for g in grads)
             total = total + self.grad_penalty * penalty
             stats["grad_penalty"] = float(penalty.detach())
-        if self.logit_reg > 0:
-            logit_norm = sum(self.nets[name].logit_layer.weight.square().sum() for name in self.level_names)
-            total = total + self.logit_reg * logit_norm
-            stats["logit_reg"] = float(logit_norm.detach())
-        if self.weight_decay > 0:
-            weight_norm = sum(w.square().sum() for net in self.nets.values() for w in net.linear_weights())
-            total = total + self.weight_decay * weight_norm
-            stats["weight_decay"] = float(weight_norm.detach())
-
+        total = total + regularisation(self.nets.values(), self.logit_reg, self.weight_decay, stats)
         with torch.no_grad():
             ref_out = self._outputs({k: v.detach() for k, v in ref_logits.items()})
             pol_out = self._outputs({k: v.detach() for k, v in pol_logits.items()})
-            stats["disc_loss"] = float(total.detach())
-            stats["bce"] = float(bce.detach())
-            stats["d_ref"] = float(ref_out["d"].mean())
-            stats["d_policy"] = float(pol_out["d"].mean())
-            for name in self.level_names:
-                stats[f"d_{name}_ref"] = float(ref_out[f"d/{name}"].mean())
-                stats[f"d_{name}_policy"] = float(pol_out[f"d/{name}"].mean())
-            correct = (ref_out["d"] > 0.5).sum() + (pol_out["d"] < 0.5).sum()
-            stats["accuracy"] = float(correct) / (ref_out["d"].numel() + pol_out["d"].numel())
+        stats.update(batch_stats(ref_out, pol_out, self.level_names, total, bce))
         if update_weights is None:
             update_weights = self.training and torch.is_grad_enabled()
         if update_weights and self.weighting == "separation":
@@ -556,6 +593,4 @@ class TempoDiscriminator(nn.Module):
         return total, stats
 
     def _log_combined(self, logits: dict[str, torch.Tensor], sign: float) -> torch.Tensor:
-        """``log sum_i lambda_i sigmoid(sign * l_i)``, stable for any logits."""
-        terms = torch.stack([F.logsigmoid(sign * logits[name]) for name in self.level_names], dim=-1)
-        return torch.logsumexp(terms + self._log_weight_tensor(), dim=-1)
+        return log_combined(logits, self.level_names, self._log_weight_tensor(), sign)

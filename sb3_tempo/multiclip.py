@@ -27,13 +27,15 @@ from typing import Sequence
 import numpy as np
 import torch
 import torch.nn as nn
-import torch.nn.functional as F
 
 from sb3_tempo.discriminators import (
     SCORE_DTYPES,
     GlobalDiscriminator,
     LocalDiscriminator,
     RunningNormalizer,
+    batch_stats,
+    log_combined,
+    regularisation,
 )
 from sb3_tempo.features import FRAME_FEATURE_SIZE, as_state_tensor, window_features
 
@@ -290,39 +292,21 @@ class MultiClipDiscriminator(nn.Module):
             penalty = sum(g[is_ref[name]].square().sum() for name, g in zip(names, grads)) / max(n_ref, 1)
             total = total + self.grad_penalty * penalty
             stats["grad_penalty"] = float(penalty.detach())
-        if self.logit_reg > 0:
-            logit_norm = sum(net.logit_layer.weight.square().sum() for net in self.nets.values())
-            total = total + self.logit_reg * logit_norm
-            stats["logit_reg"] = float(logit_norm.detach())
-        if self.weight_decay > 0:
-            weight_norm = sum(w.square().sum() for net in self.nets.values() for w in net.linear_weights())
-            total = total + self.weight_decay * weight_norm
-            stats["weight_decay"] = float(weight_norm.detach())
-
+        total = total + regularisation(self.nets.values(), self.logit_reg, self.weight_decay, stats)
         with torch.no_grad():
             ref_out = self._outputs({k: v.detach() for k, v in ref_logits.items()})
             pol_out = self._outputs({k: v.detach() for k, v in pol_logits.items()})
-            stats["disc_loss"] = float(total.detach())
-            stats["bce"] = float(bce.detach())
-            stats["d_ref"] = float(ref_out["d"].mean())
-            stats["d_policy"] = float(pol_out["d"].mean())
-            for name in self.level_names:
-                stats[f"d_{name}_ref"] = float(ref_out[f"d/{name}"].mean())
-                stats[f"d_{name}_policy"] = float(pol_out[f"d/{name}"].mean())
-            for side, out, side_clips in (("ref", ref_out, ref_clips), ("policy", pol_out, pol_clips)):
-                d = out["d"].cpu().numpy()
-                for clip in np.unique(side_clips).tolist():
-                    stats[f"clip_{clip}_d_{side}"] = float(d[side_clips == clip].mean())
-            correct = (ref_out["d"] > 0.5).sum() + (pol_out["d"] < 0.5).sum()
-            stats["accuracy"] = float(correct) / batch
+        stats.update(batch_stats(ref_out, pol_out, self.level_names, total, bce))
+        for side, out, side_clips in (("ref", ref_out, ref_clips), ("policy", pol_out, pol_clips)):
+            d = out["d"].detach().cpu().numpy()
+            for clip in np.unique(side_clips).tolist():
+                stats[f"clip_{clip}_d_{side}"] = float(d[side_clips == clip].mean())
         for name, lam in zip(self.level_names, self.weights):
             stats[f"weight_{name}"] = lam
         return total, stats
 
     def _log_combined(self, logits: dict[str, torch.Tensor], sign: float) -> torch.Tensor:
-        """``log sum_i lambda_i sigmoid(sign * l_i)``, stable for any logits."""
-        terms = torch.stack([F.logsigmoid(sign * logits[name]) for name in self.level_names], dim=-1)
-        return torch.logsumexp(terms + self._log_weights, dim=-1)
+        return log_combined(logits, self.level_names, self._log_weights, sign)
 
 
 def build_discriminator_from_config(config: dict) -> nn.Module:
