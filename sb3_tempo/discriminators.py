@@ -116,8 +116,9 @@ class RunningNormalizer(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """Return ``x`` normalised and clipped, in ``x``'s dtype."""
         mean = self.mean.to(x.dtype)
-        std = torch.sqrt(self.var + self.epsilon).to(x.dtype)
-        return ((x - mean) / std).clamp(-self.clip, self.clip)
+        inv_std = torch.rsqrt(self.var + self.epsilon).to(x.dtype)
+        # One temporary, then in place: this runs on every scored window (w * 127 numbers).
+        return (x - mean).mul_(inv_std).clamp_(-self.clip, self.clip)
 
 
 class MLPDiscriminator(nn.Module):
