@@ -111,10 +111,13 @@ def window_features(states: np.ndarray | torch.Tensor) -> torch.Tensor:
     vectors = torch.stack([rel_pos, rot[..., :, 0], rot[..., :, 2], x[..., _ROOT_LIN_VEL], ang_vel_world], dim=-2)
     vx, vy = vectors[..., 0], vectors[..., 1]
     heading = torch.stack([cos * vx + sin * vy, cos * vy - sin * vx, vectors[..., 2]], dim=-1).flatten(-2)
-    frame_features = torch.cat(
-        [heading[..., :9], x[..., _HINGE_POS], heading[..., 9:], x[..., _HINGE_VEL]],
-        dim=-1,
-    )
+    # Filled by slices rather than torch.cat: cat of four narrow strided pieces is several
+    # times slower on CPU, and this runs on every scored window.
+    frame_features = x.new_empty(x.shape[:-1] + (FRAME_FEATURE_SIZE,), dtype=heading.dtype)
+    frame_features[..., :9] = heading[..., :9]
+    frame_features[..., FRAME_FEATURE_SLICES["joint_pos"]] = x[..., _HINGE_POS]
+    frame_features[..., 65:71] = heading[..., 9:]
+    frame_features[..., FRAME_FEATURE_SLICES["joint_vel"]] = x[..., _HINGE_VEL]
     return frame_features.flatten(-2)
 
 
