@@ -131,6 +131,15 @@ def run(quick: bool, steps: int | None, repeats: int | None, device: str = "cpu"
         "amp_batch1_us": time_scoring(CONFIGS["run0"], 1, score_repeats * 5),
         "amp_batched_us": time_scoring(CONFIGS["run0"], 1024, batched_repeats, device),
     }
+    # At rollout end nothing else runs (background updates are joined first, the envs wait),
+    # so the batched scoring may use every core, as torch does by default; the targets keep
+    # the stricter one-thread figures.
+    torch.set_num_threads(os.cpu_count() or 1)
+    scoring["tempo_w30_batched_all_cores_us"] = time_scoring(CONFIGS["run4"], 1024, batched_repeats, device)
+    scoring["tempo_w30_batched_bf16_all_cores_us"] = time_scoring(
+        CONFIGS["run4"], 1024, batched_repeats, device, "bfloat16"
+    )
+    torch.set_num_threads(threads)
     bytes_per_frame = {"w30": replay_bytes_per_frame(30), "w60": replay_bytes_per_frame(60)}
 
     ratios = {
@@ -141,6 +150,8 @@ def run(quick: bool, steps: int | None, repeats: int | None, device: str = "cpu"
         "tempo_batched_over_bare": best["tempo_batched"]["steps_per_s"] / best["bare"]["steps_per_s"],
         "batched_score_over_env_step": scoring["tempo_w30_batched_us"] / env_step_us,
         "batched_bf16_score_over_env_step": scoring["tempo_w30_batched_bf16_us"] / env_step_us,
+        "batched_score_all_cores_over_env_step": scoring["tempo_w30_batched_all_cores_us"] / env_step_us,
+        "batched_bf16_score_all_cores_over_env_step": scoring["tempo_w30_batched_bf16_all_cores_us"] / env_step_us,
         "batch1_score_over_env_step": scoring["tempo_w30_batch1_us"] / env_step_us,
         "bytes_per_frame_w60_over_w30": bytes_per_frame["w60"] / bytes_per_frame["w30"],
     }
