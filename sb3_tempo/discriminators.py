@@ -15,6 +15,7 @@ reference, ``"learned"`` learns a softmax over the levels with the discriminator
 
 from __future__ import annotations
 
+import copy
 import math
 from typing import Iterable, Sequence
 
@@ -497,19 +498,25 @@ class TempoDiscriminator(nn.Module):
     ) -> dict[str, np.ndarray]:
         """:meth:`forward` without gradients, in chunks of ``batch_size``; numpy float32 outputs.
 
-        :param dtype: ``"float32"`` (exact) or ``"bfloat16"``: the MLPs' matrix products run in
-            bfloat16 under ``torch.autocast`` (features and normalisation stay float32). On
-            CPUs with AMX/AVX-512 BF16, and on GPUs, that is several times faster; D moves by
-            about 1e-3.
+        :param dtype: ``"float32"`` (exact) or ``"bfloat16"``: the MLPs run on bfloat16 copies
+            of their weights (features, normalisation, sigmoid and the weighted sum stay
+            float32), as ``torch.autocast`` would compute them. On CPUs with AMX/AVX-512
+            BF16, and on GPUs, that is several times faster; D moves by about 1e-3. The
+            copies are made again only after the weights change.
         """
         if batch_size < 1:
             raise ValueError(f"batch_size: expected at least 1, got {batch_size}")
         if dtype not in SCORE_DTYPES:
             raise ValueError(f"dtype: expected one of {', '.join(SCORE_DTYPES)}, got {dtype!r}")
         x = as_state_tensor(states)
-        device_type = next(self.parameters()).device.type
-        with torch.autocast(device_type=device_type, dtype=torch.bfloat16, enabled=dtype == "bfloat16"):
-            chunks = [self.forward(x[start : start + batch_size]) for start in range(0, x.shape[0], batch_size)]
+        if dtype == "bfloat16":
+            nets = self._bfloat16_nets()
+            forward = lambda chunk: self._outputs(  # noqa: E731
+                {name: nets[name](value.to(torch.bfloat16)).float() for name, value in self.level_inputs(chunk).items()}
+            )
+        else:
+            forward = self.forward
+        chunks = [forward(x[start : start + batch_size]) for start in range(0, x.shape[0], batch_size)]
         if not chunks:
             self._check_states(x, "states")
             return {key: np.zeros(0, dtype=np.float32) for key in self._output_keys()}
@@ -517,6 +524,25 @@ class TempoDiscriminator(nn.Module):
 
     def _output_keys(self) -> list[str]:
         return [f"{kind}/{name}" for name in self.level_names for kind in ("logits", "d")] + ["d"]
+
+    def __getstate__(self) -> dict:
+        state = super().__getstate__() if hasattr(super(), "__getstate__") else self.__dict__.copy()
+        state = dict(state)
+        state.pop("_bfloat16_cache", None)  # derived from the weights; rebuilt on demand
+        return state
+
+    def _bfloat16_nets(self) -> dict[str, MLPDiscriminator]:
+        """bfloat16 copies of the level MLPs, rebuilt when any weight changed (optimiser step, load).
+
+        Casting 2 x 1024 nets on every call would cost about a quarter of the scoring time.
+        """
+        key = tuple((p.data_ptr(), p._version) for p in self.nets.parameters())
+        cache = self.__dict__.get("_bfloat16_cache")
+        if cache is None or cache[0] != key:
+            copies = {name: copy.deepcopy(net).to(torch.bfloat16).eval() for name, net in self.nets.items()}
+            # A plain attribute, not a submodule: never in state_dict, never trained.
+            self.__dict__["_bfloat16_cache"] = cache = (key, copies)
+        return cache[1]
 
     @torch.no_grad()
     def update_normalizers(self, states: np.ndarray | torch.Tensor, *more_states: np.ndarray | torch.Tensor) -> None:

@@ -38,3 +38,26 @@ def test_score_dtype_is_validated():
     with pytest.raises(ValueError, match="score_dtype"):
         TempoConfig("bad", score_dtype="int8")
     assert get_config("run4").score_dtype == "float32"
+
+
+def test_bfloat16_weight_copies_follow_the_weights_and_stay_out_of_saved_state(windows):
+    import pickle
+
+    torch.manual_seed(1)
+    disc = TempoDiscriminator.tempo(30, hidden_sizes=(64, 64))
+    disc.update_normalizers(windows)
+    before = disc.score(windows, dtype="bfloat16")["d"]
+    optimizer = torch.optim.SGD(disc.parameters(), lr=0.5)
+    loss, _ = disc.loss(windows[:32], windows[32:64] + 0.05)
+    loss.backward()
+    optimizer.step()  # in-place update: the cached bfloat16 copies must be rebuilt
+    after = disc.score(windows, dtype="bfloat16")["d"]
+    np.testing.assert_allclose(after, disc.score(windows)["d"], atol=5e-3)
+    assert np.abs(after - before).max() > 1e-2
+    fresh = TempoDiscriminator.tempo(30, hidden_sizes=(64, 64))
+    fresh.load_state_dict(disc.state_dict())  # no cache keys in the state dict
+    assert not any("bfloat16" in key for key in disc.state_dict())
+    np.testing.assert_array_equal(fresh.score(windows, dtype="bfloat16")["d"], after)
+    clone = pickle.loads(pickle.dumps(disc))
+    assert "_bfloat16_cache" not in clone.__dict__
+    np.testing.assert_array_equal(clone.score(windows, dtype="bfloat16")["d"], after)
