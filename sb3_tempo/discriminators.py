@@ -159,6 +159,13 @@ class MLPDiscriminator(nn.Module):
         return [m.weight for m in self.modules() if isinstance(m, nn.Linear)]
 
 
+def check_regularisers(**weights: float) -> None:
+    """Raise a ``ValueError`` naming any regulariser weight that is not a finite number >= 0."""
+    for name, value in weights.items():
+        if not (math.isfinite(value) and value >= 0):
+            raise ValueError(f"{name}: expected a non-negative number, got {value!r}")
+
+
 def log_combined(
     logits: dict[str, torch.Tensor], level_names: Sequence[str], log_weights: torch.Tensor, sign: float
 ) -> torch.Tensor:
@@ -318,9 +325,7 @@ class TempoDiscriminator(nn.Module):
             raise ValueError(f"weights: expected one weight per window ({len(windows)}), got {weights}")
         if any(not math.isfinite(lam) or lam < 0 for lam in weights) or abs(sum(weights) - 1.0) > 1e-6:
             raise ValueError(f"weights: expected non-negative level weights summing to 1, got {weights}")
-        for name, value in (("grad_penalty", grad_penalty), ("logit_reg", logit_reg), ("weight_decay", weight_decay)):
-            if not (math.isfinite(value) and value >= 0):
-                raise ValueError(f"{name}: expected a non-negative number, got {value!r}")
+        check_regularisers(grad_penalty=grad_penalty, logit_reg=logit_reg, weight_decay=weight_decay)
         if weighting not in LEVEL_WEIGHTINGS:
             raise ValueError(f"weighting: expected one of {LEVEL_WEIGHTINGS}, got {weighting!r}")
         if not (math.isfinite(weight_temperature) and weight_temperature > 0):

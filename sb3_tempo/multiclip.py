@@ -34,6 +34,7 @@ from sb3_tempo.discriminators import (
     LocalDiscriminator,
     RunningNormalizer,
     batch_stats,
+    check_regularisers,
     log_combined,
     regularisation,
 )
@@ -74,9 +75,7 @@ class MultiClipDiscriminator(nn.Module):
             raise ValueError(f"clip_windows: expected one global window of at least 2 frames per clip, got {clip_windows}")
         if len(weights) != 2 or any(not math.isfinite(lam) or lam < 0 for lam in weights) or abs(sum(weights) - 1) > 1e-6:
             raise ValueError(f"weights: expected (local, global) weights, non-negative, summing to 1, got {weights}")
-        for name, value in (("grad_penalty", grad_penalty), ("logit_reg", logit_reg), ("weight_decay", weight_decay)):
-            if not (math.isfinite(value) and value >= 0):
-                raise ValueError(f"{name}: expected a non-negative number, got {value!r}")
+        check_regularisers(grad_penalty=grad_penalty, logit_reg=logit_reg, weight_decay=weight_decay)
         self.clip_windows: tuple[int, ...] = clip_windows
         self.global_windows: tuple[int, ...] = tuple(sorted(set(clip_windows)))
         self.windows: tuple[int, ...] = (1, *self.global_windows)
