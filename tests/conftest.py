@@ -20,3 +20,14 @@ def deepmimic_dir() -> Path:
     if not (DEEPMIMIC_DIR / "motions").is_dir():
         pytest.skip(f"DeepMimic data not found at {DEEPMIMIC_DIR} (set SB3_TEMPO_DEEPMIMIC)")
     return DEEPMIMIC_DIR
+
+
+@pytest.fixture(scope="module")
+def one_torch_thread():
+    """Small nets train faster on one thread than on two contended ones; restores the count after."""
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)

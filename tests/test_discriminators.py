@@ -27,13 +27,7 @@ SMALL = (64, 64)
 FPS = 30.0
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_torch_thread():
-    """Small nets train faster on one thread than on two contended ones."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def synthetic_windows(
@@ -77,6 +71,7 @@ def train(disc: TempoDiscriminator, make_ref, make_policy, steps: int, seed: int
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()
+        assert torch.isfinite(loss)
         history.append(stats)
     return history
 

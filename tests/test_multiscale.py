@@ -11,6 +11,7 @@ from sb3_tempo.discriminators import GlobalDiscriminator, LocalDiscriminator, Te
 from sb3_tempo.features import FRAME_FEATURE_SIZE
 from sb3_tempo.humanoid import NQ, STATE_SIZE
 from sb3_tempo.motion import load_motion
+from test_discriminators import train  # the shared training loop of the discriminator tests
 
 WINDOWS = (1, 15, 30, 60)
 NAMES = ["local", "w15", "w30", "global"]
@@ -18,12 +19,7 @@ SMALL = (32, 32)
 FPS = 30.0
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_torch_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def chunked_windows(rng: np.random.Generator, count: int, window: int = 60, chunk: int | None = None) -> np.ndarray:
@@ -54,23 +50,6 @@ def chunked_windows(rng: np.random.Generator, count: int, window: int = 60, chun
     states[..., 2] = 0.9 + 0.02 * np.sin(2 * angle)
     states[..., NQ : NQ + 2] = direction[:, None, :]
     return states.astype(np.float32)
-
-
-def train(disc: TempoDiscriminator, make_ref, make_policy, steps: int, seed: int = 0) -> list[dict]:
-    rng = np.random.default_rng(seed)
-    torch.manual_seed(seed)
-    optimizer = torch.optim.Adam(disc.parameters(), lr=1e-3)
-    history = []
-    for _ in range(steps):
-        ref, pol = make_ref(rng), make_policy(rng)
-        disc.update_normalizers(ref, pol)
-        loss, stats = disc.loss(ref, pol)
-        optimizer.zero_grad()
-        loss.backward()
-        optimizer.step()
-        assert torch.isfinite(loss)
-        history.append(stats)
-    return history
 
 
 def four_levels(weights=(0.25, 0.25, 0.25, 0.25), **kwargs) -> TempoDiscriminator:
