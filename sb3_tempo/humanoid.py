@@ -25,7 +25,6 @@ import mujoco
 import numpy as np
 
 PREFIX = "walker/"
-ROOT_JOINT = PREFIX  # dm_control names the free joint after the attachment frame
 NQ = 63
 NV = 62
 NUM_HINGES = 56
