@@ -23,6 +23,7 @@ import numpy as np
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
+from torch.optim.optimizer import register_optimizer_step_post_hook
 
 from sb3_tempo.features import FRAME_FEATURE_SIZE, as_state_tensor, window_features
 
@@ -46,6 +47,19 @@ def window_for_motion(motion_type: str) -> int:
             "(pass a window explicitly for other motions)"
         ) from None
 
+
+# Every optimiser step in this process, counted by a global torch hook: fused optimisers
+# (such as the callback's Adam) update parameters without bumping their ``_version``, so the
+# bfloat16 scoring copies could not otherwise tell that the weights moved.
+_optimizer_steps = 0
+
+
+def _count_optimizer_step(optimizer: torch.optim.Optimizer, args: tuple, kwargs: dict) -> None:
+    global _optimizer_steps
+    _optimizer_steps += 1
+
+
+register_optimizer_step_post_hook(_count_optimizer_step)
 
 #: Precisions :meth:`TempoDiscriminator.score` can run in.
 SCORE_DTYPES: tuple[str, ...] = ("float32", "bfloat16")
@@ -537,11 +551,13 @@ class TempoDiscriminator(nn.Module):
         return state
 
     def _bfloat16_nets(self) -> dict[str, MLPDiscriminator]:
-        """bfloat16 copies of the level MLPs, rebuilt when any weight changed (optimiser step, load).
+        """bfloat16 copies of the level MLPs, rebuilt when the weights may have changed: after
+        any optimiser step in the process (fused ones included), ``load_state_dict`` or other
+        in-place edits that torch versions (not edits through ``.data``).
 
         Casting 2 x 1024 nets on every call would cost about a quarter of the scoring time.
         """
-        key = tuple((p.data_ptr(), p._version) for p in self.nets.parameters())
+        key = (_optimizer_steps, tuple((p.data_ptr(), p._version) for p in self.nets.parameters()))
         cache = self.__dict__.get("_bfloat16_cache")
         if cache is None or cache[0] != key:
             copies = {name: copy.deepcopy(net).to(torch.bfloat16).eval() for name, net in self.nets.items()}

@@ -205,8 +205,10 @@ def test_callback_without_env_builds_from_the_model_and_keeps_history():
 def test_bfloat16_batched_scoring_stays_close_to_the_per_step_rewards():
     env = vec_env(small("run1").replace(score_dtype="bfloat16"), n_envs=1, time_limit=0.2)
     model = ppo(env, n_steps=32)
-    callback = RecordingTempoCallback(env, discriminator_updates=3)
-    model.learn(64, callback=callback)
+    # in line, so that the per-step wrappers score with the weights the batched path scores with
+    callback = RecordingTempoCallback(env, discriminator_updates=3, background_training=False)
+    model.learn(128, callback=callback)  # D trains after rollouts 2-4: rollouts 3 and 4 score trained weights
+    assert callback.disc_updates_done == 9 and len(callback.rewards_after) == 4
     for before, after in zip(callback.rewards_before, callback.rewards_after):
         np.testing.assert_allclose(after, before, atol=5e-3)
 

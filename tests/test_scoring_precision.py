@@ -40,14 +40,20 @@ def test_score_dtype_is_validated():
     assert get_config("run4").score_dtype == "float32"
 
 
-def test_bfloat16_weight_copies_follow_the_weights_and_stay_out_of_saved_state(windows):
+# Fused Adam (the callback's optimiser) updates the weights without bumping their versions.
+@pytest.mark.parametrize(
+    "make_optimizer",
+    [lambda params: torch.optim.SGD(params, lr=0.5), lambda params: torch.optim.Adam(params, lr=0.05, fused=True)],
+    ids=["sgd", "fused_adam"],
+)
+def test_bfloat16_weight_copies_follow_the_weights_and_stay_out_of_saved_state(windows, make_optimizer):
     import pickle
 
     torch.manual_seed(1)
     disc = TempoDiscriminator.tempo(30, hidden_sizes=(64, 64))
     disc.update_normalizers(windows)
     before = disc.score(windows, dtype="bfloat16")["d"]
-    optimizer = torch.optim.SGD(disc.parameters(), lr=0.5)
+    optimizer = make_optimizer(disc.parameters())
     loss, _ = disc.loss(windows[:32], windows[32:64] + 0.05)
     loss.backward()
     optimizer.step()  # in-place update: the cached bfloat16 copies must be rebuilt
@@ -55,7 +61,8 @@ def test_bfloat16_weight_copies_follow_the_weights_and_stay_out_of_saved_state(w
     np.testing.assert_allclose(after, disc.score(windows)["d"], atol=5e-3)
     assert np.abs(after - before).max() > 1e-2
     fresh = TempoDiscriminator.tempo(30, hidden_sizes=(64, 64))
-    fresh.load_state_dict(disc.state_dict())  # no cache keys in the state dict
+    fresh.score(windows, dtype="bfloat16")  # cached copies of its initial weights ...
+    fresh.load_state_dict(disc.state_dict())  # ... replaced by loading; no cache keys in the state dict
     assert not any("bfloat16" in key for key in disc.state_dict())
     np.testing.assert_array_equal(fresh.score(windows, dtype="bfloat16")["d"], after)
     clone = pickle.loads(pickle.dumps(disc))
