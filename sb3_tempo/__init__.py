@@ -4,7 +4,7 @@ from sb3_tempo.motion import MotionClip, MotionLibrary, load_motion
 import sb3_tempo.envs  # registers the gymnasium ids
 from sb3_tempo.envs import CMUHumanoidEnv
 from sb3_tempo.features import window_features
-from sb3_tempo.discriminators import TempoDiscriminator
+from sb3_tempo.discriminators import TempoDiscriminator, resolve_score_dtype
 from sb3_tempo.multiclip import MultiClipDiscriminator
 from sb3_tempo.replay_buffer import PolicyReplayBuffer
 from sb3_tempo.configs import CONFIGS, PAPER_PPO, TempoConfig, get_config
@@ -21,6 +21,7 @@ __all__ = [
     "CMUHumanoidEnv",
     "window_features",
     "TempoDiscriminator",
+    "resolve_score_dtype",
     "MultiClipDiscriminator",
     "PolicyReplayBuffer",
     "CONFIGS",

@@ -59,7 +59,7 @@ from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 from stable_baselines3.common.vec_env import unwrap_vec_wrapper
 
 from sb3_tempo.configs import TempoConfig, get_config
-from sb3_tempo.discriminators import TempoDiscriminator
+from sb3_tempo.discriminators import TempoDiscriminator, resolve_score_dtype
 from sb3_tempo.humanoid import STATE_SIZE
 from sb3_tempo.motion import MotionClip, MotionLibrary, load_motion
 from sb3_tempo.multiclip import build_discriminator_from_config, is_multiclip
@@ -115,7 +115,7 @@ class TempoCallback(BaseCallback):
         (their batches are drawn first, so the result is the same as training in line; the
         updates are joined before the next rollout is scored). Uses a second CPU core or
         overlaps with the GPU; ``False`` trains in line.
-    :param verbose: 0 silent, 1 prints when the discriminator starts training.
+    :param verbose: 0 silent, 1 prints the scoring precision and when the discriminator starts training.
     """
 
     def __init__(
@@ -240,6 +240,9 @@ class TempoCallback(BaseCallback):
         self.batched_requested = bool(batched)
         self.disc_train_freq = disc_train_freq
         self.device = torch.device(device)
+        #: The precision the batched path scores rollouts in: ``config.score_dtype`` resolved
+        #: for ``device`` (``"auto"`` becomes ``"bfloat16"`` or ``"float32"``).
+        self.score_dtype: str = resolve_score_dtype(self.config.score_dtype, self.device)
         self.save_buffer = bool(save_buffer)
         self.log_interval = int(log_interval)
         self.rng = np.random.default_rng(seed)
@@ -273,6 +276,8 @@ class TempoCallback(BaseCallback):
                 "pass the same (vectorised) env to the model and the callback"
             )
         self.batched = self.batched_requested and isinstance(self.model, OnPolicyAlgorithm)
+        if self.batched and self.verbose >= 1:
+            print(f"TempoCallback: batched rollout scoring in {self.score_dtype} (score_dtype={self.config.score_dtype!r})")
         normalizer = unwrap_vec_wrapper(env, VecNormalize)
         if self.batched and isinstance(normalizer, VecNormalize) and normalizer.norm_reward:
             warnings.warn(
@@ -397,7 +402,7 @@ class TempoCallback(BaseCallback):
             for start in range(0, n_steps, _SCORE_CHUNK):
                 windows = self.rollout_windows(env_index, start, start + _SCORE_CHUNK)
                 clips = self._clip_kwargs(self.rollout_clip_indices(env_index, start, start + _SCORE_CHUNK))
-                scores = self.discriminator.score(windows, batch_size=_SCORE_CHUNK, dtype=self.config.score_dtype, **clips)
+                scores = self.discriminator.score(windows, batch_size=_SCORE_CHUNK, dtype=self.score_dtype, **clips)
                 for key, value in scores.items():
                     if key not in outputs:
                         outputs[key] = np.empty((n_steps, self.n_envs), dtype=np.float32)

@@ -87,10 +87,14 @@ class TempoConfig:
     :param grad_penalty: gradient penalty on reference samples (0 = off, as in the paper).
     :param logit_reg: logit regularisation of the output layers (0 = off).
     :param weight_decay: discriminator weight decay (0 = off).
-    :param score_dtype: precision of the batched rollout scoring: ``"float32"`` (exact) or
-        ``"bfloat16"`` (matrix products under ``torch.autocast``; several times faster on
-        CPUs with AMX/AVX-512 BF16 and on GPUs, D within ~1e-3). The per-step path always
-        scores in float32: at batch 1 autocast only adds casts.
+    :param score_dtype: precision of the batched rollout scoring: ``"auto"`` (default:
+        bfloat16 where the scoring device multiplies bfloat16 in hardware, CPUs with
+        AMX/AVX-512 BF16 and GPUs, else float32; see
+        :func:`~sb3_tempo.discriminators.resolve_score_dtype`), ``"float32"`` (exact, for
+        bit-reproducible rewards across machines) or ``"bfloat16"`` (matrix products on
+        bfloat16 copies of the nets; D within ~1e-3 of float32). Training always runs in
+        float32, and the per-step path always scores in float32: at batch 1 bfloat16 is
+        no faster.
     """
 
     name: str
@@ -109,7 +113,7 @@ class TempoConfig:
     grad_penalty: float = 0.0
     logit_reg: float = 0.0
     weight_decay: float = 0.0
-    score_dtype: str = "float32"
+    score_dtype: str = "auto"
     windows: tuple[int, ...] | None = None
     weighting: str = "fixed"
     weight_temperature: float = 0.25

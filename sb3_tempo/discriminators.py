@@ -61,8 +61,43 @@ def _count_optimizer_step(optimizer: torch.optim.Optimizer, args: tuple, kwargs:
 
 register_optimizer_step_post_hook(_count_optimizer_step)
 
-#: Precisions :meth:`TempoDiscriminator.score` can run in.
-SCORE_DTYPES: tuple[str, ...] = ("float32", "bfloat16")
+#: Precisions :meth:`TempoDiscriminator.score` can run in; ``"auto"`` is resolved by
+#: :func:`resolve_score_dtype`.
+SCORE_DTYPES: tuple[str, ...] = ("auto", "float32", "bfloat16")
+
+
+def has_native_bfloat16(device: str | torch.device = "cpu") -> bool:
+    """Return whether ``device`` multiplies bfloat16 matrices in hardware.
+
+    True for a CUDA GPU that supports bfloat16 and for a CPU with AMX-BF16 or AVX-512 BF16
+    (through oneDNN). Elsewhere bfloat16 is emulated, slower than float32 and pointless.
+
+    :param device: the torch device that scores.
+    """
+    device = torch.device(device)
+    if device.type == "cuda":
+        return torch.cuda.is_available() and torch.cuda.is_bf16_supported()
+    if device.type != "cpu" or not torch.backends.mkldnn.is_available():
+        return False
+    # Private helpers (present since torch 2.1); a torch without them gets float32.
+    checks = [getattr(torch.cpu, name, None) for name in ("_is_amx_tile_supported", "_is_avx512_bf16_supported")]
+    return any(bool(check()) for check in checks if check is not None)
+
+
+def resolve_score_dtype(dtype: str, device: str | torch.device = "cpu") -> str:
+    """Return the precision scoring with ``dtype`` uses on ``device``: ``"float32"`` or ``"bfloat16"``.
+
+    ``"auto"`` is ``"bfloat16"`` where :func:`has_native_bfloat16` holds (where it is several
+    times faster) and ``"float32"`` elsewhere; the other two are returned as they are.
+
+    :param dtype: one of :data:`SCORE_DTYPES`.
+    :param device: the torch device that scores.
+    """
+    if dtype not in SCORE_DTYPES:
+        raise ValueError(f"dtype: expected one of {', '.join(SCORE_DTYPES)}, got {dtype!r}")
+    if dtype != "auto":
+        return dtype
+    return "bfloat16" if has_native_bfloat16(device) else "float32"
 
 
 def style_reward(d: np.ndarray | torch.Tensor, transform: str = "d") -> np.ndarray | torch.Tensor:
@@ -521,12 +556,12 @@ class TempoDiscriminator(nn.Module):
             of their weights (features, normalisation, sigmoid and the weighted sum stay
             float32), as ``torch.autocast`` would compute them. On CPUs with AMX/AVX-512
             BF16, and on GPUs, that is several times faster; D moves by about 1e-3. The
-            copies are made again only after the weights change.
+            copies are made again only after the weights change. ``"auto"``: bfloat16 where
+            this device has it in hardware, else float32 (:func:`resolve_score_dtype`).
         """
         if batch_size < 1:
             raise ValueError(f"batch_size: expected at least 1, got {batch_size}")
-        if dtype not in SCORE_DTYPES:
-            raise ValueError(f"dtype: expected one of {', '.join(SCORE_DTYPES)}, got {dtype!r}")
+        dtype = resolve_score_dtype(dtype, self.device)
         x = as_state_tensor(states)
         if dtype == "bfloat16":
             nets = self._bfloat16_nets()

@@ -29,7 +29,6 @@ import torch
 import torch.nn as nn
 
 from sb3_tempo.discriminators import (
-    SCORE_DTYPES,
     GlobalDiscriminator,
     LocalDiscriminator,
     RunningNormalizer,
@@ -37,6 +36,7 @@ from sb3_tempo.discriminators import (
     check_regularisers,
     log_combined,
     regularisation,
+    resolve_score_dtype,
 )
 from sb3_tempo.features import FRAME_FEATURE_SIZE, as_state_tensor, window_features
 
@@ -222,8 +222,7 @@ class MultiClipDiscriminator(nn.Module):
         """
         if batch_size < 1:
             raise ValueError(f"batch_size: expected at least 1, got {batch_size}")
-        if dtype not in SCORE_DTYPES:
-            raise ValueError(f"dtype: expected one of {', '.join(SCORE_DTYPES)}, got {dtype!r}")
+        dtype = resolve_score_dtype(dtype, self.device)
         x = self._check_states(states, "states")
         clips = self._check_clips(clip_indices, x.shape[0], "clip_indices")
         keys = [f"{kind}/{name}" for name in self.level_names for kind in ("logits", "d")] + ["d"]

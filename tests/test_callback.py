@@ -99,7 +99,8 @@ class RecordingTempoCallback(TempoCallback):
 
 
 def test_batched_rewards_equal_per_step_rewards_and_keep_the_timeout_bootstrap():
-    env = vec_env("run1", n_envs=2, time_limit=0.2)  # 6 steps: many truncations
+    # float32 scoring: both paths exact, so they agree to float rounding
+    env = vec_env(small("run1", score_dtype="float32"), n_envs=2, time_limit=0.2)  # 6 steps: many truncations
     model = ppo(env, n_steps=32)
     # In line: the per-step wrappers must score with the weights the batched path scores with.
     callback = RecordingTempoCallback(env, discriminator_updates=3, background_training=False)
@@ -208,7 +209,7 @@ def test_bfloat16_batched_scoring_stays_close_to_the_per_step_rewards():
     # in line, so that the per-step wrappers score with the weights the batched path scores with
     callback = RecordingTempoCallback(env, discriminator_updates=3, background_training=False)
     model.learn(128, callback=callback)  # D trains after rollouts 2-4: rollouts 3 and 4 score trained weights
-    assert callback.disc_updates_done == 9 and len(callback.rewards_after) == 4
+    assert callback.score_dtype == "bfloat16" and callback.disc_updates_done == 9 and len(callback.rewards_after) == 4
     for before, after in zip(callback.rewards_before, callback.rewards_after):
         np.testing.assert_allclose(after, before, atol=5e-3)
 

@@ -26,14 +26,14 @@ from test_wrapper import reference_clip, small, synthetic_clip
 WALK_RUN = (reference_clip("walk"), reference_clip("run"))
 
 
-def multiclip_vec_env(config="run4", n_envs=2, time_limit=1.0, weights=(3, 1)):
+def multiclip_vec_env(config="run4", n_envs=2, time_limit=1.0, weights=(3, 1), **config_changes):
     return make_vec_env(
         CMUHumanoidEnv,
         n_envs=n_envs,
         seed=0,
         env_kwargs=dict(motion=list(WALK_RUN), motion_weights=list(weights), time_limit=time_limit),
         wrapper_class=TempoRewardWrapper,
-        wrapper_kwargs=dict(config=small(config, warm_start=20)),
+        wrapper_kwargs=dict(config=small(config, warm_start=20, **config_changes)),
         vec_env_cls=DummyVecEnv,
     )
 
@@ -201,7 +201,7 @@ def test_wrapper_keeps_the_longest_window_and_the_episodes_clip():
 
 # ---------------------------------------------------------------------- training
 def test_batched_multiclip_rewards_match_the_per_step_rewards():
-    env = multiclip_vec_env(n_envs=2, time_limit=0.5, weights=(1, 1))
+    env = multiclip_vec_env(n_envs=2, time_limit=0.5, weights=(1, 1), score_dtype="float32")  # exact scoring
     model = TempoPPO("MlpPolicy", env, n_steps=32, n_epochs=1, policy_kwargs=POLICY, seed=0)
     # in line, so that the per-step wrappers score with the weights the batched path scores with
     callback = RecordingTempoCallback(env, discriminator_updates=2, seed=0, background_training=False)

@@ -1,4 +1,5 @@
-"""bfloat16 batched scoring: close to float32, validated, and used by the callback when asked."""
+"""bfloat16 batched scoring: close to float32, validated, chosen by ``"auto"`` where the
+hardware has it, and used by the callback."""
 
 from __future__ import annotations
 
@@ -6,9 +7,12 @@ import numpy as np
 import pytest
 import torch
 
+from sb3_tempo import discriminators
+from sb3_tempo.callback import TempoCallback
 from sb3_tempo.configs import TempoConfig, get_config
-from sb3_tempo.discriminators import TempoDiscriminator
+from sb3_tempo.discriminators import TempoDiscriminator, has_native_bfloat16, resolve_score_dtype
 from sb3_tempo.motion import load_motion
+from test_callback import ppo, vec_env
 
 
 @pytest.fixture(scope="module")
@@ -37,7 +41,55 @@ def test_score_dtype_is_validated():
         disc.score(np.zeros((1, 2, 125), dtype=np.float32), dtype="float16")
     with pytest.raises(ValueError, match="score_dtype"):
         TempoConfig("bad", score_dtype="int8")
-    assert get_config("run4").score_dtype == "float32"
+    with pytest.raises(ValueError, match="dtype: expected one of auto, float32, bfloat16"):
+        resolve_score_dtype("half")
+    assert get_config("run4").score_dtype == "auto"
+
+
+def _no_native_bfloat16(monkeypatch):
+    for name in ("_is_amx_tile_supported", "_is_avx512_bf16_supported"):
+        monkeypatch.setattr(torch.cpu, name, lambda: False)
+
+
+def test_auto_picks_bfloat16_only_where_the_cpu_multiplies_it_in_hardware(monkeypatch):
+    assert resolve_score_dtype("float32") == "float32" and resolve_score_dtype("bfloat16") == "bfloat16"
+    monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda: False)
+    monkeypatch.setattr(torch.cpu, "_is_avx512_bf16_supported", lambda: True)
+    assert has_native_bfloat16("cpu") and resolve_score_dtype("auto", "cpu") == "bfloat16"
+    _no_native_bfloat16(monkeypatch)
+    assert not has_native_bfloat16("cpu") and resolve_score_dtype("auto", torch.device("cpu")) == "float32"
+    monkeypatch.delattr(torch.cpu, "_is_amx_tile_supported")  # an older torch: no way to tell, so float32
+    monkeypatch.delattr(torch.cpu, "_is_avx512_bf16_supported")
+    assert resolve_score_dtype("auto") == "float32"
+    assert resolve_score_dtype("auto", "meta") == "float32"  # neither CPU nor CUDA
+
+
+def test_auto_scores_exactly_like_the_dtype_it_resolves_to(windows, monkeypatch):
+    torch.manual_seed(0)
+    disc = TempoDiscriminator.tempo(30, hidden_sizes=(64, 64))
+    disc.update_normalizers(windows)
+    resolved = resolve_score_dtype("auto", disc.device)
+    auto = disc.score(windows, dtype="auto")
+    for key, value in disc.score(windows, dtype=resolved).items():
+        np.testing.assert_array_equal(auto[key], value)
+    _no_native_bfloat16(monkeypatch)
+    auto = disc.score(windows, dtype="auto")
+    for key, value in disc.score(windows, dtype="float32").items():
+        np.testing.assert_array_equal(auto[key], value)
+
+
+@pytest.mark.parametrize("native", [True, False])
+def test_callback_scores_rollouts_in_the_resolved_dtype(native, monkeypatch):
+    monkeypatch.setattr(discriminators, "has_native_bfloat16", lambda device="cpu": native)
+    env = vec_env("run1", n_envs=1, time_limit=0.5)
+    callback = TempoCallback(env, discriminator_updates=1)
+    expected = "bfloat16" if native else "float32"
+    assert callback.config.score_dtype == "auto" and callback.score_dtype == expected
+    seen: list[str] = []
+    score = callback.discriminator.score
+    monkeypatch.setattr(callback.discriminator, "score", lambda *a, **k: seen.append(k["dtype"]) or score(*a, **k))
+    ppo(env, n_steps=32).learn(32, callback=callback)
+    assert seen and set(seen) == {expected}
 
 
 # Fused Adam (the callback's optimiser) updates the weights without bumping their versions.

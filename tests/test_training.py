@@ -13,6 +13,7 @@ from stable_baselines3.common.logger import configure
 
 from sb3_tempo.callback import LOG_KEYS, TempoCallback, level_log_keys
 from sb3_tempo.configs import CONFIGS, PAPER_PPO
+from sb3_tempo.discriminators import resolve_score_dtype
 from sb3_tempo.ppo import TempoPPO, split_actor_critic_parameters
 from test_wrapper import make_env, small
 
@@ -120,9 +121,18 @@ def test_throughput_benchmark_quick_mode(capsys):
     spec.loader.exec_module(module)
     assert module.main(["--quick", "--json", "--steps", "512"]) == 0
     results = json.loads(capsys.readouterr().out)
-    assert set(results["training_steps_per_s"]) == {"bare", "amp", "tempo_per_step", "tempo_batched", "tempo_batched_bf16"}
+    assert set(results["training_steps_per_s"]) == {
+        "bare", "amp", "tempo_per_step", "tempo_batched", "amp_float32", "tempo_batched_float32"
+    }
     assert all(value > 0 for value in results["training_steps_per_s"].values())
     assert results["ratios"]["bytes_per_frame_w60_over_w30"] == 1.0 and results["targets"]["bytes_per_frame_w60_over_w30"][2]
-    for run in results["training_runs"]["tempo_batched"] + results["training_runs"]["tempo_batched_bf16"]:
+    for run in results["training_runs"]["tempo_batched"] + results["training_runs"]["tempo_batched_float32"]:
         assert run["disc_updates"] == CONFIGS["run4"].disc_updates  # trained once: after the second rollout
+    assert results["training_runs"]["tempo_batched_float32"][0]["score_dtype"] == "float32"
+    assert results["training_runs"]["tempo_batched"][0]["score_dtype"] == resolve_score_dtype("auto")
+    error = results["bfloat16_error"]
+    assert error["windows"] == 2048 and 0 < error["max_abs_d_error_policy"] < 0.05 and error["max_abs_d_error_reference"] < 0.05
+    floor = results["float32_floor"]
+    assert floor["multiply_adds_per_window"] == 127 * 1024 + 30 * 127 * 1024 + 2 * (1024 * 1024 + 1024)
+    assert 0 < floor["us"] < results["scoring_us_per_sample"]["tempo_w30_batched_float32_us"]
     assert results["scoring_us_per_sample"]["tempo_w30_batched_us"] < results["scoring_us_per_sample"]["tempo_w30_batch1_us"]
