@@ -60,6 +60,7 @@ from typing import Any, Callable, Iterable, Protocol, Sequence
 import numpy as np
 
 from sb3_tempo.configs import ALL_CONFIGS, CONFIGS
+from sb3_tempo.discriminators import SCORE_DTYPES
 from sb3_tempo.envs import ENV_IDS
 from sb3_tempo.experiment import METRIC_COLUMNS, TrainingJob, run_training_job, send_training_job_result
 
@@ -570,6 +571,10 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--n-epochs", type=int, default=None, help="PPO epochs (default 10; --quick: 2)")
     parser.add_argument("--warm-start", type=int, default=None, help="discriminator warm start (default: the config's 300; --quick: 100)")
     parser.add_argument("--disc-hidden", type=int, nargs="+", default=None, help="discriminator hidden sizes (default 1024 1024)")
+    parser.add_argument(
+        "--score-dtype", choices=SCORE_DTYPES, default=None,
+        help="rollout scoring precision (default: the configuration's 'auto'; the committed results used float32)",
+    )
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="parallel worker processes (local backend)")
     parser.add_argument("--backend", choices=("local", "ray"), default="local")
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT)
@@ -590,6 +595,7 @@ def main(argv: Sequence[str] | None = None, backend: Backend | None = None) -> d
         n_epochs=pick(args.n_epochs, "n_epochs"),
         warm_start=pick(args.warm_start, "warm_start"),
         disc_hidden=tuple(args.disc_hidden) if args.disc_hidden else None,
+        score_dtype=args.score_dtype,
     )
     jobs = plan_jobs(args.configs, args.motions, pick(args.seeds, "seeds"), **job_kwargs)
     out = Path(args.out)

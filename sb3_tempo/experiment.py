@@ -26,6 +26,7 @@ import numpy as np
 
 from sb3_tempo.callback import TempoCallback
 from sb3_tempo.configs import ALL_CONFIGS, PAPER_PPO, get_config
+from sb3_tempo.discriminators import SCORE_DTYPES
 from sb3_tempo.envs import ENV_IDS
 
 #: Columns of a metrics row, in order (``d_local``/``d_global`` are NaN for baseline AMP, ``d_amp``
@@ -77,6 +78,8 @@ class TrainingJob:
     :param batch_size: PPO minibatch size (the paper: 32).
     :param disc_hidden: discriminator hidden sizes; ``None`` keeps the configuration's (1024, 1024).
     :param warm_start: policy frames before the discriminator trains; ``None`` keeps the configuration's.
+    :param score_dtype: precision of the batched rollout scoring (``"auto"``, ``"float32"``,
+        ``"bfloat16"``); ``None`` keeps the configuration's (``"auto"``).
     :param log_interval: metrics every this many steps (the paper: 100).
     :param torch_threads: torch CPU threads in the job's process (1 when several jobs share a machine).
     """
@@ -90,6 +93,7 @@ class TrainingJob:
     batch_size: int = PAPER_PPO.batch_size
     disc_hidden: tuple[int, ...] | None = None
     warm_start: int | None = None
+    score_dtype: str | None = None
     log_interval: int = PAPER_PPO.log_interval
     torch_threads: int = 1
 
@@ -104,6 +108,8 @@ class TrainingJob:
                 raise ValueError(f"{name}: expected a positive int, got {value!r}")
         if self.disc_hidden is not None:
             object.__setattr__(self, "disc_hidden", tuple(int(h) for h in self.disc_hidden))
+        if self.score_dtype is not None and self.score_dtype not in SCORE_DTYPES:
+            raise ValueError(f"score_dtype: expected one of {', '.join(SCORE_DTYPES)} or None, got {self.score_dtype!r}")
 
     @property
     def name(self) -> str:
@@ -111,10 +117,13 @@ class TrainingJob:
         return f"{self.config}-{self.motion}-seed{self.seed}"
 
     def to_dict(self) -> dict[str, Any]:
-        """The fields as plain Python values (what travels to a worker)."""
+        """The fields as plain Python values (what travels to a worker); ``score_dtype`` only
+        when set, so the ``done.json`` of studies made before it existed still match."""
         data = dataclasses.asdict(self)
         if data["disc_hidden"] is not None:
             data["disc_hidden"] = list(data["disc_hidden"])
+        if data["score_dtype"] is None:
+            del data["score_dtype"]
         return data
 
     @classmethod
@@ -199,6 +208,8 @@ def build_job(job: TrainingJob, tensorboard_log: str | None = None) -> tuple[Any
         changes["hidden_sizes"] = job.disc_hidden
     if job.warm_start is not None:
         changes["warm_start"] = job.warm_start
+    if job.score_dtype is not None:
+        changes["score_dtype"] = job.score_dtype
     config = get_config(job.config).replace(**changes) if changes else get_config(job.config)
     env = TempoRewardWrapper(gym.make(ENV_IDS[job.motion]), config)
     ppo_kwargs = PAPER_PPO.ppo_kwargs()

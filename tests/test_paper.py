@@ -72,6 +72,23 @@ def test_plan_covers_every_configuration_motion_and_seed():
         TrainingJob("run0", "skip")
     job = jobs[5]
     assert TrainingJob.from_dict(json.loads(json.dumps(job.to_dict()))) == job
+    exact = TrainingJob("run4", "run", score_dtype="float32")
+    assert TrainingJob.from_dict(json.loads(json.dumps(exact.to_dict()))) == exact
+    with pytest.raises(ValueError, match="score_dtype: expected one of auto, float32, bfloat16"):
+        TrainingJob("run4", "run", score_dtype="half")
+
+
+def test_score_dtype_reaches_the_callback_and_committed_runs_still_count_as_finished():
+    from sb3_tempo.experiment import build_job
+
+    _, callback = build_job(TrainingJob("run4", "run", score_dtype="float32", disc_hidden=(8,)))
+    assert callback.config.score_dtype == "float32"
+    _, callback = build_job(TrainingJob("run4", "run", disc_hidden=(8,)))
+    assert callback.config.score_dtype == "auto"
+    # The committed study predates the field: its done.json files must still match their jobs.
+    done = json.loads((paper.DEFAULT_OUT / "runs" / "run4-run-seed0" / "done.json").read_text())
+    assert "score_dtype" not in done["job"]
+    assert TrainingJob.from_dict(done["job"]).to_dict() == done["job"]
 
 
 def test_paper_claims_stated_and_implied():
