@@ -31,6 +31,8 @@ A window of ``w`` frames gives ``w * 127`` features, frame after frame (frame 0 
 
 from __future__ import annotations
 
+from typing import Sequence
+
 import numpy as np
 import torch
 
@@ -45,6 +47,9 @@ FRAME_FEATURE_SLICES: dict[str, slice] = {
     "joint_vel": slice(71, 71 + NUM_HINGES),
 }
 FRAME_FEATURE_SIZE: int = 3 + 6 + NUM_HINGES + 3 + 3 + NUM_HINGES  # 127
+
+# The (x, y, z) vectors of a frame's features: root_pos, root_rot's two columns; root_lin_vel, root_ang_vel.
+_VECTOR_BLOCKS = (slice(0, 9), slice(65, 71))
 
 # Column ranges of a state row (qpos ++ qvel).
 _ROOT_POS = slice(0, 3)
@@ -93,32 +98,91 @@ def window_features(states: np.ndarray | torch.Tensor) -> torch.Tensor:
     :return: ``(..., w * FRAME_FEATURE_SIZE)`` features, frame after frame, each frame laid
         out as in :data:`FRAME_FEATURE_SLICES` (see the module docstring).
     """
-    x = as_state_tensor(states)
+    features, yaw = _world_frame_features(as_state_tensor(states))
+    _into_heading_frame_(features, features[..., :1, 0:2].clone(), yaw[..., 0])
+    return features.flatten(-2)
+
+
+class SequenceFeatures:
+    """The features of any window of one state sequence, each frame's rotation computed once.
+
+    A rollout scores a window ending at every frame, so each frame is in ``w`` windows;
+    :func:`window_features` on the gathered windows would convert its quaternion ``w``
+    times. ``SequenceFeatures(states).windows(ends, w)`` equals
+    ``window_features(states[e - w + 1 : e + 1])`` for every ``e`` in ``ends``.
+
+    :param states: ``(T, 125)`` state rows in time order (torch or numpy; numpy becomes float32).
+    """
+
+    def __init__(self, states: np.ndarray | torch.Tensor) -> None:
+        x = as_state_tensor(states)
+        if x.ndim != 2:
+            raise ValueError(f"states: expected one sequence of shape (T, {STATE_SIZE}), got {tuple(x.shape)}")
+        with torch.no_grad():
+            self._frames, self._yaw = _world_frame_features(x)
+        #: Number of frames ``T``.
+        self.length: int = x.shape[0]
+
+    def windows(self, ends: np.ndarray | Sequence[int], window: int) -> torch.Tensor:
+        """Return the ``(len(ends), window * FRAME_FEATURE_SIZE)`` features of the windows of
+        ``window`` frames ending at frames ``ends`` (each window in the heading frame of its first frame).
+
+        :param ends: indices of the windows' last frames, each in ``[window - 1, T - 1]``.
+        :param window: frames per window (at least 1).
+        """
+        ends = np.asarray(ends)
+        if ends.ndim != 1 or not np.issubdtype(ends.dtype, np.integer):
+            raise ValueError(f"ends: expected a 1-D array of frame indices, got shape {ends.shape} of {ends.dtype}")
+        if int(window) != window or window < 1:
+            raise ValueError(f"window: expected a positive number of frames, got {window!r}")
+        if ends.size and (ends.min() < window - 1 or ends.max() >= self.length):
+            raise ValueError(
+                f"ends: a window of {window} frames needs ends in [{window - 1}, {self.length - 1}], "
+                f"got [{ends.min()}, {ends.max()}]"
+            )
+        starts = ends.astype(np.int64) - (window - 1)
+        rows = starts[:, None] + np.arange(window)
+        if self._frames.device.type == "cpu":
+            # numpy gathers whole rows several times faster than torch's advanced indexing on CPU
+            gathered = torch.from_numpy(self._frames.numpy()[rows])
+        else:
+            gathered = self._frames[torch.as_tensor(rows, device=self._frames.device)]
+        first = torch.as_tensor(starts, device=self._frames.device)
+        _into_heading_frame_(gathered, self._frames[first, None, 0:2], self._yaw[first])
+        return gathered.flatten(-2)
+
+
+def _world_frame_features(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Frame features ``(..., F)`` with the five vectors still in world axes (root ``x, y``
+    absolute), and each frame's heading yaw ``(...)``."""
     quat = x[..., _ROOT_QUAT]
     quat = quat / quat.norm(dim=-1, keepdim=True).clamp_min(1e-8)
-    rot = _quat_to_matrix(quat)  # (..., w, 3, 3): body -> world
+    rot = _quat_to_matrix(quat)  # (..., 3, 3): body -> world
+    # Heading: yaw of the root's local +z (matrix column 2) on the ground.
+    yaw = torch.atan2(rot[..., 1, 2], rot[..., 0, 2])
+    features = x.new_empty(x.shape[:-1] + (FRAME_FEATURE_SIZE,))
+    features[..., 0:3] = x[..., _ROOT_POS]
+    features[..., 3:6] = rot[..., :, 0]
+    features[..., 6:9] = rot[..., :, 2]
+    features[..., FRAME_FEATURE_SLICES["joint_pos"]] = x[..., _HINGE_POS]
+    features[..., FRAME_FEATURE_SLICES["root_lin_vel"]] = x[..., _ROOT_LIN_VEL]
+    features[..., FRAME_FEATURE_SLICES["root_ang_vel"]] = (rot @ x[..., _ROOT_ANG_VEL, None]).squeeze(-1)
+    features[..., FRAME_FEATURE_SLICES["joint_vel"]] = x[..., _HINGE_VEL]
+    return features, yaw
 
-    # Heading of the window's first frame: yaw of the root's local +z (matrix column 2).
-    forward = rot[..., 0, :, 2]  # (..., 3)
-    yaw = torch.atan2(forward[..., 1], forward[..., 0])
+
+def _into_heading_frame_(features: torch.Tensor, origin_xy: torch.Tensor, yaw: torch.Tensor) -> None:
+    """In place: root ``x, y`` minus ``origin_xy`` ``(..., 1, 2)``, then the ``x, y`` of all
+    five vectors rotated by ``-yaw`` ``(...)``, for windows of world-frame features ``(..., w, F)``."""
+    features[..., 0:2] -= origin_xy
     cos = torch.cos(yaw)[..., None, None]  # (..., 1, 1): broadcasts over frames and vectors
     sin = torch.sin(yaw)[..., None, None]
-
-    pos = x[..., _ROOT_POS]
-    rel_pos = torch.cat([pos[..., :2] - pos[..., :1, :2], pos[..., 2:3]], dim=-1)
-    ang_vel_world = (rot @ x[..., _ROOT_ANG_VEL, None]).squeeze(-1)
-    # Five world vectors per frame, rotated by -yaw about z in one go: (..., w, 5, 3).
-    vectors = torch.stack([rel_pos, rot[..., :, 0], rot[..., :, 2], x[..., _ROOT_LIN_VEL], ang_vel_world], dim=-2)
-    vx, vy = vectors[..., 0], vectors[..., 1]
-    heading = torch.stack([cos * vx + sin * vy, cos * vy - sin * vx, vectors[..., 2]], dim=-1).flatten(-2)
-    # Filled by slices rather than torch.cat: cat of four narrow strided pieces is several
-    # times slower on CPU, and this runs on every scored window.
-    frame_features = x.new_empty(x.shape[:-1] + (FRAME_FEATURE_SIZE,), dtype=heading.dtype)
-    frame_features[..., :9] = heading[..., :9]
-    frame_features[..., FRAME_FEATURE_SLICES["joint_pos"]] = x[..., _HINGE_POS]
-    frame_features[..., 65:71] = heading[..., 9:]
-    frame_features[..., FRAME_FEATURE_SLICES["joint_vel"]] = x[..., _HINGE_VEL]
-    return frame_features.flatten(-2)
+    for block in _VECTOR_BLOCKS:
+        vectors = features[..., block].unflatten(-1, (-1, 3))  # a view: (..., w, vectors, xyz)
+        vx = vectors[..., 0].clone()
+        vy = vectors[..., 1]
+        vectors[..., 0] = cos * vx + sin * vy
+        vy.mul_(cos).sub_(sin * vx)
 
 
 def _quat_to_matrix(q: torch.Tensor) -> torch.Tensor:

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from sb3_tempo import rotations as rot
-from sb3_tempo.features import FRAME_FEATURE_SIZE, FRAME_FEATURE_SLICES, pack_states, window_features
+from sb3_tempo.features import FRAME_FEATURE_SIZE, FRAME_FEATURE_SLICES, SequenceFeatures, pack_states, window_features
 from sb3_tempo.humanoid import NQ, STATE_SIZE
 from sb3_tempo.motion import load_motion
 
@@ -140,3 +140,33 @@ def test_real_clip_moves_forward_in_its_heading_frame(name):
     assert 0.8 * mean_speed < velocity[:, 0].mean() < 1.2 * mean_speed
     assert abs(velocity[:, 1].mean()) < 0.3 * velocity[:, 0].mean()
     assert np.all(np.isfinite(features.numpy()))
+
+
+@pytest.mark.parametrize("window", [1, 2, 30])
+def test_sequence_features_equal_the_features_of_the_gathered_windows(window):
+    rng = np.random.default_rng(window)
+    states = random_states(rng, (80,)).astype(np.float32)
+    states[:, 0:2] += np.cumsum(rng.normal(size=(80, 2)), axis=0)  # a path that wanders off the origin
+    ends = np.concatenate([[window - 1, 79], rng.integers(window - 1, 80, size=20)])
+    windows = np.stack([states[end - window + 1 : end + 1] for end in ends])
+    got = SequenceFeatures(states).windows(ends, window)
+    assert got.shape == (len(ends), window * FRAME_FEATURE_SIZE)
+    np.testing.assert_array_equal(got.numpy(), window_features(windows).numpy())
+    np.testing.assert_allclose(got[1].numpy(), reference_window_features(windows[1].astype(np.float64)), atol=1e-5)
+
+
+def test_sequence_features_reject_bad_sequences_and_ends():
+    sequence = SequenceFeatures(random_states(np.random.default_rng(0), (10,)))
+    assert sequence.length == 10 and sequence.windows(np.zeros(0, dtype=np.int64), 3).shape == (0, 3 * FRAME_FEATURE_SIZE)
+    with pytest.raises(ValueError, match=r"ends: a window of 3 frames needs ends in \[2, 9\], got \[1, 4\]"):
+        sequence.windows([1, 4], 3)
+    with pytest.raises(ValueError, match="ends: a window of 3 frames needs ends in"):
+        sequence.windows([10], 3)
+    with pytest.raises(ValueError, match="ends: expected a 1-D array of frame indices"):
+        sequence.windows([[4]], 3)
+    with pytest.raises(ValueError, match="ends: expected a 1-D array of frame indices"):
+        sequence.windows([4.0], 3)
+    with pytest.raises(ValueError, match="window: expected a positive number of frames"):
+        sequence.windows([4], 0)
+    with pytest.raises(ValueError, match=r"states: expected one sequence of shape \(T, 125\)"):
+        SequenceFeatures(np.zeros((2, 5, 125), dtype=np.float32))
