@@ -398,15 +398,27 @@ class TempoCallback(BaseCallback):
         """
         n_steps = len(self._rollout_ends)
         outputs: dict[str, np.ndarray] = {}
+
+        def store(env_index: int, start: int, scores: dict[str, np.ndarray]) -> None:
+            for key, value in scores.items():
+                if key not in outputs:
+                    outputs[key] = np.empty((n_steps, self.n_envs), dtype=np.float32)
+                outputs[key][start : start + len(value), env_index] = value
+
         for env_index in range(self.n_envs):
-            for start in range(0, n_steps, _SCORE_CHUNK):
-                windows = self.rollout_windows(env_index, start, start + _SCORE_CHUNK)
-                clips = self._clip_kwargs(self.rollout_clip_indices(env_index, start, start + _SCORE_CHUNK))
-                scores = self.discriminator.score(windows, batch_size=_SCORE_CHUNK, dtype=self.score_dtype, **clips)
-                for key, value in scores.items():
-                    if key not in outputs:
-                        outputs[key] = np.empty((n_steps, self.n_envs), dtype=np.float32)
-                    outputs[key][start : start + len(windows), env_index] = value
+            if self._multiclip_discriminator:  # gathers each chunk's windows by clip
+                for start in range(0, n_steps, _SCORE_CHUNK):
+                    windows = self.rollout_windows(env_index, start, start + _SCORE_CHUNK)
+                    clips = self.rollout_clip_indices(env_index, start, start + _SCORE_CHUNK)
+                    scores = self.discriminator.score(
+                        windows, batch_size=_SCORE_CHUNK, dtype=self.score_dtype, clip_indices=clips
+                    )
+                    store(env_index, start, scores)
+            else:  # the env's frames once: each frame's features are computed once for all its windows
+                frames = np.concatenate(self._frames[env_index])
+                ends = np.array([e[env_index] for e in self._rollout_ends], dtype=np.int64)
+                scores = self.discriminator.score_sequence(frames, ends, batch_size=_SCORE_CHUNK, dtype=self.score_dtype)
+                store(env_index, 0, scores)
         return outputs
 
     def _write_batched_rewards(self) -> None:
@@ -456,10 +468,6 @@ class TempoCallback(BaseCallback):
             return False
         self._pending_training = _BackgroundUpdates(self._run_updates, batches, self.num_timesteps)
         return True
-
-    def _clip_kwargs(self, clip_indices: np.ndarray) -> dict[str, Any]:
-        """``clip_indices=`` for a MultiClipDiscriminator; nothing for a TempoDiscriminator (one set of levels)."""
-        return {"clip_indices": clip_indices} if self._multiclip_discriminator else {}
 
     def _draw_training_batches(self, updates: int | None) -> list[tuple[torch.Tensor, ...]] | None:
         """The (reference, policy) batches of ``updates`` updates, or ``None`` before the warm start."""

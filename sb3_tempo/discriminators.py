@@ -25,7 +25,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 from torch.optim.optimizer import register_optimizer_step_post_hook
 
-from sb3_tempo.features import FRAME_FEATURE_SIZE, as_state_tensor, window_features
+from sb3_tempo.features import FRAME_FEATURE_SIZE, SequenceFeatures, as_state_tensor, window_features
 
 WINDOWS_BY_MOTION: dict[str, int] = {"walk": 60, "jog": 45, "run": 30}
 STYLE_REWARD_TRANSFORMS: tuple[str, ...] = ("d", "neg_log", "lsgan")
@@ -563,18 +563,59 @@ class TempoDiscriminator(nn.Module):
             raise ValueError(f"batch_size: expected at least 1, got {batch_size}")
         dtype = resolve_score_dtype(dtype, self.device)
         x = as_state_tensor(states)
-        if dtype == "bfloat16":
-            nets = self._bfloat16_nets()
-            forward = lambda chunk: self._outputs(  # noqa: E731
-                {name: nets[name](value.to(torch.bfloat16)).float() for name, value in self.level_inputs(chunk).items()}
-            )
-        else:
-            forward = self.forward
-        chunks = [forward(x[start : start + batch_size]) for start in range(0, x.shape[0], batch_size)]
-        if not chunks:
+        if x.shape[0] == 0:
             self._check_states(x, "states")
+        chunks = (self.level_inputs(x[start : start + batch_size]) for start in range(0, x.shape[0], batch_size))
+        return self._score_inputs(chunks, dtype)
+
+    @torch.no_grad()
+    def score_sequence(
+        self,
+        states: np.ndarray | torch.Tensor,
+        ends: np.ndarray | Sequence[int],
+        batch_size: int = 4096,
+        dtype: str = "float32",
+    ) -> dict[str, np.ndarray]:
+        """Score the windows of one state sequence that end at frames ``ends``.
+
+        The same as ``score(np.stack([states[e - max_window + 1 : e + 1] for e in ends]))``
+        (to float rounding), but each frame's features are computed once
+        (:class:`~sb3_tempo.features.SequenceFeatures`) rather than once per window it is in:
+        how a rollout, which scores a window ending at every step, is scored.
+
+        :param states: ``(T, 125)`` state rows in time order.
+        :param ends: the scored frames, each in ``[max_window - 1, T - 1]``.
+        :param batch_size: windows per network call.
+        :param dtype: as :meth:`score`.
+        """
+        if batch_size < 1:
+            raise ValueError(f"batch_size: expected at least 1, got {batch_size}")
+        dtype = resolve_score_dtype(dtype, self.device)
+        x = as_state_tensor(states).to(self.device, torch.float32)
+        ends = np.asarray(ends)
+        sequence = SequenceFeatures(x)
+        if ends.size and ends.min() < self.max_window - 1:
+            raise ValueError(f"ends: every scored frame needs {self.max_window - 1} frames before it, got end {ends.min()}")
+        chunks = (
+            {
+                name: self.normalizers[name](sequence.windows(ends[start : start + batch_size], w))
+                for name, w in zip(self.level_names, self.windows)
+            }
+            for start in range(0, len(ends), batch_size)
+        )
+        return self._score_inputs(chunks, dtype)
+
+    def _score_inputs(self, chunks: Iterable[dict[str, torch.Tensor]], dtype: str) -> dict[str, np.ndarray]:
+        """Outputs of normalised level inputs, chunk after chunk, concatenated as numpy float32."""
+        nets = self._bfloat16_nets() if dtype == "bfloat16" else self.nets
+        cast = torch.bfloat16 if dtype == "bfloat16" else torch.float32
+        outputs = [
+            self._outputs({name: nets[name](value.to(cast)).float() for name, value in inputs.items()})
+            for inputs in chunks
+        ]
+        if not outputs:
             return {key: np.zeros(0, dtype=np.float32) for key in self._output_keys()}
-        return {key: torch.cat([c[key] for c in chunks]).float().cpu().numpy() for key in chunks[0]}
+        return {key: torch.cat([out[key] for out in outputs]).float().cpu().numpy() for key in outputs[0]}
 
     def _output_keys(self) -> list[str]:
         return [f"{kind}/{name}" for name in self.level_names for kind in ("logits", "d")] + ["d"]

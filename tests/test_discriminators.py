@@ -144,6 +144,27 @@ def test_forward_outputs_and_score_match():
         np.testing.assert_allclose(scored[key], value.detach().numpy(), atol=1e-6)
 
 
+@pytest.mark.parametrize("dtype", ["float32", "bfloat16"])
+def test_score_sequence_equals_scoring_the_gathered_windows(dtype):
+    rng = np.random.default_rng(3)
+    disc = TempoDiscriminator(windows=(1, 3, 6), weights=(0.25, 0.25, 0.5), hidden_sizes=SMALL)
+    sequence = synthetic_windows(rng, 1, 50)[0]  # one 50-frame walk that moves across the floor
+    disc.update_normalizers(synthetic_windows(rng, 64, 6))
+    ends = np.concatenate([[5, 49], rng.integers(5, 50, size=30)])
+    windows = np.stack([sequence[end - 5 : end + 1] for end in ends])
+    expected = disc.score(windows, batch_size=7, dtype=dtype)
+    got = disc.score_sequence(sequence, ends, batch_size=7, dtype=dtype)
+    assert set(got) == set(expected)
+    for key, value in expected.items():
+        assert got[key].dtype == np.float32 and got[key].shape == (len(ends),)
+        np.testing.assert_array_equal(got[key], value)  # the same features, so the same numbers
+    assert all(value.shape == (0,) for value in disc.score_sequence(sequence, np.zeros(0, dtype=np.int64)).values())
+    with pytest.raises(ValueError, match="ends: every scored frame needs 5 frames before it, got end 4"):
+        disc.score_sequence(sequence, [4, 10])
+    with pytest.raises(ValueError, match="batch_size"):
+        disc.score_sequence(sequence, [10], batch_size=0)
+
+
 def test_levels_read_the_last_frames():
     """Changing frames before the last w_i leaves level i unchanged; the last row is the scored frame."""
     rng = np.random.default_rng(1)

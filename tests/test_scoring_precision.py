@@ -86,8 +86,8 @@ def test_callback_scores_rollouts_in_the_resolved_dtype(native, monkeypatch):
     expected = "bfloat16" if native else "float32"
     assert callback.config.score_dtype == "auto" and callback.score_dtype == expected
     seen: list[str] = []
-    score = callback.discriminator.score
-    monkeypatch.setattr(callback.discriminator, "score", lambda *a, **k: seen.append(k["dtype"]) or score(*a, **k))
+    score = callback.discriminator.score_sequence
+    monkeypatch.setattr(callback.discriminator, "score_sequence", lambda *a, **k: seen.append(k["dtype"]) or score(*a, **k))
     ppo(env, n_steps=32).learn(32, callback=callback)
     assert seen and set(seen) == {expected}
 
