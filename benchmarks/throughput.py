@@ -6,15 +6,17 @@
   paper's settings (clip 0.2, actor 2e-4, critic 1e-3, batch 32), SB3's default policy net;
   the batched variants score in the library's default precision (``score_dtype="auto"``:
   bfloat16 where the CPU multiplies it in hardware, else float32), and once more in float32;
-* discriminator scoring time per sample at batch 1 and batched (default, float32 and
-  bfloat16), vs one bare env step, and the float32 floor: the nets' multiply-adds at this
-  core's measured float32 matrix-product rate;
+* discriminator scoring time: per step of a real rollout as the batched path scores it
+  (``TempoCallback.score_rollout`` on the batched run's last rollout, default precision and
+  float32), and per window of ``TempoDiscriminator.score`` at batch 1 and batched (default,
+  float32 and bfloat16), vs one bare env step; and the float32 floor: the nets'
+  multiply-adds at this core's measured float32 matrix-product rate;
 * what bfloat16 scoring costs in accuracy: |D_bfloat16 - D_float32| on the trained
   discriminator of the batched run, over its policy windows and reference windows;
 * replay-buffer bytes per frame for global windows of 30 and 60 frames.
 
-Targets (library defaults): tempo_batched / amp steps/s >= 0.87; batched scoring per sample /
-env step <= 10 %; bytes per frame w60 / w30 = 1.0.
+Targets (library defaults): tempo_batched / amp steps/s >= 0.87; scoring per rollout step and
+per batched window / env step <= 10 %; bytes per frame w60 / w30 = 1.0.
 
 The per-step path scores in the env's process on the CPU; ``--device cuda`` puts the
 callback's discriminator (training and batched scoring) on a GPU.
@@ -103,6 +105,21 @@ def bfloat16_error(callback: TempoCallback, windows: int = PRECISION_WINDOWS) ->
     return result
 
 
+def time_rollout_scoring(callback: TempoCallback, dtype: str, repeats: int = 3) -> float:
+    """Return microseconds per step of ``callback.score_rollout()`` on its last rollout in ``dtype``:
+    the batched path's real scoring (the envs' frames in, every step's D out)."""
+    steps = len(callback._rollout_ends) * callback.n_envs
+    resolved, callback.score_dtype = callback.score_dtype, dtype
+    try:
+        callback.score_rollout()  # warm up (and the bfloat16 copies)
+        start = time.perf_counter()
+        for _ in range(repeats):
+            callback.score_rollout()
+        return 1e6 * (time.perf_counter() - start) / (repeats * steps)
+    finally:
+        callback.score_dtype = resolved
+
+
 def float32_matmul_rate(size: int = 1024, repeats: int = 10) -> float:
     """Return this process's float32 matrix-product rate in multiply-adds per second (square ``size`` GEMM)."""
     a, b = torch.randn(size, size), torch.randn(size, size)
@@ -164,6 +181,7 @@ def run(quick: bool, steps: int | None, repeats: int | None, device: str = "cpu"
         raise ValueError(f"--steps: expected a multiple of n_steps={n_steps}, got {steps}")
     training: dict[str, list[dict[str, Any]]] = {variant: [] for variant in VARIANTS}
     precision: dict[str, float] = {}
+    rollout_scoring: dict[str, float] = {}
     for repeat in range(repeats):
         order = VARIANTS if repeat % 2 == 0 else VARIANTS[::-1]  # alternate so drift hits all alike
         for variant in order:
@@ -171,6 +189,10 @@ def run(quick: bool, steps: int | None, repeats: int | None, device: str = "cpu"
             training[variant].append(result)
             if variant == "tempo_batched" and repeat == 0:
                 precision = bfloat16_error(callback)
+                rollout_scoring = {
+                    "tempo_w30_rollout_us": time_rollout_scoring(callback, callback.score_dtype),
+                    "tempo_w30_rollout_float32_us": time_rollout_scoring(callback, "float32"),
+                }
     best = {variant: max(runs, key=lambda r: r["steps_per_s"]) for variant, runs in training.items()}
 
     env_step_us = time_env_step(300 if quick else 2000)
@@ -179,6 +201,7 @@ def run(quick: bool, steps: int | None, repeats: int | None, device: str = "cpu"
     default_dtype = resolve_score_dtype(CONFIGS["run4"].score_dtype, device)
     run4 = CONFIGS["run4"]
     scoring = {
+        **rollout_scoring,
         # batch 1 is the per-step path, which scores in float32 in the env's process on the CPU
         "tempo_w30_batch1_us": time_scoring(run4, 1, score_repeats * 5, dtype="float32"),
         "tempo_w30_batched_us": time_scoring(run4, 1024, batched_repeats, device),
@@ -213,6 +236,8 @@ def run(quick: bool, steps: int | None, repeats: int | None, device: str = "cpu"
         "tempo_per_step_over_amp": speed("tempo_per_step", "amp"),
         "amp_over_bare": speed("amp", "bare"),
         "tempo_batched_over_bare": speed("tempo_batched", "bare"),
+        "rollout_score_over_env_step": scoring["tempo_w30_rollout_us"] / env_step_us,
+        "rollout_float32_score_over_env_step": scoring["tempo_w30_rollout_float32_us"] / env_step_us,
         "batched_score_over_env_step": scoring["tempo_w30_batched_us"] / env_step_us,
         "batched_float32_score_over_env_step": scoring["tempo_w30_batched_float32_us"] / env_step_us,
         "batched_bf16_score_over_env_step": scoring["tempo_w30_batched_bf16_us"] / env_step_us,
@@ -229,6 +254,7 @@ def run(quick: bool, steps: int | None, repeats: int | None, device: str = "cpu"
 
     targets = {
         "tempo_batched_over_amp": target("tempo_batched_over_amp", ">=", TARGET_BATCHED_OVER_AMP),
+        "rollout_score_over_env_step": target("rollout_score_over_env_step", "<=", TARGET_SCORE_OVER_STEP),
         "batched_score_over_env_step": target("batched_score_over_env_step", "<=", TARGET_SCORE_OVER_STEP),
         "bytes_per_frame_w60_over_w30": target("bytes_per_frame_w60_over_w30", "==", TARGET_BYTES_RATIO),
     }
