@@ -78,17 +78,26 @@ def test_plan_covers_every_configuration_motion_and_seed():
         TrainingJob("run4", "run", score_dtype="half")
 
 
-def test_score_dtype_reaches_the_callback_and_committed_runs_still_count_as_finished():
+def test_score_dtype_reaches_the_callback():
     from sb3_tempo.experiment import build_job
 
     _, callback = build_job(TrainingJob("run4", "run", score_dtype="float32", disc_hidden=(8,)))
     assert callback.config.score_dtype == "float32"
     _, callback = build_job(TrainingJob("run4", "run", disc_hidden=(8,)))
     assert callback.config.score_dtype == "auto"
-    # The committed study predates the field: its done.json files must still match their jobs.
-    done = json.loads((paper.DEFAULT_OUT / "runs" / "run4-run-seed0" / "done.json").read_text())
-    assert "score_dtype" not in done["job"]
-    assert TrainingJob.from_dict(done["job"]).to_dict() == done["job"]
+
+
+def test_runs_finished_before_score_dtype_existed_still_count_as_finished(tmp_path):
+    # The job of a done.json written by the study of 2026-12-14 (before the field existed), verbatim.
+    old_job = {
+        "config": "run4", "motion": "run", "seed": 0, "total_timesteps": 10000, "n_steps": 2048, "n_epochs": 10,
+        "batch_size": 32, "disc_hidden": None, "warm_start": None, "log_interval": 100, "torch_threads": 1,
+    }
+    job = TrainingJob("run4", "run", seed=0)
+    paper.run_dir(tmp_path, job).mkdir(parents=True)
+    (paper.run_dir(tmp_path, job) / paper.DONE_FILE).write_text(json.dumps({"job": old_job}))
+    assert paper.is_done(tmp_path, job)
+    assert not paper.is_done(tmp_path, TrainingJob("run4", "run", seed=0, score_dtype="float32"))  # another job
 
 
 def test_paper_claims_stated_and_implied():
