@@ -69,14 +69,20 @@ SCORE_DTYPES: tuple[str, ...] = ("auto", "float32", "bfloat16")
 def has_native_bfloat16(device: str | torch.device = "cpu") -> bool:
     """Return whether ``device`` multiplies bfloat16 matrices in hardware.
 
-    True for a CUDA GPU that supports bfloat16 and for a CPU with AMX-BF16 or AVX-512 BF16
-    (through oneDNN). Elsewhere bfloat16 is emulated, slower than float32 and pointless.
+    True for an NVIDIA GPU of compute capability 8.0 or later (Ampere on), an AMD GPU, and a
+    CPU with AMX-BF16 or AVX-512 BF16 (through oneDNN). Elsewhere bfloat16 is emulated,
+    slower than float32 and pointless.
 
     :param device: the torch device that scores.
     """
     device = torch.device(device)
     if device.type == "cuda":
-        return torch.cuda.is_available() and torch.cuda.is_bf16_supported()
+        if not torch.cuda.is_available():
+            return False
+        if torch.version.hip:
+            return True
+        index = device.index if device.index is not None else torch.cuda.current_device()
+        return torch.cuda.get_device_capability(index)[0] >= 8
     if device.type != "cpu" or not torch.backends.mkldnn.is_available():
         return False
     # Private helpers (present since torch 2.1); a torch without them gets float32.

@@ -64,6 +64,18 @@ def test_auto_picks_bfloat16_only_where_the_cpu_multiplies_it_in_hardware(monkey
     assert resolve_score_dtype("auto", "meta") == "float32"  # neither CPU nor CUDA
 
 
+@pytest.mark.parametrize("capability, native", [((7, 5), False), ((8, 0), True), ((9, 0), True)])
+def test_auto_picks_bfloat16_on_gpus_with_bfloat16_tensor_cores(monkeypatch, capability, native):
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
+    monkeypatch.setattr(torch.version, "hip", None)
+    asked: list[int] = []
+    monkeypatch.setattr(torch.cuda, "get_device_capability", lambda index: asked.append(index) or capability)
+    assert has_native_bfloat16("cuda:1") is native and asked == [1]  # the scoring GPU's, not GPU 0's
+    assert resolve_score_dtype("auto", "cuda:1") == ("bfloat16" if native else "float32")
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    assert not has_native_bfloat16("cuda:1")
+
+
 def test_auto_scores_exactly_like_the_dtype_it_resolves_to(windows, monkeypatch):
     torch.manual_seed(0)
     disc = TempoDiscriminator.tempo(30, hidden_sizes=(64, 64))
