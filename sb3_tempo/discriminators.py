@@ -129,6 +129,30 @@ def style_reward(d: np.ndarray | torch.Tensor, transform: str = "d") -> np.ndarr
     return lib.clip(1.0 - 0.25 * (y - 1.0) ** 2, 0.0, None)
 
 
+def bfloat16_copies(owner: nn.Module, nets: nn.ModuleDict) -> dict[str, nn.Module]:
+    """bfloat16 copies of ``nets`` for scoring, cached on ``owner`` and rebuilt when the weights
+    may have changed: after any optimiser step in the process (fused ones included),
+    ``load_state_dict`` or other in-place edits that torch versions (not edits through ``.data``).
+
+    Casting 2 x 1024 nets on every call would cost about a quarter of the scoring time. The
+    cache is a plain attribute, never in ``state_dict`` and never trained; an owner drops it
+    when pickled (see ``__getstate__``).
+    """
+    key = (_optimizer_steps, tuple((p.data_ptr(), p._version) for p in nets.parameters()))
+    cache = owner.__dict__.get("_bfloat16_cache")
+    if cache is None or cache[0] != key:
+        copies = {name: copy.deepcopy(net).to(torch.bfloat16).eval() for name, net in nets.items()}
+        owner.__dict__["_bfloat16_cache"] = cache = (key, copies)
+    return cache[1]
+
+
+def without_bfloat16_cache(state: dict) -> dict:
+    """A module's pickled ``__dict__`` without the copies of :func:`bfloat16_copies` (rebuilt on demand)."""
+    state = dict(state)
+    state.pop("_bfloat16_cache", None)
+    return state
+
+
 class RunningNormalizer(nn.Module):
     """Running mean / standard deviation of feature vectors, applied as ``clip((x - mean) / std)``.
 
@@ -613,7 +637,7 @@ class TempoDiscriminator(nn.Module):
 
     def _score_inputs(self, chunks: Iterable[dict[str, torch.Tensor]], dtype: str) -> dict[str, np.ndarray]:
         """Outputs of normalised level inputs, chunk after chunk, concatenated as numpy float32."""
-        nets = self._bfloat16_nets() if dtype == "bfloat16" else self.nets
+        nets = bfloat16_copies(self, self.nets) if dtype == "bfloat16" else self.nets
         cast = torch.bfloat16 if dtype == "bfloat16" else torch.float32
         outputs = [
             self._outputs({name: nets[name](value.to(cast)).float() for name, value in inputs.items()})
@@ -627,25 +651,7 @@ class TempoDiscriminator(nn.Module):
         return [f"{kind}/{name}" for name in self.level_names for kind in ("logits", "d")] + ["d"]
 
     def __getstate__(self) -> dict:
-        state = super().__getstate__() if hasattr(super(), "__getstate__") else self.__dict__.copy()
-        state = dict(state)
-        state.pop("_bfloat16_cache", None)  # derived from the weights; rebuilt on demand
-        return state
-
-    def _bfloat16_nets(self) -> dict[str, MLPDiscriminator]:
-        """bfloat16 copies of the level MLPs, rebuilt when the weights may have changed: after
-        any optimiser step in the process (fused ones included), ``load_state_dict`` or other
-        in-place edits that torch versions (not edits through ``.data``).
-
-        Casting 2 x 1024 nets on every call would cost about a quarter of the scoring time.
-        """
-        key = (_optimizer_steps, tuple((p.data_ptr(), p._version) for p in self.nets.parameters()))
-        cache = self.__dict__.get("_bfloat16_cache")
-        if cache is None or cache[0] != key:
-            copies = {name: copy.deepcopy(net).to(torch.bfloat16).eval() for name, net in self.nets.items()}
-            # A plain attribute, not a submodule: never in state_dict, never trained.
-            self.__dict__["_bfloat16_cache"] = cache = (key, copies)
-        return cache[1]
+        return without_bfloat16_cache(super().__getstate__() if hasattr(super(), "__getstate__") else self.__dict__)
 
     @torch.no_grad()
     def update_normalizers(self, states: np.ndarray | torch.Tensor, *more_states: np.ndarray | torch.Tensor) -> None:

@@ -22,7 +22,7 @@ clip travel in one padded batch and are gathered per group inside the discrimina
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from typing import Callable, Iterable, Sequence
 
 import numpy as np
 import torch
@@ -33,12 +33,14 @@ from sb3_tempo.discriminators import (
     LocalDiscriminator,
     RunningNormalizer,
     batch_stats,
+    bfloat16_copies,
     check_regularisers,
     log_combined,
     regularisation,
     resolve_score_dtype,
+    without_bfloat16_cache,
 )
-from sb3_tempo.features import FRAME_FEATURE_SIZE, as_state_tensor, window_features
+from sb3_tempo.features import FRAME_FEATURE_SIZE, SequenceFeatures, as_state_tensor, window_features
 
 #: Marks a :meth:`MultiClipDiscriminator.config` (so checkpoints rebuild the right class).
 MULTICLIP_KIND = "multiclip"
@@ -166,11 +168,21 @@ class MultiClipDiscriminator(nn.Module):
 
     def _net_inputs(self, x: torch.Tensor, clips: np.ndarray) -> dict[str, tuple[torch.Tensor | None, torch.Tensor]]:
         """Normalised input of every net with rows: ``name -> (rows or None for all, (n, w * F))``."""
+        frames = x.shape[1]
+        return self._inputs_from(
+            lambda rows, window: window_features((x if rows is None else x[rows])[:, frames - window :]), clips
+        )
+
+    def _inputs_from(
+        self, features: Callable[[torch.Tensor | None, int], torch.Tensor], clips: np.ndarray
+    ) -> dict[str, tuple[torch.Tensor | None, torch.Tensor]]:
+        """:meth:`_net_inputs` from ``features(rows or None for all, window)``, the features of
+        the last ``window`` frames of those rows' windows."""
         inputs: dict[str, tuple[torch.Tensor | None, torch.Tensor]] = {
-            "local": (None, self.normalizers["local"](window_features(x[:, -1:])))
+            "local": (None, self.normalizers["local"](features(None, 1)))
         }
         for name, window, rows in self._groups(clips):
-            inputs[name] = (rows, self.normalizers[name](window_features(x[rows, x.shape[1] - window :])))
+            inputs[name] = (rows, self.normalizers[name](features(rows, window)))
         return inputs
 
     def _assemble(self, batch: int, logits: dict[str, torch.Tensor], inputs: dict) -> dict[str, torch.Tensor]:
@@ -225,15 +237,60 @@ class MultiClipDiscriminator(nn.Module):
         dtype = resolve_score_dtype(dtype, self.device)
         x = self._check_states(states, "states")
         clips = self._check_clips(clip_indices, x.shape[0], "clip_indices")
-        keys = [f"{kind}/{name}" for name in self.level_names for kind in ("logits", "d")] + ["d"]
-        if x.shape[0] == 0:
+        spans = [slice(start, start + batch_size) for start in range(0, len(clips), batch_size)]
+        chunks = ((len(clips[span]), self._net_inputs(x[span], clips[span])) for span in spans)
+        return self._score_inputs(chunks, dtype)
+
+    @torch.no_grad()
+    def score_sequence(
+        self,
+        states: np.ndarray | torch.Tensor,
+        ends: np.ndarray | Sequence[int],
+        batch_size: int = 4096,
+        dtype: str = "float32",
+        clip_indices: np.ndarray | Sequence[int] | None = None,
+    ) -> dict[str, np.ndarray]:
+        """Score the windows of one state sequence that end at frames ``ends``, each against
+        its clip: :meth:`TempoDiscriminator.score_sequence
+        <sb3_tempo.discriminators.TempoDiscriminator.score_sequence>` with ``clip_indices``.
+
+        :param clip_indices: ``(len(ends),)`` clip index of each window (required).
+        """
+        if batch_size < 1:
+            raise ValueError(f"batch_size: expected at least 1, got {batch_size}")
+        dtype = resolve_score_dtype(dtype, self.device)
+        sequence = SequenceFeatures(as_state_tensor(states).to(self.device, torch.float32))
+        ends = np.asarray(ends)
+        clips = self._check_clips(clip_indices, len(ends), "clip_indices")
+        if ends.size and ends.min() < self.max_window - 1:
+            raise ValueError(f"ends: every scored frame needs {self.max_window - 1} frames before it, got end {ends.min()}")
+
+        def chunk_inputs(span: slice) -> dict:
+            chunk_ends = ends[span]
+            return self._inputs_from(
+                lambda rows, window: sequence.windows(chunk_ends if rows is None else chunk_ends[rows.cpu().numpy()], window),
+                clips[span],
+            )
+
+        spans = [slice(start, start + batch_size) for start in range(0, len(clips), batch_size)]
+        return self._score_inputs(((len(clips[span]), chunk_inputs(span)) for span in spans), dtype)
+
+    def _score_inputs(self, chunks: Iterable[tuple[int, dict]], dtype: str) -> dict[str, np.ndarray]:
+        """Outputs of ``(batch, net inputs)`` chunks, concatenated as numpy float32; bfloat16
+        runs on cached copies of the nets (:func:`~sb3_tempo.discriminators.bfloat16_copies`)."""
+        nets = bfloat16_copies(self, self.nets) if dtype == "bfloat16" else self.nets
+        cast = torch.bfloat16 if dtype == "bfloat16" else torch.float32
+        outputs = []
+        for batch, inputs in chunks:
+            logits = {name: nets[name](value.to(cast)).float() for name, (_, value) in inputs.items()}
+            outputs.append(self._outputs(self._assemble(batch, logits, inputs)))
+        if not outputs:
+            keys = [f"{kind}/{name}" for name in self.level_names for kind in ("logits", "d")] + ["d"]
             return {key: np.zeros(0, dtype=np.float32) for key in keys}
-        with torch.autocast(device_type=self.device.type, dtype=torch.bfloat16, enabled=dtype == "bfloat16"):
-            chunks = [
-                self.forward(x[start : start + batch_size], clips[start : start + batch_size])
-                for start in range(0, x.shape[0], batch_size)
-            ]
-        return {key: torch.cat([c[key] for c in chunks]).float().cpu().numpy() for key in chunks[0]}
+        return {key: torch.cat([out[key] for out in outputs]).float().cpu().numpy() for key in outputs[0]}
+
+    def __getstate__(self) -> dict:
+        return without_bfloat16_cache(super().__getstate__() if hasattr(super(), "__getstate__") else self.__dict__)
 
     @torch.no_grad()
     def update_normalizers(self, states: np.ndarray | torch.Tensor, clip_indices: np.ndarray | Sequence[int]) -> None:

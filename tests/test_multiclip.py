@@ -142,6 +142,32 @@ def test_a_window_is_scored_by_its_clips_global_net():
         disc.score(windows, clip_indices=np.full(6, 2))
 
 
+@pytest.mark.parametrize("dtype", ["float32", "bfloat16"])
+def test_score_sequence_equals_scoring_the_gathered_windows_by_clip(dtype):
+    import pickle
+
+    torch.manual_seed(0)
+    disc = MultiClipDiscriminator(clip_windows=(12, 5, 12), hidden_sizes=(16, 16))
+    sequence = random_windows(1, 40, seed=3)[0]
+    disc.update_normalizers(random_windows(30, 12, seed=4), np.arange(30) % 3)
+    rng = np.random.default_rng(5)
+    ends = np.concatenate([[11, 39], rng.integers(11, 40, size=25)])
+    clips = rng.integers(0, 3, size=len(ends))
+    windows = np.stack([sequence[end - 11 : end + 1] for end in ends])
+    expected = disc.score(windows, batch_size=6, dtype=dtype, clip_indices=clips)
+    got = disc.score_sequence(sequence, ends, batch_size=6, dtype=dtype, clip_indices=clips)
+    for key, value in expected.items():
+        np.testing.assert_array_equal(got[key], value)
+    if dtype == "bfloat16":  # on cached bfloat16 copies, close to float32 and never pickled
+        exact = disc.score_sequence(sequence, ends, clip_indices=clips)
+        np.testing.assert_allclose(got["d"], exact["d"], atol=5e-3)
+        assert "_bfloat16_cache" in disc.__dict__ and "_bfloat16_cache" not in pickle.loads(pickle.dumps(disc)).__dict__
+    with pytest.raises(ValueError, match="clip index"):
+        disc.score_sequence(sequence, ends)
+    with pytest.raises(ValueError, match="ends: every scored frame needs 11 frames before it, got end 10"):
+        disc.score_sequence(sequence, [10], clip_indices=[1])
+
+
 def test_training_moves_only_the_global_nets_of_the_clips_in_the_batch():
     torch.manual_seed(0)
     disc = MultiClipDiscriminator(clip_windows=(60, 30), hidden_sizes=(16, 16), grad_penalty=1.0)
