@@ -393,32 +393,20 @@ class TempoCallback(BaseCallback):
     def score_rollout(self) -> dict[str, np.ndarray]:
         """Score every window of the current rollout: ``"d"`` and ``"d/<level>"``, each ``(n_steps, n_envs)``.
 
-        With a :class:`~sb3_tempo.multiclip.MultiClipDiscriminator` each window is judged
-        against its episode's clip (the discriminator gathers the windows by clip).
+        Each env's frames go to the discriminator's ``score_sequence`` with the ends of its
+        windows; with a :class:`~sb3_tempo.multiclip.MultiClipDiscriminator` each window is
+        judged against its episode's clip.
         """
         n_steps = len(self._rollout_ends)
         outputs: dict[str, np.ndarray] = {}
-
-        def store(env_index: int, start: int, scores: dict[str, np.ndarray]) -> None:
-            for key, value in scores.items():
-                if key not in outputs:
-                    outputs[key] = np.empty((n_steps, self.n_envs), dtype=np.float32)
-                outputs[key][start : start + len(value), env_index] = value
-
         for env_index in range(self.n_envs):
-            if self._multiclip_discriminator:  # gathers each chunk's windows by clip
-                for start in range(0, n_steps, _SCORE_CHUNK):
-                    windows = self.rollout_windows(env_index, start, start + _SCORE_CHUNK)
-                    clips = self.rollout_clip_indices(env_index, start, start + _SCORE_CHUNK)
-                    scores = self.discriminator.score(
-                        windows, batch_size=_SCORE_CHUNK, dtype=self.score_dtype, clip_indices=clips
-                    )
-                    store(env_index, start, scores)
-            else:  # the env's frames once: each frame's features are computed once for all its windows
-                frames = np.concatenate(self._frames[env_index])
-                ends = np.array([e[env_index] for e in self._rollout_ends], dtype=np.int64)
-                scores = self.discriminator.score_sequence(frames, ends, batch_size=_SCORE_CHUNK, dtype=self.score_dtype)
-                store(env_index, 0, scores)
+            # The env's frames once: each frame's features are computed once for all its windows.
+            frames = np.concatenate(self._frames[env_index])
+            ends = np.array([e[env_index] for e in self._rollout_ends], dtype=np.int64)
+            clips = {"clip_indices": self.rollout_clip_indices(env_index)} if self._multiclip_discriminator else {}
+            scores = self.discriminator.score_sequence(frames, ends, batch_size=_SCORE_CHUNK, dtype=self.score_dtype, **clips)
+            for key, value in scores.items():
+                outputs.setdefault(key, np.empty((n_steps, self.n_envs), dtype=np.float32))[:, env_index] = value
         return outputs
 
     def _write_batched_rewards(self) -> None:

@@ -214,6 +214,19 @@ def test_bfloat16_batched_scoring_stays_close_to_the_per_step_rewards():
         np.testing.assert_allclose(after, before, atol=5e-3)
 
 
+def test_score_rollout_equals_scoring_the_windows_the_wrappers_saw():
+    env = vec_env("run1", n_envs=2, time_limit=0.3)  # short episodes: windows start on the reference
+    callback = TempoCallback(env, discriminator_updates=2)
+    ppo(env, n_steps=32).learn(64, callback=callback)
+    scores = callback.score_rollout()
+    for env_index in range(2):
+        windows = callback.rollout_windows(env_index)
+        assert windows.shape == (32, callback.max_window, 125)
+        expected = callback.discriminator.score(windows, dtype=callback.score_dtype)
+        for key, value in expected.items():
+            np.testing.assert_array_equal(scores[key][:, env_index], value)
+
+
 def test_save_load_round_trip_gives_identical_outputs(tmp_path):
     env = vec_env("run1", n_envs=1)
     model = ppo(env, n_steps=64)
