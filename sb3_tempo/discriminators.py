@@ -130,20 +130,30 @@ def style_reward(d: np.ndarray | torch.Tensor, transform: str = "d") -> np.ndarr
 
 
 def bfloat16_copies(owner: nn.Module, nets: nn.ModuleDict) -> dict[str, nn.Module]:
-    """bfloat16 copies of ``nets`` for scoring, cached on ``owner`` and rebuilt when the weights
+    """bfloat16 copies of ``nets`` for scoring, cached on ``owner`` and refreshed when the weights
     may have changed: after any optimiser step in the process (fused ones included),
     ``load_state_dict`` or other in-place edits that torch versions (not edits through ``.data``).
 
-    Casting 2 x 1024 nets on every call would cost about a quarter of the scoring time. The
-    cache is a plain attribute, never in ``state_dict`` and never trained; an owner drops it
-    when pickled (see ``__getstate__``).
+    A refresh casts the weights into the existing copies (about 4 ms for Run 4's two 2 x 1024
+    nets on one core; building new copies takes about 16 ms, and casting on every call would
+    cost about a quarter of the scoring time). The cache is a plain attribute, never in
+    ``state_dict`` and never trained; an owner drops it when pickled (``without_bfloat16_cache``).
     """
     key = (_optimizer_steps, tuple((p.data_ptr(), p._version) for p in nets.parameters()))
     cache = owner.__dict__.get("_bfloat16_cache")
-    if cache is None or cache[0] != key:
+    if cache is not None and cache[0] == key:
+        return cache[1]
+    layout = {name: [(p.shape, p.device) for p in net.parameters()] for name, net in nets.items()}
+    if cache is not None and cache[2] == layout:
+        copies = cache[1]
+        with torch.no_grad():
+            for name, net in nets.items():
+                for target, source in zip(copies[name].parameters(), net.parameters()):
+                    target.copy_(source)
+    else:
         copies = {name: copy.deepcopy(net).to(torch.bfloat16).eval() for name, net in nets.items()}
-        owner.__dict__["_bfloat16_cache"] = cache = (key, copies)
-    return cache[1]
+    owner.__dict__["_bfloat16_cache"] = (key, copies, layout)
+    return copies
 
 
 def without_bfloat16_cache(state: dict) -> dict:

@@ -121,9 +121,11 @@ def test_bfloat16_weight_copies_follow_the_weights_and_stay_out_of_saved_state(w
     loss, _ = disc.loss(windows[:32], windows[32:64] + 0.05)
     loss.backward()
     optimizer.step()  # in-place update: the cached bfloat16 copies must be rebuilt
+    copies = disc.__dict__["_bfloat16_cache"][1]
     after = disc.score(windows, dtype="bfloat16")["d"]
     np.testing.assert_allclose(after, disc.score(windows)["d"], atol=5e-3)
     assert np.abs(after - before).max() > 1e-2
+    assert disc.__dict__["_bfloat16_cache"][1] is copies  # refreshed in place, not rebuilt
     fresh = TempoDiscriminator.tempo(30, hidden_sizes=(64, 64))
     fresh.score(windows, dtype="bfloat16")  # cached copies of its initial weights ...
     fresh.load_state_dict(disc.state_dict())  # ... replaced by loading; no cache keys in the state dict
