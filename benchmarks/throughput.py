@@ -107,15 +107,20 @@ def bfloat16_error(callback: TempoCallback, windows: int = PRECISION_WINDOWS) ->
 
 def time_rollout_scoring(callback: TempoCallback, dtype: str, repeats: int = 3) -> float:
     """Return microseconds per step of ``callback.score_rollout()`` on its last rollout in ``dtype``:
-    the batched path's real scoring (the envs' frames in, every step's D out)."""
+    the batched path's real scoring (the envs' frames in, every step's D out), each time
+    after a discriminator update (not timed), as in training: the bfloat16 copies of the
+    nets are refreshed inside the timed call."""
     steps = len(callback._rollout_ends) * callback.n_envs
     resolved, callback.score_dtype = callback.score_dtype, dtype
     try:
-        callback.score_rollout()  # warm up (and the bfloat16 copies)
-        start = time.perf_counter()
+        callback.score_rollout()  # warm up (and build the bfloat16 copies)
+        total = 0.0
         for _ in range(repeats):
+            callback.train_discriminator(1)
+            start = time.perf_counter()
             callback.score_rollout()
-        return 1e6 * (time.perf_counter() - start) / (repeats * steps)
+            total += time.perf_counter() - start
+        return 1e6 * total / (repeats * steps)
     finally:
         callback.score_dtype = resolved
 
