@@ -163,6 +163,42 @@ def without_bfloat16_cache(state: dict) -> dict:
     return state
 
 
+def scoring_setup(batch_size: int, dtype: str, device: torch.device) -> str:
+    """Check ``score``'s ``batch_size`` and return its ``dtype`` resolved for ``device``."""
+    if batch_size < 1:
+        raise ValueError(f"batch_size: expected at least 1, got {batch_size}")
+    return resolve_score_dtype(dtype, device)
+
+
+def scoring_nets(owner: nn.Module, dtype: str) -> tuple[dict[str, nn.Module] | nn.ModuleDict, torch.dtype]:
+    """The nets a resolved ``dtype`` scores with (``owner.nets``, or their cached bfloat16
+    copies) and the dtype their inputs are cast to."""
+    if dtype == "bfloat16":
+        return bfloat16_copies(owner, owner.nets), torch.bfloat16
+    return owner.nets, torch.float32
+
+
+def sequence_to_score(
+    states: np.ndarray | torch.Tensor, ends: np.ndarray | Sequence[int], max_window: int, device: torch.device
+) -> tuple[SequenceFeatures, np.ndarray]:
+    """``score_sequence``'s inputs: the sequence's features on ``device`` and ``ends`` as an
+    array, each end with the ``max_window - 1`` frames before it that its windows need."""
+    sequence = SequenceFeatures(as_state_tensor(states).to(device, torch.float32))
+    ends = np.asarray(ends)
+    if ends.size and ends.min() < max_window - 1:
+        raise ValueError(f"ends: every scored frame needs {max_window - 1} frames before it, got end {ends.min()}")
+    return sequence, ends
+
+
+def concatenate_scores(outputs: list[dict[str, torch.Tensor]], level_names: Sequence[str]) -> dict[str, np.ndarray]:
+    """The chunks' outputs of ``score``, concatenated as numpy float32 (empty arrays under
+    every output key when there are no chunks)."""
+    if not outputs:
+        keys = [f"{kind}/{name}" for name in level_names for kind in ("logits", "d")] + ["d"]
+        return {key: np.zeros(0, dtype=np.float32) for key in keys}
+    return {key: torch.cat([out[key] for out in outputs]).float().cpu().numpy() for key in outputs[0]}
+
+
 class RunningNormalizer(nn.Module):
     """Running mean / standard deviation of feature vectors, applied as ``clip((x - mean) / std)``.
 
@@ -599,9 +635,7 @@ class TempoDiscriminator(nn.Module):
             copies are made again only after the weights change. ``"auto"``: bfloat16 where
             this device has it in hardware, else float32 (:func:`resolve_score_dtype`).
         """
-        if batch_size < 1:
-            raise ValueError(f"batch_size: expected at least 1, got {batch_size}")
-        dtype = resolve_score_dtype(dtype, self.device)
+        dtype = scoring_setup(batch_size, dtype, self.device)
         x = as_state_tensor(states)
         if x.shape[0] == 0:
             self._check_states(x, "states")
@@ -628,14 +662,8 @@ class TempoDiscriminator(nn.Module):
         :param batch_size: windows per network call.
         :param dtype: as :meth:`score`.
         """
-        if batch_size < 1:
-            raise ValueError(f"batch_size: expected at least 1, got {batch_size}")
-        dtype = resolve_score_dtype(dtype, self.device)
-        x = as_state_tensor(states).to(self.device, torch.float32)
-        ends = np.asarray(ends)
-        sequence = SequenceFeatures(x)
-        if ends.size and ends.min() < self.max_window - 1:
-            raise ValueError(f"ends: every scored frame needs {self.max_window - 1} frames before it, got end {ends.min()}")
+        dtype = scoring_setup(batch_size, dtype, self.device)
+        sequence, ends = sequence_to_score(states, ends, self.max_window, self.device)
         chunks = (
             {
                 name: self.normalizers[name](sequence.windows(ends[start : start + batch_size], w))
@@ -647,18 +675,12 @@ class TempoDiscriminator(nn.Module):
 
     def _score_inputs(self, chunks: Iterable[dict[str, torch.Tensor]], dtype: str) -> dict[str, np.ndarray]:
         """Outputs of normalised level inputs, chunk after chunk, concatenated as numpy float32."""
-        nets = bfloat16_copies(self, self.nets) if dtype == "bfloat16" else self.nets
-        cast = torch.bfloat16 if dtype == "bfloat16" else torch.float32
+        nets, cast = scoring_nets(self, dtype)
         outputs = [
             self._outputs({name: nets[name](value.to(cast)).float() for name, value in inputs.items()})
             for inputs in chunks
         ]
-        if not outputs:
-            return {key: np.zeros(0, dtype=np.float32) for key in self._output_keys()}
-        return {key: torch.cat([out[key] for out in outputs]).float().cpu().numpy() for key in outputs[0]}
-
-    def _output_keys(self) -> list[str]:
-        return [f"{kind}/{name}" for name in self.level_names for kind in ("logits", "d")] + ["d"]
+        return concatenate_scores(outputs, self.level_names)
 
     def __getstate__(self) -> dict:
         return without_bfloat16_cache(super().__getstate__() if hasattr(super(), "__getstate__") else self.__dict__)

@@ -33,14 +33,16 @@ from sb3_tempo.discriminators import (
     LocalDiscriminator,
     RunningNormalizer,
     batch_stats,
-    bfloat16_copies,
     check_regularisers,
+    concatenate_scores,
     log_combined,
     regularisation,
-    resolve_score_dtype,
+    scoring_nets,
+    scoring_setup,
+    sequence_to_score,
     without_bfloat16_cache,
 )
-from sb3_tempo.features import FRAME_FEATURE_SIZE, SequenceFeatures, as_state_tensor, window_features
+from sb3_tempo.features import FRAME_FEATURE_SIZE, as_state_tensor, window_features
 
 #: Marks a :meth:`MultiClipDiscriminator.config` (so checkpoints rebuild the right class).
 MULTICLIP_KIND = "multiclip"
@@ -232,9 +234,7 @@ class MultiClipDiscriminator(nn.Module):
 
         :param clip_indices: ``(B,)`` clip index of each window (required).
         """
-        if batch_size < 1:
-            raise ValueError(f"batch_size: expected at least 1, got {batch_size}")
-        dtype = resolve_score_dtype(dtype, self.device)
+        dtype = scoring_setup(batch_size, dtype, self.device)
         x = self._check_states(states, "states")
         clips = self._check_clips(clip_indices, x.shape[0], "clip_indices")
         spans = [slice(start, start + batch_size) for start in range(0, len(clips), batch_size)]
@@ -256,14 +256,9 @@ class MultiClipDiscriminator(nn.Module):
 
         :param clip_indices: ``(len(ends),)`` clip index of each window (required).
         """
-        if batch_size < 1:
-            raise ValueError(f"batch_size: expected at least 1, got {batch_size}")
-        dtype = resolve_score_dtype(dtype, self.device)
-        sequence = SequenceFeatures(as_state_tensor(states).to(self.device, torch.float32))
-        ends = np.asarray(ends)
-        clips = self._check_clips(clip_indices, len(ends), "clip_indices")
-        if ends.size and ends.min() < self.max_window - 1:
-            raise ValueError(f"ends: every scored frame needs {self.max_window - 1} frames before it, got end {ends.min()}")
+        dtype = scoring_setup(batch_size, dtype, self.device)
+        clips = self._check_clips(clip_indices, len(np.asarray(ends)), "clip_indices")
+        sequence, ends = sequence_to_score(states, ends, self.max_window, self.device)
 
         def chunk_inputs(span: slice) -> dict:
             chunk_ends = ends[span]
@@ -276,18 +271,13 @@ class MultiClipDiscriminator(nn.Module):
         return self._score_inputs(((len(clips[span]), chunk_inputs(span)) for span in spans), dtype)
 
     def _score_inputs(self, chunks: Iterable[tuple[int, dict]], dtype: str) -> dict[str, np.ndarray]:
-        """Outputs of ``(batch, net inputs)`` chunks, concatenated as numpy float32; bfloat16
-        runs on cached copies of the nets (:func:`~sb3_tempo.discriminators.bfloat16_copies`)."""
-        nets = bfloat16_copies(self, self.nets) if dtype == "bfloat16" else self.nets
-        cast = torch.bfloat16 if dtype == "bfloat16" else torch.float32
+        """Outputs of ``(batch, net inputs)`` chunks, concatenated as numpy float32."""
+        nets, cast = scoring_nets(self, dtype)
         outputs = []
         for batch, inputs in chunks:
             logits = {name: nets[name](value.to(cast)).float() for name, (_, value) in inputs.items()}
             outputs.append(self._outputs(self._assemble(batch, logits, inputs)))
-        if not outputs:
-            keys = [f"{kind}/{name}" for name in self.level_names for kind in ("logits", "d")] + ["d"]
-            return {key: np.zeros(0, dtype=np.float32) for key in keys}
-        return {key: torch.cat([out[key] for out in outputs]).float().cpu().numpy() for key in outputs[0]}
+        return concatenate_scores(outputs, self.level_names)
 
     def __getstate__(self) -> dict:
         return without_bfloat16_cache(super().__getstate__() if hasattr(super(), "__getstate__") else self.__dict__)
