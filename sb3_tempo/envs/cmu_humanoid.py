@@ -116,6 +116,15 @@ class CMUHumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
     :param reference_offset: sideways distance (m) of the ghost, to the reference's left.
     :param motion_weights: sampling weights of the clips when ``motion`` is a list (default
         uniform); a :class:`MotionLibrary` brings its own weights.
+    :param servo_stiffness_scale: multiplies every servo's stiffness ``kp`` (and its gain and
+        offset, so an action still targets the same angles); 1 keeps the walker's 20–300 N·m/rad.
+    :param servo_damping_ratio: ``None`` (default) keeps the model's joint damping only; a
+        number ``r`` adds a servo damping force ``-r * kp * qdot`` (the actuator's velocity
+        bias, inside its force limit). MuJoCo's Euler integrator treats it explicitly: ``r = 0.1``
+        with ``servo_stiffness_scale >= 5`` diverges (``benchmarks/efficacy_probes.py``).
+    :param force_limit_scale: multiplies the servos' force limits (±20–300 N·m);
+        ``None`` (default) follows ``servo_stiffness_scale``, so a servo saturates at the same
+        angle error as in the walker.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 30}
@@ -140,6 +149,9 @@ class CMUHumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
         render_reference: bool = False,
         reference_offset: float = 1.0,
         motion_weights: Sequence[float] | None = None,
+        servo_stiffness_scale: float = 1.0,
+        servo_damping_ratio: float | None = None,
+        force_limit_scale: float | None = None,
     ) -> None:
         super().__init__()
         self._library = _load_library(motion, motion_weights)
@@ -168,6 +180,14 @@ class CMUHumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
         self.metadata = {**self.metadata, "render_fps": self._control_freq}
 
         self.model = make_model(timestep=physics_timestep)
+        self.servo_stiffness_scale = _positive(servo_stiffness_scale, "servo_stiffness_scale")
+        self.servo_damping_ratio = (
+            None if servo_damping_ratio is None else _non_negative(servo_damping_ratio, "servo_damping_ratio")
+        )
+        self.force_limit_scale = (
+            self.servo_stiffness_scale if force_limit_scale is None else _positive(force_limit_scale, "force_limit_scale")
+        )
+        _scale_servos(self.model, self.servo_stiffness_scale, self.servo_damping_ratio, self.force_limit_scale)
         self.data = mujoco.MjData(self.model)
         self._index_model()
         self._init_servo_mapping()
@@ -615,6 +635,17 @@ def _max_steps(time_limit: float | None, control_freq: float) -> int | None:
     if isinstance(time_limit, bool) or not isinstance(time_limit, numbers.Real) or not time_limit > 0:
         raise ValueError(f"time_limit: expected positive seconds or None, got {time_limit!r}")
     return max(1, int(round(float(time_limit) * control_freq)))
+
+
+def _scale_servos(model: mujoco.MjModel, stiffness: float, damping_ratio: float | None, force: float) -> None:
+    """Scale the position servos of ``model`` in place; the ctrl -> target angle map stays the same."""
+    if stiffness != 1.0:  # target = (gain * ctrl + bias0) / kp: scale all three together
+        model.actuator_gainprm[:, 0] *= stiffness
+        model.actuator_biasprm[:, :2] *= stiffness
+    if damping_ratio is not None:
+        model.actuator_biasprm[:, 2] = damping_ratio * model.actuator_biasprm[:, 1]  # -ratio * kp
+    if force != 1.0:
+        model.actuator_forcerange[:] *= force
 
 
 def _non_negative(value: float, name: str) -> float:
