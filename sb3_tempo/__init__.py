@@ -1,37 +1,64 @@
-"""sb3-tempo: Tempo-Match hierarchical adversarial motion priors for Stable-Baselines3."""
+"""sb3-tempo: Tempo-Match hierarchical adversarial motion priors for Stable-Baselines3.
 
-from sb3_tempo.motion import MotionClip, MotionLibrary, load_motion
-import sb3_tempo.envs  # registers the gymnasium ids
-from sb3_tempo.envs import CMUHumanoidEnv
-from sb3_tempo.features import window_features
-from sb3_tempo.discriminators import TempoDiscriminator, resolve_score_dtype
-from sb3_tempo.multiclip import MultiClipDiscriminator
-from sb3_tempo.replay_buffer import PolicyReplayBuffer
-from sb3_tempo.configs import CONFIGS, PAPER_PPO, TempoConfig, get_config
-from sb3_tempo.ppo import TempoPPO
-from sb3_tempo.wrapper import TempoRewardWrapper
-from sb3_tempo.callback import TempoCallback, TempoCheckpointCallback, load_discriminator
+Importing the package registers the gymnasium ids (``sb3_tempo/CMUHumanoid-{Walk,Jog,Run}-v0``);
+the public names below load their modules on first use, so ``import sb3_tempo`` stays light.
+"""
 
-__version__ = "0.1.0"
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+import sb3_tempo.envs  # noqa: F401  (registers the gymnasium ids)
+from sb3_tempo.character import CMU_HUMANOID, CharacterSpec, get_character
+from sb3_tempo.configs import CONFIGS, PAPER_PPO, LevelSpec, TempoConfig, get_config
+
+__version__ = "0.2.0.dev0"
+
+#: Public name -> the module that defines it.
+_LAZY: dict[str, str] = {
+    "MotionClip": "sb3_tempo.motion",
+    "MotionLibrary": "sb3_tempo.motion",
+    "load_motion": "sb3_tempo.motion",
+    "CMUHumanoidEnv": "sb3_tempo.envs",
+    "window_features": "sb3_tempo.features",
+    "Discriminator": "sb3_tempo.discriminators",
+    "TempoDiscriminator": "sb3_tempo.discriminators",
+    "MultiClipDiscriminator": "sb3_tempo.discriminators",
+    "build_discriminator": "sb3_tempo.discriminators",
+    "resolve_score_dtype": "sb3_tempo.discriminators",
+    "style_reward": "sb3_tempo.rewards",
+    "PolicyReplayBuffer": "sb3_tempo.replay_buffer",
+    "TempoPPO": "sb3_tempo.ppo",
+    "TempoRewardWrapper": "sb3_tempo.wrapper",
+    "TempoVecRewardWrapper": "sb3_tempo.wrapper",
+    "TempoCallback": "sb3_tempo.callback",
+    "TempoCheckpointCallback": "sb3_tempo.callback",
+    "load_discriminator": "sb3_tempo.callback",
+}
 
 __all__ = [
-    "MotionClip",
-    "MotionLibrary",
-    "load_motion",
-    "CMUHumanoidEnv",
-    "window_features",
-    "TempoDiscriminator",
-    "resolve_score_dtype",
-    "MultiClipDiscriminator",
-    "PolicyReplayBuffer",
+    "CMU_HUMANOID",
     "CONFIGS",
+    "CharacterSpec",
+    "LevelSpec",
     "PAPER_PPO",
     "TempoConfig",
+    "get_character",
     "get_config",
-    "TempoPPO",
-    "TempoRewardWrapper",
-    "TempoCallback",
-    "TempoCheckpointCallback",
-    "load_discriminator",
+    *_LAZY,
     "__version__",
 ]
+
+
+def __getattr__(name: str) -> Any:
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module 'sb3_tempo' has no attribute {name!r}")
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_LAZY))

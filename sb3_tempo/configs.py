@@ -1,5 +1,8 @@
 """The paper's five Tempo-Match configurations and its PPO settings, as data.
 
+This module imports nothing from the package: :func:`sb3_tempo.discriminators.build_discriminator`
+turns a :class:`TempoConfig`, clips and a control rate into a discriminator.
+
 =========  ===================================================================  ==============
 name       discriminator                                                        weights (L, G)
 =========  ===================================================================  ==============
@@ -19,7 +22,7 @@ Beyond the paper (:data:`BEYOND_PAPER_CONFIGS`; :func:`get_config` knows them to
 name                       discriminator                                                weights
 =========================  ===========================================================  ==================
 ``run5_auto``              local + global, the window spans one cycle measured from     0.5 / 0.5
-                           the clip (:func:`sb3_tempo.periodicity.auto_window`)
+                           the clip (:func:`sb3_tempo.motion.periodicity.auto_window`)
 ``run6_multiscale``        four levels over 1, 15, 30, 60 frames                        0.25 each, fixed
 ``run7_adaptive_weights``  run6's four levels, weights following each level's           ``"separation"``
                            separation of reference and policy
@@ -29,78 +32,120 @@ name                       discriminator                                        
 from __future__ import annotations
 
 import dataclasses
-from typing import TYPE_CHECKING, Any, Literal, Sequence, Union
-
-from sb3_tempo.discriminators import (
-    LEVEL_WEIGHTINGS,
-    SCORE_DTYPES,
-    STYLE_REWARD_TRANSFORMS,
-    WINDOWS_BY_MOTION,
-    TempoDiscriminator,
-    window_for_motion,
-)
-from sb3_tempo.motion import MotionClip
-
-if TYPE_CHECKING:
-    from sb3_tempo.multiclip import MultiClipDiscriminator
+import math
+from typing import Any, Literal, Sequence, Union
 
 #: Adaptive global windows (frames at the control rate) by motion type: 60 walk, 45 jog, 30 run.
-ADAPTIVE_WINDOWS: dict[str, int] = WINDOWS_BY_MOTION
+ADAPTIVE_WINDOWS: dict[str, int] = {"walk": 60, "jog": 45, "run": 30}
+#: How a discriminator sets its level weights (see :class:`~sb3_tempo.discriminators.TempoDiscriminator`).
+LEVEL_WEIGHTINGS: tuple[str, ...] = ("fixed", "separation", "learned")
+#: Precisions the batched rollout scoring can run in (``"auto"``: bfloat16 where the hardware has it).
+SCORE_DTYPES: tuple[str, ...] = ("auto", "float32", "bfloat16")
+#: Discriminator objectives: ``"bce"`` (the paper; D is a probability) or ``"lsgan"`` (AMP's
+#: least squares on the raw output towards +1 reference / -1 policy).
+OBJECTIVES: tuple[str, ...] = ("bce", "lsgan")
+#: Style rewards: ``"d"`` (the paper: D), ``"neg_log"`` (-log(max(1 - D, 1e-4))), ``"quadratic"``
+#: (1 - (1 - D)^2, called "lsgan" before 0.2) for the BCE objective; ``"lsgan"`` (AMP's
+#: max(0, 1 - 0.25 (d - 1)^2) on the raw output) for the LSGAN objective.
+REWARD_TRANSFORMS: tuple[str, ...] = ("d", "neg_log", "quadratic", "lsgan")
+#: Symbolic windows resolved per clip by the builder: by motion type, or one measured cycle.
+SYMBOLIC_WINDOWS: tuple[str, ...] = ("adaptive", "auto")
 
-REWARD_TRANSFORMS: tuple[str, ...] = STYLE_REWARD_TRANSFORMS
+WindowSpec = Union[int, Literal["adaptive", "auto"]]
 
-WindowSpec = Union[int, Literal["adaptive", "auto"], None]
+
+def window_for_motion(motion_type: str) -> int:
+    """Return Tempo-Match's adaptive global window (frames) for a motion type: 60 walk, 45 jog, 30 run.
+
+    :param motion_type: one of :data:`ADAPTIVE_WINDOWS`' keys.
+    """
+    try:
+        return ADAPTIVE_WINDOWS[motion_type]
+    except KeyError:
+        known = ", ".join(f"{name!r}" for name in ADAPTIVE_WINDOWS)
+        raise ValueError(
+            f"motion_type: no adaptive window for motion type {motion_type!r}; known: {known} "
+            "(pass a window explicitly for other motions)"
+        ) from None
+
+
+@dataclasses.dataclass(frozen=True)
+class LevelSpec:
+    """One level of a discriminator hierarchy: the frames it judges and its weight in ``D``.
+
+    :param window: frames judged (the last ``window`` frames ending at the scored one): an int
+        (1 is the local level), ``"adaptive"`` (by the clip's motion type, :data:`ADAPTIVE_WINDOWS`)
+        or ``"auto"`` (cycles measured from the clip, ``TempoConfig.auto_cycles``).
+    :param weight: the level's weight ``lambda`` in ``D = sum lambda_i D_i`` (the prior of an
+        adaptive weighting).
+    """
+
+    window: WindowSpec
+    weight: float
+
+    def __post_init__(self) -> None:
+        window = self.window
+        if isinstance(window, str):
+            if window not in SYMBOLIC_WINDOWS:
+                raise ValueError(f"window: expected a positive int, 'adaptive' or 'auto', got {window!r}")
+        elif isinstance(window, bool) or int(window) != window or window < 1:
+            raise ValueError(f"window: expected a positive int, 'adaptive' or 'auto', got {window!r}")
+        else:
+            object.__setattr__(self, "window", int(window))
+        weight = float(self.weight)
+        if not (math.isfinite(weight) and weight >= 0):
+            raise ValueError(f"weight: expected a non-negative number, got {self.weight!r}")
+        object.__setattr__(self, "weight", weight)
+
+
+def _levels(windows: Sequence[WindowSpec], weights: Sequence[float]) -> tuple[LevelSpec, ...]:
+    if len(windows) != len(weights):
+        raise ValueError(f"weights: expected one weight per level ({len(windows)}), got {tuple(weights)!r}")
+    return tuple(LevelSpec(w, lam) for w, lam in zip(windows, weights))
 
 
 @dataclasses.dataclass(frozen=True)
 class TempoConfig:
-    """One Tempo-Match (or baseline AMP) configuration.
+    """One Tempo-Match (or baseline AMP) configuration: plain data, turned into objects by
+    :func:`sb3_tempo.discriminators.build_discriminator`.
+
+    Build one with :meth:`hierarchy` (local + global), :meth:`amp` (baseline AMP),
+    :meth:`multiscale` (any levels) or ``levels=`` directly; :func:`get_config` returns the
+    named ones.
 
     :param name: a label, e.g. ``"run4"``.
-    :param window: global window in frames: an int, ``"adaptive"`` (by motion type, see
-        :data:`ADAPTIVE_WINDOWS`), ``"auto"`` (``auto_cycles`` motion cycles measured from
-        the clip, :func:`sb3_tempo.periodicity.auto_window`), or ``None`` for the baseline AMP
-        discriminator.
-    :param weights: (local, global) weights of the combined ``D = w_L·D_L + w_G·D_G``, summing
-        to 1 (unused by baseline AMP); with ``windows``, one weight per level.
-    :param windows: every level's window (e.g. ``(1, 15, 30, 60)``) for a deeper hierarchy,
-        or ``None`` for the local/global pair of ``window``; ``window`` must then be the largest.
-    :param weighting: level weights ``"fixed"``, ``"separation"`` or ``"learned"`` (see
-        :class:`~sb3_tempo.discriminators.TempoDiscriminator`).
+    :param levels: the hierarchy's levels (:class:`LevelSpec`), windows increasing; a symbolic
+        window (``"adaptive"``/``"auto"``) only on the last. One level of window 2 is AMP's
+        transition discriminator.
+    :param objective: ``"bce"`` (the paper) or ``"lsgan"`` (AMP's least squares; needs
+        ``reward_transform="lsgan"``), see :data:`OBJECTIVES`.
+    :param weighting: level weights ``"fixed"``, ``"separation"`` or ``"learned"``.
     :param weight_temperature: softmax temperature of the adaptive weightings.
     :param weight_floor: least weight of any level under an adaptive weighting.
     :param weight_momentum: EMA momentum of the ``"separation"`` weighting.
-    :param auto_cycles: cycles spanned by a ``window="auto"`` global window.
-    :param baseline_amp: use one AMP discriminator instead of the local/global hierarchy.
+    :param auto_cycles: cycles spanned by an ``"auto"`` window.
     :param hidden_sizes: hidden layer sizes of each discriminator MLP.
     :param disc_lr: discriminator Adam learning rate.
     :param disc_batch_size: reference and policy windows per discriminator update (each).
     :param disc_updates: discriminator updates after each rollout (on-policy) or per
-        ``disc_train_freq`` steps (off-policy). The paper gives no count; 10 keeps the
-        discriminator's cost below the rollout's at ``n_steps >= 1024`` on a CPU.
+        ``disc_train_freq`` steps (off-policy).
     :param replay_capacity: policy frames kept in the replay buffer.
     :param warm_start: policy frames needed before the discriminator trains.
-    :param reward_transform: how a D probability becomes a reward: ``"d"`` (the paper: the
-        reward is D itself), ``"neg_log"`` (``-log(1 - D)``) or ``"lsgan"``.
+    :param reward_transform: how D becomes a style reward, see :data:`REWARD_TRANSFORMS`.
     :param task_weight: weight of the environment's own reward.
-    :param style_weight: weight of the style reward.
+    :param style_weight: weight (scale) of the style reward.
     :param grad_penalty: gradient penalty on reference samples (0 = off, as in the paper).
     :param logit_reg: logit regularisation of the output layers (0 = off).
     :param weight_decay: discriminator weight decay (0 = off).
-    :param score_dtype: precision of the batched rollout scoring: ``"auto"`` (default:
-        bfloat16 where the scoring device multiplies bfloat16 in hardware, CPUs with
-        AMX/AVX-512 BF16 and GPUs, else float32; see
-        :func:`~sb3_tempo.discriminators.resolve_score_dtype`), ``"float32"`` (exact, for
-        bit-reproducible rewards across machines) or ``"bfloat16"`` (matrix products on
-        bfloat16 copies of the nets; D within ~1e-3 of float32). Training always runs in
-        float32, and the per-step path always scores in float32: at batch 1 bfloat16 is
-        no faster.
+    :param score_dtype: precision of the batched rollout scoring (:data:`SCORE_DTYPES`):
+        ``"auto"`` (bfloat16 where the scoring device multiplies it in hardware, else
+        float32), ``"float32"`` (bit-reproducible) or ``"bfloat16"``. Training and per-step
+        scoring always run in float32.
     """
 
-    name: str
-    window: WindowSpec = "adaptive"
-    weights: tuple[float, ...] = (0.5, 0.5)
-    baseline_amp: bool = False
+    name: str = "custom"
+    levels: tuple[LevelSpec, ...] = (LevelSpec(1, 0.5), LevelSpec("adaptive", 0.5))
+    objective: str = "bce"
     hidden_sizes: tuple[int, ...] = (1024, 1024)
     disc_lr: float = 1e-3
     disc_batch_size: int = 32
@@ -114,7 +159,6 @@ class TempoConfig:
     logit_reg: float = 0.0
     weight_decay: float = 0.0
     score_dtype: str = "auto"
-    windows: tuple[int, ...] | None = None
     weighting: str = "fixed"
     weight_temperature: float = 0.25
     weight_floor: float = 0.05
@@ -122,141 +166,113 @@ class TempoConfig:
     auto_cycles: float = 1.0
 
     def __post_init__(self) -> None:
-        if self.baseline_amp != (self.window is None):
-            raise ValueError(
-                f"{self.name}: window must be None exactly when baseline_amp is True "
-                f"(got window={self.window!r}, baseline_amp={self.baseline_amp})"
-            )
-        if self.window is not None and self.window not in ("adaptive", "auto"):
-            if isinstance(self.window, bool) or not isinstance(self.window, int) or self.window < 1:
-                raise ValueError(
-                    f"{self.name}: window: expected a positive int, 'adaptive' or None, or 'auto' (a measured cycle), "
-                    f"got {self.window!r}"
-                )
-        weights = tuple(float(w) for w in self.weights)
-        if self.windows is not None:
-            windows = tuple(int(w) for w in self.windows)
-            if self.baseline_amp or not windows or min(windows) < 1 or len(set(windows)) != len(windows):
-                raise ValueError(
-                    f"{self.name}: windows: expected different positive windows for a Tempo hierarchy, got {self.windows!r}"
-                )
-            if self.window != max(windows):
-                raise ValueError(
-                    f"{self.name}: window: with windows={windows} the global window is {max(windows)}, got {self.window!r}"
-                )
-            object.__setattr__(self, "windows", windows)
-        levels = 2 if self.windows is None else len(self.windows)
-        if len(weights) != levels or min(weights) < 0 or abs(sum(weights) - 1.0) > 1e-6:
-            raise ValueError(
-                f"{self.name}: weights: expected {levels} non-negative level weights summing to 1, got {self.weights!r}"
-            )
-        object.__setattr__(self, "weights", weights)
-        if self.weighting not in LEVEL_WEIGHTINGS:
-            raise ValueError(f"{self.name}: weighting: expected one of {', '.join(LEVEL_WEIGHTINGS)}, got {self.weighting!r}")
-        if not self.auto_cycles > 0:
-            raise ValueError(f"{self.name}: auto_cycles: expected a positive number of cycles, got {self.auto_cycles!r}")
+        levels = tuple(level if isinstance(level, LevelSpec) else LevelSpec(*level) for level in self.levels)
+        object.__setattr__(self, "levels", levels)
+        self._check_levels()
         object.__setattr__(self, "hidden_sizes", tuple(int(h) for h in self.hidden_sizes))
-        if self.reward_transform not in REWARD_TRANSFORMS:
+        if not self.hidden_sizes or min(self.hidden_sizes) < 1:
+            raise ValueError(f"{self.name}: hidden_sizes: expected positive layer widths, got {self.hidden_sizes!r}")
+        for field, allowed in (
+            ("objective", OBJECTIVES),
+            ("reward_transform", REWARD_TRANSFORMS),
+            ("score_dtype", SCORE_DTYPES),
+            ("weighting", LEVEL_WEIGHTINGS),
+        ):
+            if getattr(self, field) not in allowed:
+                raise ValueError(f"{self.name}: {field}: expected one of {', '.join(allowed)}, got {getattr(self, field)!r}")
+        if (self.objective == "lsgan") != (self.reward_transform == "lsgan"):
             raise ValueError(
-                f"{self.name}: reward_transform: expected one of {', '.join(REWARD_TRANSFORMS)}, got {self.reward_transform!r}"
+                f"{self.name}: reward_transform: the 'lsgan' reward reads the raw output of the 'lsgan' objective; "
+                f"got objective={self.objective!r} with reward_transform={self.reward_transform!r}"
             )
-        if self.score_dtype not in SCORE_DTYPES:
-            raise ValueError(
-                f"{self.name}: score_dtype: expected one of {', '.join(SCORE_DTYPES)}, got {self.score_dtype!r}"
-            )
+        if self.objective == "lsgan" and self.weighting != "fixed":
+            raise ValueError(f"{self.name}: weighting: the 'lsgan' objective supports only 'fixed', got {self.weighting!r}")
+        for field in ("disc_lr", "weight_temperature", "auto_cycles"):
+            value = getattr(self, field)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ValueError(f"{self.name}: {field}: expected a positive number, got {value!r}")
+        for field in ("task_weight", "style_weight", "grad_penalty", "logit_reg", "weight_decay", "weight_floor"):
+            value = getattr(self, field)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+                raise ValueError(f"{self.name}: {field}: expected a finite number >= 0, got {value!r}")
+        if not 0 <= self.weight_momentum < 1:
+            raise ValueError(f"{self.name}: weight_momentum: expected a value in [0, 1), got {self.weight_momentum!r}")
         for field in ("disc_batch_size", "replay_capacity"):
-            if int(getattr(self, field)) < 1:
+            if int(getattr(self, field)) != getattr(self, field) or getattr(self, field) < 1:
                 raise ValueError(f"{self.name}: {field}: expected a positive int, got {getattr(self, field)!r}")
         for field in ("disc_updates", "warm_start"):
-            if int(getattr(self, field)) < 0:
+            if int(getattr(self, field)) != getattr(self, field) or getattr(self, field) < 0:
                 raise ValueError(f"{self.name}: {field}: expected a non-negative int, got {getattr(self, field)!r}")
 
-    def window_for(
-        self, motion_type: str, clip: MotionClip | None = None, control_freq: float = 30.0
-    ) -> int | None:
-        """Return the global window (frames) for ``motion_type``, or ``None`` for baseline AMP.
+    def _check_levels(self) -> None:
+        levels = self.levels
+        if not levels:
+            raise ValueError(f"{self.name}: levels: expected at least one level")
+        weights = [level.weight for level in levels]
+        if abs(sum(weights) - 1.0) > 1e-6:
+            raise ValueError(f"{self.name}: levels: expected level weights summing to 1, got {tuple(weights)!r}")
+        symbolic = [i for i, level in enumerate(levels) if isinstance(level.window, str)]
+        if symbolic and symbolic != [len(levels) - 1]:
+            raise ValueError(f"{self.name}: levels: an 'adaptive'/'auto' window may only be the last (largest) level")
+        fixed = [level.window for level in levels if not isinstance(level.window, str)]
+        if any(b <= a for a, b in zip(fixed, fixed[1:])):
+            raise ValueError(f"{self.name}: levels: expected strictly increasing windows, got {self.windows!r}")
 
-        :param motion_type: selects the ``"adaptive"`` window.
-        :param clip: the reference clip, needed by ``window="auto"`` (its cycle is measured).
-        :param control_freq: the rate the discriminator sees frames at (``"auto"`` only).
+    # ------------------------------------------------------------------ constructors
+    @classmethod
+    def hierarchy(cls, name: str, window: WindowSpec = "adaptive", weights: Sequence[float] = (0.5, 0.5), **fields: Any) -> "TempoConfig":
+        """Tempo-Match's pair: a local level (1 frame) and a global level of ``window`` frames.
+
+        :param name: the label.
+        :param window: the global window (int, ``"adaptive"`` or ``"auto"``).
+        :param weights: ``(w_L, w_G)``.
+        :param fields: any other :class:`TempoConfig` field.
         """
-        if self.window is None:
-            return None
-        if self.window == "auto":
-            if clip is None:
-                raise ValueError(f"{self.name} (window='auto'): clip: the reference clip is needed to measure its cycle")
-            from sb3_tempo.periodicity import auto_window
+        return cls(name=name, levels=_levels((1, window), weights), **fields)
 
-            return auto_window(clip, control_freq=control_freq, cycles=self.auto_cycles)
-        if self.window == "adaptive":
-            try:
-                return window_for_motion(motion_type)
-            except ValueError as exc:
-                raise ValueError(f"{self.name} (window='adaptive'): {exc}") from None
-        return int(self.window)
+    @classmethod
+    def amp(cls, name: str = "amp", **fields: Any) -> "TempoConfig":
+        """Baseline AMP: one discriminator on the transition ``(m_t-1, m_t)`` (one level of window 2)."""
+        return cls(name=name, levels=(LevelSpec(2, 1.0),), **fields)
 
-    def build_discriminator(
-        self, motion_type: str, clip: MotionClip | None = None, control_freq: float = 30.0
-    ) -> TempoDiscriminator:
-        """Return a fresh (untrained) discriminator for ``motion_type`` (``clip``: see :meth:`window_for`)."""
-        common: dict[str, Any] = dict(
-            hidden_sizes=self.hidden_sizes,
-            grad_penalty=self.grad_penalty,
-            logit_reg=self.logit_reg,
-            weight_decay=self.weight_decay,
-        )
-        if self.baseline_amp:
-            return TempoDiscriminator.amp(**common)
-        common.update(
-            weighting=self.weighting,
-            weight_temperature=self.weight_temperature,
-            weight_floor=self.weight_floor,
-            weight_momentum=self.weight_momentum,
-        )
-        if self.windows is not None:
-            return TempoDiscriminator(windows=self.windows, weights=self.weights, **common)
-        return TempoDiscriminator.tempo(self.window_for(motion_type, clip, control_freq), self.weights, **common)
+    @classmethod
+    def multiscale(cls, name: str, windows: Sequence[WindowSpec], weights: Sequence[float], **fields: Any) -> "TempoConfig":
+        """Any number of levels, e.g. ``windows=(1, 15, 30, 60)``, one weight each."""
+        return cls(name=name, levels=_levels(tuple(windows), weights), **fields)
 
-    def clip_windows(self, clips: Sequence[MotionClip], control_freq: float = 30.0) -> list[int | None]:
-        """Return the global window of each clip (by its motion type, its measured cycle or the fixed int)."""
-        return [self.window_for(clip.motion_type, clip, control_freq) for clip in clips]
+    # ------------------------------------------------------------------ views
+    @property
+    def windows(self) -> tuple[WindowSpec, ...]:
+        """Every level's window spec, in level order."""
+        return tuple(level.window for level in self.levels)
 
-    def build_library_discriminator(
-        self, clips: Sequence[MotionClip], control_freq: float = 30.0
-    ) -> "TempoDiscriminator | MultiClipDiscriminator":
-        """Return a fresh discriminator for a library of ``clips`` (library order).
+    @property
+    def weights(self) -> tuple[float, ...]:
+        """Every level's weight, in level order."""
+        return tuple(level.weight for level in self.levels)
 
-        When every clip gets the same windows (one clip, a fixed window, a ``windows``
-        hierarchy or baseline AMP) this is :meth:`build_discriminator` for the first clip: one
-        set of levels judges every clip. When the windows differ (``"adaptive"``/``"auto"``
-        over different motions) it is a
-        :class:`~sb3_tempo.multiclip.MultiClipDiscriminator`: a shared local net and one
-        global net per distinct window, each clip judged by its own window's net.
-        """
-        clips = list(clips)
-        if not clips:
-            raise ValueError(f"{self.name}: clips: expected at least one clip")
-        windows = self.clip_windows(clips, control_freq)
-        if self.windows is not None or len(set(windows)) == 1:
-            return self.build_discriminator(clips[0].motion_type, clips[0], control_freq)
-        if self.weighting != "fixed":
-            raise ValueError(
-                f"{self.name}: weighting: clips with different windows ({windows}) support only weighting='fixed', "
-                f"got {self.weighting!r}"
-            )
-        from sb3_tempo.multiclip import MultiClipDiscriminator
+    @property
+    def window(self) -> WindowSpec | None:
+        """The global (last) level's window spec; ``None`` for baseline AMP."""
+        return None if self.baseline_amp else self.levels[-1].window
 
-        return MultiClipDiscriminator(
-            clip_windows=windows,
-            weights=self.weights,
-            hidden_sizes=self.hidden_sizes,
-            grad_penalty=self.grad_penalty,
-            logit_reg=self.logit_reg,
-            weight_decay=self.weight_decay,
-        )
+    @property
+    def baseline_amp(self) -> bool:
+        """Whether this is baseline AMP (one level over the transition)."""
+        return len(self.levels) == 1 and self.levels[0].window == 2
 
     def replace(self, **changes: Any) -> "TempoConfig":
-        """Return a copy with ``changes`` applied (e.g. smaller ``hidden_sizes`` for tests)."""
+        """Return a copy with ``changes`` applied (e.g. smaller ``hidden_sizes`` for tests).
+
+        Besides the fields, ``window=`` (the global window), ``windows=`` and ``weights=``
+        rebuild :attr:`levels`.
+        """
+        legacy = {key: changes.pop(key) for key in ("window", "windows", "weights") if key in changes}
+        if legacy:
+            windows = list(legacy.get("windows", self.windows))
+            if "window" in legacy:
+                windows[-1] = legacy["window"]
+            changes["levels"] = _levels(windows, legacy.get("weights", self.weights))
         return dataclasses.replace(self, **changes)
 
     def to_dict(self) -> dict[str, Any]:
@@ -265,38 +281,54 @@ class TempoConfig:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> "TempoConfig":
-        """Inverse of :meth:`to_dict`; unknown fields raise a ``ValueError`` naming them."""
+        """Inverse of :meth:`to_dict`; also reads the files of sb3-tempo 0.1 (``window``,
+        ``windows``, ``weights``, ``baseline_amp``; its ``"lsgan"`` reward is ``"quadratic"``).
+        Unknown fields raise a ``ValueError`` naming them."""
+        values = dict(data)
+        if "levels" not in values and any(key in values for key in ("window", "weights", "baseline_amp", "windows")):
+            values = _from_version_1(values)
         known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - known)
+        unknown = sorted(set(values) - known)
         if unknown:
             raise ValueError(f"TempoConfig: unknown field(s) {', '.join(unknown)}")
-        values = dict(data)
-        for key in ("weights", "hidden_sizes", "windows"):
-            if values.get(key) is not None:
-                values[key] = tuple(values[key])
+        if "levels" in values:
+            values["levels"] = tuple(
+                level if isinstance(level, LevelSpec) else LevelSpec(**level) if isinstance(level, dict) else LevelSpec(*level)
+                for level in values["levels"]
+            )
+        if values.get("hidden_sizes") is not None:
+            values["hidden_sizes"] = tuple(values["hidden_sizes"])
         return cls(**values)
 
 
+def _from_version_1(values: dict[str, Any]) -> dict[str, Any]:
+    """Convert a 0.1 config dict (window/windows/weights/baseline_amp) to ``levels``."""
+    window = values.pop("window", "adaptive")
+    windows = values.pop("windows", None)
+    weights = values.pop("weights", (0.5, 0.5))
+    if values.pop("baseline_amp", False) or window is None:
+        values["levels"] = (LevelSpec(2, 1.0),)
+    else:
+        values["levels"] = _levels(tuple(windows) if windows is not None else (1, window), tuple(weights))
+    if values.get("reward_transform") == "lsgan" and "objective" not in values:
+        values["reward_transform"] = "quadratic"  # 0.1's "lsgan" was 1 - (1 - D)^2 on a BCE D
+    return values
+
+
 CONFIGS: dict[str, TempoConfig] = {
-    "run0": TempoConfig(name="run0", window=None, baseline_amp=True),
-    "run1": TempoConfig(name="run1", window=30, weights=(0.5, 0.5)),
-    "run2": TempoConfig(name="run2", window=30, weights=(0.7, 0.3)),
-    "run3": TempoConfig(name="run3", window=60, weights=(0.5, 0.5)),
-    "run4": TempoConfig(name="run4", window="adaptive", weights=(0.5, 0.5)),
+    "run0": TempoConfig.amp("run0"),
+    "run1": TempoConfig.hierarchy("run1", 30, (0.5, 0.5)),
+    "run2": TempoConfig.hierarchy("run2", 30, (0.7, 0.3)),
+    "run3": TempoConfig.hierarchy("run3", 60, (0.5, 0.5)),
+    "run4": TempoConfig.hierarchy("run4", "adaptive", (0.5, 0.5)),
 }
 
 #: Configurations beyond the paper: measured windows, a deeper hierarchy, motion-aware weights.
 BEYOND_PAPER_CONFIGS: dict[str, TempoConfig] = {
-    "run5_auto": TempoConfig(name="run5_auto", window="auto", weights=(0.5, 0.5)),
-    "run6_multiscale": TempoConfig(
-        name="run6_multiscale", window=60, windows=(1, 15, 30, 60), weights=(0.25, 0.25, 0.25, 0.25)
-    ),
-    "run7_adaptive_weights": TempoConfig(
-        name="run7_adaptive_weights",
-        window=60,
-        windows=(1, 15, 30, 60),
-        weights=(0.25, 0.25, 0.25, 0.25),
-        weighting="separation",
+    "run5_auto": TempoConfig.hierarchy("run5_auto", "auto", (0.5, 0.5)),
+    "run6_multiscale": TempoConfig.multiscale("run6_multiscale", (1, 15, 30, 60), (0.25, 0.25, 0.25, 0.25)),
+    "run7_adaptive_weights": TempoConfig.multiscale(
+        "run7_adaptive_weights", (1, 15, 30, 60), (0.25, 0.25, 0.25, 0.25), weighting="separation"
     ),
 }
 
@@ -305,14 +337,16 @@ ALL_CONFIGS: dict[str, TempoConfig] = {**CONFIGS, **BEYOND_PAPER_CONFIGS}
 
 
 def get_config(config: str | TempoConfig) -> TempoConfig:
-    """Return the configuration named ``config`` (:data:`ALL_CONFIGS`: ``"run0"`` ... ``"run7_adaptive_weights"``); a config passes through."""
+    """Return the configuration named ``config`` (:data:`ALL_CONFIGS`: ``"run0"`` ... ``"run7_adaptive_weights"``,
+    case-insensitive); a config passes through."""
     if isinstance(config, TempoConfig):
         return config
-    if config not in ALL_CONFIGS:
+    key = str(config).lower() if isinstance(config, str) else config
+    if key not in ALL_CONFIGS:
         raise ValueError(
             f"config: unknown Tempo-Match configuration {config!r}; expected one of {', '.join(ALL_CONFIGS)}"
         )
-    return ALL_CONFIGS[config]
+    return ALL_CONFIGS[key]
 
 
 @dataclasses.dataclass(frozen=True)

@@ -1,31 +1,35 @@
 """Motion features: the one function that turns windows of humanoid states into what the
 discriminators see.
 
-A *state* row is ``qpos (63) ++ qvel (62)`` (see :mod:`sb3_tempo.humanoid`). The paper's
+A *state* row is ``qpos ++ qvel`` of a character (:class:`~sb3_tempo.character.CharacterSpec`;
+the CMU humanoid's is ``63 + 62 = 125``). Every function takes the ``character`` (default:
+:data:`~sb3_tempo.character.CMU_HUMANOID`). The paper's
 frame feature is ``m_t = [root pos, root rot, joint angles, root lin vel, root ang vel,
 joint vels]``; :func:`window_features` expresses it so that it does not depend on where the
 humanoid stands or which way it faces: every frame of a window is written in the *heading
 frame* (a yaw-only rotation about world z) of the window's FIRST frame, with root positions
 relative to that frame's root ``x, y`` (the height ``z`` stays absolute, since it matters).
 
-The heading is the yaw of the root body's local +z axis (the CMU root faces +z) projected
-on the ground. A root whose +z points straight up or down has no heading; ``atan2(0, 0) = 0``
-then picks yaw 0, so the features stay finite.
+The heading is the yaw of the root body's forward axis (``character.forward_axis``; the CMU
+root faces its local +z) projected on the ground. A root whose forward axis points straight up
+or down has no heading; ``atan2(0, 0) = 0`` then picks yaw 0, so the features stay finite.
 
-Layout of one frame's :data:`FRAME_FEATURE_SIZE` = 127 features (:data:`FRAME_FEATURE_SLICES`):
+Layout of one frame's ``character.frame_feature_size`` features (127 for the CMU humanoid,
+``character.frame_feature_slices``; :data:`FRAME_FEATURE_SLICES` is the CMU humanoid's):
 
 ==================  =====  ======================================================================
 name                size   meaning (all vectors in the first frame's heading frame)
 ==================  =====  ======================================================================
 ``root_pos``        3      root ``x, y`` minus the first frame's root ``x, y``, then absolute ``z``
 ``root_rot``        6      root orientation as AMP's tangent/normal: rotation-matrix columns 0, 2
-``joint_pos``       56     hinge angles (rad), :data:`sb3_tempo.humanoid.HINGE_NAMES` order
+                           (``character.rotation_columns``)
+``joint_pos``       hinges hinge angles (rad), ``character.hinge_names`` order
 ``root_lin_vel``    3      root linear velocity (m/s)
 ``root_ang_vel``    3      root angular velocity (rad/s), converted body -> world -> heading frame
-``joint_vel``       56     hinge velocities (rad/s)
+``joint_vel``       hinges hinge velocities (rad/s)
 ==================  =====  ======================================================================
 
-A window of ``w`` frames gives ``w * 127`` features, frame after frame (frame 0 first). For
+A window of ``w`` frames gives ``w * frame_feature_size`` features, frame after frame (frame 0 first). For
 ``w = 1`` this is the local frame feature ``m_t`` in its own heading frame (``x = y = 0``).
 """
 
@@ -36,70 +40,61 @@ from typing import Sequence
 import numpy as np
 import torch
 
-from sb3_tempo.humanoid import NQ, NUM_HINGES, STATE_SIZE
+from sb3_tempo.rotations import quat_to_matrix_torch
 
-FRAME_FEATURE_SLICES: dict[str, slice] = {
-    "root_pos": slice(0, 3),
-    "root_rot": slice(3, 9),
-    "joint_pos": slice(9, 9 + NUM_HINGES),
-    "root_lin_vel": slice(65, 68),
-    "root_ang_vel": slice(68, 71),
-    "joint_vel": slice(71, 71 + NUM_HINGES),
-}
-FRAME_FEATURE_SIZE: int = 3 + 6 + NUM_HINGES + 3 + 3 + NUM_HINGES  # 127
+from sb3_tempo.character import CMU_HUMANOID, CharacterSpec
 
-# The (x, y, z) vectors of a frame's features: root_pos, root_rot's two columns; root_lin_vel, root_ang_vel.
-_VECTOR_BLOCKS = (slice(0, 9), slice(65, 71))
-
-# Column ranges of a state row (qpos ++ qvel).
-_ROOT_POS = slice(0, 3)
-_ROOT_QUAT = slice(3, 7)
-_HINGE_POS = slice(7, NQ)
-_ROOT_LIN_VEL = slice(NQ, NQ + 3)
-_ROOT_ANG_VEL = slice(NQ + 3, NQ + 6)
-_HINGE_VEL = slice(NQ + 6, STATE_SIZE)
+#: The CMU humanoid's frame feature layout (``CMU_HUMANOID.frame_feature_slices``).
+FRAME_FEATURE_SLICES: dict[str, slice] = CMU_HUMANOID.frame_feature_slices
+#: The CMU humanoid's features per frame (127).
+FRAME_FEATURE_SIZE: int = CMU_HUMANOID.frame_feature_size
 
 
-def pack_states(qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
-    """Return state rows ``qpos ++ qvel`` as float32, shape ``(..., 125)``.
+def pack_states(qpos: np.ndarray, qvel: np.ndarray, character: CharacterSpec = CMU_HUMANOID) -> np.ndarray:
+    """Return state rows ``qpos ++ qvel`` as float32, shape ``(..., state_size)``.
 
-    :param qpos: ``(..., 63)`` generalized positions.
-    :param qvel: ``(..., 62)`` generalized velocities, same leading shape.
+    :param qpos: ``(..., nq)`` generalized positions.
+    :param qvel: ``(..., nv)`` generalized velocities, same leading shape.
+    :param character: whose state layout.
     """
     qpos = np.asarray(qpos)
     qvel = np.asarray(qvel)
-    if qpos.shape[-1:] != (NQ,):
-        raise ValueError(f"qpos: expected shape (..., {NQ}), got {qpos.shape}")
-    if qvel.shape != qpos.shape[:-1] + (STATE_SIZE - NQ,):
-        raise ValueError(f"qvel: expected shape {qpos.shape[:-1] + (STATE_SIZE - NQ,)}, got {qvel.shape}")
+    if qpos.shape[-1:] != (character.nq,):
+        raise ValueError(f"qpos: expected shape (..., {character.nq}), got {qpos.shape}")
+    if qvel.shape != qpos.shape[:-1] + (character.nv,):
+        raise ValueError(f"qvel: expected shape {qpos.shape[:-1] + (character.nv,)}, got {qvel.shape}")
     return np.concatenate([qpos, qvel], axis=-1).astype(np.float32, copy=False)
 
 
-def as_state_tensor(states: np.ndarray | torch.Tensor, name: str = "states") -> torch.Tensor:
+def as_state_tensor(
+    states: np.ndarray | torch.Tensor, name: str = "states", character: CharacterSpec = CMU_HUMANOID
+) -> torch.Tensor:
     """Return ``states`` as a floating torch tensor (numpy becomes float32) and check the last axis.
 
-    :param states: ``(..., 125)`` state rows.
+    :param states: ``(..., state_size)`` state rows.
     :param name: the argument name used in error messages.
+    :param character: whose state layout.
     """
     if isinstance(states, torch.Tensor):
         tensor = states if states.is_floating_point() else states.float()
     else:
         tensor = torch.as_tensor(np.asarray(states, dtype=np.float32))
-    if tensor.ndim < 2 or tensor.shape[-1] != STATE_SIZE:
-        raise ValueError(f"{name}: expected shape (..., window, {STATE_SIZE}), got {tuple(tensor.shape)}")
+    if tensor.ndim < 2 or tensor.shape[-1] != character.state_size:
+        raise ValueError(f"{name}: expected shape (..., window, {character.state_size}), got {tuple(tensor.shape)}")
     return tensor
 
 
-def window_features(states: np.ndarray | torch.Tensor) -> torch.Tensor:
+def window_features(states: np.ndarray | torch.Tensor, character: CharacterSpec = CMU_HUMANOID) -> torch.Tensor:
     """Return the heading-invariant features of windows of states.
 
-    :param states: ``(..., w, 125)`` windows of state rows (torch or numpy; numpy becomes
+    :param states: ``(..., w, state_size)`` windows of state rows (torch or numpy; numpy becomes
         float32). Frame 0 of each window defines the heading frame and the ``x, y`` origin.
-    :return: ``(..., w * FRAME_FEATURE_SIZE)`` features, frame after frame, each frame laid
-        out as in :data:`FRAME_FEATURE_SLICES` (see the module docstring).
+    :param character: whose state layout.
+    :return: ``(..., w * frame_feature_size)`` features, frame after frame, each frame laid
+        out as in ``character.frame_feature_slices`` (see the module docstring).
     """
-    features, yaw = _world_frame_features(as_state_tensor(states))
-    _into_heading_frame_(features, features[..., :1, 0:2].clone(), yaw[..., 0])
+    features, yaw = _world_frame_features(as_state_tensor(states, character=character), character)
+    _into_heading_frame_(features, features[..., :1, 0:2].clone(), yaw[..., 0], character)
     return features.flatten(-2)
 
 
@@ -111,20 +106,22 @@ class SequenceFeatures:
     times. ``SequenceFeatures(states).windows(ends, w)`` equals
     ``window_features(states[e - w + 1 : e + 1])`` for every ``e`` in ``ends``.
 
-    :param states: ``(T, 125)`` state rows in time order (torch or numpy; numpy becomes float32).
+    :param states: ``(T, state_size)`` state rows in time order (torch or numpy; numpy becomes float32).
+    :param character: whose state layout.
     """
 
-    def __init__(self, states: np.ndarray | torch.Tensor) -> None:
-        x = as_state_tensor(states)
+    def __init__(self, states: np.ndarray | torch.Tensor, character: CharacterSpec = CMU_HUMANOID) -> None:
+        x = as_state_tensor(states, character=character)
         if x.ndim != 2:
-            raise ValueError(f"states: expected one sequence of shape (T, {STATE_SIZE}), got {tuple(x.shape)}")
+            raise ValueError(f"states: expected one sequence of shape (T, {character.state_size}), got {tuple(x.shape)}")
+        self.character = character
         with torch.no_grad():
-            self._frames, self._yaw = _world_frame_features(x)
+            self._frames, self._yaw = _world_frame_features(x, character)
         #: Number of frames ``T``.
         self.length: int = x.shape[0]
 
     def windows(self, ends: np.ndarray | Sequence[int], window: int) -> torch.Tensor:
-        """Return the ``(len(ends), window * FRAME_FEATURE_SIZE)`` features of the windows of
+        """Return the ``(len(ends), window * frame_feature_size)`` features of the windows of
         ``window`` frames ending at frames ``ends`` (each window in the heading frame of its first frame).
 
         :param ends: indices of the windows' last frames, each in ``[window - 1, T - 1]``.
@@ -148,52 +145,46 @@ class SequenceFeatures:
         else:
             gathered = self._frames[torch.as_tensor(rows, device=self._frames.device)]
         first = torch.as_tensor(starts, device=self._frames.device)
-        _into_heading_frame_(gathered, self._frames[first, None, 0:2], self._yaw[first])
+        _into_heading_frame_(gathered, self._frames[first, None, 0:2], self._yaw[first], self.character)
         return gathered.flatten(-2)
 
 
-def _world_frame_features(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+def _world_frame_features(x: torch.Tensor, character: CharacterSpec) -> tuple[torch.Tensor, torch.Tensor]:
     """Frame features ``(..., F)`` with the five vectors still in world axes (root ``x, y``
     absolute), and each frame's heading yaw ``(...)``."""
-    quat = x[..., _ROOT_QUAT]
+    state = character.state_slices()
+    frame = character.frame_feature_slices
+    quat = x[..., state["root_quat"]]
     quat = quat / quat.norm(dim=-1, keepdim=True).clamp_min(1e-8)
-    rot = _quat_to_matrix(quat)  # (..., 3, 3): body -> world
-    # Heading: yaw of the root's local +z (matrix column 2) on the ground.
-    yaw = torch.atan2(rot[..., 1, 2], rot[..., 0, 2])
-    features = x.new_empty(x.shape[:-1] + (FRAME_FEATURE_SIZE,))
-    features[..., 0:3] = x[..., _ROOT_POS]
-    features[..., 3:6] = rot[..., :, 0]
-    features[..., 6:9] = rot[..., :, 2]
-    features[..., FRAME_FEATURE_SLICES["joint_pos"]] = x[..., _HINGE_POS]
-    features[..., FRAME_FEATURE_SLICES["root_lin_vel"]] = x[..., _ROOT_LIN_VEL]
-    features[..., FRAME_FEATURE_SLICES["root_ang_vel"]] = (rot @ x[..., _ROOT_ANG_VEL, None]).squeeze(-1)
-    features[..., FRAME_FEATURE_SLICES["joint_vel"]] = x[..., _HINGE_VEL]
+    rot = quat_to_matrix_torch(quat)  # (..., 3, 3): body -> world
+    forward = character.forward_axis
+    # Heading: yaw of the root's forward axis (a matrix column) on the ground.
+    yaw = torch.atan2(rot[..., 1, forward], rot[..., 0, forward])
+    first, second = character.rotation_columns
+    features = x.new_empty(x.shape[:-1] + (character.frame_feature_size,))
+    features[..., 0:3] = x[..., state["root_pos"]]
+    features[..., 3:6] = rot[..., :, first]
+    features[..., 6:9] = rot[..., :, second]
+    features[..., frame["joint_pos"]] = x[..., state["hinge_pos"]]
+    features[..., frame["root_lin_vel"]] = x[..., state["root_lin_vel"]]
+    features[..., frame["root_ang_vel"]] = (rot @ x[..., state["root_ang_vel"], None]).squeeze(-1)
+    features[..., frame["joint_vel"]] = x[..., state["hinge_vel"]]
     return features, yaw
 
 
-def _into_heading_frame_(features: torch.Tensor, origin_xy: torch.Tensor, yaw: torch.Tensor) -> None:
+def _into_heading_frame_(
+    features: torch.Tensor, origin_xy: torch.Tensor, yaw: torch.Tensor, character: CharacterSpec
+) -> None:
     """In place: root ``x, y`` minus ``origin_xy`` ``(..., 1, 2)``, then the ``x, y`` of all
     five vectors rotated by ``-yaw`` ``(...)``, for windows of world-frame features ``(..., w, F)``."""
     features[..., 0:2] -= origin_xy
     cos = torch.cos(yaw)[..., None, None]  # (..., 1, 1): broadcasts over frames and vectors
     sin = torch.sin(yaw)[..., None, None]
-    for block in _VECTOR_BLOCKS:
+    frame = character.frame_feature_slices
+    # The (x, y, z) vectors of a frame: root_pos and root_rot's two columns; root_lin_vel and root_ang_vel.
+    for block in (slice(0, 9), slice(frame["root_lin_vel"].start, frame["root_ang_vel"].stop)):
         vectors = features[..., block].unflatten(-1, (-1, 3))  # a view: (..., w, vectors, xyz)
         vx = vectors[..., 0].clone()
         vy = vectors[..., 1]
         vectors[..., 0] = cos * vx + sin * vy
         vy.mul_(cos).sub_(sin * vx)
-
-
-def _quat_to_matrix(q: torch.Tensor) -> torch.Tensor:
-    """Return ``(..., 3, 3)`` rotation matrices of unit quaternions ``(..., 4)`` (w, x, y, z)."""
-    w, x, y, z = q.unbind(-1)
-    xx, yy, zz = x * x, y * y, z * z
-    xy, xz, yz = x * y, x * z, y * z
-    wx, wy, wz = w * x, w * y, w * z
-    rows = (
-        torch.stack([1 - 2 * (yy + zz), 2 * (xy - wz), 2 * (xz + wy)], dim=-1),
-        torch.stack([2 * (xy + wz), 1 - 2 * (xx + zz), 2 * (yz - wx)], dim=-1),
-        torch.stack([2 * (xz - wy), 2 * (yz + wx), 1 - 2 * (xx + yy)], dim=-1),
-    )
-    return torch.stack(rows, dim=-2)

@@ -24,30 +24,22 @@ import functools
 import mujoco
 import numpy as np
 
-PREFIX = "walker/"
-NQ = 63
-NV = 62
-NUM_HINGES = 56
-ROOT_QPOS = 7
-ROOT_QVEL = 6
-STATE_SIZE = NQ + NV  # a "state" row is qpos (63) followed by qvel (62)
+from sb3_tempo.character import CMU_HUMANOID
 
-HINGE_NAMES: tuple[str, ...] = (
-    "lfemurrz", "lfemurry", "lfemurrx", "ltibiarx", "lfootrz", "lfootrx", "ltoesrx",
-    "rfemurrz", "rfemurry", "rfemurrx", "rtibiarx", "rfootrz", "rfootrx", "rtoesrx",
-    "lowerbackrz", "lowerbackry", "lowerbackrx", "upperbackrz", "upperbackry", "upperbackrx",
-    "thoraxrz", "thoraxry", "thoraxrx", "lowerneckrz", "lowerneckry", "lowerneckrx",
-    "upperneckrz", "upperneckry", "upperneckrx", "headrz", "headry", "headrx",
-    "lclaviclerz", "lclaviclery", "lhumerusrz", "lhumerusry", "lhumerusrx", "lradiusrx",
-    "lwristry", "lhandrz", "lhandrx", "lfingersrx", "lthumbrz", "lthumbrx",
-    "rclaviclerz", "rclaviclery", "rhumerusrz", "rhumerusry", "rhumerusrx", "rradiusrx",
-    "rwristry", "rhandrz", "rhandrx", "rfingersrx", "rthumbrz", "rthumbrx",
-)  # fmt: skip
+# Module-level names kept for existing imports; the facts live in ``CMU_HUMANOID``.
+PREFIX = CMU_HUMANOID.body_prefix
+NQ = CMU_HUMANOID.nq
+NV = CMU_HUMANOID.nv
+NUM_HINGES = CMU_HUMANOID.num_hinges
+ROOT_QPOS = CMU_HUMANOID.root_qpos
+ROOT_QVEL = CMU_HUMANOID.root_qvel
+STATE_SIZE = CMU_HUMANOID.state_size  # a "state" row is qpos (63) followed by qvel (62)
+HINGE_NAMES: tuple[str, ...] = CMU_HUMANOID.hinge_names
 
 
 def mj_name(name: str) -> str:
     """Return the full MuJoCo name of a walker element, e.g. ``"lfoot"`` -> ``"walker/lfoot"``."""
-    return name if name.startswith(PREFIX) else PREFIX + name
+    return CMU_HUMANOID.mj_name(name)
 
 
 @functools.lru_cache(maxsize=1)

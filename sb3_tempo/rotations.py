@@ -134,3 +134,24 @@ def quat_to_tangent_normal(q: np.ndarray) -> np.ndarray:
     """
     m = quat_to_matrix(q)
     return np.concatenate([m[..., :, 0], m[..., :, 2]], axis=-1)
+
+
+def quat_to_matrix_torch(q: "torch.Tensor") -> "torch.Tensor":
+    """Return ``(..., 3, 3)`` rotation matrices of unit quaternions ``(..., 4)`` (torch, ``w, x, y, z``).
+
+    The torch twin of :func:`quat_to_matrix`, used by the motion features (differentiable).
+
+    :param q: ``(..., 4)`` unit quaternions.
+    """
+    import torch  # only the feature code needs torch here
+
+    w, x, y, z = q.unbind(-1)
+    xx, yy, zz = x * x, y * y, z * z
+    xy, xz, yz = x * y, x * z, y * z
+    wx, wy, wz = w * x, w * y, w * z
+    rows = (
+        torch.stack([1 - 2 * (yy + zz), 2 * (xy - wz), 2 * (xz + wy)], dim=-1),
+        torch.stack([2 * (xy + wz), 1 - 2 * (xx + zz), 2 * (yz - wx)], dim=-1),
+        torch.stack([2 * (xz - wy), 2 * (yz + wx), 1 - 2 * (xx + yy)], dim=-1),
+    )
+    return torch.stack(rows, dim=-2)
