@@ -1,7 +1,9 @@
 """Vectorised quaternion helpers (numpy, ``w, x, y, z`` order, z-up heading).
 
 Every function broadcasts over leading dimensions: ``q`` has shape ``(..., 4)`` and
-vectors ``(..., 3)``. This is the one home for rotation maths in the package.
+vectors ``(..., 3)``. This is the one home for rotation maths in the package (the torch
+feature code in :mod:`sb3_tempo.features` aside); :func:`heading_angle_y_up` serves
+y-up worlds such as DeepMimic's.
 """
 
 from __future__ import annotations
@@ -134,6 +136,61 @@ def quat_to_tangent_normal(q: np.ndarray) -> np.ndarray:
     """
     m = quat_to_matrix(q)
     return np.concatenate([m[..., :, 0], m[..., :, 2]], axis=-1)
+
+
+def quat_to_rotation_vector(q: np.ndarray) -> np.ndarray:
+    """Return rotation vectors (axis times angle in rad, shortest arc) of unit quaternions.
+
+    The logarithm map: ``q`` and ``-q`` give the same vector, of norm at most ``pi``.
+
+    :param q: ``(..., 4)`` unit quaternions.
+    :return: ``(..., 3)`` rotation vectors.
+    """
+    q = np.asarray(q, dtype=np.float64)
+    q = np.where(q[..., :1] < 0, -q, q)
+    sin_half = np.linalg.norm(q[..., 1:], axis=-1, keepdims=True)
+    angle = 2.0 * np.arctan2(sin_half, q[..., :1])
+    scale = np.where(sin_half > _EPS, angle / np.maximum(sin_half, _EPS), 2.0)
+    return q[..., 1:] * scale
+
+
+def quat_from_rotation_vector(rotation_vector: np.ndarray) -> np.ndarray:
+    """Return unit quaternions of rotation vectors (the inverse of :func:`quat_to_rotation_vector`).
+
+    :param rotation_vector: ``(..., 3)`` axis times angle in rad; a zero vector gives the identity.
+    :return: ``(..., 4)`` unit quaternions.
+    """
+    rotation_vector = np.asarray(rotation_vector, dtype=np.float64)
+    angle = np.linalg.norm(rotation_vector, axis=-1)
+    axis = np.where(angle[..., None] > _EPS, rotation_vector, [1.0, 0.0, 0.0])
+    return quat_from_axis_angle(axis, angle)
+
+
+def z_rotation_angle(q: np.ndarray) -> np.ndarray:
+    """Return the signed angle (rad) of rotations about z: ``2 atan2(z, w)``.
+
+    Exact for rotations about z only (a revolute joint's quaternion, a pure yaw); for other
+    rotations it is the angle of their twist about z.
+
+    :param q: ``(..., 4)`` unit quaternions.
+    :return: ``(...)`` angles in ``(-2 pi, 2 pi]``.
+    """
+    q = np.asarray(q, dtype=np.float64)
+    return 2.0 * np.arctan2(q[..., 3], q[..., 0])
+
+
+def heading_angle_y_up(q: np.ndarray) -> np.ndarray:
+    """Return the heading (rad, about +y) of the body axis +x rotated by ``q``, for a y-up world.
+
+    DeepMimic's convention: y is up and its characters face +x, so a turn by ``+a`` about y
+    moves +x toward -z and has heading ``a``.
+
+    :param q: ``(..., 4)`` unit quaternions.
+    :return: ``(...)`` heading angles in ``(-pi, pi]``.
+    """
+    q = np.asarray(q, dtype=np.float64)
+    forward = quat_rotate(q, np.broadcast_to([1.0, 0.0, 0.0], q.shape[:-1] + (3,)))
+    return np.arctan2(-forward[..., 2], forward[..., 0])
 
 
 def quat_to_matrix_torch(q: "torch.Tensor") -> "torch.Tensor":

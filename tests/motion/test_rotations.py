@@ -1,4 +1,4 @@
-"""Quaternion helpers against MuJoCo's own maths, and the CMU humanoid model layout."""
+"""Quaternion helpers (sb3_tempo.rotations) against MuJoCo's own maths and each other."""
 
 from __future__ import annotations
 
@@ -6,7 +6,6 @@ import mujoco
 import numpy as np
 import pytest
 
-from sb3_tempo import humanoid
 from sb3_tempo import rotations as rot
 
 
@@ -52,12 +51,30 @@ def test_tangent_normal_encoding_is_sign_invariant(random_quats):
     np.testing.assert_allclose(rot.quat_to_tangent_normal(a), rot.quat_to_tangent_normal(-a), atol=1e-12)
 
 
-def test_model_layout():
-    model = humanoid.make_model(timestep=0.004)
-    assert model.opt.timestep == pytest.approx(0.004)
-    assert (model.nq, model.nv, model.nu) == (humanoid.NQ, humanoid.NV, humanoid.NUM_HINGES)
-    assert mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, humanoid.mj_name("lfoot")) > 0
-    limits = humanoid.hinge_limits(model)
-    assert limits.shape == (56, 2) and np.all(limits[:, 0] < limits[:, 1])
-    with pytest.raises(ValueError, match="timestep"):
-        humanoid.make_model(timestep=0.0)
+def test_rotation_vectors_match_mujoco_and_round_trip(random_quats):
+    a, _, _ = random_quats
+    vectors = rot.quat_to_rotation_vector(a)
+    for i in range(len(a)):
+        expected = np.zeros(3)
+        mujoco.mju_quat2Vel(expected, a[i], 1.0)  # the rotation vector, as an angular velocity over 1 s
+        np.testing.assert_allclose(vectors[i], expected, atol=1e-12)
+    np.testing.assert_allclose(rot.quat_to_rotation_vector(-a), vectors, atol=1e-12)  # q and -q: one rotation
+    assert np.all(np.linalg.norm(vectors, axis=-1) <= np.pi + 1e-12)  # shortest arc
+    back = rot.quat_from_rotation_vector(vectors)
+    np.testing.assert_allclose(rot.quat_distance(back, a), 0.0, atol=1e-7)
+    np.testing.assert_allclose(rot.quat_from_rotation_vector(np.zeros((2, 3))), [[1.0, 0.0, 0.0, 0.0]] * 2)
+    np.testing.assert_allclose(rot.quat_to_rotation_vector(np.array([1.0, 0.0, 0.0, 0.0])), 0.0)
+
+
+def test_z_rotation_angle_of_a_rotation_about_z():
+    angle = np.array([0.3, -1.2, 2.9])
+    np.testing.assert_allclose(rot.z_rotation_angle(rot.quat_from_axis_angle([0, 0, 1], angle)), angle, atol=1e-12)
+
+
+def test_heading_about_y_for_a_y_up_world():
+    yaw = np.array([0.3, -2.0, 3.0])
+    turned = rot.quat_from_axis_angle([0.0, 1.0, 0.0], yaw)
+    np.testing.assert_allclose(rot.heading_angle_y_up(turned), yaw, atol=1e-12)
+    # pitching the body (about its own z, DeepMimic's right) tilts +x up but keeps the heading
+    leaned = rot.quat_multiply(turned, rot.quat_from_axis_angle([0.0, 0.0, 1.0], 0.4))
+    np.testing.assert_allclose(rot.heading_angle_y_up(leaned), yaw, atol=1e-12)
