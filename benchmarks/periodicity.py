@@ -1,7 +1,7 @@
 """Does window="auto" find the motion cycles? Detected cycle vs each clip's own loop length.
 
 For each DeepMimic clip (walk, jog, run, stealthy_walk, zombie_walk), estimated directly on
-the file's joint rotations (:func:`sb3_tempo.periodicity.estimate_cycle`): the detected
+the file's joint rotations (:func:`sb3_tempo.motion.periodicity.estimate_cycle`): the detected
 cycle in seconds, in frames at 30 Hz and at the clip's own rate, next to the clip's loop
 length (the sum of its frame durations), and their ratio (target: within 5%). The same
 clip replayed at 0.5x and 2x speed (frame durations scaled) must get 2x and 0.5x the
@@ -23,10 +23,9 @@ import json
 import time
 from pathlib import Path
 
-
-from sb3_tempo.deepmimic import DeepMimicMotion, load_motion_file
 from sb3_tempo.motion import MotionClip, load_motion
-from sb3_tempo.periodicity import auto_window, estimate_cycle
+from sb3_tempo.motion.deepmimic import DeepMimicMotion, load_motion_file
+from sb3_tempo.motion.periodicity import auto_window, estimate_cycle
 
 CONTROL_FREQ = 30.0
 SPEEDS = (0.5, 2.0)

@@ -1,9 +1,8 @@
-"""Tests of sb3_tempo.periodicity: cycle estimates on synthetic signals, looping clips, real clips."""
+"""Tests of sb3_tempo.motion.periodicity: cycle estimates on synthetic signals, looping clips, real clips."""
 
 from __future__ import annotations
 
 import dataclasses
-import importlib.util
 import json
 import logging
 from pathlib import Path
@@ -11,13 +10,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from helpers import load_benchmark
 from sb3_tempo import rotations as rot
-from sb3_tempo.deepmimic import load_motion_file
 from sb3_tempo.humanoid import NQ, NV
 from sb3_tempo.motion import MotionClip, load_motion
-from sb3_tempo.periodicity import CycleEstimate, auto_window, estimate_cycle
+from sb3_tempo.motion.deepmimic import load_motion_file
+from sb3_tempo.motion.periodicity import CycleEstimate, auto_window, estimate_cycle
 
-REPO_ROOT = Path(__file__).resolve().parent.parent
 DEEPMIMIC_NAMES = ("walk", "jog", "run", "stealthy_walk", "zombie_walk")
 
 
@@ -240,10 +239,7 @@ def test_auto_window_rounds_clips_and_explains(caplog, capsys):
 
 # ---------------------------------------------------------------- benchmark
 def test_benchmark_quick_json(deepmimic_dir):
-    spec = importlib.util.spec_from_file_location("periodicity_benchmark", REPO_ROOT / "benchmarks" / "periodicity.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    report = module.run_benchmark(Path(deepmimic_dir) / "motions", quick=True)
+    report = load_benchmark("periodicity").run_benchmark(Path(deepmimic_dir) / "motions", quick=True)
     json.dumps(report)
     rows = {row["name"]: row for row in report["clips"]}
     assert set(rows) >= {"walk", "zombie_walk"}

@@ -1,4 +1,4 @@
-"""Reference motion clips for the CMU humanoid and libraries of several clips.
+"""Reference motion clips for the CMU humanoid: :class:`MotionClip` and the packaged clips.
 
 A clip is stored as an ``.npz`` file written by ``sb3-tempo retarget``:
 
@@ -26,15 +26,15 @@ from __future__ import annotations
 import dataclasses
 import os
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 
-from sb3_tempo.humanoid import NQ, NV, STATE_SIZE
+from sb3_tempo.humanoid import NQ, NV
 from sb3_tempo.rotations import quat_normalize, quat_slerp
 
 _STRING_FIELDS = ("motion_type", "source", "source_sha256")
-_PACKAGED_NAMES = ("walk", "jog", "run")
+#: Names of the clips packaged in ``reference_motions/`` (see :func:`load_motion`).
+PACKAGED_MOTIONS: tuple[str, ...] = ("walk", "jog", "run")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -226,60 +226,6 @@ class MotionClip:
             raise ValueError(f"{path}: {exc}") from exc
 
 
-class MotionLibrary:
-    """Several clips with sampling weights.
-
-    :param clips: the clips.
-    :param weights: non-negative sampling weights, one per clip (default: uniform).
-    """
-
-    def __init__(self, clips: Sequence[MotionClip], weights: Sequence[float] | None = None) -> None:
-        if len(clips) == 0:
-            raise ValueError("clips: a MotionLibrary needs at least one clip")
-        w = np.ones(len(clips)) if weights is None else np.asarray(weights, dtype=np.float64)
-        if w.shape != (len(clips),):
-            raise ValueError(f"weights: expected {len(clips)} weights, got shape {w.shape}")
-        if np.any(~np.isfinite(w)) or np.any(w < 0) or w.sum() <= 0:
-            raise ValueError(f"weights: expected non-negative weights with a positive sum, got {w}")
-        self.clips: tuple[MotionClip, ...] = tuple(clips)
-        self.weights: np.ndarray = w / w.sum()
-
-    def __len__(self) -> int:
-        return len(self.clips)
-
-    def __getitem__(self, index: int) -> MotionClip:
-        return self.clips[index]
-
-    def sample(self, count: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-        """Draw ``count`` (clip index, time) pairs: clips by weight, times uniform in each clip.
-
-        :return: integer clip indices ``(count,)`` and times in seconds ``(count,)``.
-        """
-        indices = rng.choice(len(self.clips), size=count, p=self.weights)
-        durations = np.array([clip.duration for clip in self.clips])
-        times = rng.random(count) * durations[indices]
-        return indices, times
-
-    def sample_windows(
-        self, count: int, window: int, dt: float, rng: np.random.Generator
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """Draw ``count`` reference windows of ``window`` frames ``dt`` s apart.
-
-        :return: clip indices ``(count,)`` and states ``(count, window, 125)`` (float32).
-        """
-        indices, times = self.sample(count, rng)
-        states = np.empty((count, window, STATE_SIZE), dtype=np.float32)
-        for clip_index in np.unique(indices):
-            rows = np.flatnonzero(indices == clip_index)
-            states[rows] = self.clips[clip_index].window_states(times[rows], window, dt)
-        return indices, states
-
-    @classmethod
-    def from_names(cls, names: Sequence[str], weights: Sequence[float] | None = None) -> "MotionLibrary":
-        """Build a library from packaged names (``"walk"``) or ``.npz`` paths."""
-        return cls([load_motion(name) for name in names], weights)
-
-
 def reference_motions_dir() -> Path:
     """Return the folder holding the packaged reference clips.
 
@@ -289,7 +235,7 @@ def reference_motions_dir() -> Path:
     import sys
 
     candidates = [
-        Path(__file__).resolve().parent.parent / "reference_motions",
+        Path(__file__).resolve().parents[2] / "reference_motions",
         Path(sys.prefix) / "share" / "sb3_tempo" / "reference_motions",
     ]
     for candidate in candidates:
@@ -306,12 +252,12 @@ def load_motion(motion: str | os.PathLike | MotionClip) -> MotionClip:
     if isinstance(motion, MotionClip):
         return motion
     text = os.fspath(motion)
-    if text in _PACKAGED_NAMES:
+    if text in PACKAGED_MOTIONS:
         return MotionClip.load(reference_motions_dir() / f"{text}.npz")
     if text.endswith(".npz") or os.sep in text:
         return MotionClip.load(text)
     raise ValueError(
-        f"motion: unknown motion {text!r}; expected one of {', '.join(_PACKAGED_NAMES)} "
+        f"motion: unknown motion {text!r}; expected one of {', '.join(PACKAGED_MOTIONS)} "
         "or a path to a .npz clip written by `sb3-tempo retarget`"
     )
 

@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sb3_tempo import deepmimic
-from sb3_tempo.deepmimic import DeepMimicFormatError, forward_kinematics, load_character, load_motion_file
+from sb3_tempo.motion import deepmimic
+from sb3_tempo.motion.deepmimic import DeepMimicFormatError, forward_kinematics, load_character, load_motion_file
 
 THIGH = 0.421546
 SHIN = 0.40987

@@ -1,4 +1,4 @@
-"""MotionClip / MotionLibrary on small synthetic clips."""
+"""MotionClip / MotionLibrary (sb3_tempo.motion) on small synthetic clips."""
 
 from __future__ import annotations
 

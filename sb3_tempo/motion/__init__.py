@@ -1,0 +1,27 @@
+"""Reference motions: clips on the CMU humanoid, libraries of clips, and where clips come from.
+
+=====================  ===================================================================
+module                 what it holds
+=====================  ===================================================================
+:mod:`~.clip`          :class:`MotionClip` (one clip, time-based access, ``.npz`` files),
+                       :func:`load_motion` and the packaged clips
+:mod:`~.library`       :class:`MotionLibrary` (several clips with sampling weights)
+:mod:`~.deepmimic`     the DeepMimic ``humanoid3d`` motion and character reader
+:mod:`~.periodicity`   cycle lengths from a motion's own periodicity, :func:`auto_window`
+=====================  ===================================================================
+"""
+
+from sb3_tempo.motion.clip import PACKAGED_MOTIONS, MotionClip, load_motion, reference_motions_dir
+from sb3_tempo.motion.library import MotionLibrary
+from sb3_tempo.motion.periodicity import CycleEstimate, auto_window, estimate_cycle
+
+__all__ = [
+    "PACKAGED_MOTIONS",
+    "CycleEstimate",
+    "MotionClip",
+    "MotionLibrary",
+    "auto_window",
+    "estimate_cycle",
+    "load_motion",
+    "reference_motions_dir",
+]
