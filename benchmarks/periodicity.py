@@ -122,7 +122,7 @@ def run_benchmark(motions_dir: str | Path, quick: bool = False) -> dict:
     )
     report["all_within_tolerance"] = bool(max(report["max_error_to_loop"], report["max_speed_error_to_loop"]) <= TOLERANCE)
     if not quick:
-        from sb3_tempo.retarget import retarget_deepmimic
+        from sb3_tempo.motion.retarget import retarget_deepmimic
 
         started = time.perf_counter()
         retarget_deepmimic(motions_dir / "humanoid3d_walk.txt", fps=CONTROL_FREQ)

@@ -11,12 +11,18 @@ the loop seam step against the clip's largest frame-to-frame step, and frames so
 second. Baselines measured in the same run: the seam step of a naive loop of the unclosed
 source (frames 0..N-2 then frame 0 again) and the solve rate without warm starts (every
 frame from the neutral pose), reported as ratios.
+
+``--write-reference`` regenerates the packaged clips with the ``sb3-tempo retarget`` command
+(:func:`write_reference_motions`); it lives here, not in the library, so that no library
+module depends on the command line.
 """
 
 from __future__ import annotations
 
 import argparse
+import datetime
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -49,8 +55,8 @@ def measure_clip(deepmimic_dir: Path, name: str, fps: float, baseline_frames: in
     :param fps: output control rate.
     :param baseline_frames: frames solved cold for the no-warm-start baseline.
     """
-    from sb3_tempo import deepmimic, retarget
     from sb3_tempo.humanoid import make_model
+    from sb3_tempo.motion import deepmimic, retarget
 
     source = deepmimic_dir / "motions" / f"humanoid3d_{name}.txt"
     clip, report = retarget.retarget_deepmimic(source, fps=fps)
@@ -121,6 +127,88 @@ def measure_clip(deepmimic_dir: Path, name: str, fps: float, baseline_frames: in
     return result
 
 
+# ---------------------------------------------------------------------------- reference clips
+#: The packaged clips: output name -> DeepMimic motion file (relative to the DeepMimic folder).
+REFERENCE_SOURCES = {
+    "walk": "motions/humanoid3d_walk.txt",
+    "jog": "motions/humanoid3d_jog.txt",
+    "run": "motions/humanoid3d_run.txt",
+}
+
+
+def write_reference_motions(
+    deepmimic_dir: str | os.PathLike, out_dir: str | os.PathLike, fps: float = 30.0
+) -> dict:
+    """Regenerate ``walk/jog/run.npz`` and ``MANIFEST.json`` in ``out_dir`` with ``sb3-tempo retarget``.
+
+    Each clip is made by the command line itself (the command is recorded verbatim in the
+    manifest), so the files are reproducible from the shared DeepMimic data.
+
+    :param deepmimic_dir: the DeepMimic folder (``characters/``, ``motions/``, ``LICENSE``).
+    :param out_dir: where the clips and the manifest go.
+    :param fps: control rate of the clips.
+    :return: the manifest written.
+    """
+    from sb3_tempo import __version__
+    from sb3_tempo.cli import main as sb3_tempo_command
+    from sb3_tempo.motion import MotionClip
+
+    deepmimic_dir = Path(deepmimic_dir)
+    out_dir = Path(out_dir)
+    licence = _licence_line(deepmimic_dir / "LICENSE")
+    clips = []
+    for name, relative in REFERENCE_SOURCES.items():
+        source = deepmimic_dir / relative
+        output = out_dir / f"{name}.npz"
+        argv = ["retarget", _display_path(source), "-o", _display_path(output), "--fps", f"{fps:g}"]
+        status = sb3_tempo_command(argv)
+        if status != 0:
+            raise RuntimeError(f"sb3-tempo {' '.join(argv)} failed with status {status}")
+        clip = MotionClip.load(output)
+        clips.append(
+            {
+                "file": output.name,
+                "motion_type": clip.motion_type,
+                "source": f"{deepmimic_dir.name}/{relative}",
+                "source_sha256": clip.source_sha256,
+                "licence": licence,
+                "command": "sb3-tempo " + " ".join(argv),
+                "frames": clip.num_frames,
+                "fps": clip.fps,
+                "cycle_seconds": clip.duration,
+                "cycle_offset_m": [round(float(v), 6) for v in clip.cycle_offset],
+            }
+        )
+    manifest = {
+        "generator": f"sb3-tempo {__version__}",
+        "sb3_tempo_version": __version__,
+        "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
+        "regenerate": "python benchmarks/retarget_quality.py --write-reference",
+        "clips": clips,
+    }
+    (out_dir / "MANIFEST.json").write_text(json.dumps(manifest, indent=2) + "\n")
+    return manifest
+
+
+def _licence_line(path: Path) -> str:
+    copyright_line = ""
+    if path.is_file():
+        for line in path.read_text().splitlines():
+            if line.strip().lower().startswith("copyright"):
+                copyright_line = line.strip()
+                break
+    text = "MIT, DeepMimic, see ../shared/deepmimic/LICENSE"
+    return f"{text} ({copyright_line})" if copyright_line else text
+
+
+def _display_path(path: Path) -> str:
+    """``path`` relative to the working directory when it is below it or a sibling, else absolute."""
+    try:
+        return os.path.relpath(path)
+    except ValueError:
+        return str(path)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the benchmark; returns the process exit status."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -137,10 +225,6 @@ def main(argv: list[str] | None = None) -> int:
         return 2
 
     if args.write_reference:
-        import os
-
-        from sb3_tempo.retarget import write_reference_motions
-
         os.chdir(REPO_ROOT)  # the manifest records repository-relative commands
         manifest = write_reference_motions(os.path.relpath(args.deepmimic_dir), "reference_motions", fps=args.fps)
         print(json.dumps(manifest, indent=2))

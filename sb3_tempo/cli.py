@@ -55,9 +55,20 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _retarget(args: argparse.Namespace) -> int:
-    from sb3_tempo.retarget import cli_retarget
+    """``sb3-tempo retarget SOURCE -o OUT.npz [--fps] [--motion-type] [--character]``."""
+    import numpy as np
 
-    return cli_retarget(args)
+    from sb3_tempo.motion.retarget import retarget_to_file
+
+    clip, report = retarget_to_file(
+        args.source, args.output, fps=args.fps, motion_type=args.motion_type, character=args.character
+    )
+    print(
+        f"{args.output}: {clip.motion_type}, {clip.num_frames} frames at {clip.fps:g} fps, "
+        f"{clip.duration:.3f} s per cycle, {np.linalg.norm(clip.cycle_offset):.3f} m per cycle"
+    )
+    print(report.summary())
+    return 0
 
 
 def _render(args: argparse.Namespace) -> int:

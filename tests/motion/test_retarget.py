@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import hashlib
-import importlib.util
 import json
 from pathlib import Path
 
@@ -11,13 +10,12 @@ import mujoco
 import numpy as np
 import pytest
 
-from sb3_tempo import deepmimic, retarget
+from helpers import load_benchmark
 from sb3_tempo.cli import main as cli_main
 from sb3_tempo.humanoid import HINGE_NAMES, make_model
-from sb3_tempo.motion import MotionClip, load_motion, reference_motions_dir
-from sb3_tempo.rotations import quat_distance, quat_from_axis_angle, quat_multiply
+from sb3_tempo.motion import MotionClip, deepmimic, load_motion, reference_motions_dir, retarget
+from sb3_tempo.rotations import heading_angle_y_up, quat_distance, quat_from_axis_angle, quat_multiply
 
-REPO_ROOT = Path(__file__).resolve().parent.parent
 #: DeepMimic root distance per cycle (m) from the source files.
 SOURCE_DISTANCE = {"walk": 1.23859, "jog": 2.33294, "run": 2.84544}
 
@@ -28,8 +26,13 @@ def model() -> mujoco.MjModel:
 
 
 @pytest.fixture(scope="module")
-def walk(deepmimic_dir: Path) -> tuple[MotionClip, retarget.RetargetReport]:
-    return retarget.retarget_deepmimic(deepmimic_dir / "motions" / "humanoid3d_walk.txt", fps=30.0)
+def walk_file(deepmimic_dir: Path, tmp_path_factory) -> Path:
+    return tmp_path_factory.mktemp("retarget") / "walk.npz"
+
+
+@pytest.fixture(scope="module")
+def walk(deepmimic_dir: Path, walk_file: Path) -> tuple[MotionClip, retarget.RetargetReport]:
+    return retarget.retarget_to_file(deepmimic_dir / "motions" / "humanoid3d_walk.txt", walk_file, fps=30.0)
 
 
 # ---------------------------------------------------------------------------- unit: solver
@@ -158,6 +161,15 @@ def test_walk_retarget_meets_the_quality_targets(walk) -> None:
     assert clip.loop and clip.motion_type == "walk" and clip.source == "humanoid3d_walk.txt"
 
 
+def test_retarget_to_file_saves_the_clip_it_returns(walk, walk_file: Path) -> None:
+    clip, _ = walk
+    saved = MotionClip.load(walk_file)
+    np.testing.assert_array_equal(saved.qvel, clip.qvel)
+    np.testing.assert_array_equal(saved.cycle_offset, clip.cycle_offset)
+    np.testing.assert_allclose(saved.qpos, clip.qpos, rtol=0, atol=1e-15)  # loading re-normalises the root quaternion
+    assert (saved.fps, saved.loop, saved.motion_type, saved.source_sha256) == (clip.fps, clip.loop, "walk", clip.source_sha256)
+
+
 def test_walk_clip_has_one_cycle_at_any_rate(walk, deepmimic_dir: Path) -> None:
     clip, report = walk
     cycle = 38 * 0.033332
@@ -235,10 +247,7 @@ def test_manifest_lists_the_clips_with_licence_and_command() -> None:
 
 
 def test_benchmark_quick_mode_prints_json(deepmimic_dir: Path, capsys) -> None:
-    spec = importlib.util.spec_from_file_location("retarget_quality", REPO_ROOT / "benchmarks" / "retarget_quality.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    assert module.main(["--quick", "--json", "--deepmimic-dir", str(deepmimic_dir)]) == 0
+    assert load_benchmark("retarget_quality").main(["--quick", "--json", "--deepmimic-dir", str(deepmimic_dir)]) == 0
     result = json.loads(capsys.readouterr().out)
     walk = result["clips"]["walk"]
     assert walk["leg_error_mean_cm"] < 1.0 and walk["seam_step_rad"] <= walk["max_frame_step_rad"]
@@ -246,30 +255,58 @@ def test_benchmark_quick_mode_prints_json(deepmimic_dir: Path, capsys) -> None:
     assert set(walk["keypoints_cm"]) == set(retarget.KEYPOINTS)
 
 
-def test_contact_pins_hold_a_sliding_foot_still() -> None:
-    count = 13  # a closed loop: frame 12 repeats frame 0 one cycle on
+def _sliding_heel_targets() -> tuple[retarget.KeypointTargets, np.ndarray, dict[str, np.ndarray]]:
+    """A closed 13-frame loop (frame 12 repeats frame 0 one cycle on, 1.2 m along x) whose left
+    heel slides during a contact phase across the seam; the left leg is bent forward in x-z."""
+    count = 13
     times = np.arange(count) / 12.0
-    offset = np.array([1.2, 0.0])
     xy = np.stack([1.2 * times + 0.05 * np.sin(2 * np.pi * times), np.zeros(count)], axis=1)
-    contact = np.zeros(count, dtype=bool)
-    contact[[11, 12, 0, 1, 2]] = True  # a contact phase across the seam
-    xy[[11, 12, 0, 1, 2], 0] = [1.2 * 11 / 12 - 0.05, 1.2 - 0.1, -0.1, -0.08, -0.06]  # the foot slides
-    shift = retarget._pin_shift(xy, contact, offset, loop=True, blend_frames=2)
-    pinned = xy + shift
-    walked = np.r_[pinned[11, 0] - 1.2, pinned[0, 0], pinned[1, 0], pinned[2, 0]]
+    sliding = [11, 12, 0, 1, 2]
+    xy[sliding, 0] = [1.2 * 11 / 12 - 0.05, 1.2 - 0.1, -0.1, -0.08, -0.06]
+    positions = {name: np.zeros((count, 3)) for name in retarget.KEYPOINTS}
+    positions["lhip"] = np.column_stack([xy, np.full(count, 1.0)])
+    positions["lankle"] = np.column_stack([xy, np.full(count, 0.2)])
+    positions["lknee"] = positions["lhip"] + [0.3, 0.0, -0.4]
+    targets = retarget.KeypointTargets(
+        positions=positions, orientations={}, cycle_offset=np.array([1.2, 0.0, 0.0]), times=times
+    )
+    heel = np.zeros(count, dtype=bool)
+    heel[sliding] = True
+    contact = {part: np.zeros(count, dtype=bool) for part in ("lheel", "ltoes", "rheel", "rtoes")}
+    contact["lheel"] = heel
+    return targets, xy, contact
+
+
+def _skeleton(thigh: float = 0.45, shin: float = 0.45) -> retarget.CMUSkeleton:
+    return retarget.CMUSkeleton(lengths={"thigh": thigh, "shin": shin}, offsets={}, foot_pitch=0.0)
+
+
+def test_lock_contact_feet_holds_a_sliding_heel_still() -> None:
+    targets, xy, contact = _sliding_heel_targets()
+    locked, largest = retarget.lock_contact_feet(targets, contact, _skeleton(), loop=True, blend_frames=2)
+    ankle = locked.positions["lankle"]
+    walked = np.r_[ankle[11, 0] - 1.2, ankle[0, 0], ankle[1, 0], ankle[2, 0]]
     np.testing.assert_allclose(walked, walked[0], atol=1e-12)  # one spot for the whole phase
-    np.testing.assert_allclose(pinned[12], pinned[0] + offset)  # still a closed loop
-    np.testing.assert_allclose(shift[5:9], 0.0)  # swing frames far from contact are untouched
+    np.testing.assert_allclose(ankle[12], ankle[0] + targets.cycle_offset)  # still a closed loop
+    np.testing.assert_allclose(ankle[:, 2], 0.2)  # pins move feet horizontally only
+    np.testing.assert_allclose(ankle[5:9, :2], xy[5:9])  # swing frames far from contact are untouched
+    shift = ankle[:, :2] - xy
     assert 0.0 < np.abs(shift[3, 0]) < np.abs(shift[2, 0])  # faded out after the phase
+    assert largest == pytest.approx(np.linalg.norm(shift, axis=1).max())
+    np.testing.assert_array_equal(locked.positions["ltoe"], targets.positions["ltoe"])  # toes not in contact
+    np.testing.assert_array_equal(targets.positions["lankle"][:, :2], xy)  # the input is not modified
 
 
-def test_knee_between_keeps_bone_lengths_and_bend_plane() -> None:
-    hip = np.array([[0.0, 0.0, 1.0]])
-    ankle = np.array([[0.1, 0.0, 0.2]])
-    old_knee = np.array([[0.3, 0.0, 0.6]])
-    knee = retarget._knee_between(hip, ankle, old_knee, 0.45, 0.45)
-    assert np.linalg.norm(knee - hip) == pytest.approx(0.45) and np.linalg.norm(ankle - knee) == pytest.approx(0.45)
-    assert knee[0, 1] == pytest.approx(0.0) and knee[0, 0] > 0.05  # same plane, bent forward
+def test_lock_contact_feet_keeps_bone_lengths_and_bend_plane() -> None:
+    targets, _, contact = _sliding_heel_targets()
+    locked, _ = retarget.lock_contact_feet(targets, contact, _skeleton(0.45, 0.45), loop=True)
+    hip, knee, ankle = (locked.positions[name] for name in ("lhip", "lknee", "lankle"))
+    np.testing.assert_allclose(np.linalg.norm(knee - hip, axis=1), 0.45)
+    np.testing.assert_allclose(np.linalg.norm(ankle - knee, axis=1), 0.45)
+    np.testing.assert_allclose(knee[:, 1], 0.0, atol=1e-12)  # the old knee's (x-z) plane
+    leg = (ankle - hip) / np.linalg.norm(ankle - hip, axis=1, keepdims=True)
+    bend = (knee - hip) - np.sum((knee - hip) * leg, axis=1, keepdims=True) * leg
+    assert np.all(bend[:, 0] > 0.05)  # still bent forward, like the old knee
 
 
 def test_smooth_yaw_removes_a_one_frame_heading_jump() -> None:
@@ -280,7 +317,7 @@ def test_smooth_yaw_removes_a_one_frame_heading_jump() -> None:
     tilt = quat_from_axis_angle(np.array([0.0, 0.0, 1.0]), 0.1)  # keep a lean about DeepMimic's z
     rotations = quat_multiply(quat_from_axis_angle(np.array([0.0, 1.0, 0.0]), yaw), tilt)
     smooth = retarget.smooth_yaw(rotations, times, harmonics=3)
-    heading = np.unwrap(retarget._heading_about(smooth, np.array([0.0, 1.0, 0.0])))
+    heading = np.unwrap(heading_angle_y_up(smooth))
     assert np.max(np.abs(np.diff(heading))) < np.radians(3.0)  # the raw jump is 7+ degrees
     assert heading[-1] == pytest.approx(heading[0])  # periodic
     lean = quat_distance(smooth, quat_from_axis_angle(np.array([0.0, 1.0, 0.0]), heading))
