@@ -72,15 +72,30 @@ def _retarget(args: argparse.Namespace) -> int:
 
 
 def _render(args: argparse.Namespace) -> int:
+    """``sb3-tempo render CLIP -o out.png|out.gif`` or ``sb3-tempo render --model model.zip -o out.gif``."""
     if args.model is not None:
         if args.clip:
             raise ValueError("clip: give either a clip or --model, not both (use --motion to pick the policy's clip)")
-        from sb3_tempo.render_policy import cli_render_policy
+        from sb3_tempo.render_policy import render_policy
 
-        return cli_render_policy(args)
-    from sb3_tempo.render import cli_render
+        path = render_policy(
+            args.model,
+            args.output,
+            motion=args.motion,
+            seconds=5.0 if args.seconds is None else args.seconds,
+            width=args.width,
+            height=args.height,
+        )
+    else:
+        if not args.clip:
+            raise ValueError("clip: give a clip name (walk, jog, run) or a .npz path")
+        from sb3_tempo.render import render_clip
 
-    return cli_render(args)
+        path = render_clip(
+            args.clip, args.output, frames=args.frames, seconds=args.seconds, width=args.width, height=args.height
+        )
+    print(f"wrote {path}")
+    return 0
 
 
 def _train(args: argparse.Namespace) -> int:

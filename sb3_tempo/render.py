@@ -10,10 +10,11 @@ before ``mujoco`` is imported (the test suite does).
 
 from __future__ import annotations
 
-import argparse
 import math
 import os
 from pathlib import Path
+from types import ModuleType
+
 import mujoco
 import numpy as np
 
@@ -157,7 +158,7 @@ def render_clip(
         if not rate > 0:
             raise ValueError(f"fps: expected a positive GIF frame rate, got {fps!r}")
         times = np.arange(max(1, int(round(seconds * rate)))) / rate
-    imageio = _import_imageio()
+    imageio = import_imageio()
     pictures = _render_poses(clip.qpos_at(times), width, height)
     out_path.parent.mkdir(parents=True, exist_ok=True)
     if suffix == ".png":
@@ -184,7 +185,8 @@ def _render_poses(qpos: np.ndarray, width: int, height: int) -> list[np.ndarray]
     return pictures
 
 
-def _import_imageio():
+def import_imageio() -> ModuleType:
+    """Return ``imageio.v2``, or raise an ImportError that names the ``media`` extra to install."""
     try:
         import imageio.v2 as imageio
     except ImportError as exc:
@@ -214,23 +216,4 @@ def check_image_size(
             raise ValueError(f"{name}: expected 1..{limit} pixels (the model's offscreen buffer), got {value!r}")
 
 
-def cli_render(args: argparse.Namespace) -> int:
-    """Run ``sb3-tempo render CLIP -o out.png|out.gif``; returns the exit status.
-
-    :param args: parsed arguments with ``clip``, ``output``, ``frames``, ``seconds``, ``width``, ``height``.
-    """
-    if not args.clip:
-        raise ValueError("clip: give a clip name (walk, jog, run) or a .npz path")
-    path = render_clip(
-        args.clip,
-        args.output,
-        frames=args.frames,
-        seconds=args.seconds,
-        width=args.width,
-        height=args.height,
-    )
-    print(f"wrote {path}")
-    return 0
-
-
-__all__ = ["HumanoidRenderer", "check_image_size", "cli_render", "render_clip", "side_azimuth"]
+__all__ = ["HumanoidRenderer", "check_image_size", "import_imageio", "render_clip", "side_azimuth"]

@@ -12,7 +12,6 @@ Rendering needs an OpenGL backend: set ``MUJOCO_GL=egl`` on a machine without a 
 
 from __future__ import annotations
 
-import argparse
 import math
 import os
 import warnings
@@ -158,29 +157,12 @@ def render_policy(
                 obs, _ = env.reset()
     finally:
         env.close()
-    from sb3_tempo.render import _import_imageio
+    from sb3_tempo.render import import_imageio
 
-    imageio = _import_imageio()
+    imageio = import_imageio()
     out_path.parent.mkdir(parents=True, exist_ok=True)
     imageio.mimsave(out_path, frames, duration=1000.0 * every / control_freq, loop=0)
     return out_path
 
 
-def cli_render_policy(args: argparse.Namespace) -> int:
-    """Run ``sb3-tempo render --model model.zip -o out.gif [--motion run] [--seconds 5]``.
-
-    :param args: parsed arguments with ``model``, ``output``, ``motion``, ``seconds``, ``width``, ``height``.
-    """
-    path = render_policy(
-        args.model,
-        args.output,
-        motion=getattr(args, "motion", None),
-        seconds=5.0 if args.seconds is None else args.seconds,
-        width=args.width,
-        height=args.height,
-    )
-    print(f"wrote {path}")
-    return 0
-
-
-__all__ = ["cli_render_policy", "load_policy_model", "motion_from_tempo_file", "render_policy"]
+__all__ = ["load_policy_model", "motion_from_tempo_file", "render_policy"]
