@@ -1,0 +1,77 @@
+"""Import structure: every sb3_tempo module imports, none depends on the command line, old paths still work."""
+
+from __future__ import annotations
+
+import ast
+import importlib
+import importlib.util
+import pkgutil
+import subprocess
+import sys
+from pathlib import Path
+
+import sb3_tempo
+
+PACKAGE_DIR = Path(sb3_tempo.__file__).resolve().parent
+
+
+def _module_names() -> list[str]:
+    return sorted(info.name for info in pkgutil.walk_packages([str(PACKAGE_DIR)], prefix="sb3_tempo."))
+
+
+def _imported_modules(path: Path, module: str) -> set[str]:
+    """Every module an ``import`` statement in ``path`` names, lazy imports inside functions included."""
+    package = module if path.name == "__init__.py" else module.rpartition(".")[0]
+    found: set[str] = set()
+    for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+        if isinstance(node, ast.Import):
+            found.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            base = importlib.util.resolve_name("." * node.level + (node.module or ""), package) if node.level else node.module
+            found.add(base)
+            found.update(f"{base}.{alias.name}" for alias in node.names)
+    return found
+
+
+def test_every_module_imports() -> None:
+    names = _module_names()
+    assert {"sb3_tempo.cli", "sb3_tempo.motion.clip", "sb3_tempo.motion.retarget.pipeline"} <= set(names)
+    for name in names:
+        importlib.import_module(name)
+
+
+def test_no_library_module_imports_the_command_line() -> None:
+    offenders = {}
+    for name in _module_names():
+        if name == "sb3_tempo.cli":
+            continue
+        spec = importlib.util.find_spec(name)
+        imported = _imported_modules(Path(spec.origin), name)
+        if "sb3_tempo.cli" in imported:
+            offenders[name] = spec.origin
+    assert not offenders, f"library modules import sb3_tempo.cli (an import cycle): {offenders}"
+
+
+def test_importing_the_library_leaves_the_command_line_unloaded() -> None:
+    code = (
+        "import importlib, pkgutil, sys, sb3_tempo\n"
+        "names = [i.name for i in pkgutil.walk_packages(sb3_tempo.__path__, 'sb3_tempo.') if i.name != 'sb3_tempo.cli']\n"
+        "for name in names: importlib.import_module(name)\n"
+        "sys.exit(1 if 'sb3_tempo.cli' in sys.modules else 0)\n"
+    )
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr[-2000:] or "sb3_tempo.cli was imported by a library module"
+
+
+def test_old_module_paths_re_export_the_moved_code() -> None:
+    from sb3_tempo import deepmimic, periodicity, retarget
+    from sb3_tempo.motion import deepmimic as moved_deepmimic
+    from sb3_tempo.motion import periodicity as moved_periodicity
+    from sb3_tempo.motion import retarget as moved_retarget
+
+    assert deepmimic.load_motion_file is moved_deepmimic.load_motion_file
+    assert deepmimic.DeepMimicMotion is moved_deepmimic.DeepMimicMotion
+    assert periodicity.estimate_cycle is moved_periodicity.estimate_cycle
+    assert periodicity.auto_window is moved_periodicity.auto_window
+    for name in moved_retarget.__all__:
+        assert getattr(retarget, name) is getattr(moved_retarget, name), name
