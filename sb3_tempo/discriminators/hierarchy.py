@@ -213,6 +213,13 @@ class TempoDiscriminator(Discriminator):
         # float32 logits: with bfloat16 nets the outputs and the weighted sum keep full precision
         return [(head, rows, nets[head.name](value.to(cast)).float()) for head, rows, value in inputs]
 
+    def level_inputs(self, states: np.ndarray | torch.Tensor, clip_indices: ClipIndices = None) -> dict[str, torch.Tensor]:
+        """Every head's normalised input ``(rows, w * F)`` for windows ``(B, >= max_window, state_size)``,
+        keyed by head name (a routed head's rows are its clips' windows, in batch order)."""
+        x = self._check_states(states, "states")
+        clips = self._check_clips(clip_indices, x.shape[0], "clip_indices")
+        return {head.name: value for head, _, value in head_inputs(self.heads, self.normalizers, self._window_source(x), clips)}
+
     # ------------------------------------------------------------------ inference
     def forward(self, states: np.ndarray | torch.Tensor, clip_indices: ClipIndices = None) -> dict[str, torch.Tensor]:
         """Score windows whose LAST row is the frame being scored (with gradients).

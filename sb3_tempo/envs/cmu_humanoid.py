@@ -16,12 +16,12 @@ import mujoco
 import numpy as np
 from gymnasium import spaces
 
-from sb3_tempo.humanoid import NQ, NUM_HINGES, NV, ROOT_QPOS, ROOT_QVEL, make_model, mj_name
+from sb3_tempo.character import CMU_HUMANOID, CharacterSpec
+from sb3_tempo.humanoid import make_model
 from sb3_tempo.motion import MotionClip, MotionLibrary, load_motion
 from sb3_tempo.render import check_image_size
 from sb3_tempo.rotations import heading_angle, quat_from_yaw, quat_multiply
 
-ROOT_FORWARD = np.array([0.0, 0.0, 1.0])  # the CMU root body faces its local +z
 END_EFFECTORS = ("lhand", "rhand", "lfoot", "rfoot", "head")
 FOOT_BODIES = ("lfoot", "rfoot", "ltoes", "rtoes")  # the bodies allowed to touch the floor
 FLOOR_GEOM = "groundplane"
@@ -179,6 +179,10 @@ class CMUHumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
         self.reference_offset = float(reference_offset)
         self.metadata = {**self.metadata, "render_fps": self._control_freq}
 
+        #: The character's facts (:class:`~sb3_tempo.character.CharacterSpec`), read by features,
+        #: discriminators and wrappers.
+        self.character: CharacterSpec = CMU_HUMANOID
+        self._root_forward = np.eye(3)[self.character.forward_axis]
         self.model = make_model(timestep=physics_timestep)
         self.servo_stiffness_scale = _positive(servo_stiffness_scale, "servo_stiffness_scale")
         self.servo_damping_ratio = (
@@ -192,15 +196,15 @@ class CMUHumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
         self._index_model()
         self._init_servo_mapping()
 
-        obs_size = 1 + 3 + 3 + 3 + NUM_HINGES + NUM_HINGES + 3 * len(END_EFFECTORS)
+        obs_size = 1 + 3 + 3 + 3 + self.character.num_hinges + self.character.num_hinges + 3 * len(END_EFFECTORS)
         obs_size += 2 if self.observe_phase else 0
         self.observation_space = spaces.Box(-np.inf, np.inf, shape=(obs_size,), dtype=np.float32)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(self.model.nu,), dtype=np.float32)
         self._obs = np.zeros(obs_size, dtype=np.float64)
-        self._hinge_error = np.zeros(NUM_HINGES)
+        self._hinge_error = np.zeros(self.character.num_hinges)
         # obs[0] is the root height and the end effectors' z are relative to the root
         head = END_EFFECTORS.index("head")
-        self._head_z_index = 10 + 2 * NUM_HINGES + 3 * head + 2
+        self._head_z_index = 10 + 2 * self.character.num_hinges + 3 * head + 2
 
         # Episode state.
         self._step_count = 0
@@ -209,8 +213,8 @@ class CMUHumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
         self._offset = np.zeros(3)
         self._frame_quat = np.array([1.0, 0.0, 0.0, 0.0])
         self._chunk_start = 0
-        self._ref_qpos = np.zeros((0, NQ))
-        self._ref_qvel = np.zeros((0, NV))
+        self._ref_qpos = np.zeros((0, self.character.nq))
+        self._ref_qvel = np.zeros((0, self.character.nv))
         self._ref_root: list[list[float]] = []
         self._ref_velocity: list[list[float]] = []
         self._renderer = None
@@ -219,7 +223,7 @@ class CMUHumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
     # ------------------------------------------------------------------ setup
     def _index_model(self) -> None:
         model = self.model
-        body = lambda name: mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, mj_name(name))  # noqa: E731
+        body = lambda name: mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, self.character.mj_name(name))  # noqa: E731
         self._root_body = body("root")
         self._end_effector_bodies = np.array([body(name) for name in END_EFFECTORS])
         floor = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, FLOOR_GEOM)
@@ -244,10 +248,10 @@ class CMUHumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
         self._qvel = data.qvel
         self._xpos = data.xpos
         self._root_xmat = data.xmat[self._root_body]  # (9,) body-to-world, row-major
-        self._hinge_qpos = data.qpos[ROOT_QPOS:]
-        self._hinge_qvel = data.qvel[ROOT_QVEL:]
-        self._root_qpos = data.qpos[:ROOT_QPOS]
-        self._root_qvel = data.qvel[:ROOT_QVEL]
+        self._hinge_qpos = data.qpos[self.character.root_qpos:]
+        self._hinge_qvel = data.qvel[self.character.root_qvel:]
+        self._root_qpos = data.qpos[:self.character.root_qpos]
+        self._root_qvel = data.qvel[:self.character.root_qvel]
 
     def _init_servo_mapping(self) -> None:
         """Precompute the affine map between hinge target angles and actuator controls."""
@@ -256,7 +260,7 @@ class CMUHumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
         if np.any(model.jnt_type[joint_ids] != mujoco.mjtJoint.mjJNT_HINGE):
             raise RuntimeError("every CMU humanoid actuator should drive one hinge")
         # hinge index (HINGE_NAMES order) driven by each actuator
-        self._actuator_hinge = model.jnt_qposadr[joint_ids] - ROOT_QPOS
+        self._actuator_hinge = model.jnt_qposadr[joint_ids] - self.character.root_qpos
         gain = model.actuator_gainprm[:, 0].copy()
         kp = -model.actuator_biasprm[:, 1].copy()
         bias0 = model.actuator_biasprm[:, 0].copy()
@@ -266,7 +270,7 @@ class CMUHumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
         self._ctrl_scale = kp / gain
         self._ctrl_shift = -bias0 / gain
         self.actuator_names = tuple(
-            mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_ACTUATOR, i)[len("walker/"):] for i in range(model.nu)
+            mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_ACTUATOR, i)[len(self.character.body_prefix):] for i in range(model.nu)
         )
 
     # ------------------------------------------------------------------ properties
@@ -322,8 +326,8 @@ class CMUHumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
         :param hinge_angles: ``(..., 56)`` target angles in rad, :data:`HINGE_NAMES` order.
         """
         angles = np.asarray(hinge_angles, dtype=np.float64)
-        if angles.shape[-1:] != (NUM_HINGES,):
-            raise ValueError(f"hinge_angles: expected shape (..., {NUM_HINGES}), got {angles.shape}")
+        if angles.shape[-1:] != (self.character.num_hinges,):
+            raise ValueError(f"hinge_angles: expected shape (..., {self.character.num_hinges}), got {angles.shape}")
         ctrl = angles[..., self._actuator_hinge] * self._ctrl_scale + self._ctrl_shift
         return np.clip(ctrl, -1.0, 1.0).astype(np.float32)
 
@@ -343,7 +347,7 @@ class CMUHumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
         """
         ahead = self._control_dt if lookahead is None else float(lookahead)
         qpos, _ = self.reference_state(self.time_since_reset + ahead)
-        return self.hinge_pose_to_action(qpos[ROOT_QPOS:])
+        return self.hinge_pose_to_action(qpos[self.character.root_qpos:])
 
     # ------------------------------------------------------------------ reference
     def reference_state(self, time_since_reset: float | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -374,13 +378,13 @@ class CMUHumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
         """Precompute the reference pose and heading-frame velocity for the next control steps."""
         times = (first_step + np.arange(_REFERENCE_CHUNK)) * self._control_dt
         qpos, qvel = self.reference_state(times)
-        yaw = heading_angle(qpos[:, 3:7], ROOT_FORWARD)
+        yaw = heading_angle(qpos[:, 3:7], self._root_forward)
         c, s = np.cos(yaw), np.sin(yaw)
         velocity = np.stack([c * qvel[:, 0] + s * qvel[:, 1], -s * qvel[:, 0] + c * qvel[:, 1]], axis=1)
         self._chunk_start = first_step
         self._ref_qpos = qpos
         self._ref_qvel = qvel
-        self._ref_root = qpos[:, :ROOT_QPOS].tolist()  # Python floats for the per-step pose error
+        self._ref_root = qpos[:, :self.character.root_qpos].tolist()  # Python floats for the per-step pose error
         self._ref_velocity = velocity.tolist()
 
     # ------------------------------------------------------------------ gym API
@@ -417,7 +421,7 @@ class CMUHumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
         mujoco.mj_resetData(model, data)
         data.qpos[:] = self._ref_qpos[0]
         data.qvel[:] = self._ref_qvel[0]
-        ctrl = self.hinge_pose_to_action(self._ref_qpos[0, ROOT_QPOS:])
+        ctrl = self.hinge_pose_to_action(self._ref_qpos[0, self.character.root_qpos:])
         data.ctrl[:] = ctrl
         if model.na:
             data.act[:] = ctrl  # the servos' filter starts settled on the reset pose
@@ -452,7 +456,7 @@ class CMUHumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
     # 3-D maths in plain Python: a handful of numpy calls per step instead of dozens.
     def _observation(self) -> np.ndarray:
         """Fill the observation buffer (which :meth:`_has_fallen` and :meth:`_reward` read) and return a copy."""
-        obs, n = self._obs, NUM_HINGES
+        obs, n = self._obs, self.character.num_hinges
         r00, r01, r02, r10, r11, r12, r20, r21, r22 = self._root_xmat.tolist()
         vx, vy, vz, wx, wy, wz = self._root_qvel.tolist()
         norm = math.hypot(r02, r12)  # the root's forward axis (local +z) in world x, y
@@ -499,8 +503,8 @@ class CMUHumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
         chord = math.sqrt((qw - sign * rw) ** 2 + (qx - sign * rqx) ** 2 + (qy - sign * rqy) ** 2 + (qz - sign * rqz) ** 2)
         root_rot = 4.0 * math.asin(min(0.5 * chord, 1.0))
         error = self._hinge_error
-        np.subtract(self._hinge_qpos, self._ref_qpos[k, ROOT_QPOS:], out=error)
-        joints = float(np.abs(error, out=error).sum()) / NUM_HINGES
+        np.subtract(self._hinge_qpos, self._ref_qpos[k, self.character.root_qpos:], out=error)
+        joints = float(np.abs(error, out=error).sum()) / self.character.num_hinges
         w_pos, w_rot, w_joints = POSE_ERROR_WEIGHTS
         return {
             "qpos": self._qpos.copy(),
@@ -551,7 +555,7 @@ class CMUHumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
         lookat = np.array([root[0], root[1], 0.9])
         ghost = None
         if self.render_reference:
-            yaw = float(heading_angle(ref_qpos[3:7], ROOT_FORWARD))
+            yaw = float(heading_angle(ref_qpos[3:7], self._root_forward))
             left = self.reference_offset * np.array([-math.sin(yaw), math.cos(yaw), 0.0])
             ghost = ref_qpos.copy()
             ghost[:3] += left
