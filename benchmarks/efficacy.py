@@ -1,0 +1,308 @@
+"""Does the policy learn to move like the clip? Configurations x seeds trained under a recipe.
+
+Every run trains PPO under one discriminator configuration (or the dense ``tracking`` reward,
+the yardstick) with a recipe (:mod:`sb3_tempo.recipes`), and every ``--eval-every`` steps
+plays ``--eval-episodes`` episodes from fixed evaluation seeds with deterministic actions
+(:func:`sb3_tempo.evaluation.evaluate_policy`): mean and max episode length, pose error over
+the first second and over whole episodes, the style reward on its own, and the gait period
+against the clip's. Writes, under ``--out``:
+
+* ``runs/<config>-seed<k>.json``: the run's curve (written after every evaluation) and wall time;
+* ``summary.json`` and ``table.md``: per configuration, mean and spread over seeds;
+* ``curves.png``: episode length and pose error against steps, one line per configuration;
+* ``best/``: the best run's ``model.zip``, ``tempo.pt``, ``vecnormalize.pkl`` (and ``best.gif``
+  beside the reference when rendering works).
+
+    python benchmarks/efficacy.py --configs tracking run4 run0 --seeds 0 1 2 --steps 2000000
+    python benchmarks/efficacy.py --quick          # a few thousand steps, what the tests run
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+RESULTS = Path(__file__).resolve().parent / "results" / "efficacy"
+EVAL_SEED_BASE = 10_000
+
+
+class TrackingReward(gym.Wrapper):
+    """The yardstick: 0.6 exp(-8 j^2) + 0.2 exp(-2 r^2) + 0.2 exp(-4 p^2) from the pose-error
+    parts (joints, root rotation, root position), 0 on a fall."""
+
+    def step(self, action):
+        obs, _, terminated, truncated, info = self.env.step(action)
+        j, r, p = (info[f"pose_error/{key}"] for key in ("joints", "root_rot", "root_pos"))
+        reward = 0.0 if terminated else 0.6 * math.exp(-8 * j * j) + 0.2 * math.exp(-2 * r * r) + 0.2 * math.exp(-4 * p * p)
+        return obs, reward, terminated, truncated, info
+
+
+def run_one(config_name: str, seed: int, args: argparse.Namespace, out: Path) -> dict[str, Any]:
+    """Train one configuration with one seed, evaluating as it goes; return its result dict."""
+    import torch
+    from stable_baselines3.common.callbacks import BaseCallback, CallbackList
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNormalize
+
+    from sb3_tempo import TempoCallback, TempoPPO, TempoRewardWrapper
+    from sb3_tempo.envs import CMUHumanoidEnv
+    from sb3_tempo.evaluation import evaluate_policy
+    from sb3_tempo.recipes import get_recipe
+
+    torch.set_num_threads(args.threads)
+    recipe = get_recipe(args.recipe)
+    tracking = config_name == "tracking"
+    config = None if tracking else recipe.tempo_config(config_name)
+    if config is not None and args.hidden:
+        config = config.replace(hidden_sizes=tuple(args.hidden))
+    env_kwargs = {"motion": args.motion, **recipe.env_kwargs}
+    n_envs = args.n_envs or recipe.ppo.n_envs
+    wrapper = TrackingReward if tracking else TempoRewardWrapper
+    venv = make_vec_env(
+        CMUHumanoidEnv,
+        n_envs=n_envs,
+        seed=seed,
+        env_kwargs=env_kwargs,
+        wrapper_class=wrapper,
+        wrapper_kwargs=None if tracking else {"config": config},
+        vec_env_cls=SubprocVecEnv if n_envs > 1 and not args.quick else DummyVecEnv,
+    )
+    if recipe.ppo.normalize_observations or tracking:
+        venv = VecNormalize(venv, norm_obs=True, norm_reward=tracking)
+    ppo_kwargs = recipe.ppo_kwargs()
+    if args.n_steps:
+        ppo_kwargs["n_steps"] = args.n_steps
+        ppo_kwargs["batch_size"] = min(ppo_kwargs["batch_size"], args.n_steps * n_envs)
+    model = TempoPPO("MlpPolicy", venv, seed=seed, device="cpu", **ppo_kwargs)
+    tempo = None if tracking else TempoCallback(venv, seed=seed)
+    eval_env = CMUHumanoidEnv(**env_kwargs)
+    seeds = [EVAL_SEED_BASE + i for i in range(args.eval_episodes)]
+    name = f"{config_name}-seed{seed}"
+    result: dict[str, Any] = {
+        "name": name,
+        "config": config_name,
+        "seed": seed,
+        "recipe": recipe.to_dict(),
+        "tempo_config": None if config is None else config.to_dict(),
+        "motion": args.motion,
+        "n_envs": n_envs,
+        "eval_seeds": seeds,
+        "curve": [],
+    }
+    started = time.perf_counter()
+
+    def evaluate(step: int) -> None:
+        normalizer = venv if isinstance(venv, VecNormalize) else None
+        disc = None if tempo is None else tempo.discriminator
+        metrics = evaluate_policy(model, eval_env, seeds, True, normalizer, disc, config)["summary"]
+        metrics["step"] = int(step)
+        metrics["wall_s"] = time.perf_counter() - started
+        rows = [] if tempo is None else [r for r in tempo.history if r["step"] <= step]
+        recent = [r["tempo/reward_mean"] for r in rows[-max(1, args.eval_every // 100) :]]
+        metrics["train_style_reward"] = float(np.nanmean(recent)) if recent else math.nan
+        result["curve"].append(metrics)
+        result["wall_s"] = metrics["wall_s"]
+        _write_json(out / "runs" / f"{name}.json", result)
+        print(f"{name} step {step}: {metrics['episode_seconds_mean']:.2f} s (max {metrics['episode_seconds_max']:.2f}), "
+              f"pose error 1 s {metrics['pose_error_1s']:.3f}", flush=True)
+
+    class Evaluator(BaseCallback):
+        def __init__(self) -> None:
+            super().__init__()
+            self.next_eval = args.eval_every
+
+        def _on_step(self) -> bool:
+            if self.num_timesteps >= self.next_eval:
+                self.next_eval += args.eval_every
+                evaluate(self.num_timesteps)
+            return time.perf_counter() - started < args.max_wall
+
+    evaluate(0)
+    callbacks = [Evaluator()] if tempo is None else [tempo, Evaluator()]
+    train_started = time.perf_counter()
+    model.learn(args.steps, callback=CallbackList(callbacks))
+    train_wall = time.perf_counter() - train_started
+    if not result["curve"] or result["curve"][-1]["step"] != model.num_timesteps:
+        evaluate(model.num_timesteps)
+    result["steps"] = int(model.num_timesteps)
+    result["train_steps_per_s"] = model.num_timesteps / train_wall
+    run_dir = out / "models" / name
+    run_dir.mkdir(parents=True, exist_ok=True)
+    model.save(run_dir / "model.zip")
+    if isinstance(venv, VecNormalize):
+        venv.save(str(run_dir / "vecnormalize.pkl"))
+    if tempo is not None:
+        tempo.save(run_dir / "tempo.pt")
+    _write_json(out / "runs" / f"{name}.json", result)
+    venv.close()
+    return result
+
+
+def summarize(results: list[dict[str, Any]]) -> dict[str, Any]:
+    """Per configuration: the final evaluation's mean and spread over seeds, and the curves."""
+    by_config: dict[str, list[dict[str, Any]]] = {}
+    for result in results:
+        by_config.setdefault(result["config"], []).append(result)
+    summary: dict[str, Any] = {}
+    for name, runs in by_config.items():
+        finals = [run["curve"][-1] for run in runs]
+        entry: dict[str, Any] = {"seeds": [run["seed"] for run in runs], "steps": [run.get("steps") for run in runs]}
+        for key in ("episode_seconds_mean", "episode_seconds_max", "pose_error_1s", "pose_error_episode",
+                    "style_reward", "gait_period", "rhythm_error", "train_style_reward"):  # fmt: skip
+            values = [f.get(key) for f in finals if f.get(key) is not None and math.isfinite(f.get(key))]
+            entry[key] = {"mean": float(np.mean(values)), "std": float(np.std(values)), "n": len(values)} if values else None
+        entry["untrained_pose_error_1s"] = float(np.mean([run["curve"][0]["pose_error_1s"] for run in runs]))
+        entry["train_steps_per_s"] = float(np.mean([run.get("train_steps_per_s", math.nan) for run in runs]))
+        entry["wall_s"] = float(np.sum([run.get("wall_s", 0.0) for run in runs]))
+        summary[name] = entry
+    return summary
+
+
+def write_table(summary: dict[str, Any], path: Path, command: str) -> None:
+    """``table.md``: one row per configuration (mean ± std over seeds of the final evaluation)."""
+
+    def cell(entry: dict[str, Any] | None, digits: int = 2) -> str:
+        if entry is None:
+            return "–"
+        return f"{entry['mean']:.{digits}f} ± {entry['std']:.{digits}f}" if entry["n"] > 1 else f"{entry['mean']:.{digits}f}"
+
+    lines = [
+        f"`{command}`",
+        "",
+        "| config | seeds | steps | episode (s) | max (s) | pose error 1 s (untrained) | style reward | gait period (s) | steps/s |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for name, e in summary.items():
+        lines.append(
+            f"| {name} | {len(e['seeds'])} | {max(s or 0 for s in e['steps'])} | {cell(e['episode_seconds_mean'])} | "
+            f"{cell(e['episode_seconds_max'])} | {cell(e['pose_error_1s'], 3)} ({e['untrained_pose_error_1s']:.3f}) | "
+            f"{cell(e['style_reward'], 3)} | {cell(e['gait_period'], 3)} | {e['train_steps_per_s']:.0f} |"
+        )
+    path.write_text("\n".join(lines) + "\n")
+
+
+def plot_curves(results: list[dict[str, Any]], path: Path, title: str) -> bool:
+    """``curves.png``: episode length and pose error (first second) against steps, mean over seeds
+    with the seeds' range shaded. Returns False without matplotlib."""
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return False
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    by_config: dict[str, list[dict[str, Any]]] = {}
+    for result in results:
+        by_config.setdefault(result["config"], []).append(result)
+    for name, runs in by_config.items():
+        steps = sorted({row["step"] for run in runs for row in run["curve"]})
+        for ax, key, label in ((axes[0], "episode_seconds_mean", "mean episode (s)"), (axes[1], "pose_error_1s", "pose error, first 1 s")):
+            table = np.array([[next((r[key] for r in run["curve"] if r["step"] == s), np.nan) for s in steps] for run in runs])
+            mean = np.nanmean(table, axis=0)
+            line = ax.plot(steps, mean, label=f"{name} ({len(runs)} seed{'s' if len(runs) > 1 else ''})")[0]
+            if len(runs) > 1:
+                ax.fill_between(steps, np.nanmin(table, axis=0), np.nanmax(table, axis=0), color=line.get_color(), alpha=0.2)
+            ax.set_xlabel("environment steps")
+            ax.set_ylabel(label)
+            ax.legend(fontsize=8)
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return True
+
+
+def keep_best(results: list[dict[str, Any]], out: Path) -> Path | None:
+    """Copy the adversarial run with the longest final episodes to ``best/`` and draw ``best.gif``
+    (the policy beside the reference ghost) when rendering works."""
+    import shutil
+
+    adversarial = [r for r in results if r["config"] != "tracking"]
+    if not adversarial:
+        return None
+    best = max(adversarial, key=lambda r: r["curve"][-1]["episode_seconds_mean"])
+    target = out / "best"
+    if target.exists():
+        shutil.rmtree(target)
+    shutil.copytree(out / "models" / best["name"], target)
+    (target / "run.json").write_text(json.dumps({"name": best["name"], "final": _finite(best["curve"][-1])}, indent=1) + "\n")
+    try:
+        from sb3_tempo.render_policy import render_policy
+
+        render_policy(target / "model.zip", target / "best.gif", motion=best["motion"], seconds=5.0, seed=EVAL_SEED_BASE)
+    except Exception as exc:  # rendering needs an OpenGL backend and imageio; the numbers do not
+        print(f"efficacy.py: no GIF of the best policy ({type(exc).__name__}: {exc})", file=sys.stderr)
+    return target
+
+
+def _write_json(path: Path, data: Any) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(_finite(data), indent=1) + "\n")
+    os.replace(tmp, path)
+
+
+def _finite(value: Any) -> Any:
+    """``value`` with NaN/inf floats as ``None`` (strict JSON)."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite(v) for v in value]
+    return value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--configs", nargs="+", default=["tracking", "run4", "run0"], help="tracking and/or run0 ... run7 (default: %(default)s)")
+    parser.add_argument("--recipe", default="practical", help="training recipe, sb3_tempo.recipes (default: %(default)s)")
+    parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2], help="training seeds (default: %(default)s)")
+    parser.add_argument("--steps", type=int, default=2_000_000, help="environment steps per run (default: %(default)s)")
+    parser.add_argument("--eval-every", type=int, default=50_000, help="steps between evaluations (default: %(default)s)")
+    parser.add_argument("--eval-episodes", type=int, default=10, help="evaluation episodes, fixed seeds (default: %(default)s)")
+    parser.add_argument("--motion", default="walk", help="walk, jog, run or a clip path (default: %(default)s)")
+    parser.add_argument("--n-envs", type=int, default=None, help="parallel envs (default: the recipe's)")
+    parser.add_argument("--n-steps", type=int, default=None, help="PPO rollout length per env (default: the recipe's)")
+    parser.add_argument("--hidden", type=int, nargs="+", default=None, help="discriminator hidden sizes (default: the config's)")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads per run (default: %(default)s)")
+    parser.add_argument("--max-wall", type=float, default=3600.0, help="wall-clock cap per run, seconds (default: %(default)s)")
+    parser.add_argument("--out", type=Path, default=RESULTS, help="results folder (default: benchmarks/results/efficacy)")
+    parser.add_argument("--quick", action="store_true", help="a few thousand steps on tiny nets (for tests)")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    if args.quick:
+        args.steps, args.eval_every, args.eval_episodes = 2048, 1024, 2
+        args.seeds, args.n_envs, args.n_steps = args.seeds[:1], 1, 512
+        args.hidden = args.hidden or [32, 32]
+    for name, value in (("--steps", args.steps), ("--eval-every", args.eval_every), ("--eval-episodes", args.eval_episodes)):
+        if value < 1:
+            print(f"efficacy.py: {name}: expected a positive number, got {value}", file=sys.stderr)
+            return 2
+    command = "python benchmarks/efficacy.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    args.out.mkdir(parents=True, exist_ok=True)
+    results = [run_one(name, seed, args, args.out) for name in args.configs for seed in args.seeds]
+    summary = summarize(results)
+    _write_json(args.out / "summary.json", {"command": command, "motion": args.motion, "recipe": args.recipe, "configs": summary})
+    write_table(summary, args.out / "table.md", command)
+    plot_curves(results, args.out / "curves.png", f"{command} ({args.motion})")
+    keep_best(results, args.out)
+    print(json.dumps(_finite(summary), indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,165 @@
+"""Evaluate a policy the way the efficacy benchmark and ``sb3-tempo evaluate`` report it.
+
+:func:`evaluate_policy` plays episodes from fixed seeds (random clip starts and headings, as
+in training) and measures, per episode: how long the character stays up, whether it fell,
+the pose error over the first second and over the whole episode, the style reward the
+discriminator gives it (when one is passed), and its gait period (from the hinge angles of
+episodes long enough to hold two cycles) against the clip's, the rhythm that Tempo-Match is
+about. The summary averages them.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Sequence
+
+import numpy as np
+
+from sb3_tempo.features import pack_states
+from sb3_tempo.rewards import style_reward
+
+#: Seconds of an episode over which the "first second" pose error is taken.
+FIRST_SECOND = 1.0
+
+
+def episode_start_states(env: Any, reset_info: dict[str, Any], window: int) -> np.ndarray:
+    """The ``(window, state_size)`` rows a window ending at the reset state holds: the reference
+    ``window - 1`` control steps before the reset, then the reset state.
+
+    :param env: the (unwrapped) env with ``reference_state``, ``control_dt`` and ``character``.
+    :param reset_info: the reset's info (``qpos``, ``qvel``).
+    :param window: frames per window.
+    """
+    character = env.character
+    reset_state = pack_states(reset_info["qpos"], reset_info["qvel"], character)[None]
+    if window == 1:
+        return reset_state
+    times = -np.arange(window - 1, 0, -1, dtype=np.float64) * env.control_dt
+    ref_qpos, ref_qvel = env.reference_state(times)
+    return np.concatenate([pack_states(ref_qpos, ref_qvel, character), reset_state])
+
+
+def gait_period(hinge_angles: np.ndarray, control_freq: float, max_period: float) -> float | None:
+    """The period (s) of a joint-angle sequence, or ``None`` when it does not repeat clearly.
+
+    :param hinge_angles: ``(T, hinges)`` angles at ``control_freq``.
+    :param control_freq: samples per second.
+    :param max_period: the longest period searched (s).
+    """
+    from sb3_tempo.motion.periodicity import estimate_cycle
+
+    try:
+        return float(estimate_cycle(hinge_angles, fps=control_freq, max_period=max_period, min_cycles=2.0).period)
+    except ValueError:
+        return None
+
+
+def evaluate_policy(
+    model: Any,
+    env: Any,
+    seeds: Sequence[int],
+    deterministic: bool = True,
+    observation_normalizer: Any = None,
+    discriminator: Any = None,
+    config: Any = None,
+    max_seconds: float | None = None,
+) -> dict[str, Any]:
+    """Play one episode per seed and return ``{"episodes": [...], "summary": {...}}``.
+
+    :param model: anything with SB3's ``predict(obs, deterministic=...)``.
+    :param env: a gymnasium env whose ``unwrapped`` is a :class:`~sb3_tempo.envs.CMUHumanoidEnv`
+        (or provides ``reference_state``, ``control_dt``, ``character``, ``motion_clip``).
+    :param seeds: one reset seed per episode.
+    :param deterministic: the policy's mean action (``True``) or samples.
+    :param observation_normalizer: the training run's ``VecNormalize`` (its ``normalize_obs`` is
+        applied), or ``None``.
+    :param discriminator: a trained discriminator; then the style reward is measured.
+    :param config: the :class:`~sb3_tempo.configs.TempoConfig` whose reward transform gives the
+        style reward (default ``"d"``).
+    :param max_seconds: stop an episode after this long (default: the env's own time limit).
+    """
+    base = env.unwrapped
+    dt = float(base.control_dt)
+    transform = getattr(config, "reward_transform", "d")
+    episodes = []
+    for seed in seeds:
+        obs, info = env.reset(seed=int(seed))
+        clip = base.motion_clip
+        clip_index = int(info.get("clip_index", 0))
+        window = discriminator.window_for_clip(clip_index) if discriminator is not None else 1
+        states = [episode_start_states(base, info, max(window, 1))]
+        hinges, pose_errors = [], []
+        terminated = truncated = False
+        steps = 0
+        while not (terminated or truncated):
+            action, _ = model.predict(
+                observation_normalizer.normalize_obs(obs) if observation_normalizer is not None else obs,
+                deterministic=deterministic,
+            )
+            obs, _, terminated, truncated, info = env.step(action)
+            steps += 1
+            state = pack_states(info["qpos"], info["qvel"], base.character)
+            states.append(state[None])
+            hinges.append(np.asarray(info["qpos"])[base.character.root_qpos :])
+            pose_errors.append(float(info.get("pose_error", math.nan)))
+            if max_seconds is not None and steps * dt >= max_seconds:
+                break
+        seconds = steps * dt
+        first = max(1, int(round(FIRST_SECOND / dt)))
+        episode: dict[str, Any] = {
+            "seed": int(seed),
+            "clip_index": clip_index,
+            "seconds": seconds,
+            "fell": bool(terminated),
+            "pose_error_1s": float(np.nanmean(pose_errors[:first])) if pose_errors else math.nan,
+            "pose_error_episode": float(np.nanmean(pose_errors)) if pose_errors else math.nan,
+            "style_reward": math.nan,
+            "gait_period": None,
+        }
+        if discriminator is not None and steps:
+            # pad to max_window history rows: this clip's heads read only their last window frames
+            padded = _pad_front(np.concatenate(states), discriminator.max_window - window)
+            ends = discriminator.max_window + np.arange(steps)
+            d = discriminator.score_sequence(padded, ends, clip_indices=np.full(steps, clip_index))["d"]
+            episode["style_reward"] = float(np.mean(style_reward(d, transform)))
+        clip_cycle = float(clip.duration) if clip.loop else None
+        if clip_cycle and seconds >= 2.0 * clip_cycle:
+            episode["gait_period"] = gait_period(np.asarray(hinges), 1.0 / dt, max_period=2.0 * clip_cycle)
+        episodes.append(episode)
+    return {"episodes": episodes, "summary": summarize(episodes, env)}
+
+
+def _pad_front(sequence: np.ndarray, rows: int) -> np.ndarray:
+    """``sequence`` with its first row repeated ``rows`` times in front (windows longer than the
+    clip's own need frames that its head never reads)."""
+    if rows <= 0:
+        return sequence
+    return np.concatenate([np.repeat(sequence[:1], rows, axis=0), sequence])
+
+
+def summarize(episodes: Sequence[dict[str, Any]], env: Any = None) -> dict[str, Any]:
+    """Averages of :func:`evaluate_policy`'s episodes (and the clip's own cycle, given the env)."""
+    seconds = np.array([e["seconds"] for e in episodes], dtype=np.float64)
+    periods = [e["gait_period"] for e in episodes if e["gait_period"] is not None]
+    summary: dict[str, Any] = {
+        "episodes": len(episodes),
+        "episode_seconds_mean": float(seconds.mean()) if seconds.size else math.nan,
+        "episode_seconds_max": float(seconds.max()) if seconds.size else math.nan,
+        "falls": int(sum(e["fell"] for e in episodes)),
+        "pose_error_1s": _nanmean([e["pose_error_1s"] for e in episodes]),
+        "pose_error_episode": _nanmean([e["pose_error_episode"] for e in episodes]),
+        "style_reward": _nanmean([e["style_reward"] for e in episodes]),
+        "gait_period": float(np.mean(periods)) if periods else None,
+        "gait_episodes": len(periods),
+    }
+    clip = getattr(getattr(env, "unwrapped", None), "motion_clip", None)
+    if clip is not None and clip.loop:
+        summary["clip_period"] = float(clip.duration)
+        if periods:
+            summary["rhythm_error"] = abs(summary["gait_period"] - summary["clip_period"]) / summary["clip_period"]
+    return summary
+
+
+def _nanmean(values: Sequence[float]) -> float:
+    finite = [v for v in values if v is not None and math.isfinite(v)]
+    return float(np.mean(finite)) if finite else math.nan
