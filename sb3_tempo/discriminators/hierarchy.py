@@ -5,7 +5,7 @@ Level ``i`` scores the LAST ``w_i`` frames of a state window: it turns them into
 scores them with its own MLP. The combined output is ``D = sum_i lambda_i d_i``
 (:mod:`~sb3_tempo.discriminators.objectives`); Tempo-Match's default is a local level over one
 frame and a global level over ``w`` frames, ``D = 0.5 D_L + 0.5 D_G``, trained with binary
-cross-entropy on ``D``. Level names: ``"local"`` (window 1), ``"global"`` (the last level),
+cross-entropy on ``D``. Level names: ``"local"`` (window 1), ``"global"`` (the largest window),
 ``"amp"`` (AMP's single transition level, window 2), ``"w<n>"`` otherwise.
 
 A level's window may differ by clip (``windows=(1, [60, 30])`` for a walk + run library under
@@ -40,10 +40,8 @@ def level_names_for(windows: Sequence[WindowEntry]) -> list[str]:
     largest = [w if isinstance(w, (int, np.integer)) else max(w) for w in windows]
     if len(windows) == 1 and largest[0] == 2:
         return ["amp"]
-    names = []
-    for index, w in enumerate(largest):
-        names.append("local" if w == 1 else "global" if index == len(windows) - 1 else f"w{w}")
-    return names
+    # "global" is the largest window wherever it is listed, as in 0.1 (its state_dict keys)
+    return ["local" if w == 1 else "global" if w == max(largest) else f"w{w}" for w in largest]
 
 
 class TempoDiscriminator(Discriminator):
