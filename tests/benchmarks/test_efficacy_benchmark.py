@@ -1,0 +1,26 @@
+"""benchmarks/efficacy.py --quick trains, evaluates and writes every promised file."""
+
+from __future__ import annotations
+
+import json
+
+from helpers import load_benchmark
+
+
+def test_quick_efficacy_run_writes_curves_summary_table_and_best(tmp_path, one_torch_thread):
+    efficacy = load_benchmark("efficacy")
+    assert efficacy.main(["--quick", "--configs", "tracking", "run4", "--out", str(tmp_path)]) == 0
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert set(summary["configs"]) == {"tracking", "run4"}
+    for name in ("tracking", "run4"):
+        run = json.loads((tmp_path / "runs" / f"{name}-seed0.json").read_text())
+        assert [row["step"] for row in run["curve"]] == [0, 1024, 2048]
+        assert all(row["episode_seconds_mean"] > 0 for row in run["curve"])
+        assert run["train_steps_per_s"] > 0
+    run4 = json.loads((tmp_path / "runs" / "run4-seed0.json").read_text())
+    assert run4["tempo_config"]["grad_penalty"] == 5.0  # the practical recipe
+    assert run4["curve"][-1]["style_reward"] is not None
+    table = (tmp_path / "table.md").read_text()
+    assert "| run4 | 1 | 2048 |" in table and "| tracking |" in table
+    assert (tmp_path / "best" / "model.zip").is_file() and (tmp_path / "best" / "tempo.pt").is_file()
+    assert (tmp_path / "curves.png").is_file()

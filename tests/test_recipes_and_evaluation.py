@@ -1,0 +1,104 @@
+"""Recipes (presets as data) and policy evaluation, through the public API."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from sb3_tempo.configs import PAPER_PPO, get_config
+from sb3_tempo.envs import CMUHumanoidEnv
+from sb3_tempo.evaluation import evaluate_policy, gait_period, summarize
+from sb3_tempo.recipes import RECIPES, PPOSettings, get_recipe
+
+
+class ZeroPolicy:
+    """An SB3-like model that always outputs zero actions."""
+
+    def predict(self, obs, deterministic=True):
+        return np.zeros(56, dtype=np.float32), None
+
+
+def test_paper_recipe_is_the_papers_settings():
+    paper = get_recipe("paper")
+    kwargs = paper.ppo_kwargs()
+    assert (kwargs["batch_size"], kwargs["actor_lr"], kwargs["critic_lr"], kwargs["clip_range"]) == (
+        PAPER_PPO.batch_size, PAPER_PPO.actor_lr, PAPER_PPO.critic_lr, PAPER_PPO.clip_range,
+    )  # fmt: skip
+    assert kwargs["n_steps"] == 2048
+    assert paper.tempo_config("run4") == get_config("run4")
+
+
+def test_practical_recipe_sets_the_discriminator_fields_on_any_config():
+    practical = get_recipe("Practical")
+    for name in ("run0", "run4"):
+        config = practical.tempo_config(name)
+        assert config.grad_penalty == 5.0 and config.reward_transform == "neg_log"
+        assert config.levels == get_config(name).levels
+    assert practical.ppo.normalize_observations and practical.ppo_kwargs()["policy_kwargs"]["log_std_init"] == -1.0
+    assert set(RECIPES) == {"paper", "practical"}
+    assert practical.to_dict()["tempo"] == {"grad_penalty": 5.0, "reward_transform": "neg_log"}
+
+
+def test_recipe_errors_name_the_field():
+    with pytest.raises(ValueError, match="recipe: unknown recipe 'fast'"):
+        get_recipe("fast")
+    with pytest.raises(ValueError, match="batch_size"):
+        PPOSettings(batch_size=0)
+    with pytest.raises(ValueError, match="gamma"):
+        PPOSettings(gamma=1.5)
+
+
+def test_recipe_ppo_kwargs_build_a_tempo_ppo():
+    from sb3_tempo.ppo import TempoPPO
+
+    kwargs = get_recipe("practical").ppo_kwargs()
+    kwargs.update(n_steps=64, batch_size=32)
+    model = TempoPPO("MlpPolicy", CMUHumanoidEnv(motion="walk"), **kwargs)
+    assert model.n_epochs == 5 and model.gamma == 0.95
+    assert math.isclose(float(model.policy.log_std.detach().mean()), -1.0)
+
+
+def test_evaluate_policy_measures_falls_and_pose_error():
+    env = CMUHumanoidEnv(motion="walk")
+    result = evaluate_policy(ZeroPolicy(), env, seeds=[1, 2])
+    episodes, summary = result["episodes"], result["summary"]
+    assert [e["seed"] for e in episodes] == [1, 2]
+    # zero actions fall within half a second on the walk clip
+    assert all(e["fell"] and 0.2 < e["seconds"] < 0.7 for e in episodes)
+    assert all(math.isfinite(e["pose_error_1s"]) and e["pose_error_1s"] > 0 for e in episodes)
+    assert summary["falls"] == 2 and summary["episodes"] == 2
+    assert summary["episode_seconds_mean"] == pytest.approx(np.mean([e["seconds"] for e in episodes]))
+    assert summary["clip_period"] == pytest.approx(env.motion_clip.duration)
+    assert math.isnan(summary["style_reward"])  # no discriminator given
+    # the same seeds give the same episodes
+    assert evaluate_policy(ZeroPolicy(), env, seeds=[1, 2])["episodes"] == episodes
+
+
+def test_evaluate_policy_scores_style_with_a_discriminator():
+    from sb3_tempo.discriminators import build_discriminator
+    from sb3_tempo.motion import load_motion
+
+    config = get_config("run4").replace(hidden_sizes=(16, 16), reward_transform="neg_log")
+    disc = build_discriminator(config, [load_motion("walk")])
+    env = CMUHumanoidEnv(motion="walk")
+    summary = evaluate_policy(ZeroPolicy(), env, seeds=[3], discriminator=disc, config=config)["summary"]
+    assert math.isfinite(summary["style_reward"]) and summary["style_reward"] > 0  # -log(1 - D) of an untrained D ~ log 2
+
+
+def test_gait_period_finds_the_period_of_a_repeating_signal():
+    t = np.arange(0, 6, 1 / 30)
+    angles = np.stack([np.sin(2 * np.pi * t / 1.25), np.cos(2 * np.pi * t / 1.25)], axis=1)
+    assert gait_period(angles, 30.0, max_period=2.5) == pytest.approx(1.25, rel=0.02)
+    assert gait_period(np.zeros((180, 2)), 30.0, max_period=2.5) is None
+
+
+def test_summarize_averages_only_measured_values():
+    episodes = [
+        {"seconds": 1.0, "fell": True, "pose_error_1s": 0.2, "pose_error_episode": 0.3, "style_reward": math.nan, "gait_period": None},
+        {"seconds": 3.0, "fell": False, "pose_error_1s": 0.4, "pose_error_episode": 0.5, "style_reward": 1.0, "gait_period": 1.2},
+    ]
+    summary = summarize(episodes)
+    assert summary["episode_seconds_mean"] == 2.0 and summary["episode_seconds_max"] == 3.0
+    assert summary["falls"] == 1 and summary["style_reward"] == 1.0 and summary["gait_period"] == 1.2
