@@ -6,8 +6,9 @@ settings by default); :func:`run_training_job` trains it and returns a plain-Pyt
 (``benchmarks/paper.py``) sends jobs to worker processes or to Ray workers, which import this
 installed module (not the benchmark script), so a job and its result are plain dicts.
 
-:class:`RecordingTempoCallback` is a :class:`~sb3_tempo.callback.TempoCallback` whose
-``history`` rows also carry ``reward_neg_log`` (see below).
+:class:`RecordingTempoCallback` is a :class:`~sb3_tempo.training.TempoCallback` whose
+``history`` rows also carry ``tempo/reward_neg_log`` (see :func:`reward_neg_log`), added
+through the callback's public ``add_metric`` hook.
 
 The examples in ``examples/`` do not use this module: they show the plain SB3 calls.
 """
@@ -24,10 +25,10 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from sb3_tempo.callback import TempoCallback
-from sb3_tempo.configs import ALL_CONFIGS, PAPER_PPO, get_config
+from sb3_tempo.configs import ALL_CONFIGS, PAPER_PPO, TempoConfig, get_config
 from sb3_tempo.discriminators import SCORE_DTYPES
 from sb3_tempo.envs import ENV_IDS
+from sb3_tempo.training import TempoCallback
 
 #: Columns of a metrics row, in order (``d_local``/``d_global`` are NaN for baseline AMP, ``d_amp``
 #: is NaN for Tempo-Match). ``reward`` is the mean style reward (D) the policy received over the
@@ -50,7 +51,7 @@ METRIC_COLUMNS: tuple[str, ...] = (
 )
 _LOG_KEY_TO_COLUMN = {
     "tempo/reward_mean": "reward",
-    "reward_neg_log": "reward_neg_log",
+    "tempo/reward_neg_log": "reward_neg_log",
     "tempo/pose_error": "pose_error",
     "tempo/disc_loss": "disc_loss",
     "tempo/d_ref": "d_ref",
@@ -136,28 +137,29 @@ class TrainingJob:
 
 
 class RecordingTempoCallback(TempoCallback):
-    """A :class:`TempoCallback` whose :attr:`history` rows also carry ``reward_neg_log``.
+    """A :class:`TempoCallback` whose rows also carry ``tempo/reward_neg_log`` (:func:`reward_neg_log`).
 
-    ``reward_neg_log`` is the mean of ``-log(1 - D)`` over the row's steps when the reward is D
-    itself (the paper's configurations: transform ``"d"``, task weight 0, style weight 1),
-    else NaN: a guess at the scale of the paper's "discriminator reward", which exceeds 1.
+    Takes :class:`TempoCallback`'s arguments.
     """
 
-    def _row(self, records: list[dict[str, Any]]) -> dict[str, float]:
-        values = super()._row(records)
-        config = self.config
-        neg_log = math.nan
-        if config.reward_transform == "d" and config.task_weight == 0 and config.style_weight == 1:
-            d = np.concatenate([record["reward"] for record in records]).astype(np.float64)
-            d = d[np.isfinite(d)]
-            if len(d):
-                neg_log = float(np.mean(-np.log1p(-np.clip(d, 0.0, 1.0 - 1e-6))))
-        self._row_neg_log = neg_log
-        return values
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.add_metric(lambda records, stats: {"tempo/reward_neg_log": reward_neg_log(records, self.config)})
 
-    def _write_row(self, values: dict[str, float], step: int) -> None:
-        super()._write_row(values, step)
-        self.history[-1]["reward_neg_log"] = self._row_neg_log
+
+def reward_neg_log(records: Sequence[dict[str, Any]], config: TempoConfig) -> float:
+    """The mean of ``-log(1 - D)`` over the records' steps when the reward is D itself (the
+    paper's configurations: transform ``"d"``, task weight 0, style weight 1), else NaN: a
+    guess at the scale of the paper's "discriminator reward", which exceeds 1.
+
+    :param records: a metrics row's per-step records (:class:`~sb3_tempo.training.TempoMetrics`).
+    :param config: the configuration the rewards were given under.
+    """
+    if not (config.reward_transform == "d" and config.task_weight == 0 and config.style_weight == 1):
+        return math.nan
+    d = np.concatenate([record["reward"] for record in records]).astype(np.float64)
+    d = d[np.isfinite(d)]
+    return float(np.mean(-np.log1p(-np.clip(d, 0.0, 1.0 - 1e-6)))) if len(d) else math.nan
 
 
 def _rows_from_history(history: Sequence[dict[str, float]]) -> list[dict[str, float]]:
@@ -296,6 +298,7 @@ __all__ = [
     "TrainingJob",
     "build_job",
     "final_values",
+    "reward_neg_log",
     "run_training_job",
     "send_training_job_result",
 ]

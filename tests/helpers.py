@@ -19,3 +19,109 @@ def load_benchmark(name: str) -> ModuleType:
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
+
+
+# ---------------------------------------------------------------- training layer (tests/training/, tests/test_wrapper.py, examples)
+#: Tiny policy and discriminator nets keep the training tests fast.
+POLICY = dict(net_arch=[32, 32])
+SMALL_NETS = (32, 32)
+
+
+def synthetic_clip(motion_type: str = "run", frames: int = 25, fps: float = 30.0, speed: float = 3.0, loop: bool = True):
+    """A clip of the CMU humanoid's default pose moving forward with swinging hinges (looping by default)."""
+    import numpy as np
+
+    from sb3_tempo.character import CMU_HUMANOID
+    from sb3_tempo.humanoid import make_model
+    from sb3_tempo.motion import MotionClip
+
+    q0 = make_model().qpos0.copy()
+    q0[2] = 1.0
+    t = np.arange(frames) / fps
+    duration = frames / fps if loop else (frames - 1) / fps
+    qpos = np.repeat(q0[None], frames, axis=0)
+    qpos[:, 0] = speed * t
+    qpos[:, 7:] += 0.3 * np.sin(2 * np.pi * t / duration)[:, None]
+    qvel = np.zeros((frames, CMU_HUMANOID.nv))
+    qvel[:, 0] = speed
+    qvel[:, 6:] = 0.3 * 2 * np.pi / duration * np.cos(2 * np.pi * t / duration)[:, None]
+    offset = np.array([speed * duration, 0.0, 0.0])
+    return MotionClip(qpos, qvel, fps, loop=loop, cycle_offset=offset, motion_type=motion_type, source="synthetic")
+
+
+def reference_clip(motion: str = "run"):
+    """The packaged clip when it exists, else a synthetic clip of the same motion type."""
+    from sb3_tempo.motion import load_motion
+
+    try:
+        return load_motion(motion)
+    except FileNotFoundError:
+        return synthetic_clip(motion)
+
+
+def small(config, **changes):
+    """A configuration (name or TempoConfig) with small discriminator nets and a 40-frame warm start."""
+    from sb3_tempo.configs import get_config
+
+    changes.setdefault("warm_start", 40)
+    changes.setdefault("hidden_sizes", SMALL_NETS)
+    return get_config(config).replace(**changes)
+
+
+def make_env(config="run1", clip=None, time_limit: float = 2.0, **wrapper_kwargs):
+    """A TempoRewardWrapper around the CMU humanoid on ``clip`` (default: the run clip); a config
+    name gets :func:`small` nets."""
+    from sb3_tempo.envs import CMUHumanoidEnv
+    from sb3_tempo.wrapper import TempoRewardWrapper
+
+    cfg = small(config) if isinstance(config, str) else config
+    env = CMUHumanoidEnv(clip if clip is not None else reference_clip("run"), time_limit=time_limit)
+    return TempoRewardWrapper(env, cfg, **wrapper_kwargs)
+
+
+def vec_env(config="run1", n_envs: int = 2, time_limit: float = 2.0, motion=None, vec_env_cls=None, wrapper_kwargs=None, **kwargs):
+    """``make_vec_env`` of wrapped CMU humanoids (DummyVecEnv by default); ``motion``: a clip,
+    a name or a list of names (several clips), default the run clip."""
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from sb3_tempo.envs import CMUHumanoidEnv
+    from sb3_tempo.wrapper import TempoRewardWrapper
+
+    cfg = small(config) if isinstance(config, str) else config
+    return make_vec_env(
+        CMUHumanoidEnv,
+        n_envs=n_envs,
+        seed=0,
+        env_kwargs=dict(motion=reference_clip("run") if motion is None else motion, time_limit=time_limit),
+        wrapper_class=TempoRewardWrapper,
+        wrapper_kwargs=dict(config=cfg, **(wrapper_kwargs or {})),
+        vec_env_cls=vec_env_cls or DummyVecEnv,
+        **kwargs,
+    )
+
+
+def ppo(env, n_steps: int = 32, **kwargs):
+    """A small TempoPPO (one epoch, :data:`POLICY` nets, seed 0)."""
+    from sb3_tempo.ppo import TempoPPO
+
+    kwargs.setdefault("policy_kwargs", POLICY)
+    return TempoPPO("MlpPolicy", env, n_steps=n_steps, n_epochs=1, seed=0, **kwargs)
+
+
+def contains_module(value, seen: set | None = None) -> bool:
+    """Whether ``value`` is or holds (in attributes, dicts, lists, tuples, sets) a ``torch.nn.Module``."""
+    import torch
+
+    seen = set() if seen is None else seen
+    if id(value) in seen or isinstance(value, (str, bytes, int, float, bool, type(None))):
+        return False
+    seen.add(id(value))
+    if isinstance(value, torch.nn.Module):
+        return True
+    if isinstance(value, dict):
+        return any(contains_module(v, seen) for v in value.values())
+    if isinstance(value, (list, tuple, set, frozenset)):
+        return any(contains_module(v, seen) for v in value)
+    attributes = getattr(value, "__dict__", None)
+    return isinstance(attributes, dict) and type(value).__module__.startswith("sb3_tempo") and contains_module(attributes, seen)

@@ -1,5 +1,5 @@
 """bfloat16 batched scoring: close to float32, validated, chosen by ``"auto"`` where the
-hardware has it, and used by the callback."""
+hardware has it (the callback's use of it: tests/training/test_callback.py)."""
 
 from __future__ import annotations
 
@@ -8,11 +8,9 @@ import pytest
 import torch
 
 from sb3_tempo import discriminators
-from sb3_tempo.callback import TempoCallback
 from sb3_tempo.configs import TempoConfig, get_config
 from sb3_tempo.discriminators import TempoDiscriminator, has_native_bfloat16, resolve_score_dtype
 from sb3_tempo.motion import load_motion
-from test_callback import ppo, vec_env
 
 
 @pytest.fixture(scope="module")
@@ -88,20 +86,6 @@ def test_auto_scores_exactly_like_the_dtype_it_resolves_to(windows, monkeypatch)
     auto = disc.score(windows, dtype="auto")
     for key, value in disc.score(windows, dtype="float32").items():
         np.testing.assert_array_equal(auto[key], value)
-
-
-@pytest.mark.parametrize("native", [True, False])
-def test_callback_scores_rollouts_in_the_resolved_dtype(native, monkeypatch):
-    monkeypatch.setattr(discriminators, "has_native_bfloat16", lambda device="cpu": native)
-    env = vec_env("run1", n_envs=1, time_limit=0.5)
-    callback = TempoCallback(env, discriminator_updates=1)
-    expected = "bfloat16" if native else "float32"
-    assert callback.config.score_dtype == "auto" and callback.score_dtype == expected
-    seen: list[str] = []
-    score = callback.discriminator.score_sequence
-    monkeypatch.setattr(callback.discriminator, "score_sequence", lambda *a, **k: seen.append(k["dtype"]) or score(*a, **k))
-    ppo(env, n_steps=32).learn(32, callback=callback)
-    assert seen and set(seen) == {expected}
 
 
 # Fused Adam (the callback's optimiser) updates the weights without bumping their versions.

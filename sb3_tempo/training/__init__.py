@@ -1,0 +1,36 @@
+"""The training layer: the SB3 callback and the parts it adapts.
+
+* :class:`TempoCallback` (:mod:`.callback`): the SB3 adapter;
+* :class:`DiscriminatorTrainer` (:mod:`.trainer`): the only discriminator, its optimiser,
+  replay buffer, reference library, updates (in line or in a thread) and checkpoint state;
+* :class:`RolloutRecorder`, :class:`StepRecord` (:mod:`.recorder`): what each step leaves;
+* :class:`RolloutRelabeler`, :class:`StepRelabeler` (:mod:`.relabel`): the two reward paths;
+* :class:`TempoMetrics` (:mod:`.metrics`): the logged rows and the ``add_metric`` hook;
+* :mod:`.checkpoint`: ``tempo.pt`` files, :class:`TempoCheckpointCallback`;
+* :class:`PolicyReplayBuffer` (:mod:`.replay_buffer`).
+"""
+
+from sb3_tempo.training.callback import TempoCallback
+from sb3_tempo.training.checkpoint import CHECKPOINT_FORMAT, TempoCheckpointCallback, load_discriminator, load_tempo_file
+from sb3_tempo.training.metrics import LOG_KEYS, TempoMetrics, level_log_keys
+from sb3_tempo.training.recorder import RolloutRecorder, StepRecord
+from sb3_tempo.training.relabel import RolloutRelabeler, StepRelabeler
+from sb3_tempo.training.replay_buffer import PolicyReplayBuffer
+from sb3_tempo.training.trainer import DiscriminatorTrainer
+
+__all__ = [
+    "CHECKPOINT_FORMAT",
+    "LOG_KEYS",
+    "DiscriminatorTrainer",
+    "PolicyReplayBuffer",
+    "RolloutRecorder",
+    "RolloutRelabeler",
+    "StepRecord",
+    "StepRelabeler",
+    "TempoCallback",
+    "TempoCheckpointCallback",
+    "TempoMetrics",
+    "level_log_keys",
+    "load_discriminator",
+    "load_tempo_file",
+]

@@ -1,0 +1,232 @@
+"""``TempoCallback``: trains Tempo-Match's discriminator alongside any SB3 algorithm.
+
+    env = TempoRewardWrapper(gym.make("sb3_tempo/CMUHumanoid-Run-v0"))
+    model = TempoPPO("MlpPolicy", env)
+    model.learn(10_000, callback=TempoCallback(env))
+
+A thin adapter from SB3's hooks to a :class:`~sb3_tempo.training.trainer.DiscriminatorTrainer`
+(the only discriminator, its optimiser, replay buffer, reference library), a
+:class:`~sb3_tempo.training.recorder.RolloutRecorder`, one relabeler
+(:mod:`sb3_tempo.training.relabel`) and :class:`~sb3_tempo.training.metrics.TempoMetrics`.
+States come from ``info`` (never the observations, which VecNormalize rescales).
+
+Reward paths: on-policy algorithms get each rollout's rewards written into the rollout buffer
+at its end (``batched=True``, the default); off-policy algorithms (and ``batched=False``) get
+each step's rewards written before SB3 stores the transition; with a
+:class:`~sb3_tempo.wrapper.TempoVecRewardWrapper` in the env chain, that wrapper scores the
+steps with this callback's discriminator. All give the same rewards for the same weights.
+With the batched path SB3's episode monitor sums placeholders: watch ``tempo/reward_mean``.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any, Sequence
+
+import gymnasium as gym
+import numpy as np
+import torch
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
+from stable_baselines3.common.vec_env import VecEnv
+
+from sb3_tempo.configs import TempoConfig
+from sb3_tempo.discriminators import resolve_score_dtype
+from sb3_tempo.motion import MotionClip
+from sb3_tempo.training.checkpoint import check_same_discriminator, load_tempo_file, state_file_path, write_tempo_file
+from sb3_tempo.training.metrics import MetricFn, TempoMetrics
+from sb3_tempo.training.recorder import RolloutRecorder, StepRecord
+from sb3_tempo.training.relabel import Relabeler, choose_relabeler
+from sb3_tempo.training.setup import build_for_setup, resolve_setup
+from sb3_tempo.training.trainer import DiscriminatorTrainer
+
+
+class TempoCallback(BaseCallback):
+    """Train a Tempo-Match (or baseline AMP) discriminator while an SB3 algorithm learns.
+
+    :param env: the training env (TempoRewardWrapper-wrapped, or a VecEnv of such envs);
+        ``None``: the model's, when learning starts (rl-zoo3); :meth:`save`/:meth:`load` need it first.
+    :param config: the configuration (default: the wrappers' own, which must then all agree).
+    :param discriminator_updates: updates each time it trains (default ``config.disc_updates``).
+    :param batched: on-policy algorithms relabel whole rollouts (``True``) or each step (``False``).
+    :param disc_train_freq: train every this many env steps; ``None``: after each rollout
+        (on-policy) or every 1000 steps (off-policy).
+    :param motions: reference clips (names, paths or clips); default: the envs' own.
+    :param device: torch device of the discriminator.
+    :param seed: seed of the sampling generator (default: random).
+    :param save_buffer: include the replay buffer in :meth:`save` files.
+    :param log_interval: record metrics every this many env steps (the paper: 100).
+    :param background_training: on the batched path, run the updates in a thread while SB3
+        trains the policy and collects the next rollout (same result as in line).
+    :param verbose: 1 prints the scoring precision and when the discriminator starts training.
+    """
+
+    def __init__(
+        self,
+        env: gym.Env | VecEnv | None = None,
+        config: TempoConfig | str | None = None,
+        discriminator_updates: int | None = None,
+        batched: bool = True,
+        disc_train_freq: int | None = None,
+        motions: Sequence[str | os.PathLike | MotionClip] | None = None,
+        device: str | torch.device = "cpu",
+        seed: int | None = None,
+        save_buffer: bool = False,
+        log_interval: int = 100,
+        background_training: bool = True,
+        verbose: int = 0,
+    ) -> None:
+        super().__init__(verbose)
+        if disc_train_freq is not None and disc_train_freq < 1:
+            raise ValueError(f"disc_train_freq: expected a positive number of steps or None, got {disc_train_freq!r}")
+        self.options = dict(config=config, motions=motions)
+        self.discriminator_updates, self.batched_requested, self.disc_train_freq = discriminator_updates, bool(batched), disc_train_freq
+        self.device, self.seed, self.save_buffer = torch.device(device), seed, bool(save_buffer)
+        self.background_training = bool(background_training)
+        self.metrics = TempoMetrics(log_interval)
+        self.trainer: DiscriminatorTrainer | None = None
+        self.batched = False  # decided at training start from the algorithm and the env chain
+        #: The reward path, chosen when learning starts (:func:`~sb3_tempo.training.relabel.choose_relabeler`).
+        self.relabeler = Relabeler()
+        if env is not None:
+            self._build(env)
+
+    def _build(self, env: gym.Env | VecEnv) -> None:
+        setup = resolve_setup(env, **self.options)
+        self.config, self.motion_type, self.control_dt, self.n_envs = setup.config, setup.motion_type, setup.control_dt, setup.n_envs
+        discriminator = build_for_setup(setup)
+        self.trainer = DiscriminatorTrainer(
+            discriminator, setup.library, setup.config, setup.control_dt, setup.n_envs,
+            self.discriminator_updates, self.device, self.seed, self.verbose,
+        )  # fmt: skip
+        self.discriminator_updates = self.trainer.updates
+        #: The precision rollouts are scored in: ``config.score_dtype`` resolved for ``device``.
+        self.score_dtype: str = resolve_score_dtype(self.config.score_dtype, self.device)
+        self.max_window: int = discriminator.max_window
+        self.state_size: int = setup.character.state_size
+        self.recorder = RolloutRecorder(self.n_envs, self.max_window, self.state_size)
+        self.metrics.configure(discriminator.level_names, len(setup.library), clip_stats=discriminator.num_clips is not None)
+
+    built = property(lambda self: self.trainer is not None, doc="Whether the discriminator, buffer and library exist.")
+    discriminator = property(lambda self: self._trainer("discriminator").discriminator, doc="The trained discriminator.")
+    replay = property(lambda self: self._trainer("replay").replay, doc="The replay buffer of policy frames.")
+    library = property(lambda self: self._trainer("library").library, doc="The reference motion library.")
+    optimizer = property(lambda self: self._trainer("optimizer").optimizer, doc="The discriminator's Adam.")
+    rng = property(lambda self: self._trainer("rng").rng, doc="The sampling generator.")
+    last_stats = property(lambda self: self._trainer("last_stats").last_stats, doc="Stats of the last updates.")
+    disc_updates_done = property(lambda self: self._trainer("disc_updates_done").updates_done, doc="Updates run so far.")
+    history = property(lambda self: self.metrics.history, doc="The logged rows: ``{'step': int, 'tempo/...': float}``.")
+
+    def _trainer(self, what: str) -> DiscriminatorTrainer:
+        if self.trainer is None:
+            raise RuntimeError(f"TempoCallback.{what}: the callback has no env yet; pass TempoCallback(env) or call it after model.learn() has started")
+        return self.trainer
+
+    def add_metric(self, fn: MetricFn) -> None:
+        """Add columns to every logged row: ``fn(records, stats) -> {name: value}`` (see :class:`TempoMetrics`)."""
+        self.metrics.add_metric(fn)
+
+    # ------------------------------------------------------------------ SB3 hooks
+    def _init_callback(self) -> None:
+        env = self.training_env
+        if self.trainer is None:  # created without an env (e.g. by rl-zoo3): use the model's
+            self._build(env)
+        if env.num_envs != self.n_envs:
+            raise ValueError(f"env: the model's env has {env.num_envs} envs but TempoCallback was built for {self.n_envs}; pass the same (vectorised) env to the model and the callback")
+        self.relabeler = choose_relabeler(self.model, self.recorder, self.discriminator, self.config, self.score_dtype, self.batched_requested)
+        self.batched = self.relabeler.background_safe  # the rollout is relabelled at its end
+        if self.batched and self.verbose >= 1:
+            print(f"TempoCallback: batched rollout scoring in {self.score_dtype} (score_dtype={self.config.score_dtype!r})")
+
+    def _on_training_start(self) -> None:
+        for index, current in enumerate(self.training_env.env_method("tempo_history")):
+            clip = int(current.get("clip_index", 0))
+            self.recorder.sync(index, current["history"], clip)
+            self.relabeler.sync(index, current["history"], clip)
+            if not current["pending"]:  # mid-episode: the next step will not send the history
+                self.replay.start_episode(index, self.recorder.last_history[index], clip_index=clip)
+        self._last_train_step = self.num_timesteps
+        self.metrics.start(self.num_timesteps)
+
+    def _on_rollout_start(self) -> None:
+        self.recorder.start_rollout()
+        self.metrics.start_rollout()
+
+    def _on_step(self) -> bool:
+        step = StepRecord.from_infos(self.locals["infos"], self.state_size, self.recorder.clip_indices)
+        rewards = self.locals["rewards"]
+        relabelled = self.relabeler.on_step(rewards, self.locals["infos"])
+        if relabelled is not None:
+            step.rewards = relabelled
+        self.trainer.record(step)
+        self.recorder.add(step, rewards)  # the placeholders, before SB3 adds the timeout bootstrap
+        self.metrics.record(self.num_timesteps, step.rewards, step.pose_errors, step.clip_indices, lambda: len(self.replay))
+        return True
+
+    def _on_rollout_end(self) -> None:
+        self.finish_training()  # the updates started after the last rollout score this one
+        self.recorder.end_rollout()
+        rewards = self.relabeler.on_rollout_end(self.model, self.locals.get("values"), self.locals.get("dones"))
+        if rewards is not None:
+            self.metrics.set_rollout_rewards(rewards)
+        freq = self.disc_train_freq or (1 if isinstance(self.model, OnPolicyAlgorithm) else 1000)
+        if self.num_timesteps - self._last_train_step >= freq:
+            self._last_train_step = self.num_timesteps
+            if self.batched and self.background_training and self.trainer.start_background(self.num_timesteps):
+                return  # this rollout's rows are logged once its updates finish
+            self.trainer.train(step=self.num_timesteps)
+        self._flush_logs()
+
+    def _on_training_end(self) -> None:
+        self.finish_training()
+        self._flush_logs()
+
+    def _flush_logs(self, up_to_step: int | None = None) -> None:
+        self.metrics.flush(self.logger, self.trainer.last_stats, self.discriminator.current_weights(), up_to_step)
+
+    # ------------------------------------------------------------------ public API
+    def train_discriminator(self, updates: int | None = None) -> dict[str, float]:
+        """Run ``updates`` discriminator updates now if the replay buffer is warm; return the mean stats."""
+        self.finish_training()
+        return self._trainer("train_discriminator").train(updates, step=self.num_timesteps)
+
+    def finish_training(self) -> None:
+        """Wait for background discriminator updates (if any), take their stats and log their rows."""
+        started = self.trainer.finish() if self.trainer is not None else None
+        if started is not None:
+            self._flush_logs(up_to_step=started)
+
+    def score_rollout(self) -> dict[str, np.ndarray]:
+        """Score every window of the current rollout: ``"d"``, ``"d/<level>"``, ... each ``(n_steps, n_envs)``."""
+        return self.recorder.score(self.discriminator, self.score_dtype)
+
+    def rollout_windows(self, env_index: int, start: int = 0, stop: int | None = None) -> np.ndarray:
+        """Return the ``(steps, max_window, state_size)`` windows ending at rollout steps ``start:stop`` of one env."""
+        return self.recorder.windows(env_index, start, stop)
+
+    def rollout_clip_indices(self, env_index: int, start: int = 0, stop: int | None = None) -> np.ndarray:
+        """Return the clip index of the episode each rollout step ``start:stop`` of one env followed."""
+        return self.recorder.sequence(env_index, start, stop)[2]
+
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write the discriminator, its normalisers, the optimiser (and the buffer if ``save_buffer``) atomically;
+        a folder gets ``tempo.pt``. Return the file written."""
+        trainer = self._trainer("save")
+        self.finish_training()
+        meta = {"config": self.config.to_dict(), "motion_type": self.motion_type, "control_dt": self.control_dt}
+        return write_tempo_file(path, {**meta, **trainer.state_dict(self.save_buffer)})
+
+    def load(self, path: str | os.PathLike) -> None:
+        """Restore a :meth:`save` file (also of older versions) written for the same discriminator;
+        a ``ValueError`` names what differs."""
+        trainer = self._trainer("load")
+        self.finish_training()
+        path = state_file_path(path)
+        payload = load_tempo_file(path)
+        check_same_discriminator(path, payload, self.discriminator)
+        try:
+            trainer.load_state_dict(payload)
+        except ValueError as exc:
+            raise ValueError(f"{path}: {exc}") from exc
+
