@@ -21,6 +21,44 @@ def load_benchmark(name: str) -> ModuleType:
     return module
 
 
+# ---------------------------------------------------------------- discriminator training (tests/discriminators/)
+def train_discriminator(disc, make_ref, make_policy, steps: int, seed: int = 0, lr: float = 1e-3) -> list[dict]:
+    """Train ``disc`` for ``steps`` Adam updates on fresh batches; return each update's loss statistics.
+
+    ``make_ref(rng)`` / ``make_policy(rng)`` return windows ``(B, >= max_window, state_size)``, or
+    ``(windows, clip_indices)`` for a routed discriminator. Each step fits the normalisers on
+    both batches together, steps the optimiser and invalidates the scoring cache, as the
+    :class:`~sb3_tempo.discriminators.Discriminator` contract asks of whoever steps it.
+    """
+    import numpy as np
+    import torch
+
+    def split(batch):
+        return batch if isinstance(batch, tuple) else (batch, None)
+
+    rng = np.random.default_rng(seed)
+    torch.manual_seed(seed)
+    optimizer = torch.optim.Adam(disc.parameters(), lr=lr)
+    history = []
+    for _ in range(steps):
+        (ref, ref_clips), (pol, pol_clips) = split(make_ref(rng)), split(make_policy(rng))
+        clips = None if ref_clips is None else np.concatenate([ref_clips, pol_clips])
+        disc.update_normalizers(np.concatenate([ref, pol]), clips)
+        loss, stats = disc.loss(ref, pol, ref_clips, pol_clips)
+        assert torch.isfinite(loss)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+        disc.invalidate_scoring_cache()
+        history.append(stats)
+    return history
+
+
+def mean_stat(history: list[dict], key: str, last: int = 20) -> float:
+    """The mean of ``key`` over the last ``last`` rows of a :func:`train_discriminator` history."""
+    return sum(row[key] for row in history[-last:]) / len(history[-last:])
+
+
 # ---------------------------------------------------------------- training layer (tests/training/, tests/test_wrapper.py, examples)
 #: Tiny policy and discriminator nets keep the training tests fast.
 POLICY = dict(net_arch=[32, 32])

@@ -2,16 +2,29 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
 
 from sb3_tempo import rotations as rot
-from sb3_tempo.features import FRAME_FEATURE_SIZE, FRAME_FEATURE_SLICES, SequenceFeatures, pack_states, window_features
-from sb3_tempo.humanoid import NQ, STATE_SIZE
+from sb3_tempo.character import CMU_HUMANOID, CharacterSpec
+from sb3_tempo.features import (
+    FRAME_FEATURE_SIZE,
+    FRAME_FEATURE_SLICES,
+    SequenceFeatures,
+    as_state_tensor,
+    pack_states,
+    window_features,
+)
 from sb3_tempo.motion import load_motion
 
+NQ = CMU_HUMANOID.nq
+STATE_SIZE = CMU_HUMANOID.state_size
 FORWARD = np.array([0.0, 0.0, 1.0])  # the CMU root faces its local +z
+#: A small made-up character: three hinges, facing its root's local +x.
+TINY = CharacterSpec(name="tiny", hinge_names=("hip", "knee", "ankle"), forward_axis=0)
 
 
 def random_states(rng: np.random.Generator, shape: tuple[int, ...]) -> np.ndarray:
@@ -58,7 +71,8 @@ def transform_states(states: np.ndarray, yaw: float, shift: np.ndarray) -> np.nd
 
 
 def test_layout_and_shapes():
-    assert FRAME_FEATURE_SIZE == 127
+    assert FRAME_FEATURE_SIZE == 127 == CMU_HUMANOID.frame_feature_size and FRAME_FEATURE_SLICES == CMU_HUMANOID.frame_feature_slices
+    assert (CMU_HUMANOID.nq, CMU_HUMANOID.nv, CMU_HUMANOID.state_size) == (63, 62, 125)
     sizes = {name: s.stop - s.start for name, s in FRAME_FEATURE_SLICES.items()}
     assert sizes == {"root_pos": 3, "root_rot": 6, "joint_pos": 56, "root_lin_vel": 3, "root_ang_vel": 3, "joint_vel": 56}
     assert sum(sizes.values()) == FRAME_FEATURE_SIZE
@@ -170,3 +184,73 @@ def test_sequence_features_reject_bad_sequences_and_ends():
         sequence.windows([4], 0)
     with pytest.raises(ValueError, match=r"states: expected one sequence of shape \(T, 125\)"):
         SequenceFeatures(np.zeros((2, 5, 125), dtype=np.float32))
+
+
+# ---------------------------------------------------------------- another character
+def tiny_states(rng: np.random.Generator, shape: tuple[int, ...]) -> np.ndarray:
+    """Random state rows of :data:`TINY` (7 + 3 qpos, 6 + 3 qvel = 19) with unit root quaternions."""
+    states = rng.normal(size=shape + (TINY.state_size,))
+    states[..., 3:7] = rot.quat_normalize(states[..., 3:7])
+    return states
+
+
+def test_features_follow_the_character_spec_sizes():
+    assert (TINY.nq, TINY.nv, TINY.state_size, TINY.frame_feature_size) == (10, 9, 19, 21)
+    sizes = {name: s.stop - s.start for name, s in TINY.frame_feature_slices.items()}
+    assert sizes == {"root_pos": 3, "root_rot": 6, "joint_pos": 3, "root_lin_vel": 3, "root_ang_vel": 3, "joint_vel": 3}
+    rng = np.random.default_rng(4)
+    states = tiny_states(rng, (5, 4))
+    features = window_features(torch.as_tensor(states), character=TINY)
+    assert features.shape == (5, 4 * 21)
+    frames = features.reshape(5, 4, 21)
+    # hinge angles and velocities come from the spec's places in the state row, unrotated
+    torch.testing.assert_close(frames[..., TINY.frame_feature_slices["joint_pos"]], torch.as_tensor(states[..., 7:10]))
+    torch.testing.assert_close(frames[..., TINY.frame_feature_slices["joint_vel"]], torch.as_tensor(states[..., 16:19]))
+    ends = np.array([3, 7, 9])
+    sequence = tiny_states(rng, (10,)).astype(np.float32)
+    got = SequenceFeatures(sequence, character=TINY).windows(ends, 4)
+    np.testing.assert_array_equal(got.numpy(), window_features(np.stack([sequence[e - 3 : e + 1] for e in ends]), TINY).numpy())
+    packed = pack_states(np.ones((2, 10)), np.zeros((2, 9)), character=TINY)
+    assert packed.shape == (2, 19)
+    with pytest.raises(ValueError, match=r"qpos: expected shape \(\.\.\., 10\)"):
+        pack_states(np.ones((2, 63)), np.ones((2, 62)), character=TINY)
+    with pytest.raises(ValueError, match=r"states: expected shape \(\.\.\., window, 19\)"):
+        window_features(np.zeros((2, 3, STATE_SIZE)), character=TINY)
+    with pytest.raises(ValueError, match=r"states: expected shape \(\.\.\., window, 19\)"):
+        as_state_tensor(np.zeros((2, 125)), character=TINY)
+
+
+def test_heading_follows_the_characters_forward_axis():
+    """A root yawed by 0.8 rad and moving along its local +x: TINY (forward +x) sees it walk straight
+    ahead; the CMU spec (forward +z, here pointing up) has no heading and keeps the world axes."""
+    yaw = 0.8
+    states = np.zeros((1, 2, TINY.state_size))
+    states[0, :, 3:7] = rot.quat_from_yaw(np.full(2, yaw))
+    direction = np.array([np.cos(yaw), np.sin(yaw), 0.0])
+    states[0, 1, 0:3] = direction  # one metre along the root's +x
+    states[0, :, 10:13] = 2.0 * direction  # root linear velocity (world axes)
+    features = window_features(states, character=TINY).reshape(2, 21).numpy()
+    slices = TINY.frame_feature_slices
+    np.testing.assert_allclose(features[1, slices["root_pos"]], [1.0, 0.0, 0.0], atol=1e-6)
+    np.testing.assert_allclose(features[:, slices["root_lin_vel"]], [[2.0, 0.0, 0.0]] * 2, atol=1e-6)
+    np.testing.assert_allclose(features[:, slices["root_rot"]][:, 0:3], [[1.0, 0.0, 0.0]] * 2, atol=1e-6)  # column 0: forward
+    # the same root seen with the forward axis +z (straight up): atan2(0, 0) = yaw 0, world axes kept
+    upward = dataclasses.replace(TINY, forward_axis=2)
+    world = window_features(states, character=upward).reshape(2, 21).numpy()
+    np.testing.assert_allclose(world[:, slices["root_lin_vel"]], [2.0 * direction] * 2, atol=1e-6)
+    # and with +y forward the heading is a quarter turn on: the motion is to the character's right
+    sideways = window_features(states, character=dataclasses.replace(TINY, forward_axis=1)).reshape(2, 21).numpy()
+    np.testing.assert_allclose(sideways[1, slices["root_pos"]], [0.0, -1.0, 0.0], atol=1e-6)
+
+
+def test_character_spec_validation_names_the_field():
+    with pytest.raises(ValueError, match="bad: hinge_names: expected distinct hinge names"):
+        CharacterSpec(name="bad", hinge_names=("a", "a"))
+    with pytest.raises(ValueError, match="bad: hinge_names"):
+        CharacterSpec(name="bad", hinge_names=())
+    with pytest.raises(ValueError, match="bad: forward_axis: expected 0, 1 or 2, got 3"):
+        CharacterSpec(name="bad", hinge_names=("a",), forward_axis=3)
+    with pytest.raises(ValueError, match="bad: rotation_columns"):
+        CharacterSpec(name="bad", hinge_names=("a",), rotation_columns=(1, 1))
+    with pytest.raises(ValueError, match="bad: up_axis: only z-up worlds"):
+        CharacterSpec(name="bad", hinge_names=("a",), up_axis=1)

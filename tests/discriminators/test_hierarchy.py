@@ -1,4 +1,5 @@
-"""Tests of sb3_tempo.discriminators: validation, outputs, loss, training, saving, rewards."""
+"""TempoDiscriminator as a hierarchy: validation, outputs, loss, training, saving, level weights,
+the LSGAN objective and the style rewards."""
 
 from __future__ import annotations
 
@@ -8,7 +9,10 @@ import numpy as np
 import pytest
 import torch
 
+from helpers import mean_stat, train_discriminator
 from sb3_tempo import rotations as rot
+from sb3_tempo.character import CMU_HUMANOID, CharacterSpec
+from sb3_tempo.configs import TempoConfig
 from sb3_tempo.discriminators import (
     WINDOWS_BY_MOTION,
     GlobalDiscriminator,
@@ -16,16 +20,19 @@ from sb3_tempo.discriminators import (
     MLPDiscriminator,
     RunningNormalizer,
     TempoDiscriminator,
+    build_discriminator,
+    discriminator_from_config,
     style_reward,
     window_for_motion,
 )
-from sb3_tempo.features import FRAME_FEATURE_SIZE
-from sb3_tempo.humanoid import NQ, STATE_SIZE
 from sb3_tempo.motion import load_motion
+from sb3_tempo.rewards import combine_rewards
 
 SMALL = (64, 64)
 FPS = 30.0
-
+NQ = CMU_HUMANOID.nq
+STATE_SIZE = CMU_HUMANOID.state_size
+FEATURES = CMU_HUMANOID.frame_feature_size
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
@@ -59,40 +66,20 @@ def synthetic_windows(
     return states.astype(np.float32)
 
 
-def train(disc: TempoDiscriminator, make_ref, make_policy, steps: int, seed: int = 0) -> list[dict]:
-    rng = np.random.default_rng(seed)
-    torch.manual_seed(seed)
-    optimizer = torch.optim.Adam(disc.parameters(), lr=1e-3)
-    history = []
-    for _ in range(steps):
-        ref, pol = make_ref(rng), make_policy(rng)
-        disc.update_normalizers(ref, pol)
-        loss, stats = disc.loss(ref, pol)
-        optimizer.zero_grad()
-        loss.backward()
-        optimizer.step()
-        assert torch.isfinite(loss)
-        history.append(stats)
-    return history
-
-
-def mean_stat(history: list[dict], key: str, last: int = 20) -> float:
-    return float(np.mean([h[key] for h in history[-last:]]))
-
-
 # ---------------------------------------------------------------- construction
 def test_level_names_and_windows():
     tempo = TempoDiscriminator.tempo(30, hidden_sizes=SMALL)
     assert tempo.level_names == ["local", "global"] and tempo.windows == (1, 30) and tempo.max_window == 30
-    assert tempo.weights == (0.5, 0.5)
+    assert tempo.weights == (0.5, 0.5) and tempo.num_clips is None and tempo.window_for_clip(0) == 30
     amp = TempoDiscriminator.amp(hidden_sizes=SMALL)
     assert amp.level_names == ["amp"] and amp.windows == (2,) and amp.weights == (1.0,) and amp.max_window == 2
     three = TempoDiscriminator(windows=(1, 10, 45), weights=(0.2, 0.3, 0.5), hidden_sizes=SMALL)
     assert three.level_names == ["local", "w10", "global"]
     assert TempoDiscriminator(windows=(1,), weights=(1.0,), hidden_sizes=SMALL).level_names == ["local"]
     assert TempoDiscriminator(windows=(30,), weights=(1.0,), hidden_sizes=SMALL).level_names == ["global"]
-    assert isinstance(tempo.nets["local"], LocalDiscriminator) and tempo.nets["local"].in_features == FRAME_FEATURE_SIZE
-    assert isinstance(tempo.nets["global"], GlobalDiscriminator) and tempo.nets["global"].in_features == 30 * FRAME_FEATURE_SIZE
+    assert isinstance(tempo.nets["local"], LocalDiscriminator) and tempo.nets["local"].in_features == FEATURES
+    assert isinstance(tempo.nets["global"], GlobalDiscriminator) and tempo.nets["global"].in_features == 30 * FEATURES
+    assert tempo.character is CMU_HUMANOID
 
 
 def test_validation_names_the_argument():
@@ -106,8 +93,12 @@ def test_validation_names_the_argument():
         TempoDiscriminator(windows=(0, 30))
     with pytest.raises(ValueError, match="windows"):
         TempoDiscriminator(windows=(30, 30))
+    with pytest.raises(ValueError, match="windows"):
+        TempoDiscriminator(windows=())
     with pytest.raises(ValueError, match="grad_penalty"):
         TempoDiscriminator(grad_penalty=-1.0)
+    with pytest.raises(ValueError, match="objective: expected one of bce, lsgan"):
+        TempoDiscriminator(objective="wgan", hidden_sizes=SMALL)
     with pytest.raises(ValueError, match="window"):
         TempoDiscriminator.tempo(1)
     disc = TempoDiscriminator.tempo(4, hidden_sizes=SMALL)
@@ -126,6 +117,24 @@ def test_window_for_motion():
         window_for_motion("dance")
 
 
+def test_a_character_spec_sizes_the_nets_and_the_state_rows():
+    """A 3-hinge character: 21 features per frame, 19 numbers per state row; nothing CMU-sized."""
+    tiny = CharacterSpec(name="tiny", hinge_names=("hip", "knee", "ankle"), forward_axis=0)
+    disc = TempoDiscriminator.tempo(4, hidden_sizes=(8,), character=tiny)
+    assert disc.nets["local"].in_features == 21 and disc.nets["global"].in_features == 4 * 21
+    states = np.zeros((5, 4, tiny.state_size), dtype=np.float32)
+    states[..., 3] = 1.0  # identity root quaternions
+    states[..., 7:10] = np.linspace(-0.5, 0.5, 3)
+    disc.update_normalizers(states)
+    out = disc.score(states)
+    assert out["d"].shape == (5,) and np.all(np.isfinite(out["d"]))
+    _, stats = disc.loss(states, states + 0.1)
+    assert np.isfinite(stats["disc_loss"])
+    with pytest.raises(ValueError, match=r"states: expected shape \(\.\.\., window, 19\)"):
+        disc.score(np.zeros((5, 4, STATE_SIZE), dtype=np.float32))  # CMU rows do not fit the tiny character
+    assert disc.config()["character"] == "tiny"
+
+
 # ---------------------------------------------------------------- outputs
 def test_forward_outputs_and_score_match():
     rng = np.random.default_rng(0)
@@ -142,6 +151,8 @@ def test_forward_outputs_and_score_match():
     for key, value in out.items():
         assert scored[key].dtype == np.float32 and scored[key].shape == (37,)
         np.testing.assert_allclose(scored[key], value.detach().numpy(), atol=1e-6)
+    # clip indices are accepted (and ignored) by an unrouted discriminator
+    np.testing.assert_array_equal(disc.score(states, clip_indices=np.zeros(37, dtype=int), batch_size=8)["d"], scored["d"])
 
 
 @pytest.mark.parametrize("dtype", ["float32", "bfloat16"])
@@ -179,20 +190,51 @@ def test_levels_read_the_last_frames():
     torch.testing.assert_close(disc(longer)["d"], a["d"])
 
 
-def test_state_dict_and_pickle_round_trip():
+def test_level_inputs_are_each_heads_normalised_features():
+    rng = np.random.default_rng(5)
+    disc = TempoDiscriminator.tempo(5, hidden_sizes=SMALL)
+    states = synthetic_windows(rng, 6, 5)
+    disc.update_normalizers(states * 1.5)
+    inputs = disc.level_inputs(states)
+    assert sorted(inputs) == ["global", "local"]
+    assert inputs["local"].shape == (6, FEATURES) and inputs["global"].shape == (6, 5 * FEATURES)
+    with torch.no_grad():
+        logits = disc.nets["global"](inputs["global"])
+    np.testing.assert_allclose(disc.score(states)["logits/global"], logits.numpy(), atol=1e-6)
+
+
+def test_state_dict_config_and_pickle_round_trip():
     rng = np.random.default_rng(2)
     disc = TempoDiscriminator.tempo(4, hidden_sizes=SMALL, grad_penalty=5.0, logit_reg=0.05, weight_decay=1e-4)
     states = synthetic_windows(rng, 10, 4)
     disc.update_normalizers(states * 2.0)
-    twin = TempoDiscriminator(**disc.config())
-    assert twin.config() == disc.config()
-    assert not np.allclose(twin.score(states)["d"], disc.score(states)["d"])
-    twin.load_state_dict(disc.state_dict())
-    for key, value in disc.score(states).items():
-        np.testing.assert_array_equal(twin.score(states)[key], value)
-    assert "normalizers.local.mean" in disc.state_dict()
+    for twin in (TempoDiscriminator(**disc.config()), discriminator_from_config(disc.config())):
+        assert twin.config() == disc.config()
+        assert not np.allclose(twin.score(states)["d"], disc.score(states)["d"])
+        twin.load_state_dict(disc.state_dict())
+        for key, value in disc.score(states).items():
+            np.testing.assert_array_equal(twin.score(states)[key], value)
+    assert "normalizers.local.mean" in disc.state_dict() and "nets.global.logit_layer.weight" in disc.state_dict()
     copy = pickle.loads(pickle.dumps(disc))
     np.testing.assert_array_equal(copy.score(states)["d"], disc.score(states)["d"])
+
+
+def test_a_0_1_separation_state_dict_loads():
+    """0.1 kept the level-weight buffers at the top level of the state_dict (separation_ema, ...)."""
+    rng = np.random.default_rng(4)
+    disc = TempoDiscriminator.tempo(4, hidden_sizes=(8,), weighting="separation")
+    for _ in range(3):
+        disc.update_level_weights(rng.normal(size=2))
+    old = {key.removeprefix("level_weighting."): value for key, value in disc.state_dict().items()}
+    assert {"separation_ema", "separation_updates", "level_weights"} <= set(old)  # 0.1's keys
+    twin = TempoDiscriminator.tempo(4, hidden_sizes=(8,), weighting="separation")
+    twin.load_state_dict(old)
+    assert twin.current_weights() == pytest.approx(disc.current_weights())
+    assert float(twin.level_weighting.separation_updates) == 3
+    # 0.1 named a level by its window: "global" is the largest, wherever it is listed
+    unsorted = TempoDiscriminator(windows=(60, 1, 30, 15), weights=(0.1, 0.2, 0.3, 0.4), hidden_sizes=(8,))
+    assert unsorted.level_names == ["global", "local", "w30", "w15"]
+    assert "nets.global.trunk.0.weight" in unsorted.state_dict()
 
 
 # ---------------------------------------------------------------- normaliser
@@ -212,6 +254,17 @@ def test_running_normalizer_matches_batch_statistics():
         norm.update(torch.zeros(4, 2))
 
 
+def test_update_normalizers_fits_every_level_on_one_batch():
+    rng = np.random.default_rng(6)
+    disc = TempoDiscriminator.tempo(3, hidden_sizes=(8,))
+    ref, pol = synthetic_windows(rng, 20, 3), synthetic_windows(rng, 12, 3, tempo=2.0)
+    disc.update_normalizers(np.concatenate([ref, pol]))
+    state = disc.state_dict()
+    assert float(state["normalizers.local.count"]) == 32 and float(state["normalizers.global.count"]) == 32
+    inputs = disc.level_inputs(np.concatenate([ref, pol]))  # normalised with the batch's own statistics
+    np.testing.assert_allclose(inputs["local"].mean(dim=0).numpy(), 0.0, atol=1e-3)
+
+
 # ---------------------------------------------------------------- loss
 def test_loss_is_stable_bce_with_optional_regularisers():
     rng = np.random.default_rng(4)
@@ -221,7 +274,7 @@ def test_loss_is_stable_bce_with_optional_regularisers():
     out_ref, out_pol = disc(ref), disc(pol)
     expected = -torch.log(out_ref["d"]).mean() - torch.log(1 - out_pol["d"]).mean()
     torch.testing.assert_close(loss, expected, rtol=1e-5, atol=1e-6)
-    assert {"disc_loss", "d_ref", "d_policy", "d_local_ref", "d_local_policy", "d_global_ref", "d_global_policy", "accuracy"} <= set(stats)
+    assert {"disc_loss", "bce", "d_ref", "d_policy", "d_local_ref", "d_local_policy", "d_global_ref", "d_global_policy", "accuracy"} <= set(stats)
     assert all(isinstance(v, float) for v in stats.values())
     assert "grad_penalty" not in stats  # off by default (the paper's configuration)
     # Saturated logits: the exact log-sum form stays finite where log(sigmoid) would give -inf.
@@ -265,7 +318,7 @@ def test_separates_reference_from_noise_and_loss_decreases():
         states[..., 7:] += rng.normal(scale=0.3, size=states[..., 7:].shape).astype(np.float32)
         return states
 
-    history = train(disc, lambda rng: synthetic_windows(rng, 64, 8), noisy, steps=100)
+    history = train_discriminator(disc, lambda rng: synthetic_windows(rng, 64, 8), noisy, steps=100)
     assert mean_stat(history, "disc_loss", last=10) < 0.6 * mean_stat(history[:10], "disc_loss", last=10)
     assert mean_stat(history, "d_ref", last=10) - mean_stat(history, "d_policy", last=10) > 0.4
     assert mean_stat(history, "accuracy", last=10) > 0.95
@@ -274,7 +327,7 @@ def test_separates_reference_from_noise_and_loss_decreases():
 def test_global_level_sees_what_a_single_frame_cannot():
     """Frames drawn at independent phases look real one by one: only the global level can tell."""
     disc = TempoDiscriminator.tempo(8, hidden_sizes=SMALL)
-    history = train(
+    history = train_discriminator(
         disc,
         lambda rng: synthetic_windows(rng, 64, 8),
         lambda rng: synthetic_windows(rng, 64, 8, shuffle=True),
@@ -286,22 +339,6 @@ def test_global_level_sees_what_a_single_frame_cannot():
     assert abs(local_gap) < 0.15
 
 
-# ---------------------------------------------------------------- rewards
-def test_style_reward_transforms():
-    d = np.array([0.0, 0.5, 0.9, 1.0], dtype=np.float32)
-    np.testing.assert_array_equal(style_reward(d), d)
-    np.testing.assert_allclose(style_reward(d, "neg_log"), [0.0, np.log(2), -np.log(0.1), -np.log(1e-4)], rtol=1e-5)
-    np.testing.assert_allclose(style_reward(d, "lsgan"), [0.0, 0.75, 0.99, 1.0], rtol=1e-5, atol=1e-7)
-    for transform in ("d", "neg_log", "lsgan"):
-        tensor = style_reward(torch.as_tensor(d), transform)
-        assert isinstance(tensor, torch.Tensor)
-        np.testing.assert_allclose(tensor.numpy(), style_reward(d, transform), rtol=1e-6)
-    assert isinstance(style_reward(d, "neg_log"), np.ndarray)
-    with pytest.raises(ValueError, match="transform"):
-        style_reward(d, "log")
-
-
-# ---------------------------------------------------------------- real clips
 @pytest.mark.slow
 def test_separates_real_walk_from_perturbed_walk():
     """On the retargeted walk: reference windows vs the same clip played 1.5x faster with joint noise."""
@@ -318,16 +355,107 @@ def test_separates_real_walk_from_perturbed_walk():
         return states.astype(np.float32)
 
     disc = TempoDiscriminator.tempo(window, hidden_sizes=SMALL)
-    history = train(disc, reference, perturbed, steps=100)
+    history = train_discriminator(disc, reference, perturbed, steps=100)
     assert mean_stat(history, "accuracy") > 0.9
     assert mean_stat(history, "d_ref") - mean_stat(history, "d_policy") > 0.6
+
+
+# ---------------------------------------------------------------- the LSGAN objective (AMP's)
+def constant_logits(disc: TempoDiscriminator, logits: dict[str, float]) -> None:
+    """Make every net output a constant logit, whatever its input."""
+    with torch.no_grad():
+        for name, value in logits.items():
+            disc.nets[name].logit_layer.weight.zero_()
+            disc.nets[name].logit_layer.bias.fill_(value)
+
+
+def test_lsgan_outputs_are_the_weighted_raw_logits():
+    rng = np.random.default_rng(8)
+    disc = TempoDiscriminator.tempo(3, weights=(0.75, 0.25), hidden_sizes=(8,), objective="lsgan")
+    states = synthetic_windows(rng, 7, 3)
+    out = disc(states)
+    torch.testing.assert_close(out["d/local"], out["logits/local"])  # no sigmoid: d is unbounded
+    torch.testing.assert_close(out["d"], 0.75 * out["logits/local"] + 0.25 * out["logits/global"])
+    constant_logits(disc, {"local": 3.0, "global": -2.0})
+    np.testing.assert_allclose(disc.score(states)["d"], 0.75 * 3.0 + 0.25 * -2.0, rtol=1e-6)  # 1.75, outside [0, 1]
+
+
+def test_lsgan_loss_on_a_hand_computed_case():
+    """0.5 (E_ref (d - 1)^2 + E_policy (d + 1)^2), d = 0.75 l_L + 0.25 l_G."""
+    rng = np.random.default_rng(9)
+    disc = TempoDiscriminator.tempo(3, weights=(0.75, 0.25), hidden_sizes=(8,), objective="lsgan")
+    ref, pol = synthetic_windows(rng, 4, 3), synthetic_windows(rng, 6, 3, tempo=2.0)
+    constant_logits(disc, {"local": 0.4, "global": -1.0})  # d = 0.3 - 0.25 = 0.05 for every window
+    loss, stats = disc.loss(ref, pol)
+    expected = 0.5 * ((0.05 - 1.0) ** 2 + (0.05 + 1.0) ** 2)  # 1.0025
+    assert loss.item() == pytest.approx(expected, rel=1e-6) and stats["lsq"] == pytest.approx(expected, rel=1e-6)
+    assert "bce" not in stats and stats["disc_loss"] == pytest.approx(expected, rel=1e-6)
+    assert stats["d_ref"] == pytest.approx(0.05) and stats["d_local_ref"] == pytest.approx(0.4)
+    assert stats["accuracy"] == pytest.approx(4 / 10)  # threshold 0: every reference right, every policy wrong
+    # a general batch: the loss is the formula on the outputs of forward()
+    fresh = TempoDiscriminator.tempo(3, weights=(0.75, 0.25), hidden_sizes=(8,), objective="lsgan")
+    loss, _ = fresh.loss(ref, pol)
+    d_ref, d_pol = fresh(ref)["d"], fresh(pol)["d"]
+    torch.testing.assert_close(loss, 0.5 * ((d_ref - 1).square().mean() + (d_pol + 1).square().mean()))
+
+
+def test_lsgan_trains_towards_plus_and_minus_one():
+    disc = TempoDiscriminator.tempo(8, hidden_sizes=SMALL, objective="lsgan")
+
+    def noisy(rng):
+        states = synthetic_windows(rng, 64, 8)
+        states[..., 7:] += rng.normal(scale=0.3, size=states[..., 7:].shape).astype(np.float32)
+        return states
+
+    history = train_discriminator(disc, lambda rng: synthetic_windows(rng, 64, 8), noisy, steps=60)
+    assert mean_stat(history, "lsq", last=5) < 0.3 * mean_stat(history[:5], "lsq", last=5)
+    assert mean_stat(history, "d_ref", last=5) > 0.4 and mean_stat(history, "d_policy", last=5) < -0.4
+    assert mean_stat(history, "accuracy", last=5) > 0.95
+
+
+def test_lsgan_from_config_and_only_fixed_weights():
+    config = TempoConfig.hierarchy("amp_lsgan", 4, hidden_sizes=(8,), objective="lsgan", reward_transform="lsgan")
+    disc = build_discriminator(config, load_motion("run"))
+    assert disc.config()["objective"] == "lsgan"
+    assert discriminator_from_config(disc.config()).config()["objective"] == "lsgan"
+    constant_logits(disc, {"local": 2.0, "global": 1.0})
+    d = disc.score(np.zeros((2, 4, STATE_SIZE), dtype=np.float32))["d"]
+    np.testing.assert_allclose(combine_rewards(config, np.zeros(2), d), 1 - 0.25 * (1.5 - 1) ** 2, rtol=1e-6)
+    with pytest.raises(ValueError, match="weighting: the 'lsgan' objective supports only 'fixed'"):
+        TempoDiscriminator.tempo(4, hidden_sizes=(8,), objective="lsgan", weighting="separation")
+
+
+# ---------------------------------------------------------------- rewards
+def test_style_reward_transforms():
+    d = np.array([0.0, 0.5, 0.9, 1.0], dtype=np.float32)
+    np.testing.assert_array_equal(style_reward(d), d)
+    np.testing.assert_allclose(style_reward(d, "neg_log"), [0.0, np.log(2), -np.log(0.1), -np.log(1e-4)], rtol=1e-5)
+    # "quadratic" is 1 - (1 - D)^2 (sb3-tempo 0.1's "lsgan")
+    np.testing.assert_allclose(style_reward(d, "quadratic"), [0.0, 0.75, 0.99, 1.0], rtol=1e-5, atol=1e-7)
+    # "lsgan" is AMP's max(0, 1 - 0.25 (d - 1)^2) on the raw output of the lsgan objective
+    raw = np.array([-3.0, -1.0, 0.0, 0.5, 1.0, 2.0, 3.0], dtype=np.float32)
+    np.testing.assert_allclose(style_reward(raw, "lsgan"), [0.0, 0.0, 0.75, 0.9375, 1.0, 0.75, 0.0], rtol=1e-6)
+    for transform, values in (("d", d), ("neg_log", d), ("quadratic", d), ("lsgan", raw)):
+        tensor = style_reward(torch.as_tensor(values), transform)
+        assert isinstance(tensor, torch.Tensor)
+        np.testing.assert_allclose(tensor.numpy(), style_reward(values, transform), rtol=1e-6)
+    assert isinstance(style_reward(d, "neg_log"), np.ndarray)
+    with pytest.raises(ValueError, match="transform"):
+        style_reward(d, "log")
+
+
+def test_combine_rewards_weights_task_and_style():
+    config = TempoConfig.hierarchy("mix", 30, task_weight=0.5, style_weight=2.0, reward_transform="quadratic")
+    out = combine_rewards(config, np.array([1.0, -2.0]), np.array([0.5, 1.0]))
+    assert out.dtype == np.float32
+    np.testing.assert_allclose(out, [0.5 + 2.0 * 0.75, -1.0 + 2.0 * 1.0], rtol=1e-6)
 
 
 # ---------------------------------------------------------------- motion-aware level weights
 def shuffled_policy_history(weighting: str, steps: int = 80, **kwargs) -> tuple[TempoDiscriminator, list[dict]]:
     """Train against frames drawn at independent phases: only the global level can separate them."""
     disc = TempoDiscriminator.tempo(8, hidden_sizes=SMALL, weighting=weighting, **kwargs)
-    history = train(
+    history = train_discriminator(
         disc,
         lambda rng: synthetic_windows(rng, 64, 8),
         lambda rng: synthetic_windows(rng, 64, 8, shuffle=True),
@@ -339,7 +467,7 @@ def shuffled_policy_history(weighting: str, steps: int = 80, **kwargs) -> tuple[
 def test_fixed_weighting_is_the_default_and_unchanged():
     disc = TempoDiscriminator.tempo(4, weights=(0.7, 0.3), hidden_sizes=SMALL)
     assert disc.weighting == "fixed" and disc.current_weights() == pytest.approx((0.7, 0.3))
-    assert not any(key.startswith(("level_weights", "separation", "weight_scores")) for key in disc.state_dict())
+    assert not any(key.startswith(("level_weights", "separation", "weight_scores", "level_weighting")) for key in disc.state_dict())
     rng = np.random.default_rng(6)
     ref, pol = synthetic_windows(rng, 8, 4), synthetic_windows(rng, 8, 4, tempo=2.0)
     _, stats = disc.loss(ref, pol)
@@ -371,7 +499,7 @@ def test_separation_weights_follow_the_formula():
     disc = TempoDiscriminator(
         windows=(1, 4, 8), weights=(0.5, 0.25, 0.25), hidden_sizes=SMALL,
         weighting="separation", weight_temperature=0.5, weight_floor=0.1, weight_momentum=0.5,
-    )
+    )  # fmt: skip
     prior = np.array([0.5, 0.25, 0.25])
     np.testing.assert_allclose(disc.current_weights(), 0.1 + 0.7 * prior, rtol=1e-6)  # no batch yet: the prior
     first = np.array([0.6, 0.0, -0.4])
@@ -397,7 +525,7 @@ def test_separation_weight_goes_to_the_level_that_separates():
     disc, history = shuffled_policy_history("separation")
     weights = dict(zip(disc.level_names, disc.current_weights()))
     assert sum(weights.values()) == pytest.approx(1.0)
-    assert weights["global"] > 0.75 and weights["local"] >= disc.weight_floor - 1e-6
+    assert weights["global"] > 0.75 and weights["local"] >= disc.level_weighting.floor - 1e-6
     assert history[-1]["weight_global"] == pytest.approx(weights["global"])
     assert history[0]["weight_global"] < history[-1]["weight_global"]
     # The reward follows the weights: D is the weighted mix of the level outputs.
@@ -409,6 +537,7 @@ def test_separation_weight_goes_to_the_level_that_separates():
 
 def test_separation_weights_do_not_move_outside_training():
     disc = TempoDiscriminator.tempo(4, hidden_sizes=SMALL, weighting="separation")
+    updates = lambda: float(disc.level_weighting.separation_updates)  # noqa: E731
     rng = np.random.default_rng(7)
     ref, pol = synthetic_windows(rng, 16, 4), synthetic_windows(rng, 16, 4, tempo=2.0)
     with torch.no_grad():
@@ -416,29 +545,30 @@ def test_separation_weights_do_not_move_outside_training():
     disc.eval()
     disc.loss(ref, pol)
     disc.score(ref)
-    assert float(disc.separation_updates) == 0
+    assert updates() == 0
     disc.loss(ref, pol, update_weights=True)
-    assert float(disc.separation_updates) == 1
+    assert updates() == 1
     disc.train()
     loss, _ = disc.loss(ref, pol)
     loss.backward()  # the in-place weight update does not break the graph
-    assert float(disc.separation_updates) == 2
+    assert updates() == 2
 
 
 def test_learned_weights_move_towards_the_informative_level():
     disc, history = shuffled_policy_history("learned", weight_temperature=0.05)
     weights = dict(zip(disc.level_names, disc.current_weights()))
+    scores = disc.level_weighting.weight_scores
     assert sum(weights.values()) == pytest.approx(1.0)
-    assert weights["global"] > 0.6 and weights["local"] >= disc.weight_floor - 1e-6
-    assert disc.weight_scores.grad is not None and disc.weight_scores[1] > disc.weight_scores[0]
+    assert weights["global"] > 0.6 and weights["local"] >= disc.level_weighting.floor - 1e-6
+    assert scores.grad is not None and scores[1] > scores[0]
     assert history[-1]["weight_global"] > history[0]["weight_global"]
-    assert "weight_scores" in dict(disc.named_parameters())
+    assert "level_weighting.weight_scores" in dict(disc.named_parameters())
     # With no floor the log-weights come from log_softmax: exact and finite.
     no_floor = TempoDiscriminator.tempo(4, hidden_sizes=SMALL, weighting="learned", weight_floor=0.0)
     rng = np.random.default_rng(8)
     loss, stats = no_floor.loss(synthetic_windows(rng, 8, 4), synthetic_windows(rng, 8, 4, tempo=2.0))
     loss.backward()
-    assert torch.isfinite(no_floor.weight_scores.grad).all()
+    assert torch.isfinite(no_floor.level_weighting.weight_scores.grad).all()
     assert stats["weight_local"] + stats["weight_global"] == pytest.approx(1.0)
 
 
@@ -447,7 +577,7 @@ def test_adaptive_weights_round_trip(weighting):
     disc, _ = shuffled_policy_history(weighting, steps=15, weight_temperature=0.05)
     weights = disc.current_weights()
     assert weights != pytest.approx((0.5, 0.5))
-    twin = TempoDiscriminator(**disc.config())
+    twin = discriminator_from_config(disc.config())
     assert twin.config() == disc.config() and twin.config()["weighting"] == weighting
     assert twin.current_weights() == pytest.approx((0.5, 0.5))
     twin.load_state_dict(disc.state_dict())

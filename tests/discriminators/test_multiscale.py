@@ -6,17 +6,19 @@ import numpy as np
 import pytest
 import torch
 
+from helpers import train_discriminator as train
 from sb3_tempo import rotations as rot
+from sb3_tempo.character import CMU_HUMANOID
 from sb3_tempo.discriminators import GlobalDiscriminator, LocalDiscriminator, TempoDiscriminator
-from sb3_tempo.features import FRAME_FEATURE_SIZE
-from sb3_tempo.humanoid import NQ, STATE_SIZE
 from sb3_tempo.motion import load_motion
-from test_discriminators import train  # the shared training loop of the discriminator tests
 
 WINDOWS = (1, 15, 30, 60)
 NAMES = ["local", "w15", "w30", "global"]
 SMALL = (32, 32)
 FPS = 30.0
+NQ = CMU_HUMANOID.nq
+STATE_SIZE = CMU_HUMANOID.state_size
+FRAME_FEATURE_SIZE = CMU_HUMANOID.frame_feature_size
 
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
@@ -68,6 +70,7 @@ def test_four_level_names_nets_and_windows():
         assert disc.normalizers[name].size == window * FRAME_FEATURE_SIZE
     unsorted = TempoDiscriminator(windows=(60, 1, 30, 15), weights=(0.1, 0.2, 0.3, 0.4), hidden_sizes=SMALL)
     assert unsorted.level_names == ["global", "local", "w30", "w15"]  # names follow the windows given
+    assert unsorted.nets["global"].window == 60 and unsorted.max_window == 60
 
 
 @pytest.mark.parametrize(
@@ -153,7 +156,7 @@ def test_separation_weights_find_the_time_scale_that_still_differs():
     assert abs(gaps["local"]) < 0.15 and abs(gaps["w15"]) < 0.15
     weights = dict(zip(NAMES, disc.current_weights()))
     assert weights["w30"] + weights["global"] > 0.7
-    assert min(weights.values()) >= disc.weight_floor - 1e-6
+    assert min(weights.values()) >= disc.level_weighting.floor - 1e-6
     assert sum(weights.values()) == pytest.approx(1.0)
 
 
