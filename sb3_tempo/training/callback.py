@@ -1,28 +1,19 @@
-"""``TempoCallback``: trains Tempo-Match's discriminator alongside any SB3 algorithm.
+"""``TempoCallback``: trains Tempo-Match's discriminator alongside any SB3 algorithm, e.g.
+``model.learn(10_000, callback=TempoCallback(env))`` with ``env = TempoRewardWrapper(gym.make(...))``.
 
-    env = TempoRewardWrapper(gym.make("sb3_tempo/CMUHumanoid-Run-v0"))
-    model = TempoPPO("MlpPolicy", env)
-    model.learn(10_000, callback=TempoCallback(env))
-
-A thin adapter from SB3's hooks to a :class:`~sb3_tempo.training.trainer.DiscriminatorTrainer`
-(the only discriminator, its optimiser, replay buffer, reference library), a
-:class:`~sb3_tempo.training.recorder.RolloutRecorder`, one relabeler
-(:mod:`sb3_tempo.training.relabel`) and :class:`~sb3_tempo.training.metrics.TempoMetrics`.
-States come from ``info`` (never the observations, which VecNormalize rescales).
-
-Reward paths: on-policy algorithms get each rollout's rewards written into the rollout buffer
-at its end (``batched=True``, the default); off-policy algorithms (and ``batched=False``) get
-each step's rewards written before SB3 stores the transition; with a
-:class:`~sb3_tempo.wrapper.TempoVecRewardWrapper` in the env chain, that wrapper scores the
-steps with this callback's discriminator. All give the same rewards for the same weights.
-With the batched path SB3's episode monitor sums placeholders: watch ``tempo/reward_mean``.
+A thin adapter from SB3's hooks to a :class:`~.trainer.DiscriminatorTrainer` (the only
+discriminator, its optimiser, replay buffer and reference library), a
+:class:`~.recorder.RolloutRecorder`, the reward path (:mod:`.relabel`: whole rollouts for
+on-policy algorithms, each step for off-policy ones, or a ``TempoVecRewardWrapper`` in the env
+chain) and :class:`~.metrics.TempoMetrics`. States come from ``info``, never the observations.
+On the batched path SB3's episode monitor sums placeholders: watch ``tempo/reward_mean``.
 """
 
 from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Sequence
 
 import gymnasium as gym
 import numpy as np
@@ -34,7 +25,7 @@ from stable_baselines3.common.vec_env import VecEnv
 from sb3_tempo.configs import TempoConfig
 from sb3_tempo.discriminators import resolve_score_dtype
 from sb3_tempo.motion import MotionClip
-from sb3_tempo.training.checkpoint import check_same_discriminator, load_tempo_file, state_file_path, write_tempo_file
+from sb3_tempo.training.checkpoint import load_training_state, save_training_state
 from sb3_tempo.training.metrics import MetricFn, TempoMetrics
 from sb3_tempo.training.recorder import RolloutRecorder, StepRecord
 from sb3_tempo.training.relabel import Relabeler, choose_relabeler
@@ -80,9 +71,13 @@ class TempoCallback(BaseCallback):
         super().__init__(verbose)
         if disc_train_freq is not None and disc_train_freq < 1:
             raise ValueError(f"disc_train_freq: expected a positive number of steps or None, got {disc_train_freq!r}")
-        self.options = dict(config=config, motions=motions)
-        self.discriminator_updates, self.batched_requested, self.disc_train_freq = discriminator_updates, bool(batched), disc_train_freq
-        self.device, self.seed, self.save_buffer = torch.device(device), seed, bool(save_buffer)
+        self.options = dict(config=config, motions=motions)  # what the trainer is built from
+        self.discriminator_updates = discriminator_updates
+        self.batched_requested = bool(batched)
+        self.disc_train_freq = disc_train_freq
+        self.device = torch.device(device)
+        self.seed = seed
+        self.save_buffer = bool(save_buffer)
         self.background_training = bool(background_training)
         self.metrics = TempoMetrics(log_interval)
         self.trainer: DiscriminatorTrainer | None = None
@@ -94,7 +89,8 @@ class TempoCallback(BaseCallback):
 
     def _build(self, env: gym.Env | VecEnv) -> None:
         setup = resolve_setup(env, **self.options)
-        self.config, self.motion_type, self.control_dt, self.n_envs = setup.config, setup.motion_type, setup.control_dt, setup.n_envs
+        self.config, self.motion_type, self.control_dt = setup.config, setup.motion_type, setup.control_dt
+        self.n_envs = setup.n_envs
         discriminator = build_for_setup(setup)
         self.trainer = DiscriminatorTrainer(
             discriminator, setup.library, setup.config, setup.control_dt, setup.n_envs,
@@ -120,7 +116,10 @@ class TempoCallback(BaseCallback):
 
     def _trainer(self, what: str) -> DiscriminatorTrainer:
         if self.trainer is None:
-            raise RuntimeError(f"TempoCallback.{what}: the callback has no env yet; pass TempoCallback(env) or call it after model.learn() has started")
+            raise RuntimeError(
+                f"TempoCallback.{what}: the callback has no env yet; pass TempoCallback(env) or call it after "
+                "model.learn() has started"
+            )
         return self.trainer
 
     def add_metric(self, fn: MetricFn) -> None:
@@ -133,8 +132,13 @@ class TempoCallback(BaseCallback):
         if self.trainer is None:  # created without an env (e.g. by rl-zoo3): use the model's
             self._build(env)
         if env.num_envs != self.n_envs:
-            raise ValueError(f"env: the model's env has {env.num_envs} envs but TempoCallback was built for {self.n_envs}; pass the same (vectorised) env to the model and the callback")
-        self.relabeler = choose_relabeler(self.model, self.recorder, self.discriminator, self.config, self.score_dtype, self.batched_requested)
+            raise ValueError(
+                f"env: the model's env has {env.num_envs} envs but TempoCallback was built for {self.n_envs}; "
+                "pass the same (vectorised) env to the model and the callback"
+            )
+        self.relabeler = choose_relabeler(
+            self.model, self.recorder, self.discriminator, self.config, self.score_dtype, self.batched_requested
+        )
         self.batched = self.relabeler.background_safe  # the rollout is relabelled at its end
         if self.batched and self.verbose >= 1:
             print(f"TempoCallback: batched rollout scoring in {self.score_dtype} (score_dtype={self.config.score_dtype!r})")
@@ -214,19 +218,11 @@ class TempoCallback(BaseCallback):
         a folder gets ``tempo.pt``. Return the file written."""
         trainer = self._trainer("save")
         self.finish_training()
-        meta = {"config": self.config.to_dict(), "motion_type": self.motion_type, "control_dt": self.control_dt}
-        return write_tempo_file(path, {**meta, **trainer.state_dict(self.save_buffer)})
+        return save_training_state(path, trainer, self.config, self.motion_type, self.control_dt, self.save_buffer)
 
     def load(self, path: str | os.PathLike) -> None:
         """Restore a :meth:`save` file (also of older versions) written for the same discriminator;
         a ``ValueError`` names what differs."""
         trainer = self._trainer("load")
         self.finish_training()
-        path = state_file_path(path)
-        payload = load_tempo_file(path)
-        check_same_discriminator(path, payload, self.discriminator)
-        try:
-            trainer.load_state_dict(payload)
-        except ValueError as exc:
-            raise ValueError(f"{path}: {exc}") from exc
-
+        load_training_state(path, trainer)

@@ -18,6 +18,9 @@ from stable_baselines3.common.callbacks import CheckpointCallback
 from sb3_tempo.discriminators import Discriminator
 from sb3_tempo.discriminators.builder import canonical_discriminator_config, discriminator_from_config
 
+from sb3_tempo.configs import TempoConfig
+from sb3_tempo.training.trainer import DiscriminatorTrainer
+
 if TYPE_CHECKING:
     from sb3_tempo.training.callback import TempoCallback
 
@@ -80,6 +83,30 @@ def check_same_discriminator(path: Path, payload: dict[str, Any], discriminator:
             f"{path}: saved for discriminator windows/sizes that do not match ({diffs}); "
             f"the file's config is {payload['config'].get('name')!r} for motion {payload['motion_type']!r}"
         )
+
+
+def save_training_state(
+    path: str | os.PathLike,
+    trainer: DiscriminatorTrainer,
+    config: TempoConfig,
+    motion_type: str,
+    control_dt: float,
+    save_buffer: bool = False,
+) -> Path:
+    """Write ``trainer``'s state with the run's configuration, motion and control step; return the file."""
+    meta = {"config": config.to_dict(), "motion_type": motion_type, "control_dt": control_dt}
+    return write_tempo_file(path, {**meta, **trainer.state_dict(save_buffer)})
+
+
+def load_training_state(path: str | os.PathLike, trainer: DiscriminatorTrainer) -> None:
+    """Restore a :func:`save_training_state` file into ``trainer`` after checking that its discriminator matches."""
+    path = state_file_path(path)
+    payload = load_tempo_file(path)
+    check_same_discriminator(path, payload, trainer.discriminator)
+    try:
+        trainer.load_state_dict(payload)
+    except ValueError as exc:
+        raise ValueError(f"{path}: {exc}") from exc
 
 
 class TempoCheckpointCallback(CheckpointCallback):

@@ -9,6 +9,7 @@ episode, so discriminators routed by clip and unrouted ones are trained alike.
 
 from __future__ import annotations
 
+import copy
 import threading
 from typing import Any
 
@@ -216,7 +217,7 @@ class DiscriminatorTrainer:
         self.discriminator.load_state_dict(state["discriminator"])
         self.discriminator.eval()
         self.discriminator.invalidate_scoring_cache()
-        self.optimizer.load_state_dict(state["optimizer"])
+        self.optimizer.load_state_dict(copy.deepcopy(state["optimizer"]))  # torch would alias the moments
         self.updates_done = int(state.get("disc_updates_done", 0))
         if "rng" in state:
             self.rng.bit_generator.state = rng_state_from_strings(state["rng"])
