@@ -117,9 +117,12 @@ def make_env(config="run1", clip=None, time_limit: float = 2.0, **wrapper_kwargs
     return TempoRewardWrapper(env, cfg, **wrapper_kwargs)
 
 
-def vec_env(config="run1", n_envs: int = 2, time_limit: float = 2.0, motion=None, vec_env_cls=None, wrapper_kwargs=None, **kwargs):
+def vec_env(
+    config="run1", n_envs: int = 2, time_limit: float = 2.0, motion=None, vec_env_cls=None, wrapper_kwargs=None, env_kwargs=None, **kwargs
+):
     """``make_vec_env`` of wrapped CMU humanoids (DummyVecEnv by default); ``motion``: a clip,
-    a name or a list of names (several clips), default the run clip."""
+    a name or a list of clips/names (several clips), default the run clip; ``env_kwargs`` /
+    ``wrapper_kwargs`` add to the env's / wrapper's arguments."""
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import DummyVecEnv
 
@@ -131,7 +134,7 @@ def vec_env(config="run1", n_envs: int = 2, time_limit: float = 2.0, motion=None
         CMUHumanoidEnv,
         n_envs=n_envs,
         seed=0,
-        env_kwargs=dict(motion=reference_clip("run") if motion is None else motion, time_limit=time_limit),
+        env_kwargs=dict(motion=reference_clip("run") if motion is None else motion, time_limit=time_limit, **(env_kwargs or {})),
         wrapper_class=TempoRewardWrapper,
         wrapper_kwargs=dict(config=cfg, **(wrapper_kwargs or {})),
         vec_env_cls=vec_env_cls or DummyVecEnv,

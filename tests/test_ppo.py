@@ -1,21 +1,13 @@
-"""TempoPPO's two learning rates, and 2,000-step training runs of the five configurations."""
+"""TempoPPO: the actor and critic learning rates, their schedules, saving and loading."""
 
 from __future__ import annotations
 
-import json
-
 import gymnasium as gym
-import numpy as np
 import pytest
 import torch
 from stable_baselines3.common.callbacks import BaseCallback
-from stable_baselines3.common.logger import configure
 
-from sb3_tempo.callback import LOG_KEYS, TempoCallback, level_log_keys
-from sb3_tempo.configs import CONFIGS, PAPER_PPO
-from sb3_tempo.discriminators import resolve_score_dtype
 from sb3_tempo.ppo import TempoPPO, split_actor_critic_parameters
-from test_wrapper import make_env, small
 
 
 def test_tempo_ppo_updates_actor_and_critic_at_their_own_rates(tmp_path):
@@ -77,65 +69,3 @@ class _RecordRates(BaseCallback):
 
     def _on_step(self) -> bool:
         return True
-
-
-TRAIN_STEPS = 2000
-
-
-@pytest.mark.slow
-@pytest.mark.parametrize("name", list(CONFIGS))
-def test_each_configuration_trains_2000_steps_and_logs_every_key(name, tmp_path):
-    # run4 keeps the paper's 2x1024 discriminators; the others use small nets for speed.
-    config = CONFIGS[name].replace(warm_start=300) if name == "run4" else small(name, warm_start=300)
-    env = make_env(config, time_limit=2.0)
-    model = TempoPPO(
-        "MlpPolicy", env, n_steps=250, n_epochs=2, policy_kwargs=dict(net_arch=[64, 64]), seed=0,
-        **{k: v for k, v in PAPER_PPO.ppo_kwargs().items() if k != "batch_size"}, batch_size=50,
-    )
-    model.set_logger(configure(str(tmp_path), ["csv", "json"]))
-    callback = TempoCallback(env, discriminator_updates=4, log_interval=PAPER_PPO.log_interval, seed=0)
-    model.learn(TRAIN_STEPS, callback=callback)
-    assert callback.discriminator.hidden_sizes == ((1024, 1024) if name == "run4" else (64, 64))
-    assert callback.disc_updates_done == 4 * 7  # every rollout once 300 frames are in (rollout 2 on)
-    rows = [json.loads(line) for line in (tmp_path / "progress.json").read_text().splitlines()]
-    tempo_rows = [row for row in rows if "time/fps" not in row]
-    assert [row["tempo/buffer_size"] for row in tempo_rows][-1] == TRAIN_STEPS
-    assert len(tempo_rows) == TRAIN_STEPS // PAPER_PPO.log_interval
-    levels = ["amp"] if name == "run0" else ["local", "global"]
-    for key in list(LOG_KEYS) + level_log_keys(levels):
-        values = [row[key] for row in tempo_rows]
-        assert np.all(np.isfinite(values)), (key, values)
-    late = tempo_rows[-1]
-    assert late["tempo/d_ref"] > late["tempo/d_policy"]  # the discriminator learned something
-    assert 0.0 <= late["tempo/reward_mean"] <= 1.0
-
-
-@pytest.mark.slow
-def test_throughput_benchmark_quick_mode(capsys):
-    import importlib.util
-    from pathlib import Path
-
-    path = Path(__file__).resolve().parent.parent / "benchmarks" / "throughput.py"
-    spec = importlib.util.spec_from_file_location("throughput_benchmark", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    assert module.main(["--quick", "--json", "--steps", "512"]) == 0
-    results = json.loads(capsys.readouterr().out)
-    assert set(results["training_steps_per_s"]) == {
-        "bare", "amp", "tempo_per_step", "tempo_batched", "amp_float32", "tempo_batched_float32"
-    }
-    assert all(value > 0 for value in results["training_steps_per_s"].values())
-    assert results["ratios"]["bytes_per_frame_w60_over_w30"] == 1.0 and results["targets"]["bytes_per_frame_w60_over_w30"][2]
-    for run in results["training_runs"]["tempo_batched"] + results["training_runs"]["tempo_batched_float32"]:
-        assert run["disc_updates"] == CONFIGS["run4"].disc_updates  # trained once: after the second rollout
-    assert results["training_runs"]["tempo_batched_float32"][0]["score_dtype"] == "float32"
-    assert results["training_runs"]["tempo_batched"][0]["score_dtype"] == resolve_score_dtype("auto")
-    error = results["bfloat16_error"]
-    assert error["windows"] == 2048 and 0 < error["max_abs_d_error_policy"] < 0.05 and error["max_abs_d_error_reference"] < 0.05
-    scoring = results["scoring_us_per_sample"]
-    assert 0 < scoring["tempo_w30_rollout_us"] and 0 < scoring["tempo_w30_rollout_float32_us"]
-    assert set(results["targets"]) == {"tempo_batched_over_amp", "rollout_score_over_env_step", "batched_score_over_env_step", "bytes_per_frame_w60_over_w30"}
-    floor = results["float32_floor"]
-    assert floor["multiply_adds_per_window"] == 127 * 1024 + 30 * 127 * 1024 + 2 * (1024 * 1024 + 1024)
-    assert floor["us"] > 0 and floor["gemm_macs_per_s"] > 0
-    assert results["scoring_us_per_sample"]["tempo_w30_batched_us"] < results["scoring_us_per_sample"]["tempo_w30_batch1_us"]

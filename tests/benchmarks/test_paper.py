@@ -3,31 +3,20 @@
 from __future__ import annotations
 
 import csv
-import importlib.util
 import json
 import math
 import os
 import sys
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
 from PIL import Image
 
+from helpers import load_benchmark
 from sb3_tempo.experiment import METRIC_COLUMNS, TrainingJob, final_values, run_training_job
 
-ROOT = Path(__file__).resolve().parent.parent
-
-
-def load_paper() -> Any:
-    spec = importlib.util.spec_from_file_location("paper_benchmark", ROOT / "benchmarks" / "paper.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-paper = load_paper()
+paper = load_benchmark("paper")
 
 
 def synthetic_result(job: dict[str, Any], reward: float = 0.5, pose_error: float = 0.3, status: str = "ok") -> dict[str, Any]:

@@ -1,4 +1,4 @@
-"""Tests of sb3_tempo.replay_buffer.PolicyReplayBuffer.
+"""Tests of sb3_tempo.training.replay_buffer.PolicyReplayBuffer.
 
 States encode where they came from: column 0 = env, 1 = episode id, 2 = frame index in the
 episode (history rows <= 0, the reset state 0, policy frames 1, 2, ...), 3 = the row's
@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sb3_tempo.replay_buffer import PolicyReplayBuffer
+from sb3_tempo.training.replay_buffer import PolicyReplayBuffer
 
 STATE = 8  # small state rows keep these tests fast; the buffer does not care about 125
 
@@ -216,3 +216,13 @@ def test_state_dict_round_trip():
     other = PolicyReplayBuffer(capacity=40, max_window=5, n_envs=2, state_size=STATE)
     with pytest.raises(ValueError, match="max_window"):
         other.load_state_dict(state)
+
+
+def test_the_old_import_path_and_the_characters_state_size():
+    from sb3_tempo.character import CMU_HUMANOID
+    from sb3_tempo.replay_buffer import PolicyReplayBuffer as old_path
+
+    assert old_path is PolicyReplayBuffer
+    buffer = PolicyReplayBuffer(capacity=10, max_window=2, state_size=CMU_HUMANOID.state_size)
+    with pytest.raises(ValueError, match=f"\\(k >= 1, {CMU_HUMANOID.state_size}\\)"):
+        buffer.start_episode(0, np.zeros((2, 8)))

@@ -1,0 +1,87 @@
+"""DiscriminatorTrainer on its own: warm start, in line vs background, the scoring cache after
+its optimiser steps, its checkpoint state."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from helpers import reference_clip, small, vec_env
+from sb3_tempo.discriminators import build_discriminator, discriminator_from_config
+from sb3_tempo.motion import MotionLibrary
+from sb3_tempo.training import DiscriminatorTrainer, StepRecord
+
+
+def make_trainer(seed: int = 0, updates: int = 3, n_envs: int = 2) -> DiscriminatorTrainer:
+    config = small("run1", warm_start=30)
+    clip = reference_clip("run")
+    torch.manual_seed(seed)
+    discriminator = build_discriminator(config, [clip], 30.0)
+    return DiscriminatorTrainer(discriminator, MotionLibrary([clip]), config, 1 / 30, n_envs, updates=updates, seed=seed)
+
+
+def fill(trainers: list[DiscriminatorTrainer], steps: int) -> None:
+    """Step a 2-env VecEnv with random actions and record every step into each trainer."""
+    env = vec_env("run1", n_envs=2, time_limit=0.5)
+    env.seed(0)
+    env.reset()
+    env.action_space.seed(0)
+    clips = np.zeros(2, dtype=np.int64)
+    for _ in range(steps):
+        _, _, _, infos = env.step(np.stack([env.action_space.sample() for _ in range(2)]))
+        step = StepRecord.from_infos(infos, 125, clips)
+        for trainer in trainers:
+            trainer.record(step)
+        clips = step.clip_indices
+
+
+def test_trains_once_warm_and_evaluates_before():
+    trainer = make_trainer()
+    fill([trainer], 10)  # 20 frames < warm start 30
+    stats = trainer.train()
+    assert trainer.updates_done == 0 and stats and {"disc_loss", "d_ref", "d_policy", "accuracy"} <= set(stats)
+    fill([trainer], 10)
+    stats = trainer.train()
+    assert trainer.updates_done == 3 and stats == trainer.last_stats and np.isfinite(stats["disc_loss"])
+    assert trainer.train(updates=0) and trainer.updates_done == 3  # 0 updates: evaluate only
+    with pytest.raises(ValueError, match="discriminator_updates"):
+        make_trainer(updates=-1)
+
+
+def test_background_updates_equal_updates_in_line():
+    in_line, background = make_trainer(), make_trainer()
+    fill([in_line, background], 30)
+    stats = in_line.train()
+    assert background.start_background(step=60) and background.training_in_background
+    assert background.finish() == 60 and not background.training_in_background
+    assert background.last_stats == stats and background.updates_done == in_line.updates_done == 3
+    for key, value in in_line.discriminator.state_dict().items():
+        torch.testing.assert_close(background.discriminator.state_dict()[key], value, rtol=0, atol=0)
+    assert background.finish() is None  # nothing left to join
+
+
+def test_its_optimiser_steps_refresh_the_scoring_cache():
+    trainer = make_trainer()
+    fill([trainer], 30)
+    windows = trainer.replay.sample_windows(64, np.random.default_rng(0))
+    before = trainer.discriminator.score(windows, dtype="bfloat16")["d"]  # builds the bfloat16 copies
+    trainer.train()
+    after = trainer.discriminator.score(windows, dtype="bfloat16")["d"]
+    twin = discriminator_from_config(trainer.discriminator.config())
+    twin.load_state_dict(trainer.discriminator.state_dict())
+    np.testing.assert_array_equal(after, twin.score(windows, dtype="bfloat16")["d"])  # not the stale copies
+    assert np.abs(after - before).max() > 1e-4
+
+
+def test_state_dict_round_trip_continues_the_same_draws():
+    trainer = make_trainer(seed=1)
+    fill([trainer], 30)
+    trainer.train()
+    state = trainer.state_dict(save_buffer=True)
+    assert {"discriminator_config", "discriminator", "optimizer", "disc_updates_done", "rng", "replay_buffer"} == set(state)
+    twin = make_trainer(seed=5)
+    twin.load_state_dict(state)
+    assert twin.updates_done == 3 and len(twin.replay) == len(trainer.replay)
+    assert twin.train()["disc_loss"] == pytest.approx(trainer.train()["disc_loss"], rel=1e-6)
+    assert "replay_buffer" not in trainer.state_dict()
