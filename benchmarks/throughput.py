@@ -1,14 +1,16 @@
 """How much does Tempo-Match cost in training throughput? Side by side, in one run, on the run motion:
 
 * whole-training env steps/s (rollouts + PPO updates + discriminator updates) of
-  ``TempoPPO`` on the bare env, + baseline AMP (run0), + Tempo-Match per-step path (run4),
+  ``TempoPPO`` on the bare env, + baseline AMP (run0), + Tempo-Match per-step path (run4:
+  ``TempoCallback(batched=False)``, each step scored in the main process before SB3 stores it),
   + Tempo-Match batched path (run4); discriminators at the paper's 2x1024 sizes, PPO at the
   paper's settings (clip 0.2, actor 2e-4, critic 1e-3, batch 32), SB3's default policy net;
   the batched variants score in the library's default precision (``score_dtype="auto"``:
   bfloat16 where the CPU multiplies it in hardware, else float32), and once more in float32;
 * discriminator scoring time: per step of a real rollout as the batched path scores it
   (``TempoCallback.score_rollout`` on the batched run's last rollout, default precision and
-  float32), and per window of ``TempoDiscriminator.score`` at batch 1 and batched (default,
+  float32), and per window of ``Discriminator.score`` at batch 1 (the per-step path with one
+  env: one call per vectorised step) and batched (default,
   float32 and bfloat16), vs one bare env step; and the float32 floor: the nets'
   multiply-adds at this core's measured float32 matrix-product rate;
 * what bfloat16 scoring costs in accuracy: |D_bfloat16 - D_float32| on the trained
@@ -18,8 +20,8 @@
 Targets (library defaults): tempo_batched / amp steps/s >= 0.87; scoring per rollout step and
 per batched window / env step <= 10 %; bytes per frame w60 / w30 = 1.0.
 
-The per-step path scores in the env's process on the CPU; ``--device cuda`` puts the
-callback's discriminator (training and batched scoring) on a GPU.
+``--device cuda`` puts the callback's discriminator (training and scoring, both paths) on a GPU;
+the batch-1 figures are measured on the CPU.
 
 Usage: ``python benchmarks/throughput.py [--json] [--quick] [--steps N] [--repeats R] [--device cuda] [--threads T]``
 """
@@ -37,12 +39,12 @@ from typing import Any
 import numpy as np
 import torch
 
-from sb3_tempo.callback import TempoCallback
 from sb3_tempo.configs import CONFIGS, PAPER_PPO, TempoConfig
-from sb3_tempo.discriminators import TempoDiscriminator, resolve_score_dtype
+from sb3_tempo.discriminators import Discriminator, build_discriminator, resolve_score_dtype
 from sb3_tempo.envs import CMUHumanoidEnv
+from sb3_tempo.motion import load_motion
 from sb3_tempo.ppo import TempoPPO
-from sb3_tempo.replay_buffer import PolicyReplayBuffer
+from sb3_tempo.training import PolicyReplayBuffer, TempoCallback
 from sb3_tempo.wrapper import TempoRewardWrapper
 
 TARGET_BATCHED_OVER_AMP = 0.87
@@ -110,7 +112,7 @@ def time_rollout_scoring(callback: TempoCallback, dtype: str, repeats: int = 3) 
     the batched path's real scoring (the envs' frames in, every step's D out), each time
     after a discriminator update (not timed), as in training: the bfloat16 copies of the
     nets are refreshed inside the timed call."""
-    steps = len(callback._rollout_ends) * callback.n_envs
+    steps = callback.recorder.n_steps * callback.n_envs
     resolved, callback.score_dtype = callback.score_dtype, dtype
     try:
         callback.score_rollout()  # warm up (and build the bfloat16 copies)
@@ -135,9 +137,14 @@ def float32_matmul_rate(size: int = 1024, repeats: int = 10) -> float:
     return repeats * size**3 / (time.perf_counter() - start)
 
 
-def multiply_adds_per_window(disc: TempoDiscriminator) -> int:
+def multiply_adds_per_window(disc: Discriminator) -> int:
     """Return the multiply-adds of one window through every level's MLP (the linear layers)."""
-    return sum(m.in_features * m.out_features for m in disc.nets.modules() if isinstance(m, torch.nn.Linear))
+    return sum(m.in_features * m.out_features for m in disc.modules() if isinstance(m, torch.nn.Linear))
+
+
+def motion_discriminator(config: TempoConfig) -> Discriminator:
+    """A fresh discriminator of ``config`` for the benchmark's motion at 30 Hz."""
+    return build_discriminator(config, [load_motion(MOTION)], 30.0)
 
 
 def time_env_step(steps: int) -> float:
@@ -157,11 +164,11 @@ def time_env_step(steps: int) -> float:
 
 
 def time_scoring(config: TempoConfig, batch: int, repeats: int, device: str = "cpu", dtype: str = "auto") -> float:
-    """Return microseconds per sample of ``TempoDiscriminator.score`` at ``batch`` windows per call (numpy in, numpy out).
+    """Return microseconds per sample of ``Discriminator.score`` at ``batch`` windows per call (numpy in, numpy out).
 
-    ``dtype`` as :meth:`TempoDiscriminator.score` (default: the library's ``"auto"``).
+    ``dtype`` as :meth:`Discriminator.score` (default: the library's ``"auto"``).
     """
-    disc = config.build_discriminator(MOTION).to(device).eval()
+    disc = motion_discriminator(config).to(device).eval()
     rng = np.random.default_rng(0)
     windows = rng.normal(size=(batch, disc.max_window, 125)).astype(np.float32)
     windows[..., 3] = 1.0  # a valid root quaternion
@@ -207,7 +214,7 @@ def run(quick: bool, steps: int | None, repeats: int | None, device: str = "cpu"
     run4 = CONFIGS["run4"]
     scoring = {
         **rollout_scoring,
-        # batch 1 is the per-step path, which scores in float32 in the env's process on the CPU
+        # batch 1 is the per-step path with one env (float32, one call per step)
         "tempo_w30_batch1_us": time_scoring(run4, 1, score_repeats * 5, dtype="float32"),
         "tempo_w30_batched_us": time_scoring(run4, 1024, batched_repeats, device),
         "tempo_w30_batched_float32_us": time_scoring(run4, 1024, batched_repeats, device, "float32"),
@@ -219,7 +226,7 @@ def run(quick: bool, steps: int | None, repeats: int | None, device: str = "cpu"
     }
     # The least float32 can take on this core: the MLPs' multiply-adds at the rate of a large
     # matrix product (features, normalisation and the small output layers come on top).
-    macs = multiply_adds_per_window(run4.build_discriminator(MOTION))
+    macs = multiply_adds_per_window(motion_discriminator(run4))
     matmul_rate = float32_matmul_rate()
     float32_floor = {"multiply_adds_per_window": macs, "gemm_macs_per_s": matmul_rate, "us": 1e6 * macs / matmul_rate}
     # At rollout end nothing else runs (background updates are joined first, the envs wait),

@@ -10,8 +10,9 @@
 # * learning_rate: `--algo ppo` is SB3's PPO, with ONE learning rate for actor and critic;
 #   the paper's separate rates (actor 2e-4, critic 1e-3) need sb3_tempo.TempoPPO (see the
 #   examples/). 2e-4 is the paper's actor rate.
-# * The zoo's EvalCallback (--eval-freq, default 25,000 > n_timesteps) scores with the eval
-#   env's own, untrained discriminator copy: its rewards mean nothing; read tempo/reward_mean.
+# * The zoo's EvalCallback (--eval-freq, default 25,000 > n_timesteps) sees the eval env's
+#   placeholder rewards (0; the wrappers build no discriminator): read tempo/reward_mean, or
+#   evaluate with TempoRewardWrapper(env, discriminator=sb3_tempo.load_discriminator("tempo.pt")).
 sb3_tempo/CMUHumanoid-Run-v0: &tempo_run4
   n_envs: 1
   n_timesteps: !!float 1e4
