@@ -11,6 +11,10 @@ id                                    motion
 ``gym.make("sb3_tempo/CMUHumanoid-Run-v0", control_freq=60)`` passes keyword arguments
 on to :class:`CMUHumanoidEnv`. The environment ends its own episodes at ``time_limit``
 (10 s), so the ids register no extra ``TimeLimit`` wrapper.
+
+With the ``gpu`` extra (``pip install -e ".[gpu]"``, MuJoCo Warp), :class:`CMUHumanoidWarpVecEnv`
+runs many humanoids in one batch as an SB3 VecEnv and :class:`TempoWarpRecorder` records them for
+Tempo-Match; both load lazily, so importing this package never imports warp.
 """
 
 from __future__ import annotations
@@ -38,4 +42,18 @@ def _register() -> None:
 
 _register()
 
-__all__ = ["CMUHumanoidEnv", "ENV_IDS"]
+_LAZY = {
+    "CMUHumanoidWarpVecEnv": "sb3_tempo.envs.warp_humanoid",
+    "TempoWarpRecorder": "sb3_tempo.envs.warp_tempo",
+}
+
+
+def __getattr__(name: str) -> object:
+    if name in _LAZY:
+        import importlib
+
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+__all__ = ["CMUHumanoidEnv", "CMUHumanoidWarpVecEnv", "ENV_IDS", "TempoWarpRecorder"]
