@@ -92,7 +92,7 @@ def test_many_clip_training_trains_logs_saves_and_loads(tmp_path):
     assert [row["step"] for row in rows] == [100, 200, 300]
     last = rows[-1]
     assert last["tempo/clip_0_steps"] + last["tempo/clip_1_steps"] == pytest.approx(1.0)
-    for key in ("tempo/disc_loss", "tempo/d_global_policy", "tempo/clip_0_d_ref", "tempo/clip_0_d_policy", "tempo/clip_1_d_ref"):
+    for key in ("tempo/disc_loss", "tempo/d_global_policy", "tempo/clip_0_d_ref", "tempo/clip_0_d_policy", "tempo/clip_1_d_ref", "tempo/clip_1_d_policy"):
         assert np.isfinite(last[key]), key
     _, labels = callback.replay.sample_windows(200, np.random.default_rng(0), return_clip_indices=True)
     assert set(labels.tolist()) == {0, 1}  # the replay buffer's episodes carry both clips
