@@ -193,6 +193,56 @@ def heading_angle_y_up(q: np.ndarray) -> np.ndarray:
     return np.arctan2(-forward[..., 2], forward[..., 0])
 
 
+def robust_heading(
+    q: np.ndarray,
+    forward: np.ndarray,
+    right: np.ndarray,
+    up: np.ndarray = np.array([0.0, 0.0, 1.0]),
+    min_confidence: float = 0.25,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Return the heading (rad) of bodies that may lean, lie or turn upside down, and how well it is defined.
+
+    The heading is the horizontal direction at right angles to the body's ``right`` axis
+    (``up x right``): it follows pitch all the way round (a crawl, a backflip, a forward
+    roll keep a steady heading) where the ``forward`` axis's projection would shrink to
+    nothing and flip. Where the right axis itself is near vertical (lying on a side, a
+    cartwheel) the forward axis's projection is used instead. Angles are measured from world
+    +x toward ``up x (+x)``: for z up that is :func:`heading_angle` of an upright body, for y up
+    :func:`heading_angle_y_up`.
+
+    :param q: ``(..., 4)`` unit quaternions (body to world).
+    :param forward: the body axis that faces forward.
+    :param right: the body axis that points to the body's right.
+    :param up: the world's vertical.
+    :param min_confidence: below this horizontal length of the right axis, use ``forward``.
+    :return: angles ``(...)`` in ``(-pi, pi]`` and confidences ``(...)`` in [0, 1]: the horizontal
+        length of the axis used (scaled by ``min_confidence`` for the forward-axis fallback, so
+        such frames always rank below well-defined ones).
+    """
+    q = np.asarray(q, dtype=np.float64)
+    shape = q.shape[:-1] + (3,)
+    up = np.asarray(up, dtype=np.float64)
+    e1 = np.array([1.0, 0.0, 0.0]) - up * up[0]
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(up, e1)
+    side = quat_rotate(q, np.broadcast_to(right, shape))
+    lateral = np.cross(np.broadcast_to(up, shape), side)  # horizontal by construction
+    face = quat_rotate(q, np.broadcast_to(forward, shape))
+    face = face - (face @ up)[..., None] * up
+    lateral_size = np.linalg.norm(lateral, axis=-1)
+    use_lateral = lateral_size >= min_confidence
+    vector = np.where(use_lateral[..., None], lateral, face)
+    confidence = np.where(use_lateral, lateral_size, min_confidence * np.linalg.norm(face, axis=-1))
+    return np.arctan2(vector @ e2, vector @ e1), np.clip(confidence, 0.0, 1.0)
+
+
+def unwrap_steps(angles: np.ndarray) -> np.ndarray:
+    """Return ``angles`` (rad, along the first axis) made continuous: each step wrapped to ``(-pi, pi]``."""
+    angles = np.asarray(angles, dtype=np.float64)
+    steps = np.angle(np.exp(1j * np.diff(angles, axis=0)))
+    return np.concatenate([angles[:1], angles[:1] + np.cumsum(steps, axis=0)], axis=0)
+
+
 def quat_to_matrix_torch(q: "torch.Tensor") -> "torch.Tensor":
     """Return ``(..., 3, 3)`` rotation matrices of unit quaternions ``(..., 4)`` (torch, ``w, x, y, z``).
 
