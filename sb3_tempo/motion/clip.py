@@ -10,27 +10,32 @@ array              shape      meaning
 ``fps``            ()         frames per second
 ``loop``           ()         bool; a looping clip is one cycle of ``T`` frames
 ``cycle_offset``   (3,)       root translation added per cycle (world frame, z = 0)
+``cycle_yaw``      ()         root heading change per cycle (rad about world z; optional, 0)
 ``motion_type``    ()         str, e.g. ``"walk"``, ``"jog"``, ``"run"``
 ``source``         ()         str, the source file's name
 ``source_sha256``  ()         str, the source file's sha256
 =================  =========  ==============================================================
 
 A looping clip covers one cycle of ``T / fps`` seconds: the frame after the last is the
-first frame moved by ``cycle_offset``. Time ``t`` may be any real number, negative too
-(the clip extends backwards the same way), so ``qpos_at`` is defined everywhere. A
-non-looping clip lasts ``(T - 1) / fps`` seconds and holds its end frames outside that.
+first frame turned by ``cycle_yaw`` about the vertical through frame 0's root and moved by
+``cycle_offset`` (:func:`advance_cycles`), so a turning loop keeps turning. Time ``t`` may be
+any real number, negative too (the clip extends backwards the same way), so ``qpos_at`` is
+defined everywhere. A non-looping clip lasts ``(T - 1) / fps`` seconds and holds its end
+frames outside that. Files written before ``cycle_yaw`` existed load with ``cycle_yaw = 0``.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
+import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from sb3_tempo.humanoid import NQ, NV
-from sb3_tempo.rotations import quat_normalize, quat_slerp
+from sb3_tempo.rotations import quat_from_yaw, quat_multiply, quat_normalize, quat_slerp
 
 _STRING_FIELDS = ("motion_type", "source", "source_sha256")
 #: Names of the clips packaged in ``reference_motions/`` (see :func:`load_motion`).
@@ -46,6 +51,8 @@ class MotionClip:
     :param fps: frame rate in frames per second.
     :param loop: whether the clip is one cycle of a periodic motion.
     :param cycle_offset: (3,) root translation per cycle, applied for cyclic time.
+    :param cycle_yaw: root heading change per cycle (rad about world z), applied for cyclic
+        time about the vertical through frame 0's root (see :func:`advance_cycles`).
     :param motion_type: a label such as ``"walk"``; selects adaptive windows.
     :param source: where the clip came from (source file name).
     :param source_sha256: sha256 of the source file.
@@ -59,6 +66,7 @@ class MotionClip:
     motion_type: str = "unknown"
     source: str = ""
     source_sha256: str = ""
+    cycle_yaw: float = 0.0
 
     def __post_init__(self) -> None:
         qpos = np.asarray(self.qpos, dtype=np.float64)
@@ -68,7 +76,8 @@ class MotionClip:
         _require(qvel.shape == (qpos.shape[0], NV), "qvel", f"shape ({qpos.shape[0]}, {NV})", qvel.shape)
         _require(qpos.shape[0] >= 2, "qpos", "at least 2 frames", qpos.shape[0])
         _require(offset.shape == (3,), "cycle_offset", "shape (3,)", offset.shape)
-        _require(float(self.fps) > 0, "fps", "a positive frame rate", self.fps)
+        _require(math.isfinite(float(self.fps)) and float(self.fps) > 0, "fps", "a positive frame rate", self.fps)
+        _require(math.isfinite(float(self.cycle_yaw)), "cycle_yaw", "a finite angle (rad)", self.cycle_yaw)
         for field, values in (("qpos", qpos), ("qvel", qvel), ("cycle_offset", offset)):
             _require(np.all(np.isfinite(values)), field, "finite values", "NaN or inf")
         quat_norm = np.linalg.norm(qpos[:, 3:7], axis=1)
@@ -84,6 +93,7 @@ class MotionClip:
         object.__setattr__(self, "cycle_offset", offset)
         object.__setattr__(self, "fps", float(self.fps))
         object.__setattr__(self, "loop", bool(self.loop))
+        object.__setattr__(self, "cycle_yaw", float(self.cycle_yaw) if self.loop else 0.0)
 
     # ------------------------------------------------------------------ properties
     @property
@@ -129,20 +139,32 @@ class MotionClip:
         wrapped = i1 >= self.num_frames  # the frame after the last: frame 0, one cycle on
         i1c = np.where(wrapped, 0, i1)
         q0 = self.qpos[i0]
-        q1 = self.qpos[i1c].copy()
-        q1[..., :3] += wrapped[..., None] * self.cycle_offset
+        q1 = self.qpos[i1c]
+        if np.any(wrapped):
+            q1 = np.where(wrapped[..., None], self.advance(q1, 1), q1)
         a = alpha[..., None]
         out = (1.0 - a) * q0 + a * q1
         out[..., 3:7] = quat_slerp(q0[..., 3:7], q1[..., 3:7], alpha)
-        out[..., :3] += cycles[..., None] * self.cycle_offset
-        return out
+        return self.advance(out, cycles)
 
     def qvel_at(self, t: float | np.ndarray) -> np.ndarray:
-        """Return ``qvel`` at time(s) ``t`` (s), linearly interpolated, cyclic for loops."""
-        _, i0, i1, alpha = self._locate(t)
-        i1 = np.where(i1 >= self.num_frames, 0, i1)
+        """Return ``qvel`` at time(s) ``t`` (s), linearly interpolated, cyclic for loops.
+
+        The linear velocity (world frame) turns with ``cycle_yaw`` from cycle to cycle; the
+        angular velocity is in the root's own frame and does not.
+        """
+        cycles, i0, i1, alpha = self._locate(t)
+        wrapped = i1 >= self.num_frames
+        i1 = np.where(wrapped, 0, i1)
         a = alpha[..., None]
-        return (1.0 - a) * self.qvel[i0] + a * self.qvel[i1]
+        out = (1.0 - a) * self.qvel[i0] + a * _turn_velocity(self.qvel[i1], wrapped * self.cycle_yaw)
+        return _turn_velocity(out, cycles * self.cycle_yaw)
+
+    def advance(self, qpos: np.ndarray, cycles: float | np.ndarray) -> np.ndarray:
+        """Return ``qpos`` moved on by ``cycles`` whole cycles (see :func:`advance_cycles`)."""
+        if not self.loop:
+            return np.array(qpos, dtype=np.float64)
+        return advance_cycles(qpos, cycles, self.cycle_offset, self.cycle_yaw, self.qpos[0, :2])
 
     def state_at(self, t: float | np.ndarray) -> np.ndarray:
         """Return state rows ``qpos ++ qvel`` of shape ``t.shape + (125,)`` at time(s) ``t`` (s)."""
@@ -182,22 +204,30 @@ class MotionClip:
     # ------------------------------------------------------------------ files
     def save(self, path: str | os.PathLike) -> None:
         """Write the clip to ``path`` (``.npz``) atomically: a failed write leaves any old file intact."""
+        text = os.fspath(path)
         path = Path(path)
+        if path.is_dir() or text.endswith((os.sep, "/")):
+            raise IsADirectoryError(f"{text}: output is a folder; give a file name such as {path / 'clip.npz'}")
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(path.name + ".tmp")
-        with open(tmp, "wb") as fh:
-            np.savez(
-                fh,
-                qpos=self.qpos,
-                qvel=self.qvel,
-                fps=np.float64(self.fps),
-                loop=np.bool_(self.loop),
-                cycle_offset=self.cycle_offset,
-                motion_type=np.str_(self.motion_type),
-                source=np.str_(self.source),
-                source_sha256=np.str_(self.source_sha256),
-            )
-        os.replace(tmp, path)
+        handle, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+        try:
+            with os.fdopen(handle, "wb") as fh:
+                np.savez(
+                    fh,
+                    qpos=self.qpos,
+                    qvel=self.qvel,
+                    fps=np.float64(self.fps),
+                    loop=np.bool_(self.loop),
+                    cycle_offset=self.cycle_offset,
+                    cycle_yaw=np.float64(self.cycle_yaw),
+                    motion_type=np.str_(self.motion_type),
+                    source=np.str_(self.source),
+                    source_sha256=np.str_(self.source_sha256),
+                )
+            os.replace(tmp, path)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "MotionClip":
@@ -217,6 +247,7 @@ class MotionClip:
         kwargs = {key: arrays[key] for key in ("qpos", "qvel", "cycle_offset")}
         kwargs["fps"] = float(arrays["fps"])
         kwargs["loop"] = bool(arrays["loop"])
+        kwargs["cycle_yaw"] = float(arrays["cycle_yaw"]) if "cycle_yaw" in arrays else 0.0  # older files: 0
         for key in _STRING_FIELDS:
             if key in arrays:
                 kwargs[key] = str(arrays[key])
@@ -260,6 +291,61 @@ def load_motion(motion: str | os.PathLike | MotionClip) -> MotionClip:
         f"motion: unknown motion {text!r}; expected one of {', '.join(PACKAGED_MOTIONS)} "
         "or a path to a .npz clip written by `sb3-tempo retarget`"
     )
+
+
+def advance_cycles(
+    qpos: np.ndarray,
+    cycles: float | np.ndarray,
+    cycle_offset: np.ndarray,
+    cycle_yaw: float,
+    origin_xy: np.ndarray,
+) -> np.ndarray:
+    """Return ``qpos`` frames moved on by ``cycles`` (whole, possibly negative) cycles of a loop.
+
+    One cycle is the rigid move ``T(p) = o + d + R(psi) (p - o)`` of the root position ``p``
+    (``o``: frame 0's root, ``d``: ``cycle_offset``, ``R(psi)``: a turn by ``cycle_yaw`` about
+    world z) with the root orientation turned by ``psi`` too; hinges do not change. ``k``
+    cycles are ``T`` applied ``k`` times, in closed form:
+    ``o + R(k psi) (p - o) + d * sum_{j<k} R(j psi)``.
+
+    :param qpos: ``(..., 63)`` frames.
+    :param cycles: number of cycles, broadcast against ``qpos.shape[:-1]``.
+    :param cycle_offset: (3,) root translation per cycle.
+    :param cycle_yaw: heading change per cycle (rad).
+    :param origin_xy: (2,) the root xy of the loop's frame 0.
+    """
+    out = np.array(qpos, dtype=np.float64)
+    k = np.broadcast_to(np.asarray(cycles, dtype=np.float64), out.shape[:-1])
+    offset = np.asarray(cycle_offset, dtype=np.float64)
+    psi = math.remainder(float(cycle_yaw), 2.0 * math.pi)  # only the turn modulo a full circle moves frames
+    if abs(psi) < 1e-12:
+        out[..., :3] += k[..., None] * offset
+        return out
+    turn = k * psi
+    c, s = np.cos(turn), np.sin(turn)
+    # sum_{j<k} R(j psi) d = R((k - 1) psi / 2) d * sin(k psi / 2) / sin(psi / 2)
+    gain = np.sin(0.5 * turn) / math.sin(0.5 * psi)
+    mid = 0.5 * (k - 1.0) * psi
+    cm, sm = np.cos(mid), np.sin(mid)
+    rel = out[..., :2] - origin_xy
+    x = origin_xy[0] + c * rel[..., 0] - s * rel[..., 1] + gain * (cm * offset[0] - sm * offset[1])
+    y = origin_xy[1] + s * rel[..., 0] + c * rel[..., 1] + gain * (sm * offset[0] + cm * offset[1])
+    out[..., 0], out[..., 1] = x, y
+    out[..., 2] += k * offset[2]
+    out[..., 3:7] = quat_normalize(quat_multiply(quat_from_yaw(turn), out[..., 3:7]))
+    return out
+
+
+def _turn_velocity(qvel: np.ndarray, yaw: np.ndarray) -> np.ndarray:
+    """``qvel`` with its world-frame linear velocity turned by ``yaw`` (rad) about z."""
+    yaw = np.asarray(yaw, dtype=np.float64)
+    out = np.array(qvel, dtype=np.float64)
+    if not np.any(yaw):
+        return out
+    c, s = np.cos(yaw), np.sin(yaw)
+    vx, vy = out[..., 0].copy(), out[..., 1].copy()
+    out[..., 0], out[..., 1] = c * vx - s * vy, s * vx + c * vy
+    return out
 
 
 def _require(ok: bool, field: str, expected: str, got: object) -> None:
