@@ -14,6 +14,16 @@ frame's duration is 0; the cycle lasts the sum of the durations.
 
 Forward kinematics follows the character file: ``world = parent * translate(offset) *
 rotate(local)``; nothing about the skeleton is hard-coded except the frame layout above.
+The character's collision shapes (``BodyDefs``: spheres, capsules, boxes) give each body's
+lowest point (:func:`body_lowest_points`), which is how the source's own floor contacts are
+measured.
+
+Sane limits (each refused with the file, the frame and the field named): a frame lasts at
+most :data:`MAX_FRAME_DURATION` s, a motion at most :data:`MAX_MOTION_DURATION` s, a root
+coordinate stays within :data:`MAX_COORDINATE` m.
+
+DeepMimic's ``humanoid3d`` character and five of its clips ship with the package (MIT,
+``data/deepmimic/LICENSE``): :func:`packaged_deepmimic_dir`, :data:`DEFAULT_CHARACTER`.
 """
 
 from __future__ import annotations
@@ -47,6 +57,23 @@ FRAME_JOINTS: tuple[tuple[str, int], ...] = (
 FRAME_SIZE = 1 + 3 + 4 + sum(size for _, size in FRAME_JOINTS)  # 44
 
 _JOINT_TYPES = {"none": 0, "spherical": 4, "revolute": 1, "fixed": 0}
+_SHAPES = ("sphere", "capsule", "box")
+
+#: Longest frame (s) a motion file may hold; DeepMimic's clips use 1/60 to 1/24 s.
+MAX_FRAME_DURATION = 10.0
+#: Longest motion (s): one hour.
+MAX_MOTION_DURATION = 3600.0
+#: Largest root coordinate (m) a motion may reach.
+MAX_COORDINATE = 1.0e4
+
+
+def packaged_deepmimic_dir() -> Path:
+    """Return the packaged DeepMimic folder (``characters/``, ``motions/``, ``LICENSE``, ``MANIFEST.json``)."""
+    return Path(__file__).resolve().parent / "data" / "deepmimic"
+
+
+#: The packaged ``humanoid3d`` character: the retargeter's default.
+DEFAULT_CHARACTER = packaged_deepmimic_dir() / "characters" / "humanoid3d.txt"
 
 
 class DeepMimicFormatError(ValueError):
@@ -71,15 +98,33 @@ class DeepMimicJoint:
 
 
 @dataclasses.dataclass(frozen=True)
+class DeepMimicBody:
+    """One collision shape of a DeepMimic character (``BodyDefs``), attached to the joint of the same index.
+
+    :param name: body name, e.g. ``"right_ankle"``.
+    :param shape: ``"sphere"``, ``"capsule"`` (along the joint's local y) or ``"box"``.
+    :param offset: (3,) centre in the joint's frame (``AttachX/Y/Z``), metres.
+    :param size: (3,) ``Param0..2``: diameter (sphere); diameter, cylinder length (capsule); box extents.
+    """
+
+    name: str
+    shape: str
+    offset: np.ndarray
+    size: np.ndarray
+
+
+@dataclasses.dataclass(frozen=True)
 class DeepMimicCharacter:
-    """A DeepMimic skeleton (``Skeleton.Joints`` of a character file).
+    """A DeepMimic skeleton (``Skeleton.Joints`` of a character file) and its shapes (``BodyDefs``).
 
     :param joints: the joints; a parent always comes before its children.
     :param path: the file it was read from.
+    :param bodies: one shape per joint (same order), or empty if the file has no ``BodyDefs``.
     """
 
     joints: tuple[DeepMimicJoint, ...]
     path: str = ""
+    bodies: tuple[DeepMimicBody, ...] = ()
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -136,7 +181,26 @@ def load_character(path: str | os.PathLike) -> DeepMimicCharacter:
                 f"{where} ({name}): non-zero AttachTheta {theta.tolist()} is not supported"
             )
         joints.append(DeepMimicJoint(name=str(name), joint_type=joint_type, parent=parent, offset=offset))
-    return DeepMimicCharacter(joints=tuple(joints), path=str(path))
+    return DeepMimicCharacter(joints=tuple(joints), path=str(path), bodies=_read_bodies(data, path, len(joints)))
+
+
+def _read_bodies(data: dict, path: Path, count: int) -> tuple[DeepMimicBody, ...]:
+    """The ``BodyDefs`` shapes, one per joint, or () when absent or not one per joint."""
+    items = data.get("BodyDefs")
+    if not isinstance(items, list) or len(items) != count:
+        return ()
+    bodies = []
+    for index, item in enumerate(items):
+        where = f"{path}: BodyDefs[{index}]"
+        if not isinstance(item, dict) or item.get("Shape") not in _SHAPES:
+            return ()  # an unknown shape: contacts fall back to joint positions
+        offset = _finite_numbers([item.get(f"Attach{a}", 0.0) for a in "XYZ"], f"{where}: Attach")
+        size = _finite_numbers([item.get(f"Param{k}", 0.0) for k in range(3)], f"{where}: Param")
+        theta = _finite_numbers([item.get(f"AttachTheta{a}", 0.0) for a in "XYZ"], f"{where}: AttachTheta")
+        if np.any(np.abs(theta) > 1e-9):
+            return ()
+        bodies.append(DeepMimicBody(name=str(item.get("Name", index)), shape=item["Shape"], offset=offset, size=size))
+    return tuple(bodies)
 
 
 # ---------------------------------------------------------------------------- motion
@@ -152,6 +216,8 @@ class DeepMimicMotion:
     :param loop: the file's ``Loop`` value, e.g. ``"wrap"``.
     :param path: the file it was read from.
     :param sha256: sha256 of the file's bytes.
+    :param cycle_yaw: heading change (rad about +y) from the first frame to the last that a
+        loop closes up to; 0 as read, set by the retargeter's loop closure for turning loops.
     """
 
     durations: np.ndarray
@@ -161,6 +227,7 @@ class DeepMimicMotion:
     loop: str
     path: str = ""
     sha256: str = ""
+    cycle_yaw: float = 0.0
 
     @property
     def num_frames(self) -> int:
@@ -223,15 +290,28 @@ def load_motion_file(path: str | os.PathLike) -> DeepMimicMotion:
         values[index] = _finite_numbers(frame, where, names=_FIELD_NAMES)
     durations = values[:, 0].copy()
     for index, duration in enumerate(durations[:-1]):
-        if duration <= 0:
+        if not 0 < duration <= MAX_FRAME_DURATION:
             raise DeepMimicFormatError(
-                f"{path}: frame {index} (duration): expected a positive duration, got {duration}"
+                f"{path}: frame {index} (duration): expected a positive duration of at most "
+                f"{MAX_FRAME_DURATION:g} s, got {duration:g}"
             )
-    if durations[-1] < 0:
+    if not 0 <= durations[-1] <= MAX_FRAME_DURATION:
         raise DeepMimicFormatError(
-            f"{path}: frame {len(durations) - 1} (duration): expected 0 or more, got {durations[-1]}"
+            f"{path}: frame {len(durations) - 1} (duration): expected 0 to {MAX_FRAME_DURATION:g} s, got {durations[-1]:g}"
         )
     durations[-1] = 0.0
+    total = float(durations.sum())
+    if total > MAX_MOTION_DURATION:
+        raise DeepMimicFormatError(
+            f"{path}: Frames (duration): the motion lasts {total:.6g} s, more than the {MAX_MOTION_DURATION:g} s allowed"
+        )
+    far = np.argwhere(np.abs(values[:, 1:4]) > MAX_COORDINATE)
+    if far.size:
+        frame, axis = far[0]
+        raise DeepMimicFormatError(
+            f"{path}: frame {frame} (root position {'xyz'[axis]}): expected |value| <= {MAX_COORDINATE:g} m, "
+            f"got {values[frame, 1 + axis]:g}"
+        )
     root_rotation = _unit_quaternions(values[:, 4:8], path, "root rotation")
     joint_rotations: dict[str, np.ndarray] = {}
     column = 8
@@ -291,6 +371,36 @@ def forward_kinematics(
             f"{character.path}: character lacks joint(s) {sorted(missing)} used by {motion.path}"
         )
     return positions, rotations
+
+
+def body_lowest_points(
+    character: DeepMimicCharacter, positions: np.ndarray, rotations: np.ndarray
+) -> np.ndarray:
+    """Return ``(N, J)`` heights (DeepMimic's y, m) of each body's lowest point, from :func:`forward_kinematics`.
+
+    Spheres and capsules (along the joint's local y) by their radius, boxes by their
+    rotated half extents; a character without ``BodyDefs`` gives the joint heights.
+
+    :param character: the skeleton and its shapes.
+    :param positions: ``(N, J, 3)`` joint positions.
+    :param rotations: ``(N, J, 4)`` joint orientations.
+    """
+    if not character.bodies:
+        return positions[..., 1].copy()
+    out = np.empty(positions.shape[:2])
+    for index, body in enumerate(character.bodies):
+        rotation = rotations[:, index]
+        centre = positions[:, index] + quat_rotate(rotation, body.offset)
+        if body.shape == "box":
+            axes = np.stack([quat_rotate(rotation, np.eye(3)[k]) for k in range(3)], axis=1)  # (N, 3, 3)
+            out[:, index] = centre[:, 1] - np.abs(axes[..., 1]) @ (0.5 * body.size)
+            continue
+        radius = 0.5 * body.size[0]
+        out[:, index] = centre[:, 1] - radius
+        if body.shape == "capsule":
+            axis = quat_rotate(rotation, np.array([0.0, 1.0, 0.0]))
+            out[:, index] -= 0.5 * body.size[1] * np.abs(axis[:, 1])
+    return out
 
 
 # ---------------------------------------------------------------------------- helpers
