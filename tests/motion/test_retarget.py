@@ -122,9 +122,9 @@ def test_resampling_keeps_duration_and_hits_shared_frames() -> None:
     source[:, 7:] = rng.normal(size=(12, 56)) * 0.1
     times = np.arange(12) / 10.0
     offset = np.array([1.2, 0.0, 0.0])
-    at_10 = retarget.resample_qpos(source, times, 1.2, 10.0, True, offset)
-    at_30 = retarget.resample_qpos(source, times, 1.2, 30.0, True, offset)
-    assert at_10.shape[0] == 12 and at_30.shape[0] == 36
+    at_10, rate_10 = retarget.resample_qpos(source, times, 1.2, 10.0, True, offset)
+    at_30, rate_30 = retarget.resample_qpos(source, times, 1.2, 30.0, True, offset)
+    assert at_10.shape[0] == 12 and at_30.shape[0] == 36 and (rate_10, rate_30) == (10.0, 30.0)
     assert at_10.shape[0] / 10.0 == pytest.approx(at_30.shape[0] / 30.0)  # same duration
     np.testing.assert_allclose(at_30[::3], source, atol=1e-9)
     np.testing.assert_allclose(np.linalg.norm(at_30[:, 3:7], axis=1), 1.0)

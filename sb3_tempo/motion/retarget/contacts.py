@@ -8,6 +8,7 @@ import mujoco
 import numpy as np
 
 from sb3_tempo.humanoid import mj_name
+from sb3_tempo.motion.clip import advance_cycles
 from sb3_tempo.motion.retarget.skeleton import CMUSkeleton, body_id
 from sb3_tempo.motion.retarget.targets import KeypointTargets
 
@@ -58,51 +59,161 @@ def geom_lowest_point(model: mujoco.MjModel, data: mujoco.MjData, geom: int) -> 
     return z
 
 
-def ground_feet(
-    model: mujoco.MjModel,
-    qpos: np.ndarray,
-    targets: KeypointTargets,
+#: s: the floor level at a frame is the lowest point of the body within this much time of it ...
+FLOOR_WINDOW = 0.5
+#: m: ... and a slow part of the body this close above that level is on the floor.
+FLOOR_BAND = 0.05
+
+
+def walker_geoms(model: mujoco.MjModel) -> np.ndarray:
+    """Ids of the walker's colliding geoms (every body part that can touch the floor)."""
+    collides = (model.geom_contype != 0) | (model.geom_conaffinity != 0)
+    return np.flatnonzero((model.geom_bodyid > 0) & collides)
+
+
+def geom_tracks(model: mujoco.MjModel, qpos: np.ndarray, geoms: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Return the (N, G) height of each geom's lowest point and (N, G, 2) each geom's centre xy per frame."""
+    data = mujoco.MjData(model)
+    lowest = np.empty((len(qpos), len(geoms)))
+    xy = np.empty((len(qpos), len(geoms), 2))
+    size = model.geom_size[geoms]
+    kind = model.geom_type[geoms]
+    capsule = kind == mujoco.mjtGeom.mjGEOM_CAPSULE
+    ellipsoid = (kind == mujoco.mjtGeom.mjGEOM_ELLIPSOID) | (kind == mujoco.mjtGeom.mjGEOM_BOX)
+    for frame, q in enumerate(qpos):
+        data.qpos[:] = q
+        mujoco.mj_kinematics(model, data)
+        centre = data.geom_xpos[geoms]
+        up_row = data.geom_xmat[geoms][:, 6:9]  # the world-z row of each geom's rotation
+        reach = size[:, 0] + capsule * size[:, 1] * np.abs(up_row[:, 2])
+        reach = np.where(ellipsoid, np.sqrt(np.sum((up_row * size) ** 2, axis=1)), reach)
+        lowest[frame] = centre[:, 2] - reach
+        xy[frame] = centre[:, :2]
+    return lowest, xy
+
+
+def track_speeds(
+    xy: np.ndarray, times: np.ndarray, loop: bool, cycle_offset: np.ndarray, cycle_yaw: float, origin: np.ndarray
+) -> np.ndarray:
+    """(N, ...) horizontal speeds (m/s) of point tracks ``xy (N, ..., 2)`` at ``times`` (central differences).
+
+    For a loop the frames are one closed cycle (the last is the first moved on by a cycle:
+    ``cycle_offset`` and ``cycle_yaw`` about ``origin``), so the ends' neighbours come across the seam.
+    """
+    if loop and len(xy) > 2:
+        cycle = times[-1]
+        before = advance_xy(xy[-2], -1, cycle_offset, cycle_yaw, origin)
+        after = advance_xy(xy[1], 1, cycle_offset, cycle_yaw, origin)
+        padded = np.concatenate([before[None], xy, after[None]])
+        padded_t = np.concatenate([[times[-2] - cycle], times, [cycle + times[1]]])
+    else:
+        padded = np.concatenate([xy[:1], xy, xy[-1:]])
+        padded_t = np.concatenate([times[:1], times, times[-1:]])
+    span = np.maximum(padded_t[2:] - padded_t[:-2], 1e-9).reshape((-1,) + (1,) * (xy.ndim - 2))
+    return np.linalg.norm(padded[2:] - padded[:-2], axis=-1) / span
+
+
+def floor_contacts(
+    lowest: np.ndarray,
+    speed: np.ndarray,
+    times: np.ndarray,
     loop: bool,
-    height_band: float = 0.05,
+    window: float = FLOOR_WINDOW,
+    band: float = FLOOR_BAND,
+    slow: float = PLANTED_SPEED,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Shift the root height per frame so planted feet touch the floor without penetrating it.
+    """Which body parts touch the floor in each frame, and the floor level they give.
 
-    A foot is planted in a frame when it moves slower than 0.5 m/s horizontally and is
-    within ``height_band`` of the lowest height it reaches over the clip. Frames with a
-    planted foot get the lowest planted point on the floor; the other frames (swing,
-    flight) take the shift interpolated between them (periodically for loops), raised
-    where needed so that no foot goes below the floor.
+    The floor level may drift over a long take: at each frame it is measured locally, as
+    the lowest point of the whole body within ``window`` seconds (a jump's apex or a run's
+    flight sees the landing). A part touches the floor when it moves slower than ``slow``
+    horizontally and is within ``band`` of that level; feet, hands, knees and the back count
+    alike. A clip in which no part is ever that slow (a body sliding on the floor) counts
+    the lowest part of every frame within 2 cm of the level instead.
 
-    :param loop: interpolate the shift periodically (the frames are one closed cycle).
-    :param height_band: how far above its lowest height (m) a slow foot still counts as planted.
+    :param lowest: (N, G) lowest point of each part per frame.
+    :param speed: (N, G) horizontal speed of each part (m/s).
+    :param times: (N,) frame times; for a loop the last frame closes the cycle.
+    :return: (N, G) contact masks and the (N,) floor height (NaN where nothing touches).
+    """
+    envelope = rolling_min(lowest.min(axis=1), times, window, loop)
+    near = lowest <= envelope[:, None] + band
+    contact = near & (speed < slow)
+    if not contact.any():
+        contact = (lowest <= lowest.min(axis=1, keepdims=True)) & near & (lowest <= envelope[:, None] + 0.02)
+    floor = np.where(contact, lowest, np.inf).min(axis=1)
+    return contact, np.where(np.isfinite(floor), floor, np.nan)
+
+
+def rolling_min(values: np.ndarray, times: np.ndarray, window: float, loop: bool) -> np.ndarray:
+    """(N,) minimum of ``values`` within ``window`` seconds of each frame (cyclic for a closed loop)."""
+    count = len(values)
+    step = float(np.median(np.diff(times))) if count > 1 else 1.0
+    half = int(np.clip(np.ceil(window / max(step, 1e-9)), 0, count))
+    if half == 0 or count < 2:
+        return values.copy()
+    if loop:
+        unique = values[:-1]
+        reps = int(np.ceil(half / len(unique))) + 1
+        tiled = np.tile(unique, 2 * reps + 1)
+        centre = reps * len(unique)
+        padded = tiled[centre - half : centre + len(unique) + half]
+        out = np.lib.stride_tricks.sliding_window_view(padded, 2 * half + 1).min(axis=1)
+        return np.concatenate([out, out[:1]])
+    padded = np.concatenate([np.full(half, values[0]), values, np.full(half, values[-1])])
+    return np.lib.stride_tricks.sliding_window_view(padded, 2 * half + 1).min(axis=1)
+
+
+def ground_contacts(
+    model: mujoco.MjModel, qpos: np.ndarray, targets: KeypointTargets, loop: bool
+) -> tuple[np.ndarray, np.ndarray]:
+    """Shift the root height per frame so that whatever touches the floor is on it, never under it.
+
+    Contacts and the (possibly drifting) floor level come from :func:`floor_contacts` over
+    every colliding part of the body. Frames with a contact get their lowest touching point
+    exactly on the floor; the other frames (swing, flight) take the shift interpolated
+    between them (periodically for loops), raised where needed so that no part of the body
+    goes below the floor.
+
+    :param loop: the frames are one closed cycle (the last repeats the first, one cycle on).
     :return: the grounded qpos and the (N,) vertical shift applied.
     """
-    heights = foot_heights(model, qpos)
-    lowest = np.minimum(heights["left"], heights["right"])
+    geoms = walker_geoms(model)
+    lowest, xy = geom_tracks(model, qpos, geoms)
     times = targets.times
-    planted_height = np.full(len(qpos), np.inf)
-    for side, body in (("left", "lfoot"), ("right", "rfoot")):
-        speed = body_track_speed(model, qpos, times, body_id(model, body), loop, targets.cycle_offset)
-        h = heights[side]
-        planted = (speed < PLANTED_SPEED) & (h <= h.min() + height_band)
-        if not planted.any():  # e.g. a clip too short to measure speed: the lowest frames
-            planted = h <= h.min() + 0.02
-        planted_height = np.where(planted, np.minimum(planted_height, h), planted_height)
-    stance = np.isfinite(planted_height)
-    period = times[-1] if loop else None  # the last frame of a closed loop repeats the first
-    shift = np.interp(times, times[stance], -planted_height[stance], period=period)
-    shift = np.maximum(shift, -lowest)
+    speed = track_speeds(xy, times, loop, targets.cycle_offset, targets.cycle_yaw, qpos[0, :2])
+    _, floor = floor_contacts(lowest, speed, times, loop)
+    touching = np.isfinite(floor)
+    known = touching.copy()
+    if loop and known[:-1].any():
+        known[-1] = False  # the closing frame repeats frame 0: np.interp's period gives it
+    if known.any():
+        period = times[-1] if loop else None
+        shift = np.interp(times, times[known], -floor[known], period=period)
+    else:
+        shift = np.zeros(len(qpos))
+    shift = np.maximum(shift, -lowest.min(axis=1))
     out = qpos.copy()
     out[:, 2] += shift
     return out, shift
 
 
+#: The former name of :func:`ground_contacts` (it grounded the feet only).
+ground_feet = ground_contacts
+
+
 def body_track_speed(
-    model: mujoco.MjModel, qpos: np.ndarray, times: np.ndarray, body: int, loop: bool, cycle_offset: np.ndarray
+    model: mujoco.MjModel,
+    qpos: np.ndarray,
+    times: np.ndarray,
+    body: int,
+    loop: bool,
+    cycle_offset: np.ndarray,
+    cycle_yaw: float = 0.0,
 ) -> np.ndarray:
     """(N,) horizontal speed (m/s) of a body's origin over frames at ``times`` (central differences).
 
-    For a loop the frames are one closed cycle (the last repeats the first, one offset on).
+    For a loop the frames are one closed cycle (the last repeats the first, one cycle on).
     """
     data = mujoco.MjData(model)
     xy = np.empty((len(qpos), 2))
@@ -110,17 +221,17 @@ def body_track_speed(
         data.qpos[:] = q
         mujoco.mj_kinematics(model, data)
         xy[frame] = data.xpos[body, :2]
-    if loop and len(qpos) > 2:
-        cycle = times[-1]
-        xy_before = xy[-2] - cycle_offset[:2]
-        xy_after = xy[1] + cycle_offset[:2]
-        padded_xy = np.concatenate([xy_before[None], xy, xy_after[None]])
-        padded_t = np.concatenate([[times[-2] - cycle], times, [cycle + times[1]]])
-    else:
-        padded_xy = np.concatenate([xy[:1], xy, xy[-1:]])
-        padded_t = np.concatenate([times[:1], times, times[-1:]])
-    span = np.maximum(padded_t[2:] - padded_t[:-2], 1e-9)
-    return np.linalg.norm(padded_xy[2:] - padded_xy[:-2], axis=1) / span
+    return track_speeds(xy, times, loop, cycle_offset, cycle_yaw, qpos[0, :2])
+
+
+def advance_xy(xy: np.ndarray, cycles: int, offset: np.ndarray, yaw: float, origin: np.ndarray) -> np.ndarray:
+    """Points ``xy (..., 2)`` moved on by ``cycles`` cycles of a loop (see :func:`~sb3_tempo.motion.clip.advance_cycles`)."""
+    flat = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+    qpos = np.zeros((len(flat), 7))
+    qpos[:, :2] = flat
+    qpos[:, 3] = 1.0
+    moved = advance_cycles(qpos, cycles, offset, yaw, np.asarray(origin, dtype=np.float64))
+    return moved[:, :2].reshape(np.shape(xy))
 
 
 def contact_phases(
@@ -132,7 +243,7 @@ def contact_phases(
     1.5 cm of the floor and its keypoint target (ankle, toe) moves slower than 1 m/s: a
     swinging foot may skim the floor, but fast.
     """
-    grounded, _ = ground_feet(model, qpos, targets, loop)
+    grounded, _ = ground_contacts(model, qpos, targets, loop)
     heights = foot_heights(model, grounded, _FOOT_PART_GEOMS)
     return {
         part: (h < _LOCK_CONTACT_HEIGHT) & (_target_speed(targets, _PART_KEYPOINTS[part], loop) < _LOCK_SPEED)
@@ -164,7 +275,7 @@ def lock_contact_feet(
     positions = {key: value.copy() for key, value in targets.positions.items()}
     largest = 0.0
     for part, keypoint in _PART_KEYPOINTS.items():
-        shift = _pin_shift(positions[keypoint][:, :2], contact[part], targets.cycle_offset[:2], loop, blend_frames)
+        shift = _pin_shift(positions[keypoint][:, :2], contact[part], targets, loop, blend_frames)
         positions[keypoint][:, :2] += shift
         largest = max(largest, float(np.linalg.norm(shift, axis=1).max()))
     for s in "lr":
@@ -177,23 +288,17 @@ def lock_contact_feet(
 
 def _target_speed(targets: KeypointTargets, keypoint: str, loop: bool) -> np.ndarray:
     """(N,) horizontal speed (m/s) of a keypoint target, central differences (cyclic for loops)."""
+    origin = targets.positions["root"][0, :2]
     xy = targets.positions[keypoint][:, :2]
-    times = targets.times
-    if loop and len(xy) > 2:
-        cycle = times[-1]
-        padded = np.concatenate([[xy[-2] - targets.cycle_offset[:2]], xy, [xy[1] + targets.cycle_offset[:2]]])
-        padded_t = np.concatenate([[times[-2] - cycle], times, [cycle + times[1]]])
-    else:
-        padded = np.concatenate([xy[:1], xy, xy[-1:]])
-        padded_t = np.concatenate([times[:1], times, times[-1:]])
-    span = np.maximum(padded_t[2:] - padded_t[:-2], 1e-9)
-    return np.linalg.norm(padded[2:] - padded[:-2], axis=1) / span
+    return track_speeds(xy, targets.times, loop, targets.cycle_offset, targets.cycle_yaw, origin)
 
 
 def _pin_shift(
-    xy: np.ndarray, contact: np.ndarray, cycle_offset: np.ndarray, loop: bool, blend_frames: int
+    xy: np.ndarray, contact: np.ndarray, targets: KeypointTargets, loop: bool, blend_frames: int
 ) -> np.ndarray:
     """(N, 2) horizontal moves that hold ``xy`` at its phase mean during each contact phase."""
+    origin = targets.positions["root"][0, :2]
+    offset, yaw = targets.cycle_offset, targets.cycle_yaw
     count = len(xy)
     unique = count - 1 if loop else count
     mask = np.asarray(contact[:unique], dtype=bool)
@@ -202,8 +307,9 @@ def _pin_shift(
     # Walk the cycle from a free frame so that no contact phase wraps around the seam.
     start = int(np.flatnonzero(~mask)[0]) if loop else 0
     order = (np.arange(unique) + start) % unique
-    later = (order < start)[:, None]  # frames past the seam: one cycle further on
-    walked = xy[order] + later * cycle_offset
+    later = order < start  # frames past the seam: one cycle further on
+    walked = xy[order].copy()
+    walked[later] = advance_xy(walked[later], 1, offset, yaw, origin)
     in_contact = mask[order]
     shift = np.zeros((unique, 2))
     edges = np.flatnonzero(np.diff(np.concatenate([[0], in_contact.astype(int), [0]])))
@@ -218,9 +324,15 @@ def _pin_shift(
                 shift[before] += fade * shift[first]
             if 0 <= after < unique and not in_contact[after]:
                 shift[after] += fade * shift[end - 1]
+    shift[later] = _turn(shift[later], -yaw)  # moves made one cycle on, back in the frame's own cycle
     out = np.zeros((unique, 2))
     out[order] = shift
-    return np.concatenate([out, out[:1]]) if loop else out
+    return np.concatenate([out, _turn(out[:1], yaw)]) if loop else out
+
+
+def _turn(vectors: np.ndarray, yaw: float) -> np.ndarray:
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.stack([c * vectors[:, 0] - s * vectors[:, 1], s * vectors[:, 0] + c * vectors[:, 1]], axis=1)
 
 
 def _knee_between(hip: np.ndarray, ankle: np.ndarray, knee: np.ndarray, thigh: float, shin: float) -> np.ndarray:

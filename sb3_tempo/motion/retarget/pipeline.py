@@ -2,22 +2,30 @@
 
 from __future__ import annotations
 
+import math
 import os
 import time
+import warnings
 from pathlib import Path
 
+import mujoco
 import numpy as np
 
 from sb3_tempo.humanoid import make_model
 from sb3_tempo.motion.clip import MotionClip
-from sb3_tempo.motion.deepmimic import DeepMimicCharacter, load_character, load_motion_file
-from sb3_tempo.motion.retarget.contacts import contact_phases, ground_feet, lock_contact_feet
+from sb3_tempo.motion.deepmimic import DEFAULT_CHARACTER, DeepMimicCharacter, load_character, load_motion_file
+from sb3_tempo.motion.retarget.contacts import contact_phases, ground_contacts, lock_contact_feet
+from sb3_tempo.motion.retarget.fidelity import measure_fidelity
 from sb3_tempo.motion.retarget.ik import KeypointIKSolver, refine_frames, solve_frames
-from sb3_tempo.motion.retarget.loop import close_solution_loop, close_source_loop
+from sb3_tempo.motion.retarget.loop import STRAIGHTEN_TURN, close_solution_loop, close_source_loop
 from sb3_tempo.motion.retarget.report import RetargetReport, build_report, measure_source_seam_gap
 from sb3_tempo.motion.retarget.resample import finite_difference_velocities, resample_qpos
 from sb3_tempo.motion.retarget.skeleton import CMUSkeleton
 from sb3_tempo.motion.retarget.targets import build_targets
+
+
+#: Output rates accepted (frames per second).
+FPS_RANGE = (1.0, 1000.0)
 
 
 def retarget_deepmimic(
@@ -27,35 +35,41 @@ def retarget_deepmimic(
     character_path: str | os.PathLike | None = None,
     root_scale: float | None = None,
     lock_feet: bool = True,
+    straighten_turn: float = STRAIGHTEN_TURN,
 ) -> tuple[MotionClip, RetargetReport]:
     """Retarget a DeepMimic humanoid3d motion onto the CMU humanoid.
 
+    The clip spans the source exactly: its rate is ``fps`` moved as little as needed for a
+    whole number of frames to fill the cycle (:func:`~.resample.output_timing`); the report's
+    :attr:`~RetargetReport.fidelity` measures it against the source's own kinematics, and
+    each bound it misses is also raised as a :class:`UserWarning`.
+
     :param source_path: DeepMimic motion file, e.g. ``motions/humanoid3d_walk.txt``.
-    :param fps: control rate of the output clip (frames per second).
+    :param fps: control rate asked for the output clip (frames per second, 1 to 1000).
     :param motion_type: clip label; default from the file name (``humanoid3d_walk.txt`` -> ``"walk"``).
-    :param character_path: DeepMimic character file; default ``<motions dir>/../characters/humanoid3d.txt``.
+    :param character_path: DeepMimic character file; default the packaged ``humanoid3d``
+        (:data:`~sb3_tempo.motion.deepmimic.DEFAULT_CHARACTER`).
     :param root_scale: factor for the root trajectory; default the CMU/DeepMimic leg length
         ratio, which keeps stance feet still (1.0 keeps DeepMimic's distance per cycle).
     :param lock_feet: pin each foot's contact phases to one spot (:func:`lock_contact_feet`)
         and solve again, removing the foot skating the source and the retargeting leave.
+    :param straighten_turn: loops turning less than this (rad) per cycle are straightened;
+        others keep their turn as the clip's ``cycle_yaw`` (see :func:`close_source_loop`).
     :return: the clip and its quality report.
     """
     source_path = Path(source_path)
-    if not fps > 0:
-        raise ValueError(f"fps: expected a positive frame rate, got {fps!r}")
-    if character_path is None:
-        character_path = source_path.resolve().parent.parent / "characters" / "humanoid3d.txt"
-    character = load_character(character_path)
-    raw_motion = load_motion_file(source_path)
-    motion = close_source_loop(raw_motion)
+    check_fps(fps)
+    raw_motion = load_motion_file(source_path)  # first: a mistyped clip path names the clip
+    character = load_character(DEFAULT_CHARACTER if character_path is None else character_path)
+    motion = close_source_loop(raw_motion, straighten_turn)
     if motion_type is None:
         motion_type = default_motion_type(source_path)
 
-    model = make_model()
+    model = _quiet_model()
     skeleton = CMUSkeleton.from_model(model)
     if root_scale is None:
         root_scale = skeleton.leg_length / _deepmimic_leg_length(character)
-    if not root_scale > 0:
+    if not (root_scale > 0 and np.isfinite(root_scale)):
         raise ValueError(f"root_scale: expected a positive factor, got {root_scale!r}")
     targets = build_targets(character, motion, skeleton, root_scale)
     solver = KeypointIKSolver(model)
@@ -72,18 +86,21 @@ def retarget_deepmimic(
         if motion.is_loop:
             qpos = close_solution_loop(qpos, targets)
     solve_seconds = time.perf_counter() - started
-    qpos, heights = ground_feet(model, qpos, targets, motion.is_loop)
+    qpos, heights = ground_contacts(model, qpos, targets, motion.is_loop)
     report_positions = {k: v + heights[:, None] * [0.0, 0.0, 1.0] for k, v in targets.positions.items()}
 
     loop = motion.is_loop
     source_qpos = qpos[:-1] if loop else qpos
-    clip_qpos = resample_qpos(source_qpos, targets.times, motion.cycle_duration, fps, loop, targets.cycle_offset)
+    offset = targets.cycle_offset if loop else np.zeros(3)
+    yaw = targets.cycle_yaw if loop else 0.0
+    clip_qpos, rate = resample_qpos(source_qpos, targets.times, motion.cycle_duration, fps, loop, offset, yaw)
     clip = MotionClip(
         qpos=clip_qpos,
-        qvel=finite_difference_velocities(model, clip_qpos, fps, loop, targets.cycle_offset),
-        fps=fps,
+        qvel=finite_difference_velocities(model, clip_qpos, rate, loop, offset, yaw),
+        fps=rate,
         loop=loop,
-        cycle_offset=targets.cycle_offset if loop else np.zeros(3),
+        cycle_offset=offset,
+        cycle_yaw=yaw,
         motion_type=motion_type,
         source=source_path.name,
         source_sha256=raw_motion.sha256,
@@ -91,8 +108,47 @@ def retarget_deepmimic(
     report = build_report(
         model, solver, qpos, report_positions, clip, solve_seconds, root_scale,
         measure_source_seam_gap(character, raw_motion), lock_shift,
+        measure_fidelity(model, character, raw_motion, clip), fps,
     )  # fmt: skip
+    if report.problems:
+        warnings.warn(f"{source_path}: retargeted clip is off its source: " + "; ".join(report.problems), stacklevel=2)
     return clip, report
+
+
+def check_fps(fps: float) -> float:
+    """Return ``fps`` as a float, or raise a ValueError naming it (finite, within :data:`FPS_RANGE`)."""
+    low, high = FPS_RANGE
+    try:
+        value = float(fps)
+    except (TypeError, ValueError):
+        raise ValueError(f"fps: expected a frame rate between {low:g} and {high:g}, got {fps!r}") from None
+    if not (math.isfinite(value) and low <= value <= high):
+        raise ValueError(f"fps: expected a frame rate between {low:g} and {high:g}, got {fps!r}")
+    return value
+
+
+def check_output(output: str | os.PathLike) -> Path:
+    """Return ``output`` as a Path, or raise a ValueError naming it: a folder, or inside a file."""
+    text = os.fspath(output)
+    path = Path(text)
+    if text.endswith((os.sep, "/")) or path.is_dir():
+        raise ValueError(f"{text}: output is a folder; give a file name such as {path / 'clip.npz'}")
+    for parent in path.parents:
+        if parent.exists() and not parent.is_dir():
+            raise ValueError(f"{text}: output folder {parent} is a file")
+    return path
+
+
+def _quiet_model() -> mujoco.MjModel:
+    """:func:`make_model` without GLFW's "DISPLAY missing" warning.
+
+    Building the model imports dm_control, whose renderer probes GLFW first and, with no
+    X display, warns although retargeting never renders; the renderer that dm_control then
+    picks (EGL, OSMesa) is unchanged, only that one warning is dropped.
+    """
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=r".*DISPLAY environment variable is missing")
+        return make_model()
 
 
 def default_motion_type(source_path: str | os.PathLike) -> str:
@@ -113,16 +169,22 @@ def retarget_to_file(
     fps: float = 30.0,
     motion_type: str | None = None,
     character: str | os.PathLike | None = None,
+    straighten_turn: float = STRAIGHTEN_TURN,
 ) -> tuple[MotionClip, RetargetReport]:
     """Retarget a DeepMimic motion file (:func:`retarget_deepmimic`) and save the clip to ``output``.
 
     :param source: DeepMimic motion file, e.g. ``motions/humanoid3d_walk.txt``.
-    :param output: the ``.npz`` clip to write (written atomically, folders created).
+    :param output: the ``.npz`` clip to write (atomically: a temporary file beside it, then renamed; folders created).
     :param fps: control rate of the clip (frames per second).
     :param motion_type: clip label; default from the file name.
-    :param character: DeepMimic character file; default ``humanoid3d.txt`` beside the motions folder.
+    :param character: DeepMimic character file; default the packaged ``humanoid3d``.
+    :param straighten_turn: see :func:`retarget_deepmimic`.
     :return: the clip written and its quality report.
     """
-    clip, report = retarget_deepmimic(source, fps=fps, motion_type=motion_type, character_path=character)
+    check_fps(fps)
+    output = check_output(output)  # before the work: a bad output path fails at once
+    clip, report = retarget_deepmimic(
+        source, fps=fps, motion_type=motion_type, character_path=character, straighten_turn=straighten_turn
+    )
     clip.save(output)
     return clip, report

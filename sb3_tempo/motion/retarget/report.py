@@ -1,4 +1,9 @@
-"""How well a retargeted clip follows its targets: :class:`RetargetReport` and :func:`build_report`."""
+"""How well a retargeted clip follows its targets and its source: :class:`RetargetReport` and :func:`build_report`.
+
+The keypoint numbers measure the solver against the retargeter's own targets; the
+:attr:`RetargetReport.fidelity` numbers (:mod:`~.fidelity`) measure the clip against the
+source's kinematics, and are what :attr:`RetargetReport.problems` and the warnings use.
+"""
 
 from __future__ import annotations
 
@@ -13,10 +18,13 @@ from sb3_tempo.motion.deepmimic import DeepMimicCharacter, DeepMimicMotion, forw
 from sb3_tempo.motion.retarget.contacts import (
     FOOT_GEOMS,
     PLANTED_SPEED,
+    advance_xy,
     body_track_speed,
     foot_heights,
     geom_lowest_point,
+    track_speeds,
 )
+from sb3_tempo.motion.retarget.fidelity import SourceFidelity
 from sb3_tempo.motion.retarget.ik import KeypointIKSolver
 from sb3_tempo.motion.retarget.skeleton import ARM_KEYPOINTS, KEYPOINTS, LEG_KEYPOINTS, body_id
 
@@ -48,6 +56,8 @@ class RetargetReport:
     :param root_scale: factor applied to the source root trajectory.
     :param foot_lock_shift: largest horizontal move (m) of a foot target made to pin its
         contact phases; keypoint errors are measured against the moved targets.
+    :param fidelity: the clip measured against the source's own kinematics (:mod:`~.fidelity`).
+    :param fps_asked: the rate asked for; ``clip.fps`` may differ so that whole frames span the cycle.
     """
 
     keypoint_error_mean: dict[str, float]
@@ -66,9 +76,24 @@ class RetargetReport:
     num_source_frames: int
     root_scale: float
     foot_lock_shift: float = 0.0
+    fidelity: SourceFidelity | None = None
+    fps_asked: float = 0.0
+
+    @property
+    def problems(self) -> list[str]:
+        """Each bound of :data:`~.fidelity.LIMITS` the clip misses against its source (empty: none)."""
+        return list(self.fidelity.problems) if self.fidelity is not None else []
 
     def summary(self) -> str:
-        """One line per group for the command line."""
+        """A few lines for the command line; a ``WARNING`` line per problem."""
+        lines = self._target_summary()
+        if self.fidelity is not None:
+            lines += "\n" + self.fidelity.summary()
+        for problem in self.problems:
+            lines += f"\nWARNING: {problem}"
+        return lines
+
+    def _target_summary(self) -> str:
         return (
             f"legs: mean {100 * self.leg_error_mean:.2f} cm, max {100 * self.leg_error_max:.2f} cm; "
             f"arms: mean {100 * self.arm_error_mean:.2f} cm, max {100 * self.arm_error_max:.2f} cm\n"
@@ -93,6 +118,8 @@ def build_report(
     root_scale: float,
     source_seam_gap: float,
     lock_shift: float,
+    fidelity: SourceFidelity | None = None,
+    fps_asked: float = 0.0,
 ) -> RetargetReport:
     """Measure a retargeted clip against its targets (see :class:`RetargetReport` for each number).
 
@@ -105,6 +132,8 @@ def build_report(
     :param root_scale: factor applied to the source root trajectory.
     :param source_seam_gap: :func:`measure_source_seam_gap` of the unclosed source.
     :param lock_shift: largest foot target move made by :func:`lock_contact_feet`.
+    :param fidelity: :func:`~.fidelity.measure_fidelity` of the clip.
+    :param fps_asked: the rate asked for.
     """
     errors = np.empty((len(qpos), len(KEYPOINTS)))
     for frame, q in enumerate(qpos):
@@ -144,6 +173,8 @@ def build_report(
         num_source_frames=len(qpos),
         root_scale=float(root_scale),
         foot_lock_shift=float(lock_shift),
+        fidelity=fidelity,
+        fps_asked=float(fps_asked),
     )
 
 
@@ -158,11 +189,9 @@ def _horizontal_speed(model: mujoco.MjModel, clip: MotionClip, body: int) -> np.
     """(T,) horizontal speed (m/s) of a body's origin over a clip's frames (cyclic for loops)."""
     qpos, times = clip.qpos, np.arange(clip.num_frames) / clip.fps
     if clip.loop:  # append the closing frame: body_track_speed expects one closed cycle
-        closing = clip.qpos[:1].copy()
-        closing[0, :3] += clip.cycle_offset
-        qpos = np.concatenate([qpos, closing])
+        qpos = np.concatenate([qpos, clip.advance(clip.qpos[:1], 1)])
         times = np.arange(clip.num_frames + 1) / clip.fps
-    speed = body_track_speed(model, qpos, times, body, clip.loop, clip.cycle_offset)
+    speed = body_track_speed(model, qpos, times, body, clip.loop, clip.cycle_offset, clip.cycle_yaw)
     return speed[: clip.num_frames]
 
 
@@ -180,10 +209,11 @@ def _contact_slide_speeds(model: mujoco.MjModel, clip: MotionClip) -> np.ndarray
             centres[frame, k] = data.geom_xpos[g]
             lowest[frame, k] = geom_lowest_point(model, data, g)
     xy = centres[..., :2]
-    if clip.loop:
-        before, after = xy[-1:] - clip.cycle_offset[:2], xy[:1] + clip.cycle_offset[:2]
+    times = np.arange(clip.num_frames + 1) / clip.fps
+    if clip.loop:  # close the cycle, as track_speeds expects
+        closing = advance_xy(xy[0], 1, clip.cycle_offset, clip.cycle_yaw, clip.qpos[0, :2])
+        xy = np.concatenate([xy, closing[None]])
     else:
-        before, after = xy[:1], xy[-1:]
-    padded = np.concatenate([before, xy, after])
-    speed = np.linalg.norm(padded[2:] - padded[:-2], axis=-1) * clip.fps / 2.0
+        times = times[:-1]
+    speed = track_speeds(xy, times, clip.loop, clip.cycle_offset, clip.cycle_yaw, clip.qpos[0, :2])[: clip.num_frames]
     return speed[lowest < _CONTACT_HEIGHT]

@@ -15,7 +15,14 @@ from sb3_tempo.motion.retarget.skeleton import (
     deepmimic_to_cmu_rotations,
     deepmimic_to_cmu_vectors,
 )
-from sb3_tempo.rotations import heading_angle_y_up, quat_from_axis_angle, quat_multiply, quat_normalize, quat_rotate
+from sb3_tempo.rotations import (
+    quat_from_axis_angle,
+    quat_multiply,
+    quat_normalize,
+    quat_rotate,
+    robust_heading,
+    unwrap_steps,
+)
 
 #: Harmonics of the cycle kept in the root/chest/neck heading of loops (see :func:`smooth_yaw`).
 TORSO_YAW_HARMONICS = 3
@@ -29,12 +36,14 @@ class KeypointTargets:
     :param orientations: CMU body name -> (N, 4) target orientations.
     :param cycle_offset: (3,) root translation per cycle in the CMU world (z = 0).
     :param times: (N,) source frame times (s).
+    :param cycle_yaw: heading change per cycle (rad about CMU z) the loop closes up to.
     """
 
     positions: dict[str, np.ndarray]
     orientations: dict[str, np.ndarray]
     cycle_offset: np.ndarray
     times: np.ndarray
+    cycle_yaw: float = 0.0
 
     @property
     def num_frames(self) -> int:
@@ -64,7 +73,9 @@ def build_targets(
     if motion.is_loop and torso_yaw_harmonics > 0:
         rotations_dm = rotations_dm.copy()
         for name in ("root", "chest", "neck"):
-            rotations_dm[:, joint[name]] = smooth_yaw(rotations_dm[:, joint[name]], motion.times, torso_yaw_harmonics)
+            rotations_dm[:, joint[name]] = smooth_yaw(
+                rotations_dm[:, joint[name]], motion.times, torso_yaw_harmonics, motion.cycle_yaw
+            )
 
     def p(name: str) -> np.ndarray:
         return deepmimic_to_cmu_vectors(positions_dm[:, joint[name]])
@@ -100,33 +111,63 @@ def build_targets(
         orientations=orientations,
         cycle_offset=cycle_offset,
         times=motion.times,
+        cycle_yaw=float(motion.cycle_yaw),
     )
 
 
-def smooth_yaw(rotations: np.ndarray, times: np.ndarray, harmonics: int) -> np.ndarray:
+#: Largest heading change (rad) :func:`smooth_yaw` makes; a fit that needs more does not describe the clip.
+MAX_YAW_CORRECTION = np.radians(25.0)
+#: Heading confidence (see :func:`~sb3_tempo.rotations.robust_heading`) below which frames get no correction.
+_LOW_CONFIDENCE, _HIGH_CONFIDENCE = 0.3, 0.6
+
+
+def smooth_yaw(
+    rotations: np.ndarray,
+    times: np.ndarray,
+    harmonics: int,
+    cycle_yaw: float = 0.0,
+    max_correction: float = MAX_YAW_CORRECTION,
+) -> np.ndarray:
     """Low-pass the heading (yaw about DeepMimic's vertical) of one cycle of world rotations.
 
     The DeepMimic walk and run cycles are built from two mirrored halves whose root and
     chest headings restart at the half-cycle: a 4-14 degree yaw jump in one frame that the
     legs hide but a physical character cannot make (jog drifts 8 degrees and jumps back at
-    the seam). A periodic least-squares Fourier fit
-    with ``harmonics`` harmonics keeps the pelvis and chest swing and removes the jumps;
-    only yaw changes, tilt is kept.
+    the seam). A periodic least-squares Fourier fit with ``harmonics`` harmonics, on top of
+    the loop's steady turn (``cycle_yaw`` spread evenly over the cycle, so a spin keeps its
+    360 degrees), keeps the pelvis and chest swing and removes the jumps; only yaw changes,
+    tilt is kept.
+
+    The heading is :func:`~sb3_tempo.rotations.robust_heading` (well defined for leaning,
+    lying and inverted torsos). Frames where it is ill-defined (the right axis near vertical)
+    are left out of the fit and get no correction (faded in between), and a clip whose fit
+    would move any frame's heading by more than ``max_correction`` is returned unchanged:
+    the smoothing only ever removes small jumps, it never snaps.
 
     :param rotations: (N, 4) world rotations; the last frame closes the loop (same phase as frame 0).
     :param times: (N,) frame times, the last one the cycle length.
     :param harmonics: how many harmonics of the cycle frequency to keep.
+    :param cycle_yaw: the loop's heading change per cycle (rad about +y).
+    :param max_correction: largest heading change (rad) allowed before giving up on smoothing.
     """
     up = np.array([0.0, 1.0, 0.0])
-    heading = np.unwrap(heading_angle_y_up(rotations))
+    heading, confidence = robust_heading(rotations, np.array([1.0, 0.0, 0.0]), np.array([0.0, 0.0, 1.0]), up)
+    heading = unwrap_steps(heading)
+    weight = np.clip((confidence - _LOW_CONFIDENCE) / (_HIGH_CONFIDENCE - _LOW_CONFIDENCE), 0.0, 1.0)
+    if weight[:-1].sum() < 2 * harmonics + 2:
+        return rotations
+    ramp = cycle_yaw * times / times[-1]
     phase = 2.0 * np.pi * times / times[-1]
     orders = np.arange(1, harmonics + 1)
     basis = np.concatenate(
         [np.ones((len(times), 1)), np.cos(phase[:, None] * orders), np.sin(phase[:, None] * orders)], axis=1
     )
-    coefficients, *_ = np.linalg.lstsq(basis[:-1], heading[:-1], rcond=None)
-    change = basis @ coefficients - heading
-    return quat_normalize(quat_multiply(quat_from_axis_angle(up, change), rotations))
+    rows = np.sqrt(weight[:-1])[:, None]
+    coefficients, *_ = np.linalg.lstsq(basis[:-1] * rows, (heading[:-1] - ramp[:-1]) * rows[:, 0], rcond=None)
+    change = np.angle(np.exp(1j * (basis @ coefficients + ramp - heading)))
+    if np.max(np.abs(change[weight > 0])) > max_correction:
+        return rotations
+    return quat_normalize(quat_multiply(quat_from_axis_angle(up, weight * change), rotations))
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
