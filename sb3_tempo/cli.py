@@ -17,13 +17,20 @@ def build_parser() -> argparse.ArgumentParser:
     )
     retarget.add_argument("source", help="DeepMimic motion file, e.g. humanoid3d_walk.txt")
     retarget.add_argument("-o", "--output", required=True, help="output clip (.npz)")
-    retarget.add_argument("--fps", type=float, default=30.0, help="control rate of the output clip")
+    retarget.add_argument(
+        "--fps", type=float, default=30.0,
+        help="control rate of the output clip, 1-1000 (moved slightly so that whole frames span the cycle)",
+    )  # fmt: skip
     retarget.add_argument(
         "--motion-type", default=None, help="label stored in the clip (default: from the file name)"
     )
     retarget.add_argument(
-        "--character", default=None, help="DeepMimic character file (default: humanoid3d.txt beside the motions folder)"
+        "--character", default=None, help="DeepMimic character file (default: the packaged humanoid3d.txt)"
     )
+    retarget.add_argument(
+        "--keep-turn", action="store_true",
+        help="keep even a small heading drift of a loop as its turn per cycle (default: under 20 deg is straightened)",
+    )  # fmt: skip
     retarget.set_defaults(handler=_retarget)
 
     render = commands.add_parser("render", help="draw a clip on the CMU humanoid as a PNG filmstrip or a GIF")
@@ -55,19 +62,33 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _retarget(args: argparse.Namespace) -> int:
-    """``sb3-tempo retarget SOURCE -o OUT.npz [--fps] [--motion-type] [--character]``."""
+    """``sb3-tempo retarget SOURCE -o OUT.npz [--fps] [--motion-type] [--character] [--keep-turn]``."""
+    import warnings
+
     import numpy as np
 
-    from sb3_tempo.motion.retarget import retarget_to_file
+    from sb3_tempo.motion.retarget import STRAIGHTEN_TURN, retarget_to_file
 
-    clip, report = retarget_to_file(
-        args.source, args.output, fps=args.fps, motion_type=args.motion_type, character=args.character
-    )
-    print(
-        f"{args.output}: {clip.motion_type}, {clip.num_frames} frames at {clip.fps:g} fps, "
-        f"{clip.duration:.3f} s per cycle, {np.linalg.norm(clip.cycle_offset):.3f} m per cycle"
-    )
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        clip, report = retarget_to_file(
+            args.source, args.output, fps=args.fps, motion_type=args.motion_type, character=args.character,
+            straighten_turn=0.0 if args.keep_turn else STRAIGHTEN_TURN,
+        )  # fmt: skip
+    rate = f"{clip.fps:g} fps" if clip.fps == args.fps else f"{clip.fps:.4f} fps (asked {args.fps:g}: whole frames span the cycle)"
+    if clip.loop:
+        motion = (
+            f"a loop of {clip.duration:.4f} s per cycle, {np.linalg.norm(clip.cycle_offset):.3f} m and "
+            f"{np.degrees(clip.cycle_yaw):.1f} deg turn per cycle"
+        )
+    else:
+        travel = np.linalg.norm(clip.qpos[-1, :2] - clip.qpos[0, :2])
+        motion = f"plays once (not a loop), {clip.duration:.4f} s, travels {travel:.3f} m"
+    print(f"{args.output}: {clip.motion_type}, {clip.num_frames} frames at {rate}; {motion}")
     print(report.summary())
+    for warning in caught:  # the report's WARNING lines already say what is off
+        if not issubclass(warning.category, UserWarning) or "off its source" not in str(warning.message):
+            print(f"warning: {warning.message}", file=sys.stderr)
     return 0
 
 
@@ -126,7 +147,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return int(args.handler(args) or 0)
-    except (ValueError, FileNotFoundError) as exc:
+    except (ValueError, OSError) as exc:  # OSError: missing, unreadable or unwritable files
         print(f"sb3-tempo {args.command}: error: {exc}", file=sys.stderr)
         return 2
 
