@@ -24,6 +24,14 @@ from sb3_tempo.rotations import heading_angle, quat_from_yaw, quat_multiply
 
 END_EFFECTORS = ("lhand", "rhand", "lfoot", "rfoot", "head")
 FOOT_BODIES = ("lfoot", "rfoot", "ltoes", "rtoes")  # the bodies allowed to touch the floor
+_HAND_BODIES = ("lwrist", "rwrist", "lhand", "rhand", "lfingers", "rfingers", "lthumb", "rthumb")
+#: ``allowed_contacts`` presets: the bodies that may touch the floor without ending the episode.
+CONTACT_PRESETS = {
+    "feet": FOOT_BODIES,
+    "feet+hands": FOOT_BODIES + _HAND_BODIES,
+    "limbs": FOOT_BODIES + _HAND_BODIES + ("ltibia", "rtibia", "lradius", "rradius"),  # + shins/knees, forearms/elbows
+    "all": None,  # every body: only the head height (or a non-finite state) ends the episode
+}
 FLOOR_GEOM = "groundplane"
 MAX_PHYSICS_TIMESTEP = 0.005  # s
 POSE_ERROR_WEIGHTS = (0.1, 0.2, 0.7)  # root position, root rotation, joints
@@ -63,8 +71,8 @@ class CMUHumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
     x = y = 0 plus a uniform offset in ``[-position_noise, position_noise]`` per axis; the
     servos start holding the reset pose.
 
-    **Episode end**: ``terminated`` when the humanoid falls: a body other than the feet/toes
-    touches the floor (``terminate_on_contact=True``) or the head is below
+    **Episode end**: ``terminated`` when the humanoid falls: a body other than the feet/toes (or
+    the ``allowed_contacts``) touches the floor (``terminate_on_contact=True``) or the head is below
     ``min_head_height`` (0.8 m), or the state is no longer finite. ``truncated`` when
     ``time_limit`` seconds (10) have passed since reset (``None``: never); a fall on the
     last step reports both, as gymnasium's ``TimeLimit`` does.
@@ -125,6 +133,10 @@ class CMUHumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
     :param force_limit_scale: multiplies the servos' force limits (±20–300 N·m);
         ``None`` (default) follows ``servo_stiffness_scale``, so a servo saturates at the same
         angle error as in the walker.
+    :param allowed_contacts: which bodies may touch the floor without terminating (with
+        ``terminate_on_contact``): a preset of :data:`CONTACT_PRESETS`, ``"feet"`` (default),
+        ``"feet+hands"``, ``"limbs"`` (+ shins, knees, forearms) or ``"all"``, or a tuple of
+        body names such as ``("lfoot", "rfoot", "ltibia")``; for crawls, get-ups and rolls.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 30}
@@ -152,8 +164,10 @@ class CMUHumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
         servo_stiffness_scale: float = 1.0,
         servo_damping_ratio: float | None = None,
         force_limit_scale: float | None = None,
+        allowed_contacts: str | Sequence[str] = "feet",
     ) -> None:
         super().__init__()
+        self.allowed_contacts = _contact_bodies(allowed_contacts)
         self._library = _load_library(motion, motion_weights)
         self._clip_index = 0
         self._clip = self._library[0]
@@ -232,7 +246,11 @@ class CMUHumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
         is_floor = np.zeros(model.ngeom, dtype=bool)
         is_floor[floor] = True
         on_walker = model.geom_bodyid > 0
-        allowed = np.isin(model.geom_bodyid, [body(name) for name in FOOT_BODIES])
+        names = self.allowed_contacts
+        ids = list(range(model.nbody)) if names is None else [body(name) for name in names]
+        if -1 in ids:
+            raise ValueError(f"allowed_contacts: the humanoid has no body {names[ids.index(-1)]!r}")
+        allowed = np.isin(model.geom_bodyid, ids)
         may_not_touch = on_walker & ~allowed
         ngeom = model.ngeom
         # codes g1 * ngeom + g2 of the geom pairs whose contact counts as a fall
@@ -650,6 +668,18 @@ def _scale_servos(model: mujoco.MjModel, stiffness: float, damping_ratio: float 
         model.actuator_biasprm[:, 2] = damping_ratio * model.actuator_biasprm[:, 1]  # -ratio * kp
     if force != 1.0:
         model.actuator_forcerange[:] *= force
+
+
+def _contact_bodies(allowed: str | Sequence[str]) -> tuple[str, ...] | None:
+    """The body names of ``allowed_contacts`` (``None``: every body), or a ValueError naming it."""
+    if isinstance(allowed, str):
+        if allowed not in CONTACT_PRESETS:
+            raise ValueError(f"allowed_contacts: expected one of {sorted(CONTACT_PRESETS)} or body names, got {allowed!r}")
+        return CONTACT_PRESETS[allowed]
+    names = tuple(allowed)
+    if not names or not all(isinstance(name, str) for name in names):
+        raise ValueError(f"allowed_contacts: expected a preset or a non-empty tuple of body names, got {allowed!r}")
+    return names
 
 
 def _non_negative(value: float, name: str) -> float:
