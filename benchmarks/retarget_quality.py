@@ -2,9 +2,19 @@
 
 Usage::
 
-    python benchmarks/retarget_quality.py --json            # all three clips, JSON per clip
+    python benchmarks/retarget_quality.py --json            # walk, jog, run, JSON per clip
+    python benchmarks/retarget_quality.py --all --json      # + stealthy/zombie walk, synthetic clips, bad inputs
     python benchmarks/retarget_quality.py --quick --json    # walk only (what the test runs)
     python benchmarks/retarget_quality.py --write-reference # regenerate reference_motions/
+
+Each clip is also measured against the SOURCE's own kinematics
+(:func:`sb3_tempo.motion.retarget.measure_fidelity`: bone directions, heading, feet on the
+floor where the source's are, loop length), under ``"fidelity"``, with the bounds it
+misses under ``"problems"``. ``--all`` adds synthetic clips built from the walk to break
+what used to break (:func:`write_synthetic_sources`): a walk turning 360 degrees per cycle,
+the walk with its torso horizontal, a long take whose floor level drifts, a loop that is not
+a whole number of frames long, and a two-frame loop; and the time each bad input
+(:data:`BAD_INPUTS`) takes to be refused, in process.
 
 Per clip: keypoint error (legs and arms apart, per keypoint), foot penetration, stance float,
 the loop seam step against the clip's largest frame-to-frame step, and frames solved per
@@ -24,14 +34,19 @@ import datetime
 import json
 import os
 import sys
+import tempfile
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_DEEPMIMIC = REPO_ROOT.parent / "shared" / "deepmimic"
+if not (DEFAULT_DEEPMIMIC / "motions").is_dir():  # a fresh clone: the packaged copy
+    DEFAULT_DEEPMIMIC = REPO_ROOT / "sb3_tempo" / "motion" / "data" / "deepmimic"
 CLIPS = ("walk", "jog", "run")
+MORE_CLIPS = ("stealthy_walk", "zombie_walk")
 
 #: Targets from the retargeting brief (cm, rad ratios, frames/s).
 TARGETS = {
@@ -41,6 +56,12 @@ TARGETS = {
     "stance_float_mean_cm": 2.0,
     "frames_per_second": 50.0,
 }
+
+
+def _fidelity_limits() -> dict:
+    from sb3_tempo.motion.retarget import FIDELITY_LIMITS
+
+    return dict(FIDELITY_LIMITS)
 
 
 def _cm(value: float) -> float:
@@ -59,7 +80,9 @@ def measure_clip(deepmimic_dir: Path, name: str, fps: float, baseline_frames: in
     from sb3_tempo.motion import deepmimic, retarget
 
     source = deepmimic_dir / "motions" / f"humanoid3d_{name}.txt"
-    clip, report = retarget.retarget_deepmimic(source, fps=fps)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the report's "problems" say the same
+        clip, report = retarget.retarget_deepmimic(source, fps=fps)
 
     # Baselines on the same machine, same run: the unclosed source solved as is, and cold solves.
     model = make_model()
@@ -108,6 +131,8 @@ def measure_clip(deepmimic_dir: Path, name: str, fps: float, baseline_frames: in
         "max_frame_step_rad": round(report.max_step, 4),
         "source_seam_gap_cm": _cm(report.source_seam_gap),
         "frames_per_second": round(report.frames_per_second, 1),
+        "fidelity": fidelity_figures(report),
+        "problems": report.problems,
         "baseline": {
             "unclosed_seam_step_rad": round(unclosed_seam, 4),
             "unclosed_max_frame_step_rad": round(unclosed_max_step, 4),
@@ -125,6 +150,162 @@ def measure_clip(deepmimic_dir: Path, name: str, fps: float, baseline_frames: in
         "frames_per_second": result["frames_per_second"] >= TARGETS["frames_per_second"],
     }
     return result
+
+
+def fidelity_figures(report) -> dict:
+    """The report's fidelity against the source as rounded JSON figures (degrees, cm, %)."""
+    f = report.fidelity
+    return {
+        "leg_direction_median_deg": round(f.leg_direction_median_deg, 2),
+        "leg_direction_p95_deg": round(f.leg_direction_p95_deg, 2),
+        "leg_direction_max_deg": round(f.leg_direction_max_deg, 2),
+        "arm_direction_median_deg": round(f.arm_direction_median_deg, 2),
+        "arm_direction_p95_deg": round(f.arm_direction_p95_deg, 2),
+        "heading_median_deg": round(f.heading_median_deg, 2),
+        "heading_p95_deg": round(f.heading_p95_deg, 2),
+        "heading_frames": round(f.heading_frames, 3),
+        "foot_contact_p95_cm": _cm(f.foot_contact_p95_m),
+        "foot_contact_max_cm": _cm(f.foot_contact_max_m),
+        "hover_percent": round(100 * f.hover_share, 1),
+        "penetration_cm": _cm(f.penetration_m),
+        "duration_error_percent": round(100 * f.duration_error, 4),
+        "source_duration_s": round(f.source_duration, 6),
+        "clip_duration_s": round(f.clip_duration, 6),
+    }
+
+
+# ---------------------------------------------------------------------------- synthetic clips
+def _frames(path: Path) -> tuple[dict, np.ndarray]:
+    data = json.loads(path.read_text())
+    return data, np.array(data["Frames"], dtype=np.float64)
+
+
+def _write_frames(path: Path, loop: str, frames: np.ndarray) -> Path:
+    path.write_text(json.dumps({"Loop": loop, "Frames": frames.tolist()}))
+    return path
+
+
+def _turn_roots(frames: np.ndarray, angles: np.ndarray, axis: np.ndarray, about_root: bool) -> np.ndarray:
+    """Frames with each root rotation turned by ``angles`` about world ``axis``; for a yaw
+    (``about_root=False``) the root path turns with it, step by step."""
+    from sb3_tempo.rotations import quat_from_axis_angle, quat_multiply, quat_rotate
+
+    out = frames.copy()
+    turn = quat_from_axis_angle(axis, angles)
+    out[:, 4:8] = quat_multiply(turn, frames[:, 4:8])
+    if not about_root:
+        steps = np.diff(frames[:, 1:4], axis=0)
+        mid = quat_from_axis_angle(axis, 0.5 * (angles[1:] + angles[:-1]))
+        out[1:, 1:4] = frames[0, 1:4] + np.cumsum(quat_rotate(mid, steps), axis=0)
+    return out
+
+
+def write_synthetic_sources(deepmimic_dir: str | os.PathLike, out_dir: str | os.PathLike) -> dict[str, Path]:
+    """Write DeepMimic clips built from the walk that exercise turns, lying torsos, floor drift and timing.
+
+    =========================  ==================================================================
+    name                       what it is
+    =========================  ==================================================================
+    ``turning_walk``           the walk loop with its root turning 360 deg about the vertical per
+                               cycle (the root path turns with it)
+    ``lying_walk``             the walk loop pitched 90 deg forward about the root, lowered to the
+                               floor: the torso horizontal, face down
+    ``drifting_floor_walk``    three walk cycles played once (``Loop: none``), the whole body
+                               rising 12 cm over the take (the floor level drifts)
+    ``odd_length_walk``        the walk loop slowed by 3.7 %: 1.3135 s, 39.4 frames at 30 fps
+    ``two_frame_loop``         the walk's first two frames as a loop of one 1/30 s frame
+    =========================  ==================================================================
+
+    :param deepmimic_dir: the DeepMimic folder (``motions/humanoid3d_walk.txt``).
+    :param out_dir: where the ``humanoid3d_<name>.txt`` files go.
+    :return: name -> file written.
+    """
+    deepmimic_dir, out_dir = Path(deepmimic_dir), Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    _, walk = _frames(deepmimic_dir / "motions" / "humanoid3d_walk.txt")
+    times = np.concatenate([[0.0], np.cumsum(walk[:-1, 0])])
+    cycle = times[-1]
+    up, right = np.array([0.0, 1.0, 0.0]), np.array([0.0, 0.0, 1.0])
+    written = {}
+
+    def put(name: str, loop: str, frames: np.ndarray) -> None:
+        written[name] = _write_frames(out_dir / f"humanoid3d_{name}.txt", loop, frames)
+
+    put("turning_walk", "wrap", _turn_roots(walk, 2.0 * np.pi * times / cycle, up, about_root=False))
+    lying = _turn_roots(walk, np.full(len(walk), -0.5 * np.pi), right, about_root=True)
+    lying[:, 2] -= walk[:, 2].mean() - 0.2  # the pelvis 20 cm above the floor
+    put("lying_walk", "wrap", lying)
+    step = walk[-1, 1:4] - walk[0, 1:4]
+    step[1] = 0.0
+    repeated = [walk[:-1] + np.r_[0.0, k * step, np.zeros(40)] for k in range(3)]
+    drifting = np.concatenate(repeated + [walk[-1:] + np.r_[0.0, 2 * step, np.zeros(40)]])
+    drifting[:, 2] += 0.12 * np.linspace(0.0, 1.0, len(drifting))
+    drifting[-1, 0] = 0.0
+    put("drifting_floor_walk", "none", drifting)
+    slow = walk.copy()
+    slow[:, 0] *= 1.037
+    put("odd_length_walk", "wrap", slow)
+    two = walk[:2].copy()
+    two[:, 0] = [1.0 / 30.0, 0.0]
+    put("two_frame_loop", "wrap", two)
+    return written
+
+
+def measure_synthetic(deepmimic_dir: Path, fps: float) -> dict:
+    """Retarget :func:`write_synthetic_sources`' clips and return each one's figures against its source."""
+    from sb3_tempo.motion import retarget
+
+    results = {}
+    with tempfile.TemporaryDirectory() as folder:
+        for name, source in write_synthetic_sources(deepmimic_dir, folder).items():
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                clip, report = retarget.retarget_deepmimic(source, fps=fps)
+            results[name] = {
+                "frames_out": clip.num_frames,
+                "fps": round(clip.fps, 4),
+                "loop": clip.loop,
+                "cycle_yaw_deg": round(float(np.degrees(clip.cycle_yaw)), 2),
+                "fidelity": fidelity_figures(report),
+                "problems": report.problems,
+            }
+    return results
+
+
+#: Bad inputs of the issue, each refused before any work: name -> (how to make it, retarget_to_file keywords).
+BAD_INPUTS = ("frame duration 1e6 s", "root x 1e300", "fps inf", "output a folder", "missing clip")
+
+
+def time_bad_inputs(deepmimic_dir: Path) -> dict:
+    """Time how long :func:`retarget_to_file` takes to refuse each of :data:`BAD_INPUTS` (in process)."""
+    from sb3_tempo.motion import retarget
+
+    _, walk = _frames(deepmimic_dir / "motions" / "humanoid3d_walk.txt")
+    out = {}
+    with tempfile.TemporaryDirectory() as folder:
+        folder = Path(folder)
+        long_frame = walk.copy()
+        long_frame[3, 0] = 1e6
+        far = walk.copy()
+        far[5, 1] = 1e300
+        good = _write_frames(folder / "humanoid3d_walk.txt", "wrap", walk)
+        cases = {
+            "frame duration 1e6 s": (_write_frames(folder / "long.txt", "wrap", long_frame), folder / "a.npz", 30.0),
+            "root x 1e300": (_write_frames(folder / "far.txt", "wrap", far), folder / "b.npz", 30.0),
+            "fps inf": (good, folder / "c.npz", float("inf")),
+            "output a folder": (good, str(folder) + os.sep, 30.0),
+            "missing clip": (folder / "humanoid3d_mistyped.txt", folder / "d.npz", 30.0),
+        }
+        for name, (source, output, fps) in cases.items():
+            started = time.perf_counter()
+            try:
+                retarget.retarget_to_file(source, output, fps=fps)
+                message = "NOT REFUSED"
+            except (ValueError, OSError) as exc:
+                message = str(exc)
+            out[name] = {"seconds": round(time.perf_counter() - started, 4), "error": message}
+        out["stray_files"] = sorted(p.name for p in folder.iterdir() if p.suffix not in (".txt",))
+    return out
 
 
 # ---------------------------------------------------------------------------- reference clips
@@ -214,6 +395,9 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--json", action="store_true", help="print one JSON object with every clip")
     parser.add_argument("--quick", action="store_true", help="walk only, small baseline")
+    parser.add_argument(
+        "--all", action="store_true", help="also stealthy/zombie walk, the synthetic clips and the bad inputs"
+    )
     parser.add_argument("--deepmimic-dir", type=Path, default=DEFAULT_DEEPMIMIC, help="DeepMimic folder")
     parser.add_argument("--fps", type=float, default=30.0, help="output control rate")
     parser.add_argument(
@@ -230,14 +414,18 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(manifest, indent=2))
         return 0
 
-    clips = CLIPS[:1] if args.quick else CLIPS
+    clips = CLIPS[:1] if args.quick else CLIPS + (MORE_CLIPS if args.all else ())
     results = [measure_clip(args.deepmimic_dir, name, args.fps, 3 if args.quick else 8) for name in clips]
     summary = {
         "quick": args.quick,
         "targets": TARGETS,
+        "fidelity_limits": _fidelity_limits(),
         "all_targets_met": all(all(r["targets_met"].values()) for r in results),
         "clips": {r["clip"]: r for r in results},
     }
+    if args.all:
+        summary["synthetic"] = measure_synthetic(args.deepmimic_dir, args.fps)
+        summary["bad_inputs"] = time_bad_inputs(args.deepmimic_dir)
     if args.json:
         print(json.dumps(summary, indent=2))
     else:
@@ -249,6 +437,16 @@ def main(argv: list[str] | None = None) -> int:
                 f"seam {r['seam_step_rad']:.3f} <= {r['max_frame_step_rad']:.3f} rad, "
                 f"{r['frames_per_second']:.0f} frames/s"
             )
+        for name, r in {**summary["clips"], **summary.get("synthetic", {})}.items():
+            f = r["fidelity"]
+            print(
+                f"{name:>20} vs source: legs {f['leg_direction_median_deg']:.1f}/{f['leg_direction_p95_deg']:.1f} deg "
+                f"(median/p95), heading p95 {f['heading_p95_deg']:.1f} deg, feet p95 {f['foot_contact_p95_cm']:.1f} cm, "
+                f"length error {f['duration_error_percent']:.3f} %" + ("; " + "; ".join(r["problems"]) if r["problems"] else "")
+            )
+        for name, r in summary.get("bad_inputs", {}).items():
+            if name != "stray_files":
+                print(f"{name:>20}: refused in {r['seconds']:.3f} s: {r['error']}")
     return 0
 
 

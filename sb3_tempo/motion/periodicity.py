@@ -54,6 +54,7 @@ import dataclasses
 import logging
 import math
 import os
+import warnings
 from pathlib import Path
 from typing import Union
 
@@ -61,7 +62,7 @@ import numpy as np
 
 from sb3_tempo.motion.clip import MotionClip, load_motion
 from sb3_tempo.motion.deepmimic import FRAME_JOINTS, DeepMimicMotion, load_motion_file
-from sb3_tempo.rotations import quat_to_rotation_vector, z_rotation_angle
+from sb3_tempo.rotations import quat_rotate, quat_to_rotation_vector, z_rotation_angle
 
 #: The logger keeps its name from before the module moved, so logging settings keep applying.
 logger = logging.getLogger("sb3_tempo.periodicity")
@@ -70,6 +71,8 @@ MotionSource = Union[MotionClip, DeepMimicMotion, np.ndarray, str, os.PathLike]
 
 #: Cycles of a loop that are played back (cyclically) before the autocorrelation.
 LOOP_REPEATS: int = 4
+#: A loop whose root's up axis gets further than this (rad) from vertical turns over (flip, roll).
+TURNED_OVER: float = math.radians(120.0)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -210,6 +213,7 @@ def auto_window(
     min_window: int = 2,
     max_window: int | None = None,
     verbose: bool = False,
+    non_repeating: str = "warn",
     **estimate_kwargs,
 ) -> int:
     """Return a global window (frames at ``control_freq``) that spans ``cycles`` motion cycles.
@@ -224,6 +228,11 @@ def auto_window(
     :param min_window: smallest window returned (at least 1).
     :param max_window: largest window returned, or ``None`` for no limit.
     :param verbose: also print the explanation.
+    :param non_repeating: what to do with a loop that does not repeat within itself, one
+        whose torso turns over (a flip, a roll: the root's up axis more than
+        :data:`TURNED_OVER` from vertical): its only period is the loop's own length, found
+        with ``r = 1`` by construction. ``"warn"`` (default) returns that length with a
+        :class:`UserWarning`, ``"raise"`` raises a ValueError, ``"ignore"`` says nothing.
     :param estimate_kwargs: passed to :func:`estimate_cycle` (e.g. ``min_period``, ``fps``).
     """
     if not (math.isfinite(control_freq) and control_freq > 0):
@@ -234,7 +243,19 @@ def auto_window(
         raise ValueError(f"min_window: expected at least 1 frame, got {min_window!r}")
     if max_window is not None and int(max_window) < int(min_window):
         raise ValueError(f"max_window: expected at least min_window={min_window}, got {max_window!r}")
+    if non_repeating not in ("warn", "raise", "ignore"):
+        raise ValueError(f"non_repeating: expected 'warn', 'raise' or 'ignore', got {non_repeating!r}")
     estimate = estimate_cycle(clip, **estimate_kwargs)
+    tilt = _largest_tilt(clip) if estimate.cyclic else 0.0
+    if tilt > TURNED_OVER and non_repeating != "ignore":
+        problem = (
+            f"{_source_name(clip)}: the loop turns its torso over ({math.degrees(tilt):.0f} deg from upright: "
+            f"a flip or a roll), so it does not repeat within itself; its 'period' of {estimate.period:.3f} s is the "
+            f"loop's own length (r={estimate.score:.3f} by construction). Give the window in frames instead"
+        )
+        if non_repeating == "raise":
+            raise ValueError(problem)
+        warnings.warn(problem, stacklevel=2)
     exact = cycles * estimate.period * control_freq
     window = max(int(min_window), int(round(exact)))
     if max_window is not None:
@@ -341,6 +362,20 @@ def _source_name(clip: MotionSource) -> str:
     if isinstance(clip, (str, os.PathLike)):
         return os.fspath(clip)
     return "signal array"
+
+
+def _largest_tilt(clip: MotionSource) -> float:
+    """Largest angle (rad) between the root's up axis and the vertical over a clip (0 for arrays)."""
+    if isinstance(clip, (str, os.PathLike)):
+        path = os.fspath(clip)
+        clip = load_motion_file(path) if path.endswith(".txt") else load_motion(path)
+    if isinstance(clip, MotionClip):  # the CMU root's up axis is its local +y; world z is up
+        up = quat_rotate(clip.qpos[:, 3:7], np.array([0.0, 1.0, 0.0]))[:, 2]
+    elif isinstance(clip, DeepMimicMotion):  # DeepMimic: local +y, world y up
+        up = quat_rotate(clip.root_rotation, np.array([0.0, 1.0, 0.0]))[:, 1]
+    else:
+        return 0.0
+    return float(np.arccos(np.clip(up.min(), -1.0, 1.0)))
 
 
 # ------------------------------------------------------------------ maths
