@@ -12,14 +12,17 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 DEEPMIMIC_DIR = Path(os.environ.get("SB3_TEMPO_DEEPMIMIC", REPO_ROOT.parent / "shared" / "deepmimic"))
+#: The copy shipped in the package (humanoid3d character, five clips, LICENSE): a fresh clone has it.
+PACKAGED_DEEPMIMIC_DIR = REPO_ROOT / "sb3_tempo" / "motion" / "data" / "deepmimic"
 
 
 @pytest.fixture(scope="session")
 def deepmimic_dir() -> Path:
-    """The shared DeepMimic folder (characters/, motions/); tests that need it skip loudly without it."""
-    if not (DEEPMIMIC_DIR / "motions").is_dir():
-        pytest.skip(f"DeepMimic data not found at {DEEPMIMIC_DIR} (set SB3_TEMPO_DEEPMIMIC)")
-    return DEEPMIMIC_DIR
+    """The DeepMimic folder (characters/, motions/): ``SB3_TEMPO_DEEPMIMIC`` or ../shared/deepmimic, else the packaged copy."""
+    for folder in (DEEPMIMIC_DIR, PACKAGED_DEEPMIMIC_DIR):
+        if (folder / "motions").is_dir() and (folder / "characters").is_dir():
+            return folder
+    pytest.skip(f"DeepMimic data not found at {DEEPMIMIC_DIR} nor {PACKAGED_DEEPMIMIC_DIR}")
 
 
 @pytest.fixture(scope="module")
