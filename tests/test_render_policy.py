@@ -12,7 +12,7 @@ from sb3_tempo.envs import CMUHumanoidEnv
 from sb3_tempo.ppo import TempoPPO
 from sb3_tempo.render_policy import motion_from_tempo_file, render_policy
 from sb3_tempo.wrapper import TempoRewardWrapper
-from test_wrapper import small
+from helpers import small
 
 imageio = pytest.importorskip("imageio.v2")
 torch.set_num_threads(1)
