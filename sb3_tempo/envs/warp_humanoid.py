@@ -201,6 +201,10 @@ class CMUHumanoidWarpVecEnv(VecEnv):
         """``(n_envs, state_size)`` float32 ``qpos ++ qvel`` of every world now (after auto-resets), on the device."""
         return torch.cat([self._qpos, self._qvel], dim=1)
 
+    def observations(self) -> torch.Tensor:
+        """``(n_envs, obs_size)`` float32 observations of every world now (after auto-resets), on the device."""
+        return self._observations()
+
     def step_states(self) -> torch.Tensor:
         """``(n_envs, state_size)`` the states the last step ended in (an ended world's terminal state), on the device."""
         return self._step_states
@@ -270,8 +274,9 @@ class CMUHumanoidWarpVecEnv(VecEnv):
         start_times: torch.Tensor | Sequence[float] | None = None,
         yaws: torch.Tensor | Sequence[float] | None = None,
         xy_noise: torch.Tensor | Sequence[Sequence[float]] | None = None,
-    ) -> None:
-        """Start new episodes in ``worlds`` on the device; what is not given is drawn as at an auto-reset.
+    ) -> torch.Tensor:
+        """Start new episodes in ``worlds`` on the device and return their first observations
+        ``(k, obs_size)`` (float32, on the device); what is not given is drawn as at an auto-reset.
 
         :param worlds: world indices.
         :param clip_indices: each world's clip (default: drawn by the library's weights).
@@ -283,7 +288,7 @@ class CMUHumanoidWarpVecEnv(VecEnv):
         worlds = torch.as_tensor(worlds, dtype=torch.int64, device=dev).reshape(-1)
         k = len(worlds)
         if k == 0:
-            return
+            return torch.zeros((0, self._obs_size), dtype=torch.float32, device=dev)
         f64 = dict(dtype=torch.float64, device=dev)
         # Draw in a fixed order (clip, time, yaw, noise), so that a seed repeats its episodes.
         clip = self._draw_clips(k) if clip_indices is None else torch.as_tensor(clip_indices, dtype=torch.int64, device=dev)
@@ -326,6 +331,7 @@ class CMUHumanoidWarpVecEnv(VecEnv):
         with self._warp_scope():
             self._mjw.step1(self.mjw_model, self.mjw_data)
         self.episode_starts[worlds] = True
+        return self._observations(worlds)
 
     def _check_clip_index(self, value: Any, name: str) -> int:
         if isinstance(value, bool) or not isinstance(value, numbers.Integral) or not 0 <= value < len(self.clips):
@@ -382,10 +388,9 @@ class CMUHumanoidWarpVecEnv(VecEnv):
             for index in ended.tolist():
                 infos[index]["terminal_observation"] = obs_host[index]
                 infos[index]["TimeLimit.truncated"] = bool(truncated_host[index] and not terminated_host[index])
-            worlds = torch.as_tensor(ended, device=self.torch_device)
-            self.reset_worlds(worlds)
+            first = self.reset_worlds(torch.as_tensor(ended, device=self.torch_device))
             obs_host = obs_host.copy()
-            obs_host[ended] = self._observations(worlds).cpu().numpy().astype(np.float32)
+            obs_host[ended] = first.cpu().numpy()
         return obs_host, rewards_host, dones, infos
 
     def _warp_scope(self) -> Any:

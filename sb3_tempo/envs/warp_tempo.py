@@ -116,6 +116,14 @@ class TempoWarpRecorder(VecEnvWrapper):
             self._start_episodes(torch.as_tensor(np.flatnonzero(dones), device=base.torch_device))
         return obs, np.full(self.num_envs, PLACEHOLDER_REWARD, dtype=np.float32), dones, infos
 
+    def reset_worlds(self, worlds: torch.Tensor | list[int], **episode: Any) -> torch.Tensor:
+        """Start new episodes in ``worlds`` (:meth:`CMUHumanoidWarpVecEnv.reset_worlds`, same keywords)
+        and their histories; return their first observations (on the device)."""
+        worlds = torch.as_tensor(worlds, dtype=torch.int64, device=self.base.torch_device).reshape(-1)
+        first = self.base.reset_worlds(worlds, **episode)
+        self._start_episodes(worlds)
+        return first
+
     def _start_episodes(self, worlds: torch.Tensor) -> None:
         """Fill the histories of worlds whose episode just began: reference rows before the reset, then the reset state."""
         base = self.base
