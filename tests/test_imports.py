@@ -75,3 +75,47 @@ def test_old_module_paths_re_export_the_moved_code() -> None:
     assert periodicity.auto_window is moved_periodicity.auto_window
     for name in moved_retarget.__all__:
         assert getattr(retarget, name) is getattr(moved_retarget, name), name
+
+
+def _top_level_imports(path: Path, module: str, known: set[str]) -> set[str]:
+    """The sb3_tempo modules ``path`` imports when it is imported (not inside functions, not under TYPE_CHECKING)."""
+    package = module if path.name == "__init__.py" else module.rpartition(".")[0]
+    found: set[str] = set()
+
+    def visit(statements: list[ast.stmt]) -> None:
+        for node in statements:
+            if isinstance(node, ast.If) and "TYPE_CHECKING" not in ast.unparse(node.test):
+                visit(node.body)
+                visit(node.orelse)
+            elif isinstance(node, ast.Try):
+                visit(node.body)
+            elif isinstance(node, ast.Import):
+                found.update(alias.name for alias in node.names)
+            elif isinstance(node, ast.ImportFrom):
+                base = importlib.util.resolve_name("." * node.level + (node.module or ""), package) if node.level else node.module
+                for alias in node.names:
+                    full = f"{base}.{alias.name}"
+                    found.add(full if full in known else base)
+
+    visit(ast.parse(path.read_text(), filename=str(path)).body)
+    return found & known
+
+
+def test_no_import_cycle_between_library_modules() -> None:
+    names = set(_module_names()) | {"sb3_tempo"}
+    graph = {name: _top_level_imports(Path(importlib.util.find_spec(name).origin), name, names) for name in names}
+    visiting: list[str] = []
+    done: set[str] = set()
+
+    def walk(name: str) -> None:
+        if name in done:
+            return
+        assert name not in visiting, f"import cycle: {' -> '.join(visiting[visiting.index(name):] + [name])}"
+        visiting.append(name)
+        for imported in sorted(graph[name]):
+            walk(imported)
+        visiting.pop()
+        done.add(name)
+
+    for name in sorted(graph):
+        walk(name)
