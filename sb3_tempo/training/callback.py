@@ -6,7 +6,8 @@ discriminator, its optimiser, replay buffer and reference library), a
 :class:`~.recorder.RolloutRecorder`, the reward path (:mod:`.relabel`: whole rollouts for
 on-policy algorithms, each step for off-policy ones, or a ``TempoVecRewardWrapper`` in the env
 chain) and :class:`~.metrics.TempoMetrics`. States come from ``info``, never the observations.
-On the batched path SB3's episode monitor sums placeholders: watch ``tempo/reward_mean``.
+On the batched path SB3's episode monitor sums placeholders: watch ``tempo/ep_style_reward_mean``
+(each episode's summed style reward, beside SB3's ``rollout/ep_rew_mean``) and ``tempo/reward_mean``.
 """
 
 from __future__ import annotations
@@ -102,7 +103,10 @@ class TempoCallback(BaseCallback):
         self.max_window: int = discriminator.max_window
         self.state_size: int = setup.character.state_size
         self.recorder = RolloutRecorder(self.n_envs, self.max_window, self.state_size)
-        self.metrics.configure(discriminator.level_names, len(setup.library), clip_stats=discriminator.num_clips is not None)
+        self.metrics.configure(
+            discriminator.level_names, len(setup.library), clip_stats=discriminator.num_clips is not None,
+            task_weight=self.config.task_weight,
+        )  # fmt: skip
 
     built = property(lambda self: self.trainer is not None, doc="Whether the discriminator, buffer and library exist.")
     discriminator = property(lambda self: self._trainer("discriminator").discriminator, doc="The trained discriminator.")
@@ -165,7 +169,10 @@ class TempoCallback(BaseCallback):
             step.rewards = relabelled
         self.trainer.record(step)
         self.recorder.add(step, rewards)  # the placeholders, before SB3 adds the timeout bootstrap
-        self.metrics.record(self.num_timesteps, step.rewards, step.pose_errors, step.clip_indices, lambda: len(self.replay))
+        self.metrics.record(
+            self.num_timesteps, step.rewards, step.pose_errors, step.clip_indices, lambda: len(self.replay),
+            env_rewards=step.env_rewards, dones=self.locals.get("dones"),
+        )  # fmt: skip
         return True
 
     def _on_rollout_end(self) -> None:
