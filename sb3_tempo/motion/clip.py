@@ -244,6 +244,9 @@ class MotionClip:
         missing = [key for key in required if key not in arrays]
         if missing:
             raise ValueError(f"{path}: missing field(s) {', '.join(missing)}")
+        for key in ("fps", "loop", "cycle_yaw"):  # scalars: float() of a (2,) array would raise a TypeError
+            if key in arrays and np.shape(arrays[key]) != ():
+                raise ValueError(f"{path}: {key}: expected a scalar, got an array of shape {np.shape(arrays[key])}")
         kwargs = {key: arrays[key] for key in ("qpos", "qvel", "cycle_offset")}
         kwargs["fps"] = float(arrays["fps"])
         kwargs["loop"] = bool(arrays["loop"])
