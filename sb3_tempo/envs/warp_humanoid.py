@@ -27,8 +27,9 @@ from stable_baselines3.common.vec_env import VecEnv
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvObs, VecEnvStepReturn
 
 from sb3_tempo.character import CharacterSpec
-from sb3_tempo.envs.cmu_humanoid import POSE_ERROR_WEIGHTS, CMUHumanoidEnv
-from sb3_tempo.envs.warp_reference import DeviceClips, forward_yaw_torch, to_episode_frame
+from sb3_tempo.envs import warp_quantities as quantities
+from sb3_tempo.envs.cmu_humanoid import CMUHumanoidEnv
+from sb3_tempo.envs.warp_reference import DeviceClips, to_episode_frame
 from sb3_tempo.motion import MotionClip, MotionLibrary
 
 #: What ``pip`` installs for this env.
@@ -159,7 +160,6 @@ class CMUHumanoidWarpVecEnv(VecEnv):
 
     def _build_constants(self) -> None:
         env, dev = self.template, self.torch_device
-        f32 = dict(dtype=torch.float32, device=dev)
         self.character: CharacterSpec = env.character
         self.clips = DeviceClips(env.motion_library, dev)
         # The template's servo map and layout (see CMUHumanoidEnv._index_model/_init_servo_mapping).
@@ -174,9 +174,7 @@ class CMUHumanoidWarpVecEnv(VecEnv):
         if env._fall_pairs:
             fall[torch.tensor(sorted(env._fall_pairs))] = True
         self._fall_pairs = fall.reshape(ngeom, ngeom).to(dev)
-        self._ngeom = ngeom
         self._obs_size = int(env.observation_space.shape[0])
-        self._zero3 = torch.zeros(3, **f32)
 
     # ------------------------------------------------------------------ the template's facts
     motion_library = property(lambda self: self.template.motion_library, doc="All clips the worlds draw their episodes from.")
@@ -360,9 +358,12 @@ class CMUHumanoidWarpVecEnv(VecEnv):
         """Run one control step in every world, auto-reset the ended ones; return SB3's ``(obs, rewards, dones, infos)``."""
         if self._actions is None:
             raise RuntimeError("step_wait: call step_async(actions) first")
-        actions = torch.as_tensor(np.asarray(self._actions, dtype=np.float32), device=self.torch_device)
-        if actions.shape != (self.num_envs, self._ctrl.shape[1]):
-            raise ValueError(f"actions: expected shape ({self.num_envs}, {self._ctrl.shape[1]}), got {tuple(actions.shape)}")
+        host_actions = np.asarray(self._actions, dtype=np.float32)
+        if host_actions.shape != (self.num_envs, self._ctrl.shape[1]):
+            raise ValueError(f"actions: expected shape ({self.num_envs}, {self._ctrl.shape[1]}), got {host_actions.shape}")
+        if not np.isfinite(host_actions).all():
+            raise ValueError(f"actions: expected finite values, got NaN or inf for envs {np.flatnonzero(~np.isfinite(host_actions).all(axis=1)).tolist()}")
+        actions = torch.as_tensor(host_actions, device=self.torch_device)
         self._actions = None
         self._ctrl.copy_(actions)  # MuJoCo clamps ctrl to the actuators' ctrlrange [-1, 1]
         self._physics()
@@ -428,34 +429,12 @@ class CMUHumanoidWarpVecEnv(VecEnv):
 
     # ------------------------------------------------------------------ per-step quantities (device)
     def _observations(self, worlds: torch.Tensor | None = None) -> torch.Tensor:
-        """``(w, obs_size)`` observations (float32) as CMUHumanoidEnv._observation computes them."""
+        """``(w, obs_size)`` observations (float32) of ``worlds`` (default: all)."""
         sel = slice(None) if worlds is None else worlds
-        qpos, qvel, xpos = self._qpos[sel], self._qvel[sel], self._xpos[sel]
-        rot = self._xmat[sel][:, self._root_body]  # (w, 3, 3) body-to-world
-        norm = torch.hypot(rot[:, 0, 2], rot[:, 1, 2])  # the root's forward axis (local +z) in world x, y
-        ok = norm > 1e-9
-        safe = torch.where(ok, norm, torch.ones_like(norm))
-        c = torch.where(ok, rot[:, 0, 2] / safe, torch.ones_like(norm))
-        s = torch.where(ok, rot[:, 1, 2] / safe, torch.zeros_like(norm))
-        lin = qvel[:, 0:3]
-        ang = torch.einsum("wij,wj->wi", rot, qvel[:, 3:6])  # body-frame angular velocity to world
-        root = xpos[:, self._root_body]
-        rel = xpos[:, self._end_effectors] - root.unsqueeze(1)  # (w, 5, 3)
-        cc, ss = c.unsqueeze(1), s.unsqueeze(1)
-        ee = torch.stack([cc * rel[..., 0] + ss * rel[..., 1], -ss * rel[..., 0] + cc * rel[..., 1], rel[..., 2]], dim=-1)
-        parts = [
-            qpos[:, 2:3],
-            -rot[:, 2, :],  # world gravity direction (0, 0, -1) in the root frame
-            torch.stack([c * lin[:, 0] + s * lin[:, 1], -s * lin[:, 0] + c * lin[:, 1], lin[:, 2]], dim=1),
-            torch.stack([c * ang[:, 0] + s * ang[:, 1], -s * ang[:, 0] + c * ang[:, 1], ang[:, 2]], dim=1),
-            qpos[:, self.character.root_qpos :],
-            qvel[:, self.character.root_qvel :],
-            ee.reshape(len(qpos), -1),
-        ]
-        if self.template.observe_phase:
-            phase = 2.0 * math.pi * self._clip_phase(sel)
-            parts.append(torch.stack([torch.sin(phase), torch.cos(phase)], dim=1).to(torch.float32))
-        return torch.cat(parts, dim=1)
+        phase = self._clip_phase(sel) if self.template.observe_phase else None
+        return quantities.observations(
+            self._qpos[sel], self._qvel[sel], self._xpos[sel], self._xmat[sel], self._root_body, self._end_effectors, phase
+        )
 
     def _ref_times(self, sel: Any = slice(None)) -> torch.Tensor:
         """Clip time (s) of each world's reference now: reset time + time since reset."""
@@ -478,40 +457,18 @@ class CMUHumanoidWarpVecEnv(VecEnv):
     def _pose_error(self) -> tuple[torch.Tensor, ...]:
         """``pose_error``, its root_pos, root_rot, joints parts, ``ref_time`` and the clip (each ``(n,)``, float64)."""
         ref_qpos, _ = self._current_reference()
-        qpos = self._qpos.to(torch.float64)
-        root_pos = (qpos[:, :3] - ref_qpos[:, :3]).norm(dim=1)
-        q, r = qpos[:, 3:7], ref_qpos[:, 3:7]
-        sign = torch.where((q * r).sum(1) >= 0.0, 1.0, -1.0).unsqueeze(1)
-        chord = (q - sign * r).norm(dim=1)  # |q - r| = 2 sin(angle / 4), sign of r matched
-        root_rot = 4.0 * torch.asin((0.5 * chord).clamp(max=1.0))
-        joints = (qpos[:, 7:] - ref_qpos[:, 7:]).abs().mean(dim=1)
-        w_pos, w_rot, w_joints = POSE_ERROR_WEIGHTS
-        total = w_pos * root_pos + w_rot * root_rot + w_joints * joints
-        return total, root_pos, root_rot, joints, self._ref_times(), self.step_clip_indices.to(torch.float64)
+        parts = quantities.pose_errors(self._qpos, ref_qpos)
+        return *parts, self._ref_times(), self.step_clip_indices.to(torch.float64)
 
     def _has_fallen(self, obs: torch.Tensor) -> torch.Tensor:
         env = self.template
-        fallen = ~torch.isfinite(obs[:, :10].sum(dim=1))
-        if env.min_head_height is not None:
-            fallen |= obs[:, 0] + obs[:, self._head_z_index] < env.min_head_height
-        if env.terminate_on_contact:
-            geom = self._contact_geom.to(torch.int64).clamp(0, self._ngeom - 1)
-            valid = torch.arange(len(geom), device=self.torch_device) < self._nacon[0]
-            falls = (self._fall_pairs[geom[:, 0], geom[:, 1]] & valid).to(torch.int64)
-            world = self._contact_world.to(torch.int64).clamp(0, self.num_envs - 1)
-            counts = torch.zeros(self.num_envs, dtype=torch.int64, device=self.torch_device).scatter_add_(0, world, falls)
-            fallen |= counts > 0
-        return fallen
+        contacts = (self._contact_geom, self._contact_world, self._nacon) if env.terminate_on_contact else None
+        return quantities.fallen(obs, self._head_z_index, env.min_head_height, contacts, self._fall_pairs)
 
     def _reward(self, obs: torch.Tensor) -> torch.Tensor:
         env = self.template
         ref_qpos, ref_qvel = self._current_reference()
-        yaw = forward_yaw_torch(ref_qpos[:, 3:7], self.character.forward_axis)
-        c, s = torch.cos(yaw), torch.sin(yaw)
-        ref_vx = c * ref_qvel[:, 0] + s * ref_qvel[:, 1]
-        ref_vy = -s * ref_qvel[:, 0] + c * ref_qvel[:, 1]
-        error_sq = (obs[:, 4].double() - ref_vx) ** 2 + (obs[:, 5].double() - ref_vy) ** 2
-        return (env.alive_bonus + torch.exp(-error_sq / env.velocity_scale**2)).to(torch.float32)
+        return quantities.velocity_reward(obs, ref_qpos, ref_qvel, self.character.forward_axis, env.alive_bonus, env.velocity_scale)
 
     # ------------------------------------------------------------------ host side
     def _pack(self, obs: torch.Tensor, *columns: torch.Tensor) -> torch.Tensor:

@@ -4,7 +4,8 @@ CMUHumanoidEnv, seeding, many clips, the Tempo-Match recorder and a short PPO + 
 Tolerances (MuJoCo Warp is float32, C MuJoCo float64), from the same state and actions over
 40 control steps (8 physics steps each) of walking, falls included: qpos within 1e-3 (m, rad),
 observations within 2e-2 (velocities are the loosest), pose error and reward within 1e-3, and
-the same step for every termination and truncation. Measured here: about 1e-5, 2e-3 and 1e-5.
+the same step for every termination and truncation. Measured here: qpos 2.4e-5, observations
+8e-4 (qvel), pose error 2.5e-6, reward 4.6e-5; the fall at step 26, the time limit at 30.
 """
 
 from __future__ import annotations
