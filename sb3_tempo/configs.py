@@ -64,8 +64,9 @@ def window_for_motion(motion_type: str) -> int:
     except KeyError:
         known = ", ".join(f"{name!r}" for name in ADAPTIVE_WINDOWS)
         raise ValueError(
-            f"motion_type: no adaptive window for motion type {motion_type!r}; known: {known} "
-            "(pass a window explicitly for other motions)"
+            f"motion_type: no adaptive window for motion type {motion_type!r}; known: {known}. Set the clip's "
+            "motion type (`sb3-tempo retarget --motion-type walk|jog|run`, or MotionClip.motion_type), "
+            "or use window='auto' (one measured cycle) or a number of frames"
         ) from None
 
 

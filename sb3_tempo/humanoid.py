@@ -20,6 +20,7 @@ All MuJoCo names carry the ``walker/`` prefix; use :func:`mj_name` to build them
 from __future__ import annotations
 
 import functools
+import warnings
 
 import mujoco
 import numpy as np
@@ -49,9 +50,13 @@ def cmu_humanoid_xml() -> str:
     The XML needs no asset files (the floor texture is builtin), so
     ``mujoco.MjModel.from_xml_string`` loads it directly.
     """
-    # dm_control is imported lazily: it is slow to import and only needed here.
-    from dm_control.locomotion.arenas import floors
-    from dm_control.locomotion.walkers import cmu_humanoid
+    # dm_control is imported lazily: it is slow to import and only needed here. Its renderer
+    # probes GLFW first and, without an X display, warns although building a model never
+    # renders; the backend it then picks (EGL, OSMesa) is unchanged, only that warning goes.
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=r".*DISPLAY environment variable is missing")
+        from dm_control.locomotion.arenas import floors
+        from dm_control.locomotion.walkers import cmu_humanoid
 
     walker = cmu_humanoid.CMUHumanoidPositionControlledV2020()
     arena = floors.Floor()

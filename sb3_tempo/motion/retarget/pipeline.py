@@ -8,7 +8,6 @@ import time
 import warnings
 from pathlib import Path
 
-import mujoco
 import numpy as np
 
 from sb3_tempo.humanoid import make_model
@@ -65,7 +64,7 @@ def retarget_deepmimic(
     if motion_type is None:
         motion_type = default_motion_type(source_path)
 
-    model = _quiet_model()
+    model = make_model()
     skeleton = CMUSkeleton.from_model(model)
     if root_scale is None:
         root_scale = skeleton.leg_length / _deepmimic_leg_length(character)
@@ -137,18 +136,6 @@ def check_output(output: str | os.PathLike) -> Path:
         if parent.exists() and not parent.is_dir():
             raise ValueError(f"{text}: output folder {parent} is a file")
     return path
-
-
-def _quiet_model() -> mujoco.MjModel:
-    """:func:`make_model` without GLFW's "DISPLAY missing" warning.
-
-    Building the model imports dm_control, whose renderer probes GLFW first and, with no
-    X display, warns although retargeting never renders; the renderer that dm_control then
-    picks (EGL, OSMesa) is unchanged, only that one warning is dropped.
-    """
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", message=r".*DISPLAY environment variable is missing")
-        return make_model()
 
 
 def default_motion_type(source_path: str | os.PathLike) -> str:
