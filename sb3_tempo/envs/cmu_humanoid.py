@@ -91,9 +91,17 @@ class CMUHumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
     * ``info["pose_error"]`` = 0.1 * root_pos + 0.2 * root_rot + 0.7 * joints against the
       reference at the same time since reset (the clip played from the reset time, cyclic
       with its cycle offset, in the episode's randomised frame), with
-      ``info["pose_error/root_pos"]`` (m, Euclidean distance of the root positions),
+      ``info["pose_error/root_pos"]`` (m, Euclidean distance of the root positions; after the
+      first :attr:`pose_anchor_period` seconds, to a re-anchored reference: see below),
       ``info["pose_error/root_rot"]`` (rad, geodesic angle between the root orientations)
       and ``info["pose_error/joints"]`` (rad, mean absolute hinge angle error);
+    * root position on long episodes: a reference that keeps travelling while the agent
+      drifts would make ``root_pos`` a runaway distance (281 after 20,000 steps). Every
+      :attr:`pose_anchor_period` seconds (10: a whole default episode) the reference's root
+      path is re-anchored: translated onto the agent's root and turned into the agent's heading
+      at that moment, so ``root_pos`` measures the drift since the last anchor, in the heading
+      frame of the agent there (height stays absolute). The first period is as before;
+      ``pose_anchor_period = None`` never re-anchors;
     * ``info["clip_index"]``: the index in :attr:`motion_library` of the episode's clip;
     * ``info["ref_time"]``: the clip time (s) the episode's reference is at now, i.e. the
       reset's clip time plus :attr:`time_since_reset` (not wrapped: a looping clip repeats);
@@ -140,6 +148,9 @@ class CMUHumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 30}
+    #: Seconds between re-anchorings of the pose error's root-position reference (``None``:
+    #: never); read at each reset. See "Interface" above.
+    pose_anchor_period: float | None = 10.0
 
     def __init__(
         self,
@@ -434,6 +445,10 @@ class CMUHumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
         )
         self._step_count = 0
         self._fill_reference_chunk(0)
+        _check_reset_state(self._ref_qpos[0], self._ref_qvel[0], clip, self._clip_index, self._start_time)
+        period = self.pose_anchor_period
+        self._anchor_steps = None if period is None else max(1, int(round(float(period) * self._control_freq)))
+        self._anchor: tuple[float, ...] | None = None  # (agent x, y, reference x, y, cos, sin) of the last anchor
 
         model, data = self.model, self.data
         mujoco.mj_resetData(model, data)
@@ -450,9 +465,15 @@ class CMUHumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
         return self._observation(), self._info()
 
     def step(self, action: np.ndarray):
-        """Apply ``action`` for one control step; see the class docstring for the outputs."""
+        """Apply ``action`` for one control step; see the class docstring for the outputs.
+
+        :param action: exactly shape ``(56,)`` (no batch axis, no broadcasting) and finite;
+            values outside [-1, 1] are clipped to it (the actuators' ctrlrange), as a
+            policy's unbounded Gaussian actions are.
+        :raises ValueError: any other shape (a scalar, ``(1, 56)``, ``None``...) or a NaN/inf entry.
+        """
         model, data = self.model, self.data
-        data.ctrl[:] = action  # MuJoCo clamps ctrl to the actuators' ctrlrange [-1, 1]
+        data.ctrl[:] = _checked_action(action, model.nu)  # MuJoCo clamps ctrl to the ctrlrange [-1, 1]
         # ``substeps`` full steps, split so that the state ends with mj_step1 done: positions,
         # contacts and velocities of the new state are current for the observation.
         mujoco.mj_step2(model, data)
@@ -465,6 +486,8 @@ class CMUHumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
 
         observation = self._observation()
         info = self._info()
+        if self._anchor_steps is not None and self._step_count % self._anchor_steps == 0:
+            self._set_pose_anchor()
         terminated = self._has_fallen()
         truncated = self._max_steps is not None and self._step_count >= self._max_steps
         reward = 0.0 if terminated else self._reward()
@@ -514,6 +537,9 @@ class CMUHumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
         k = self._step_count - self._chunk_start
         x, y, z, qw, qx, qy, qz = self._root_qpos.tolist()
         rx, ry, rz, rw, rqx, rqy, rqz = self._ref_root[k]
+        if self._anchor is not None:  # the reference's root path since the anchor, from the agent's root there
+            ax, ay, bx, by, c, s = self._anchor
+            rx, ry = ax + c * (rx - bx) - s * (ry - by), ay + s * (rx - bx) + c * (ry - by)
         root_pos = math.sqrt((x - rx) ** 2 + (y - ry) ** 2 + (z - rz) ** 2)
         # geodesic angle from the chord between the unit quaternions (acos of the dot
         # product loses precision near 0): |q - r| = 2 sin(angle / 4), with r's sign matched
@@ -534,6 +560,14 @@ class CMUHumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
             "ref_time": self._start_time + self.time_since_reset,
             "clip_index": self._clip_index,
         }
+
+    def _set_pose_anchor(self) -> None:
+        """Re-anchor the pose error's reference root path on the agent's root and heading now."""
+        k = self._step_count - self._chunk_start
+        reference = np.asarray(self._ref_root[k])
+        turn = float(heading_angle(self._root_qpos[3:7], self._root_forward) - heading_angle(reference[3:7], self._root_forward))
+        x, y = self._root_qpos[:2].tolist()
+        self._anchor = (x, y, float(reference[0]), float(reference[1]), math.cos(turn), math.sin(turn))
 
     def _has_fallen(self) -> bool:
         obs = self._obs  # filled by _observation for this step
@@ -649,6 +683,35 @@ def _control_schedule(control_freq: float, physics_timestep: float) -> tuple[flo
             "or change physics_timestep"
         )
     return freq, substeps
+
+
+def _checked_action(action: Any, nu: int) -> np.ndarray:
+    """``action`` as float64 of shape ``(nu,)``; a ``ValueError`` naming ``action`` for another shape or NaN/inf."""
+    try:
+        values = np.asarray(action, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"action: expected a float array of shape ({nu},), got {type(action).__name__}") from exc
+    if values.shape != (nu,):
+        got = "None" if action is None else f"shape {values.shape}"
+        raise ValueError(f"action: expected shape ({nu},), got {got}; actions are not broadcast")
+    if not math.isfinite(values.sum()) and not np.all(np.isfinite(values)):  # the sum is the fast path
+        raise ValueError(f"action: expected finite values, got NaN or inf at index {int(np.flatnonzero(~np.isfinite(values))[0])}")
+    return values
+
+
+#: Largest |qpos| (m, rad) and |qvel| a reset state may have: beyond, the clip's units are wrong.
+_MAX_RESET_VALUE = 1e4
+
+
+def _check_reset_state(qpos: np.ndarray, qvel: np.ndarray, clip: MotionClip, clip_index: int, time: float) -> None:
+    """Raise a ``ValueError`` when the reference state a reset starts from is not a usable pose."""
+    largest = max(float(np.max(np.abs(qpos))), float(np.max(np.abs(qvel))))
+    if not largest <= _MAX_RESET_VALUE:  # also NaN
+        name = clip.source or clip.motion_type
+        raise ValueError(
+            f"reset: clip {clip_index} ({name!r}) at t={time:.3f} s gives a state with values up to {largest:.3g} "
+            f"(expected |qpos|, |qvel| <= {_MAX_RESET_VALUE:g}); check the clip's units"
+        )
 
 
 def _max_steps(time_limit: float | None, control_freq: float) -> int | None:
