@@ -43,6 +43,8 @@ _LAZY: dict[str, str] = {
     "RECIPES": "sb3_tempo.recipes",
     "get_recipe": "sb3_tempo.recipes",
     "evaluate_policy": "sb3_tempo.evaluation",
+    "save_run": "sb3_tempo.runs",
+    "load_run": "sb3_tempo.runs",
 }
 
 __all__ = [

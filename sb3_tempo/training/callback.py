@@ -26,7 +26,7 @@ from stable_baselines3.common.vec_env import VecEnv
 from sb3_tempo.configs import TempoConfig
 from sb3_tempo.discriminators import resolve_score_dtype
 from sb3_tempo.motion import MotionClip
-from sb3_tempo.training.checkpoint import load_training_state, save_training_state
+from sb3_tempo.training.checkpoint import load_training_state, save_inference_state, save_training_state
 from sb3_tempo.training.metrics import MetricFn, TempoMetrics
 from sb3_tempo.training.recorder import RolloutRecorder, StepRecord
 from sb3_tempo.training.relabel import Relabeler, choose_relabeler
@@ -144,6 +144,9 @@ class TempoCallback(BaseCallback):
             self.model, self.recorder, self.discriminator, self.config, self.score_dtype, self.batched_requested
         )
         self.batched = self.relabeler.background_safe  # the rollout is relabelled at its end
+        from sb3_tempo.runs import record_training_setup
+
+        record_training_setup(self.model, self.config, self.motion_type)  # model.save() keeps it (render/evaluate read it)
         if self.batched and self.verbose >= 1:
             print(f"TempoCallback: batched rollout scoring in {self.score_dtype} (score_dtype={self.config.score_dtype!r})")
 
@@ -220,11 +223,17 @@ class TempoCallback(BaseCallback):
         """Return the clip index of the episode each rollout step ``start:stop`` of one env followed."""
         return self.recorder.sequence(env_index, start, stop)[2]
 
-    def save(self, path: str | os.PathLike) -> Path:
+    def save(self, path: str | os.PathLike, inference_only: bool = False) -> Path:
         """Write the discriminator, its normalisers, the optimiser (and the buffer if ``save_buffer``) atomically;
-        a folder gets ``tempo.pt``. Return the file written."""
+        a folder gets ``tempo.pt``. Return the file written.
+
+        :param inference_only: write only the weights and normalisers (about a third of the
+            size: no Adam moments, no buffer), enough to score and evaluate but not to resume.
+        """
         trainer = self._trainer("save")
         self.finish_training()
+        if inference_only:
+            return save_inference_state(path, trainer, self.config, self.motion_type, self.control_dt)
         return save_training_state(path, trainer, self.config, self.motion_type, self.control_dt, self.save_buffer)
 
     def load(self, path: str | os.PathLike) -> None:

@@ -98,10 +98,31 @@ def save_training_state(
     return write_tempo_file(path, {**meta, **trainer.state_dict(save_buffer)})
 
 
+def save_inference_state(
+    path: str | os.PathLike, trainer: DiscriminatorTrainer, config: TempoConfig, motion_type: str, control_dt: float
+) -> Path:
+    """Write only what scoring needs (the discriminator's weights and input normalisers, the
+    run's configuration, motion and control step: no optimiser, generator or buffer), marked
+    ``inference_only``; :func:`load_discriminator` reads it, resuming refuses it. Return the file."""
+    trainer.finish()
+    meta = {"config": config.to_dict(), "motion_type": motion_type, "control_dt": control_dt, "inference_only": True}
+    state = {
+        "discriminator_config": trainer.discriminator.config(),
+        "discriminator": trainer.discriminator.state_dict(),
+        "disc_updates_done": trainer.updates_done,
+    }
+    return write_tempo_file(path, {**meta, **state})
+
+
 def load_training_state(path: str | os.PathLike, trainer: DiscriminatorTrainer) -> None:
     """Restore a :func:`save_training_state` file into ``trainer`` after checking that its discriminator matches."""
     path = state_file_path(path)
     payload = load_tempo_file(path)
+    if payload.get("inference_only"):
+        raise ValueError(
+            f"{path}: an inference-only file (saved with inference_only=True: no optimiser state); "
+            "load_discriminator() scores with it, but training cannot resume from it"
+        )
     check_same_discriminator(path, payload, trainer.discriminator)
     try:
         trainer.load_state_dict(payload)

@@ -1,0 +1,378 @@
+"""Run folders: everything needed to resume or watch a training run, saved and loaded together.
+
+``save_run("runs/mine", model, callback)`` writes, each file atomically (a temporary file
+beside it, then a rename):
+
+====================  ==========================================================================
+``model.zip``         the SB3 model (``model.save``); it records whether it was trained under
+                      ``VecNormalize`` (:func:`record_training_setup`)
+``tempo.pt``          the discriminator (``callback.save``: weights, normalisers, optimiser), or
+                      with ``inference_only=True`` only what scoring needs
+``vecnormalize.pkl``  the ``VecNormalize`` statistics, when the model's env has them
+``run.json``          the manifest: files, motion, configuration, env options, versions
+====================  ==========================================================================
+
+``load_run("runs/mine")`` gives the model, the discriminator and the frozen observation
+normaliser for evaluation (:func:`sb3_tempo.evaluation.evaluate_policy`, ``sb3-tempo evaluate``,
+``sb3-tempo render``); ``load_run("runs/mine", env=venv)`` also rebuilds the callback with the
+saved discriminator state and wraps ``venv`` in the saved ``VecNormalize`` for
+``run.model.learn(..., callback=run.callback, reset_num_timesteps=False)``.
+
+A model whose ``VecNormalize`` statistics are missing is refused (:func:`find_normalizer`),
+since its policy would see unnormalised observations.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime
+import json
+import math
+import os
+import pickle
+import warnings
+from pathlib import Path
+from typing import Any
+
+MODEL_FILE = "model.zip"
+TEMPO_FILE = "tempo.pt"
+VECNORMALIZE_FILE = "vecnormalize.pkl"
+MANIFEST_FILE = "run.json"
+RUN_FORMAT = "sb3_tempo.run/1"
+#: The model attribute (saved in ``model.zip``) that :func:`record_training_setup` writes.
+TRAINING_SETUP_ATTRIBUTE = "sb3_tempo_training"
+
+
+def record_training_setup(model: Any, config: Any = None, motion_type: str | None = None) -> dict[str, Any]:
+    """Note on ``model`` (an attribute ``model.save`` keeps) whether its env normalises observations.
+
+    :class:`~sb3_tempo.training.TempoCallback` calls it when learning starts, so every model
+    trained with it (quick start, examples, rl-zoo3, ``sb3-tempo train``) carries the note.
+
+    :param model: the SB3 algorithm.
+    :param config: the run's :class:`~sb3_tempo.configs.TempoConfig` (its name is noted).
+    :param motion_type: the reference motion.
+    :return: the note.
+    """
+    normalizer = model.get_vec_normalize_env()
+    setup = {
+        "vecnormalize": bool(normalizer is not None and normalizer.norm_obs),
+        "config": getattr(config, "name", None),
+        "motion_type": motion_type,
+    }
+    setattr(model, TRAINING_SETUP_ATTRIBUTE, setup)
+    return setup
+
+
+def _replace_atomically(write: Any, path: Path) -> Path:
+    """Call ``write(tmp)`` for a temporary path beside ``path``, then rename it onto ``path``."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return path
+
+
+def strict_json(value: Any) -> Any:
+    """``value`` with non-finite floats as ``None`` (strict JSON has no NaN) and paths as strings."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {str(k): strict_json(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [strict_json(v) for v in value]
+    if isinstance(value, Path):
+        return str(value)
+    if hasattr(value, "item") and callable(value.item):  # numpy scalars
+        return strict_json(value.item())
+    return value
+
+
+def write_json(path: str | os.PathLike, data: Any) -> Path:
+    """Write ``data`` as strict, indented JSON atomically; return the path."""
+    text = json.dumps(strict_json(data), indent=2, allow_nan=False) + "\n"
+    return _replace_atomically(lambda tmp: Path(tmp).write_text(text), Path(path))
+
+
+def save_run(
+    folder: str | os.PathLike,
+    model: Any,
+    callback: Any = None,
+    venv: Any = None,
+    inference_only: bool = False,
+    metadata: dict[str, Any] | None = None,
+) -> Path:
+    """Save a run: ``model.zip``, ``tempo.pt``, ``vecnormalize.pkl`` and ``run.json`` in ``folder``.
+
+    :param folder: the run folder (created).
+    :param model: the trained SB3 model.
+    :param callback: its :class:`~sb3_tempo.training.TempoCallback` (``None``: no ``tempo.pt``).
+    :param venv: the ``VecNormalize`` whose statistics to keep (default: the model's, if any).
+    :param inference_only: a light ``tempo.pt`` (weights and normalisers; cannot resume training).
+    :param metadata: extra manifest entries (plain values), e.g. ``{"env_kwargs": {...}}``.
+    :return: the folder.
+    """
+    from stable_baselines3.common.vec_env import VecNormalize, unwrap_vec_wrapper
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    normalizer = unwrap_vec_wrapper(venv, VecNormalize) if venv is not None else model.get_vec_normalize_env()
+    if venv is not None and normalizer is None:
+        raise ValueError(f"venv: {type(venv).__name__} holds no VecNormalize whose statistics could be saved")
+    setup = getattr(model, TRAINING_SETUP_ATTRIBUTE, None)
+    if setup is None:
+        setup = record_training_setup(model, getattr(callback, "config", None), getattr(callback, "motion_type", None))
+    _replace_atomically(lambda tmp: model.save(tmp), folder / MODEL_FILE)
+    files: dict[str, str | None] = {"model": MODEL_FILE, "tempo": None, "vecnormalize": None}
+    manifest: dict[str, Any] = {"format": RUN_FORMAT, "algorithm": type(model).__name__, "num_timesteps": int(model.num_timesteps)}
+    if callback is not None:
+        callback.save(folder / TEMPO_FILE, inference_only=inference_only)  # atomic itself
+        files["tempo"] = TEMPO_FILE
+        manifest.update(
+            config=callback.config.name, motion_type=callback.motion_type, control_dt=float(callback.control_dt),
+            n_envs=int(callback.n_envs), inference_only=bool(inference_only),
+        )  # fmt: skip
+    if normalizer is not None:
+        _replace_atomically(lambda tmp: normalizer.save(str(tmp)), folder / VECNORMALIZE_FILE)
+        files["vecnormalize"] = VECNORMALIZE_FILE
+    elif (folder / VECNORMALIZE_FILE).exists():
+        (folder / VECNORMALIZE_FILE).unlink()  # stale statistics of an earlier run in this folder
+    from sb3_tempo import __version__
+
+    manifest.update(
+        files=files, vecnormalize=normalizer is not None, trained_under_vecnormalize=bool(setup.get("vecnormalize")),
+        sb3_tempo_version=__version__, saved_at=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+    )  # fmt: skip
+    manifest.update(metadata or {})
+    write_json(folder / MANIFEST_FILE, manifest)
+    return folder
+
+
+def read_manifest(folder: str | os.PathLike) -> dict[str, Any]:
+    """The ``run.json`` of a run folder, or ``{}`` when there is none (a model saved by hand)."""
+    path = Path(folder) / MANIFEST_FILE
+    if not path.is_file():
+        return {}
+    try:
+        manifest = json.loads(path.read_text())
+    except ValueError as exc:
+        raise ValueError(f"{path}: not a run manifest ({exc})") from exc
+    if not isinstance(manifest, dict):
+        raise ValueError(f"{path}: not a run manifest (expected a JSON object)")
+    return manifest
+
+
+def model_path_of(path: str | os.PathLike) -> Path:
+    """``path`` if it is a model file, else ``path/model.zip`` (a run folder); the file must exist."""
+    path = Path(path)
+    model_path = path / MODEL_FILE if path.is_dir() else path
+    if not model_path.is_file():
+        raise FileNotFoundError(f"--model: {model_path}: no such model file")
+    return model_path
+
+
+def load_model(model_path: str | os.PathLike, env: Any = None, device: str = "auto") -> Any:
+    """Load a ``TempoPPO`` zip, or a plain SB3 ``PPO`` zip (e.g. from rl-zoo3).
+
+    :param model_path: the ``.zip``.
+    :param env: the env to attach (for further training), or ``None``.
+    :param device: torch device.
+    """
+    from stable_baselines3 import PPO
+
+    from sb3_tempo.ppo import TempoPPO
+
+    path = model_path_of(model_path)
+    try:
+        return TempoPPO.load(path, env=env, device=device)
+    except Exception as tempo_error:  # a plain PPO zip has one optimizer param group
+        try:
+            return PPO.load(path, env=env, device=device)
+        except Exception:
+            raise ValueError(f"--model: {path}: not a TempoPPO/PPO model ({tempo_error})") from tempo_error
+
+
+def normalizer_candidates(model_path: str | os.PathLike) -> list[Path]:
+    """Where ``VecNormalize`` statistics of a model are looked for: ``vecnormalize.pkl`` beside it
+    (run folders), then ``<model stem>/vecnormalize.pkl`` (rl-zoo3's layout)."""
+    model_path = Path(model_path)
+    return [model_path.with_name(VECNORMALIZE_FILE), model_path.with_suffix("") / VECNORMALIZE_FILE]
+
+
+def trained_under_vecnormalize(model: Any, manifest: dict[str, Any]) -> bool | None:
+    """Whether the model's observations were normalised in training (``None``: nothing says)."""
+    setup = getattr(model, TRAINING_SETUP_ATTRIBUTE, None)
+    if isinstance(setup, dict) and "vecnormalize" in setup:
+        return bool(setup["vecnormalize"])
+    if "trained_under_vecnormalize" in manifest:
+        return bool(manifest["trained_under_vecnormalize"])
+    return None
+
+
+def find_normalizer(model_path: str | os.PathLike, model: Any, vecnormalize: str | os.PathLike | None = None) -> Any:
+    """The frozen ``VecNormalize`` a policy must see its observations through, or ``None``.
+
+    :param model_path: the model's file.
+    :param model: the loaded model.
+    :param vecnormalize: an explicit statistics file (``--vecnormalize``); default: search
+        :func:`normalizer_candidates`.
+    :raises ValueError: the model was trained under ``VecNormalize`` and no statistics are found.
+    """
+    model_path = Path(model_path)
+    if vecnormalize is not None:
+        stats = Path(vecnormalize)
+        if not stats.is_file():
+            raise FileNotFoundError(f"--vecnormalize: {stats}: no such file")
+        return load_normalizer(stats)
+    for stats in normalizer_candidates(model_path):
+        if stats.is_file():
+            return load_normalizer(stats)
+    trained = trained_under_vecnormalize(model, read_manifest(model_path.parent))
+    looked = " or ".join(str(p) for p in normalizer_candidates(model_path))
+    if trained:
+        raise ValueError(
+            f"--model: {model_path} was trained under VecNormalize but its statistics are missing (looked for {looked}); "
+            "save runs with sb3_tempo.save_run(folder, model, callback), or pass --vecnormalize PATH"
+        )
+    if trained is None:
+        warnings.warn(
+            f"{model_path}: nothing records whether this policy was trained under VecNormalize and no {looked} "
+            "exists; if it was, pass --vecnormalize PATH (observations are used unnormalised)",
+            stacklevel=2,
+        )
+    return None
+
+
+def load_normalizer(path: str | os.PathLike) -> Any:
+    """Read ``VecNormalize`` statistics for evaluation: frozen (``training=False``), rewards untouched.
+
+    :param path: a ``VecNormalize.save`` file.
+    """
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    path = Path(path)
+    try:
+        with open(path, "rb") as handle:
+            normalizer = pickle.load(handle)
+    except Exception as exc:
+        raise ValueError(f"{path}: not VecNormalize statistics ({exc})") from exc
+    if not isinstance(normalizer, VecNormalize):
+        raise ValueError(f"{path}: not VecNormalize statistics (holds a {type(normalizer).__name__})")
+    normalizer.training = False
+    normalizer.norm_reward = False
+    return normalizer
+
+
+@dataclasses.dataclass
+class Run:
+    """A loaded run (see :func:`load_run`).
+
+    :param folder: the run folder.
+    :param model: the SB3 model.
+    :param manifest: ``run.json`` (``{}`` when absent).
+    :param discriminator: the trained discriminator, or ``None`` without ``tempo.pt``.
+    :param tempo: the ``tempo.pt`` contents (config, motion, ...), or ``None``.
+    :param normalizer: the frozen ``VecNormalize`` statistics for evaluation, or ``None``.
+    :param env: with ``load_run(env=...)``: the env the model trains on (wrapped in the saved ``VecNormalize``).
+    :param callback: with ``load_run(env=...)``: a TempoCallback holding the saved discriminator state.
+    """
+
+    folder: Path
+    model: Any
+    manifest: dict[str, Any]
+    discriminator: Any = None
+    tempo: dict[str, Any] | None = None
+    normalizer: Any = None
+    env: Any = None
+    callback: Any = None
+
+    @property
+    def config(self) -> Any:
+        """The run's :class:`~sb3_tempo.configs.TempoConfig` (from ``tempo.pt``), or ``None``."""
+        from sb3_tempo.configs import TempoConfig
+
+        return TempoConfig.from_dict(self.tempo["config"]) if self.tempo else None
+
+    @property
+    def motion_type(self) -> str | None:
+        """The reference motion the run was trained on."""
+        return str(self.tempo["motion_type"]) if self.tempo else self.manifest.get("motion_type")
+
+    @property
+    def control_freq(self) -> float:
+        """The control rate the run was trained at (30 Hz when nothing says)."""
+        dt = self.tempo["control_dt"] if self.tempo else self.manifest.get("control_dt")
+        return 1.0 / float(dt) if dt else 30.0
+
+    @property
+    def env_kwargs(self) -> dict[str, Any]:
+        """The :class:`~sb3_tempo.envs.CMUHumanoidEnv` options the run was trained with (``run.json``)."""
+        return dict(self.manifest.get("env_kwargs") or {})
+
+
+def load_run(
+    path: str | os.PathLike,
+    env: Any = None,
+    device: str = "auto",
+    vecnormalize: str | os.PathLike | None = None,
+) -> Run:
+    """Load a :func:`save_run` folder (or a model ``.zip`` with its ``tempo.pt`` beside it).
+
+    :param path: the run folder or the model file.
+    :param env: ``None`` to watch or evaluate; a (Vec)Env of ``TempoRewardWrapper`` envs to
+        resume training: it is wrapped in the saved ``VecNormalize``, attached to the model,
+        and ``run.callback`` is a TempoCallback on it with the saved discriminator state.
+    :param device: torch device of the model.
+    :param vecnormalize: statistics file to use instead of the one beside the model.
+    """
+    model_path = model_path_of(path)
+    folder = model_path.parent
+    manifest = read_manifest(folder)
+    tempo_path = folder / TEMPO_FILE
+    tempo = discriminator = None
+    if tempo_path.is_file():
+        from sb3_tempo.training.checkpoint import load_discriminator, load_tempo_file
+
+        tempo = load_tempo_file(tempo_path)
+        discriminator = load_discriminator(tempo_path)
+    if env is None:
+        model = load_model(model_path, device=device)
+        normalizer = find_normalizer(model_path, model, vecnormalize)
+        return Run(folder, model, manifest, discriminator, tempo, normalizer)
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecNormalize
+
+    from sb3_tempo.training import TempoCallback
+
+    venv = env if isinstance(env, VecEnv) else DummyVecEnv([lambda: env])
+    stats = Path(vecnormalize) if vecnormalize is not None else next((p for p in normalizer_candidates(model_path) if p.is_file()), None)
+    if stats is not None:
+        venv = VecNormalize.load(str(stats), venv)
+    elif manifest.get("trained_under_vecnormalize"):
+        raise ValueError(f"{model_path}: trained under VecNormalize but {folder / VECNORMALIZE_FILE} is missing")
+    model = load_model(model_path, env=venv, device=device)
+    callback = None
+    if tempo is not None:
+        callback = TempoCallback(venv, seed=manifest.get("seed"))
+        callback.load(tempo_path)
+    return Run(folder, model, manifest, discriminator, tempo, None, venv, callback)
+
+
+__all__ = [
+    "MANIFEST_FILE",
+    "MODEL_FILE",
+    "TEMPO_FILE",
+    "VECNORMALIZE_FILE",
+    "Run",
+    "find_normalizer",
+    "load_model",
+    "load_normalizer",
+    "load_run",
+    "read_manifest",
+    "record_training_setup",
+    "save_run",
+    "strict_json",
+    "write_json",
+]
