@@ -140,8 +140,11 @@ class TempoWarpRecorder(VecEnvWrapper):
         """Answer ``tempo_spec`` and ``tempo_history`` per world (as ``TempoRewardWrapper``); pass other methods on."""
         if method_name == "tempo_spec":
             return [self.tempo_spec() for _ in self._indices(indices)]
-        if method_name == "tempo_history":
-            return [self.tempo_history(index) for index in self._indices(indices)]
+        if method_name == "tempo_history":  # one host copy for all the asked worlds
+            worlds = self._indices(indices)
+            histories = self.histories[worlds].cpu().numpy()
+            pending, clips = self.pending[worlds].tolist(), self.clip_indices[worlds].tolist()
+            return [{"history": histories[i], "pending": pending[i], "clip_index": clips[i]} for i in range(len(worlds))]
         return self.venv.env_method(method_name, *method_args, indices=indices, **method_kwargs)
 
     def _indices(self, indices: VecEnvIndices) -> list[int]:
