@@ -21,8 +21,6 @@ from __future__ import annotations
 
 import gymnasium as gym
 
-from sb3_tempo.envs.cmu_humanoid import CMUHumanoidEnv
-
 ENV_IDS: dict[str, str] = {
     "walk": "sb3_tempo/CMUHumanoid-Walk-v0",
     "jog": "sb3_tempo/CMUHumanoid-Jog-v0",
@@ -42,7 +40,9 @@ def _register() -> None:
 
 _register()
 
+# Loaded on first use, so that registering the ids (``import sb3_tempo``) does not import MuJoCo.
 _LAZY = {
+    "CMUHumanoidEnv": "sb3_tempo.envs.cmu_humanoid",
     "CMUHumanoidWarpVecEnv": "sb3_tempo.envs.warp_humanoid",
     "TempoWarpRecorder": "sb3_tempo.envs.warp_tempo",
 }
@@ -52,7 +52,10 @@ def __getattr__(name: str) -> object:
     if name in _LAZY:
         import importlib
 
-        return getattr(importlib.import_module(_LAZY[name]), name)
+        value = getattr(importlib.import_module(_LAZY[name]), name)
+        if name == "CMUHumanoidEnv":
+            globals()[name] = value
+        return value
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
