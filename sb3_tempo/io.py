@@ -112,19 +112,20 @@ def atomic_open(path: str | os.PathLike, mode: str = "wb", fsync: bool = True, *
         fsync_dir(path.parent)
 
 
-def remove_stale_temporaries(folder: str | os.PathLike) -> list[Path]:
+def remove_stale_temporaries(folder: str | os.PathLike, prefix: str = "") -> list[Path]:
     """Delete the ``.<name>.*.tmp`` files a killed writer left in ``folder``; return them.
 
-    Call only when no other process is writing into ``folder``.
+    Call only when no other process is writing such files into ``folder``.
 
     :param folder: the folder to clean.
+    :param prefix: only temporaries of targets whose name starts with it (e.g. a checkpoint prefix).
     """
     folder = Path(folder)
     if not folder.is_dir():
         return []
     removed = []
     for p in folder.iterdir():
-        if p.name.startswith(".") and p.name.endswith(TMP_SUFFIX) and p.is_file():
+        if p.name.startswith("." + prefix) and p.name.endswith(TMP_SUFFIX) and p.is_file():
             with contextlib.suppress(OSError):
                 p.unlink()
                 removed.append(p)
