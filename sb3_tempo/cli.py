@@ -1,19 +1,45 @@
-"""The ``sb3-tempo`` command line: ``retarget`` DeepMimic clips, ``train`` a configuration, ``render`` clips and policies."""
+"""The ``sb3-tempo`` command line: ``retarget`` DeepMimic clips, ``train`` a configuration,
+``evaluate`` a trained policy, ``render`` clips and policies.
+
+This module imports only ``argparse`` at load time (each command imports what it needs), so
+``sb3-tempo --help`` answers at once.
+"""
 
 from __future__ import annotations
 
 import argparse
 import sys
-from typing import Sequence
+from typing import Any, Sequence
+
+DESCRIPTION = (
+    "Tempo-Match adversarial motion priors for Stable-Baselines3: retarget DeepMimic clips, train a "
+    "configuration, evaluate a trained policy, render clips and policies."
+)
+#: Environment steps between ``sb3-tempo train`` progress lines unless ``--progress-every`` says otherwise.
+PROGRESS_EVERY = 2048
+
+
+class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Shows each option's default, except where the help already says it or there is none to show."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        nothing = action.default is None or action.default is False or action.default == argparse.SUPPRESS
+        if "default" in text or nothing or not action.option_strings or action.nargs == 0:  # flags say it themselves
+            return text
+        return super()._get_help_string(action)
 
 
 def build_parser() -> argparse.ArgumentParser:
     """Return the argument parser of the ``sb3-tempo`` command."""
-    parser = argparse.ArgumentParser(prog="sb3-tempo", description=__doc__)
+    from sb3_tempo import __version__
+
+    parser = argparse.ArgumentParser(prog="sb3-tempo", description=DESCRIPTION, formatter_class=HelpFormatter)
+    parser.add_argument("--version", action="version", version=f"sb3-tempo {__version__}")
     commands = parser.add_subparsers(dest="command", required=True)
 
     retarget = commands.add_parser(
-        "retarget", help="retarget a DeepMimic humanoid3d clip onto the CMU humanoid (.npz)"
+        "retarget", help="retarget a DeepMimic humanoid3d clip onto the CMU humanoid (.npz)", formatter_class=HelpFormatter
     )
     retarget.add_argument("source", help="DeepMimic motion file, e.g. humanoid3d_walk.txt")
     retarget.add_argument("-o", "--output", required=True, help="output clip (.npz)")
@@ -33,10 +59,13 @@ def build_parser() -> argparse.ArgumentParser:
     )  # fmt: skip
     retarget.set_defaults(handler=_retarget)
 
-    render = commands.add_parser("render", help="draw a clip on the CMU humanoid as a PNG filmstrip or a GIF")
+    render = commands.add_parser(
+        "render", help="draw a clip on the CMU humanoid as a PNG filmstrip or a GIF, or a trained policy as a GIF",
+        formatter_class=HelpFormatter,
+    )  # fmt: skip
     render.add_argument("clip", nargs="?", help="clip name (walk, jog, run) or .npz path")
     render.add_argument(
-        "--model", default=None, help="a trained model.zip: draw the policy beside the reference ghost (GIF)"
+        "--model", default=None, help="a trained run folder or model.zip: draw the policy beside the reference ghost (GIF)"
     )
     render.add_argument(
         "--motion", default=None, help="with --model: walk, jog, run or a clip path (default: from tempo.pt beside the model)"
@@ -44,21 +73,78 @@ def build_parser() -> argparse.ArgumentParser:
     render.add_argument("-o", "--output", required=True, help="out.png (filmstrip) or out.gif (animation)")
     render.add_argument("--frames", type=int, default=8, help="frames in a PNG filmstrip")
     render.add_argument("--seconds", type=float, default=None, help="length of a GIF (default: one cycle; with --model 5 s)")
-    render.add_argument("--width", type=int, default=320)
-    render.add_argument("--height", type=int, default=240)
+    render.add_argument("--width", type=int, default=320, help="image width in pixels")
+    render.add_argument("--height", type=int, default=240, help="image height in pixels")
+    _add_policy_options(render, what="GIF", seed_help="seed of the first episode; each restart after a fall takes the next")
+    render.add_argument("--fps", type=float, default=15.0, help="with --model: GIF frames per second (fewer: faster to make)")
+    render.add_argument("--fast", action="store_true", help="with --model: no shadows or reflections, about 2.5x faster with software OpenGL")
     render.set_defaults(handler=_render)
 
     train = commands.add_parser(
-        "train", help="train one configuration on a packaged motion with the paper's PPO settings"
-    )
-    train.add_argument("--config", default="run4", help="run0 ... run4, or beyond the paper run5_auto, run6_multiscale, run7_adaptive_weights (default: run4, adaptive windows)")
-    train.add_argument("--motion", default="run", choices=("walk", "jog", "run"), help="reference motion")
-    train.add_argument("--steps", type=int, default=2048, help="environment steps (the paper: 10000)")
-    train.add_argument("--seed", type=int, default=0)
-    train.add_argument("--n-steps", type=int, default=1024, help="PPO rollout length")
-    train.add_argument("-o", "--out", default=None, help="folder for model.zip, tempo.pt, metrics.json (default: runs/CONFIG-MOTION-seedSEED)")
+        "train", formatter_class=HelpFormatter,
+        help="train one configuration on a packaged motion (the paper's settings, or --recipe practical)",
+        description=(
+            "Train PPO under Tempo-Match on a packaged clip and write a run folder (model.zip, tempo.pt, "
+            "vecnormalize.pkl with a normalising recipe, run.json, metrics.json) that sb3-tempo evaluate and "
+            "sb3-tempo render read. PPO collects whole rollouts, so the steps trained round up to a multiple "
+            "of n-steps x n-envs (10,000 with 2048 x 1 trains 10,240)."
+        ),
+    )  # fmt: skip
+    train.add_argument(
+        "--config", default="run4", type=str.lower,
+        help="run0 ... run4, or beyond the paper run5_auto, run6_multiscale, run7_adaptive_weights (any case)",
+    )  # fmt: skip
+    train.add_argument("--motion", default="run", type=str.lower, choices=("walk", "jog", "run"), help="reference motion")
+    train.add_argument(
+        "--recipe", default="paper", type=str.lower, choices=("paper", "practical"),
+        help="paper: the paper's PPO settings (batch 32, n-steps 2048, 1 env); practical: what teaches the humanoid "
+        "to move (batch 512, n-steps 1024, 2 envs, VecNormalize, reward -log(1 - D), gradient penalty 5)",
+    )  # fmt: skip
+    train.add_argument("--steps", type=int, default=10_000, help="environment steps (the paper's 10,000); rounded up to whole rollouts")
+    train.add_argument("--seed", type=int, default=0, help="seed of PPO, the envs and the discriminator")
+    train.add_argument("--n-steps", type=int, default=None, help="PPO rollout length per env (default: the recipe's, 2048 paper / 1024 practical)")
+    train.add_argument("--n-envs", type=int, default=None, help="parallel envs, one process each when > 1 (default: the recipe's, 1 paper / 2 practical)")
+    train.add_argument("--device", default="cpu", help="torch device of the policy and the discriminator: cpu, cuda, auto")
+    train.add_argument("--logdir", default=None, help="TensorBoard folder (the run logs as CONFIG-MOTION-seedSEED; default: none)")
+    train.add_argument("--progress-every", type=int, default=PROGRESS_EVERY, help="print a progress line every this many steps (0: none)")
+    train.add_argument("--disc-hidden", type=int, nargs="+", default=None, help="discriminator hidden sizes for quick trials (default: the configuration's 1024 1024)")
+    train.add_argument("-o", "--out", default=None, help="run folder (default: runs/CONFIG-MOTION-seedSEED)")
+    train.add_argument("--force", action="store_true", help="overwrite a finished run in the output folder")
     train.set_defaults(handler=_train)
+
+    evaluate = commands.add_parser(
+        "evaluate", formatter_class=HelpFormatter,
+        help="play episodes with a trained policy and report style reward, pose error, episode length, falls, gait period",
+        description=(
+            "Play one episode per seed with a trained policy (its VecNormalize statistics and discriminator read "
+            "from the run folder) and print and write the per-episode and mean results as JSON."
+        ),
+    )  # fmt: skip
+    evaluate.add_argument("--model", required=True, help="a run folder or its model.zip (tempo.pt beside it gives the motion and the style reward)")
+    evaluate.add_argument("--motion", default=None, help="walk, jog, run or a clip path (default: from tempo.pt beside the model)")
+    evaluate.add_argument("--episodes", type=int, default=10, help="episodes to play (seeds SEED ... SEED + EPISODES - 1)")
+    evaluate.add_argument("--max-seconds", type=float, default=None, help="stop each episode after this long (default: the env's 10 s limit)")
+    _add_policy_options(evaluate, what="evaluation", seed_help="seed of the first episode")
+    evaluate.add_argument("-o", "--output", default=None, help="write the report as JSON here too (default: print only)")
+    evaluate.add_argument("--json", action="store_true", help="print the whole report as JSON instead of a summary")
+    evaluate.set_defaults(handler=_evaluate)
     return parser
+
+
+def _add_policy_options(parser: argparse.ArgumentParser, what: str, seed_help: str) -> None:
+    """The options ``render --model`` and ``evaluate`` share."""
+    parser.add_argument("--seed", type=int, default=0, help=seed_help)
+    parser.add_argument("--stochastic", action="store_true", help=f"sample actions in the {what} (default: the policy's mean action)")
+    starts = parser.add_mutually_exclusive_group()
+    starts.add_argument(
+        "--random-starts", dest="random_starts", action="store_true", default=True,
+        help="start each episode at a random time of the clip, as in training (the default)",
+    )  # fmt: skip
+    starts.add_argument("--clip-start", dest="random_starts", action="store_false", help="start every episode at the clip's start")
+    parser.add_argument(
+        "--vecnormalize", default=None,
+        help="VecNormalize statistics of the policy (default: vecnormalize.pkl beside the model, or rl-zoo3's MODEL/vecnormalize.pkl)",
+    )  # fmt: skip
 
 
 def _retarget(args: argparse.Namespace) -> int:
@@ -106,6 +192,12 @@ def _render(args: argparse.Namespace) -> int:
             seconds=5.0 if args.seconds is None else args.seconds,
             width=args.width,
             height=args.height,
+            deterministic=not args.stochastic,
+            seed=args.seed,
+            random_starts=args.random_starts,
+            fps=args.fps,
+            vecnormalize=args.vecnormalize,
+            fast=args.fast,
         )
     else:
         if not args.clip:
@@ -120,25 +212,96 @@ def _render(args: argparse.Namespace) -> int:
 
 
 def _train(args: argparse.Namespace) -> int:
-    import json
+    """``sb3-tempo train [--config] [--motion] [--recipe] [--steps] ... [-o RUN]``: train and write a run folder."""
+    import math
     from pathlib import Path
 
-    from sb3_tempo.experiment import TrainingJob, run_training_job
+    if args.progress_every < 0:
+        raise ValueError(f"--progress-every: expected a number of steps >= 0, got {args.progress_every}")
+    from sb3_tempo.experiment import FINAL_WINDOW_STEPS, TrainingJob, run_training_job
 
-    job = TrainingJob(args.config, args.motion, seed=args.seed, total_timesteps=args.steps, n_steps=args.n_steps)
+    fields: dict[str, Any] = dict(seed=args.seed, total_timesteps=args.steps, n_steps=args.n_steps, n_envs=args.n_envs)
+    if args.disc_hidden:
+        fields["disc_hidden"] = tuple(args.disc_hidden)
+    job = TrainingJob.for_recipe(args.config, args.motion, args.recipe, **fields)
     out = Path(args.out or f"runs/{job.name}")
-    print(f"training {job.name}: {args.steps} steps -> {out}/", flush=True)
-    result = run_training_job(job, save_dir=out)
+    _check_output_folder(out, args.force)
+    device = _resolve_device(args.device)
+    rollout = job.n_steps * (job.n_envs or 1)
+    trained = -(-job.total_timesteps // rollout) * rollout
+    rounding = f" (PPO collects whole rollouts of {job.n_steps} x {job.n_envs} env: trains {trained:,})" if trained != job.total_timesteps else ""
+    print(
+        f"training {job.name} with the {job.recipe} recipe for {job.total_timesteps:,} steps{rounding} on {device} -> {out}/",
+        flush=True,
+    )
+    result = run_training_job(
+        job, save_dir=out, tensorboard_log=args.logdir, device=device, progress_every=args.progress_every or None
+    )
     if result["status"] != "ok":
         print(result["traceback"], file=sys.stderr)
         raise ValueError(f"training {job.name} failed: {result['error']}")
-    (out / "metrics.json").write_text(json.dumps(result, indent=2))
-    final = result["final"]
+    from sb3_tempo.runs import write_json
+
+    write_json(out / "metrics.json", result)
+    final, rows = result["final"], result["rows"]
+    span = min(FINAL_WINDOW_STEPS, rows[-1]["step"]) if rows else 0
+
+    def number(value: float) -> str:
+        return f"{value:.3f}" if math.isfinite(value) else "n/a"
+
     print(
-        f"done in {result['wall_time_s']:.1f} s ({result['steps_per_s']:.0f} steps/s): "
-        f"discriminator reward {final['reward']:.3f}, pose error {final['pose_error']:.3f}, "
-        f"discriminator loss {final['disc_loss']:.3f} (means over the last 1000 steps)"
+        f"done in {result['wall_time_s']:.1f} s ({result['steps_per_s']:.0f} steps/s, {result['steps']:,} steps): "
+        f"style reward {number(final.get('reward', math.nan))}/step, pose error {number(final.get('pose_error', math.nan))}, "
+        f"discriminator loss {number(final.get('disc_loss', math.nan))} (means over the last {span:,} steps)"
     )
+    print(f"wrote {out}/: model.zip, tempo.pt, run.json, metrics.json; next: sb3-tempo evaluate --model {out}")
+    return 0
+
+
+def _check_output_folder(out: Any, force: bool) -> None:
+    """Refuse to write over a finished run unless ``force``."""
+    from sb3_tempo.runs import MANIFEST_FILE, MODEL_FILE
+
+    finished = [name for name in (MODEL_FILE, MANIFEST_FILE) if (out / name).exists()]
+    if finished and not force:
+        raise ValueError(f"-o: {out} holds a finished run ({', '.join(finished)}); pass --force to overwrite it or choose another -o")
+
+
+def _resolve_device(device: str) -> str:
+    """``auto`` becomes ``cuda`` where a GPU is available, else ``cpu``; other names pass through."""
+    if device != "auto":
+        return device
+    import torch
+
+    return "cuda" if torch.cuda.is_available() else "cpu"
+
+
+def _evaluate(args: argparse.Namespace) -> int:
+    """``sb3-tempo evaluate --model RUN [--episodes] [--stochastic] [--clip-start] [--seed] [-o out.json]``."""
+    from pathlib import Path
+
+    from sb3_tempo.runs import evaluate_run, format_report
+
+    if args.episodes < 1:
+        raise ValueError(f"--episodes: expected a positive number of episodes, got {args.episodes}")
+    if args.output is not None and Path(args.output).suffix.lower() != ".json":
+        raise ValueError(f"-o: the report is JSON; expected a .json file, got {args.output!r}")
+    report = evaluate_run(
+        args.model, episodes=args.episodes, seed=args.seed, deterministic=not args.stochastic,
+        random_starts=args.random_starts, motion=args.motion, max_seconds=args.max_seconds, vecnormalize=args.vecnormalize,
+    )  # fmt: skip
+    if args.json:
+        import json
+
+        from sb3_tempo.runs import strict_json
+
+        print(json.dumps(strict_json(report), indent=2, allow_nan=False))
+    else:
+        print(format_report(report))
+    if args.output is not None:
+        from sb3_tempo.runs import write_json
+
+        print(f"wrote {write_json(args.output, report)}")
     return 0
 
 

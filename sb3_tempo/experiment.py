@@ -10,6 +10,10 @@ installed module (not the benchmark script), so a job and its result are plain d
 ``history`` rows also carry ``tempo/reward_neg_log`` (see :func:`reward_neg_log`), added
 through the callback's public ``add_metric`` hook.
 
+``sb3-tempo train`` runs one job through :func:`run_training_job` too, with a recipe
+(:mod:`sb3_tempo.recipes`, :meth:`TrainingJob.for_recipe`), several envs, a device, TensorBoard
+and a :class:`ProgressPrinter`; the run folder is written by :func:`sb3_tempo.runs.save_run`.
+
 The examples in ``examples/`` do not use this module: they show the plain SB3 calls.
 """
 
@@ -21,9 +25,10 @@ import os
 import time
 import traceback
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
+from stable_baselines3.common.callbacks import BaseCallback
 
 from sb3_tempo.configs import ALL_CONFIGS, PAPER_PPO, TempoConfig, get_config
 from sb3_tempo.discriminators import SCORE_DTYPES
@@ -83,6 +88,10 @@ class TrainingJob:
         ``"bfloat16"``); ``None`` keeps the configuration's (``"auto"``).
     :param log_interval: metrics every this many steps (the paper: 100).
     :param torch_threads: torch CPU threads in the job's process (1 when several jobs share a machine).
+    :param recipe: ``None`` (the paper's settings, as the study runs them) or a recipe name of
+        :data:`sb3_tempo.recipes.RECIPES`: its PPO, discriminator, env and normalisation
+        settings, with ``n_steps``/``n_epochs``/``batch_size`` from this job (see :meth:`for_recipe`).
+    :param n_envs: parallel envs (``SubprocVecEnv`` when more than one); ``None``: the recipe's, else 1.
     """
 
     config: str
@@ -97,6 +106,8 @@ class TrainingJob:
     score_dtype: str | None = None
     log_interval: int = PAPER_PPO.log_interval
     torch_threads: int = 1
+    recipe: str | None = None
+    n_envs: int | None = None
 
     def __post_init__(self) -> None:
         if self.config not in ALL_CONFIGS:
@@ -111,6 +122,25 @@ class TrainingJob:
             object.__setattr__(self, "disc_hidden", tuple(int(h) for h in self.disc_hidden))
         if self.score_dtype is not None and self.score_dtype not in SCORE_DTYPES:
             raise ValueError(f"score_dtype: expected one of {', '.join(SCORE_DTYPES)} or None, got {self.score_dtype!r}")
+        if self.recipe is not None:
+            from sb3_tempo.recipes import get_recipe
+
+            object.__setattr__(self, "recipe", get_recipe(self.recipe).name)
+        if self.n_envs is not None and (isinstance(self.n_envs, bool) or not isinstance(self.n_envs, int) or self.n_envs < 1):
+            raise ValueError(f"n_envs: expected a positive int or None, got {self.n_envs!r}")
+
+    @classmethod
+    def for_recipe(cls, config: str, motion: str, recipe: str = "paper", **fields: Any) -> "TrainingJob":
+        """A job whose rollout length, epochs, minibatch and env count come from ``recipe``
+        unless given in ``fields`` (any other :class:`TrainingJob` field)."""
+        from sb3_tempo.recipes import get_recipe
+
+        settings = get_recipe(recipe).ppo
+        defaults = dict(n_steps=settings.n_steps, n_epochs=settings.n_epochs, batch_size=settings.batch_size, n_envs=settings.n_envs)
+        for key, value in defaults.items():
+            if fields.get(key) is None:
+                fields[key] = value
+        return cls(config, motion, recipe=get_recipe(recipe).name, **fields)
 
     @property
     def name(self) -> str:
@@ -123,8 +153,9 @@ class TrainingJob:
         data = dataclasses.asdict(self)
         if data["disc_hidden"] is not None:
             data["disc_hidden"] = list(data["disc_hidden"])
-        if data["score_dtype"] is None:
-            del data["score_dtype"]
+        for key in ("score_dtype", "recipe", "n_envs"):  # unset: as in done.json files made before they existed
+            if data[key] is None:
+                del data[key]
         return data
 
     @classmethod
@@ -145,6 +176,71 @@ class RecordingTempoCallback(TempoCallback):
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
         self.add_metric(lambda records, stats: {"tempo/reward_neg_log": reward_neg_log(records, self.config)})
+
+
+class ProgressPrinter(BaseCallback):
+    """Print one line every ``every`` env steps and at the end: steps, steps/s, style reward,
+    episode length, pose error (the latest logged Tempo-Match row and SB3's episode monitor).
+
+    Place it after the :class:`TempoCallback` in the callback list.
+
+    :param tempo_callback: the callback whose rows to read.
+    :param every: env steps between lines.
+    :param total: the steps asked for (shown as the target, rounded up to whole rollouts).
+    :param write: where lines go (default ``print`` with flush).
+    """
+
+    def __init__(self, tempo_callback: TempoCallback, every: int, total: int, write: Callable[[str], None] | None = None) -> None:
+        super().__init__(0)
+        if isinstance(every, bool) or int(every) != every or every < 1:
+            raise ValueError(f"every: expected a positive number of steps, got {every!r}")
+        self.tempo_callback = tempo_callback
+        self.every = int(every)
+        self.total = int(total)
+        self.write = write or (lambda line: print(line, flush=True))
+        self.lines: list[str] = []
+
+    def _on_training_start(self) -> None:
+        self._started = time.perf_counter()
+        self._start_steps = self.num_timesteps
+        rollout = int(getattr(self.model, "n_steps", 0) or 0) * int(getattr(self.model, "n_envs", 1) or 1)
+        if rollout > 0:  # on-policy algorithms collect whole rollouts: the target rounds up
+            self.total = -(-self.total // rollout) * rollout
+        self._next = (self.num_timesteps // self.every + 1) * self.every
+
+    def _on_step(self) -> bool:
+        if self.num_timesteps >= self._next:
+            self._next = (self.num_timesteps // self.every + 1) * self.every
+            self._print()
+        return True
+
+    def _on_training_end(self) -> None:
+        self._print(final=True)
+
+    def line(self) -> str:
+        """The progress line for the current step."""
+        elapsed = max(time.perf_counter() - self._started, 1e-9)
+        rate = (self.num_timesteps - self._start_steps) / elapsed
+        parts = [f"step {self.num_timesteps:,}/{self.total:,}", f"{rate:,.0f} steps/s"]
+        row = self.tempo_callback.history[-1] if self.tempo_callback.history else None
+        if row is None:
+            parts.append("style reward: after the first rollout")
+        else:
+            parts.append(f"style reward {row['tempo/reward_mean']:.3f}/step")
+            episode = row.get("tempo/ep_style_reward_mean", math.nan)
+            if math.isfinite(episode):
+                parts.append(f"{episode:.2f}/episode")
+        lengths = [info["l"] for info in getattr(self.model, "ep_info_buffer", None) or []]
+        if lengths:
+            parts.append(f"episode {float(np.mean(lengths)) * self.tempo_callback.control_dt:.2f} s")
+        if row is not None and math.isfinite(row.get("tempo/pose_error", math.nan)):
+            parts.append(f"pose error {row['tempo/pose_error']:.3f}")
+        return "  ".join(parts)
+
+    def _print(self, final: bool = False) -> None:
+        text = ("done: " if final else "") + self.line()
+        self.lines.append(text)
+        self.write(text)
 
 
 def reward_neg_log(records: Sequence[dict[str, Any]], config: TempoConfig) -> float:
@@ -193,17 +289,30 @@ def final_values(rows: Sequence[dict[str, float]], window_steps: int = FINAL_WIN
     return values
 
 
-def build_job(job: TrainingJob, tensorboard_log: str | None = None) -> tuple[Any, RecordingTempoCallback]:
+def build_job(
+    job: TrainingJob, tensorboard_log: str | None = None, device: str | None = None, verbose: int = 0
+) -> tuple[Any, RecordingTempoCallback]:
     """Return the ``(TempoPPO model, callback)`` of ``job``, ready for ``model.learn``.
 
-    The env is ``gym.make(ENV_IDS[motion])`` wrapped with :class:`TempoRewardWrapper`; PPO has
-    the paper's settings (clip 0.2, actor lr 2e-4, critic lr 1e-3, batch 32) and SB3's
-    default policy network.
+    Without a recipe (and one env) the env is ``gym.make(ENV_IDS[motion])`` wrapped with
+    :class:`TempoRewardWrapper`; PPO has the paper's settings (clip 0.2, actor lr 2e-4, critic
+    lr 1e-3, batch 32) and SB3's default policy network. With a recipe or several envs:
+    ``make_vec_env`` of wrapped envs with the recipe's env options, ``VecNormalize`` if the
+    recipe normalises observations, and the recipe's PPO settings.
+
+    :param job: the job.
+    :param tensorboard_log: TensorBoard folder, or ``None``.
+    :param device: torch device of the policy and the discriminator (``None``: SB3's ``"auto"``
+        for the policy, the CPU for the discriminator).
+    :param verbose: SB3's verbosity (1: its console table after each rollout).
     """
     import gymnasium as gym
 
     from sb3_tempo.ppo import TempoPPO
     from sb3_tempo.wrapper import TempoRewardWrapper
+
+    if job.recipe not in (None, "paper") or (job.n_envs or 1) > 1:
+        return _build_recipe_job(job, tensorboard_log, device, verbose)
 
     changes: dict[str, Any] = {}
     if job.disc_hidden is not None:
@@ -223,18 +332,64 @@ def build_job(job: TrainingJob, tensorboard_log: str | None = None) -> tuple[Any
         n_epochs=job.n_epochs,
         seed=job.seed,
         tensorboard_log=tensorboard_log,
-        verbose=0,
+        verbose=verbose,
+        **_devices(device)[0],
         **ppo_kwargs,
     )
-    callback = RecordingTempoCallback(env, log_interval=job.log_interval, seed=job.seed)
+    callback = RecordingTempoCallback(env, log_interval=job.log_interval, seed=job.seed, **_devices(device)[1])
     return model, callback
 
 
-def run_training_job(job: TrainingJob | dict[str, Any], save_dir: str | os.PathLike | None = None) -> dict[str, Any]:
+def _devices(device: str | None) -> tuple[dict[str, str], dict[str, str]]:
+    """The ``device`` keyword of PPO and of the callback (none where ``device`` is ``None``)."""
+    return ({}, {}) if device is None else ({"device": device}, {"device": device})
+
+
+def _build_recipe_job(job: TrainingJob, tensorboard_log: str | None, device: str | None, verbose: int) -> tuple[Any, RecordingTempoCallback]:
+    """:func:`build_job` with a recipe: vectorised envs, the recipe's settings."""
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNormalize
+
+    from sb3_tempo.ppo import TempoPPO
+    from sb3_tempo.recipes import get_recipe
+    from sb3_tempo.wrapper import TempoRewardWrapper
+
+    recipe = get_recipe(job.recipe or "paper")
+    config = recipe.tempo_config(job.config)
+    changes = {key: value for key, value in (("hidden_sizes", job.disc_hidden), ("warm_start", job.warm_start), ("score_dtype", job.score_dtype)) if value is not None}
+    config = config.replace(**changes) if changes else config
+    n_envs = job.n_envs or recipe.ppo.n_envs
+    env = make_vec_env(
+        ENV_IDS[job.motion], n_envs=n_envs, seed=job.seed, env_kwargs=dict(recipe.env_kwargs),
+        vec_env_cls=SubprocVecEnv if n_envs > 1 else DummyVecEnv,
+        wrapper_class=TempoRewardWrapper, wrapper_kwargs=dict(config=config),
+    )  # fmt: skip
+    if recipe.ppo.normalize_observations:
+        env = VecNormalize(env, norm_obs=True, norm_reward=False)
+    ppo_kwargs = recipe.ppo_kwargs()
+    ppo_kwargs.update(n_steps=job.n_steps, n_epochs=job.n_epochs, batch_size=job.batch_size)
+    model = TempoPPO("MlpPolicy", env, seed=job.seed, tensorboard_log=tensorboard_log, verbose=verbose, **_devices(device)[0], **ppo_kwargs)
+    callback = RecordingTempoCallback(env, log_interval=job.log_interval, seed=job.seed, **_devices(device)[1])
+    return model, callback
+
+
+def run_training_job(
+    job: TrainingJob | dict[str, Any],
+    save_dir: str | os.PathLike | None = None,
+    tensorboard_log: str | None = None,
+    device: str | None = None,
+    progress_every: int | None = None,
+    write: Callable[[str], None] | None = None,
+) -> dict[str, Any]:
     """Train one job and return its result as plain Python values; never raises for a failed run.
 
     :param job: the job (or its :meth:`TrainingJob.to_dict`).
-    :param save_dir: if given, ``model.zip`` and ``tempo.pt`` are written there.
+    :param save_dir: if given, the run folder (:func:`sb3_tempo.runs.save_run`: ``model.zip``,
+        ``tempo.pt``, ``vecnormalize.pkl`` with a normalising recipe, ``run.json``).
+    :param tensorboard_log: TensorBoard folder (the run is logged as ``job.name``).
+    :param device: torch device of the policy and the discriminator (``None``: as :func:`build_job`).
+    :param progress_every: print a :class:`ProgressPrinter` line every this many steps (``None``: silent).
+    :param write: where progress lines go (default ``print``).
     :return: ``{"job", "status": "ok"|"error", "rows", "final", "wall_time_s", "steps",
         "steps_per_s", "error", "traceback", "host", "pid"}``; ``rows`` holds one dict per
         ``log_interval`` steps with :data:`METRIC_COLUMNS`.
@@ -259,13 +414,21 @@ def run_training_job(job: TrainingJob | dict[str, Any], save_dir: str | os.PathL
         import torch
 
         torch.set_num_threads(job.torch_threads)
-        model, callback = build_job(job)
-        model.learn(job.total_timesteps, callback=callback)
+        model, callback = build_job(job, tensorboard_log=tensorboard_log, device=device)
+        callbacks: list[BaseCallback] = [callback]
+        if progress_every is not None:
+            callbacks.append(ProgressPrinter(callback, progress_every, job.total_timesteps, write))
+        model.learn(job.total_timesteps, callback=callbacks, tb_log_name=job.name)
         if save_dir is not None:
-            save_dir = Path(save_dir)
-            save_dir.mkdir(parents=True, exist_ok=True)
-            model.save(save_dir / "model.zip")
-            callback.save(save_dir / "tempo.pt")
+            from sb3_tempo.recipes import get_recipe
+            from sb3_tempo.runs import save_run
+
+            metadata: dict[str, Any] = {"job": job.to_dict(), "seed": job.seed}
+            if job.recipe is not None:
+                metadata["recipe"] = get_recipe(job.recipe).to_dict()
+                metadata["env_kwargs"] = dict(get_recipe(job.recipe).env_kwargs)
+            save_run(save_dir, model, callback, metadata=metadata)
+        model.get_env().close()
         result["steps"] = int(model.num_timesteps)
         result["status"] = "ok"
     except Exception as exc:  # a failed run is reported, not raised: the study goes on
@@ -294,6 +457,7 @@ def send_training_job_result(job: dict[str, Any], connection: Any) -> None:
 __all__ = [
     "FINAL_WINDOW_STEPS",
     "METRIC_COLUMNS",
+    "ProgressPrinter",
     "RecordingTempoCallback",
     "TrainingJob",
     "build_job",

@@ -1,11 +1,18 @@
 """GIFs of a trained policy beside its reference clip, to judge the motion by eye.
 
 ``sb3-tempo render --model runs/run4-run-seed0/model.zip -o run4.gif`` loads the model, reads
-the motion and control rate from the ``tempo.pt`` saved next to it (or takes ``--motion``),
-runs the policy deterministically in :class:`~sb3_tempo.envs.CMUHumanoidEnv` from the clip's
-start and draws each step with the reference pose as a translucent blue ghost on the
-character's left (the env's ``render_reference`` option). A fall restarts the episode; the
-caption counts the restarts.
+the motion and control rate from the ``tempo.pt`` saved next to it (or takes ``--motion``)
+and the env options from the run's ``run.json``, looks its observations up through the run's
+``VecNormalize`` statistics (refusing a policy trained under ``VecNormalize`` whose statistics
+are missing, :func:`sb3_tempo.runs.find_normalizer`), runs the policy deterministically in
+:class:`~sb3_tempo.envs.CMUHumanoidEnv` and draws it with the reference pose as a translucent
+blue ghost on the character's left (the env's ``render_reference`` option). Each episode
+starts at a random time of the clip (reset seed ``seed``, then ``seed + 1`` ... after each
+fall), so an untrained policy's GIF shows different falls; ``random_starts=False`` starts
+every episode at the clip's start. The caption counts episodes and falls.
+
+Speed: a frame is drawn every ``control_freq / fps`` steps (15 per second by default) and the
+GIF is written with one shared palette (:func:`write_gif`), so a 5 s GIF costs 75 renders.
 
 Rendering needs an OpenGL backend: set ``MUJOCO_GL=egl`` on a machine without a display.
 """
@@ -23,6 +30,8 @@ import numpy as np
 from sb3_tempo.envs import ENV_IDS, CMUHumanoidEnv
 
 MAX_GIF_FPS = 30.0
+#: Frames per second of a policy GIF unless asked otherwise.
+DEFAULT_GIF_FPS = 15.0
 
 
 def motion_from_tempo_file(model_path: str | os.PathLike) -> tuple[str, float] | None:
@@ -38,32 +47,43 @@ def motion_from_tempo_file(model_path: str | os.PathLike) -> tuple[str, float] |
 
 def load_policy_model(model_path: str | os.PathLike, device: str = "cpu") -> Any:
     """Load a ``TempoPPO`` zip (or a plain SB3 ``PPO`` zip, e.g. from rl-zoo3) for prediction."""
-    from stable_baselines3 import PPO
+    from sb3_tempo.runs import load_model
 
-    from sb3_tempo.ppo import TempoPPO
+    return load_model(model_path, device=device)
 
-    path = Path(model_path)
-    if not path.is_file():
-        raise FileNotFoundError(f"--model: {path}: no such model file")
+
+def write_gif(path: str | os.PathLike, frames: list[np.ndarray], frame_seconds: float) -> Path:
+    """Write ``frames`` as a looping GIF quickly: one 255-colour palette from the first frame for all.
+
+    :param path: the ``.gif``.
+    :param frames: ``(H, W, 3)`` uint8 images.
+    :param frame_seconds: how long each frame shows.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
     try:
-        return TempoPPO.load(path, device=device)
-    except Exception as tempo_error:  # a plain PPO zip has one optimizer param group
-        try:
-            return PPO.load(path, device=device)
-        except Exception:
-            raise ValueError(f"--model: {path}: not a TempoPPO/PPO model ({tempo_error})") from tempo_error
+        from PIL import Image
+    except ImportError:  # imageio's own writer (slower: a palette per frame)
+        from sb3_tempo.render import import_imageio
+
+        import_imageio().mimsave(path, frames, duration=1000.0 * frame_seconds, loop=0)
+        return path
+    first = Image.fromarray(frames[0]).quantize(colors=255, method=Image.Quantize.FASTOCTREE, dither=Image.Dither.NONE)
+    images = [first] + [Image.fromarray(f).quantize(palette=first, dither=Image.Dither.NONE) for f in frames[1:]]
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    images[0].save(tmp, format="GIF", save_all=True, append_images=images[1:], duration=int(round(1000.0 * frame_seconds)), loop=0)
+    os.replace(tmp, path)
+    return path
 
 
-def _observation_normalizer(model_path: Path, env: CMUHumanoidEnv) -> Any:
-    """VecNormalize statistics saved beside the model (``vecnormalize.pkl``), frozen; ``None`` if there are none."""
-    stats = model_path.with_name("vecnormalize.pkl")
-    if not stats.is_file():
-        return None
-    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+def _simplify_scene(env: CMUHumanoidEnv) -> None:
+    """Turn off shadows and reflections in ``env``'s renderer (the costly passes of software OpenGL)."""
+    import mujoco
 
-    normalizer = VecNormalize.load(str(stats), DummyVecEnv([lambda: env]))
-    normalizer.training = False
-    return normalizer
+    renderer = getattr(getattr(env, "_renderer", None), "_renderer", None)
+    if renderer is not None:
+        renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
+        renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = False
 
 
 def _caption(image: np.ndarray, text: str) -> np.ndarray:
@@ -88,21 +108,35 @@ def render_policy(
     deterministic: bool = True,
     seed: int = 0,
     model: Any = None,
+    random_starts: bool = True,
+    fps: float = DEFAULT_GIF_FPS,
+    vecnormalize: str | os.PathLike | None = None,
+    fast: bool = False,
 ) -> Path:
     """Run a trained policy and write a GIF of it beside the reference ghost.
 
-    :param model_path: the saved model (``model.zip``); a ``tempo.pt`` beside it gives the motion.
+    :param model_path: the saved model (``model.zip``, or its run folder); a ``tempo.pt`` beside
+        it gives the motion, a ``run.json`` the env options, a ``vecnormalize.pkl`` the statistics.
     :param out_path: the ``.gif`` to write.
     :param motion: ``walk``/``jog``/``run`` or a clip path; default: the ``tempo.pt``'s motion.
     :param seconds: simulated seconds to draw.
     :param width: frame width in pixels.
     :param height: frame height in pixels.
     :param deterministic: use the policy's mean action (no exploration noise).
-    :param seed: seed of the env reset.
+    :param seed: seed of the first reset; each restart after a fall uses the next seed.
     :param model: an already loaded model (then ``model_path`` only locates ``tempo.pt``).
+    :param random_starts: start episodes at random clip times (``False``: at the clip's start).
+    :param fps: GIF frames per second (at most the control rate).
+    :param vecnormalize: the ``VecNormalize`` statistics file (default: found beside the model).
+    :param fast: draw without shadows and reflections (about 2.5x faster with software OpenGL).
     :return: the written path.
     """
-    model_path, out_path = Path(model_path), Path(out_path)
+    from sb3_tempo.runs import find_normalizer, model_path_of, read_manifest
+
+    out_path = Path(out_path)
+    if not (isinstance(fps, (int, float)) and math.isfinite(fps) and fps > 0):
+        raise ValueError(f"fps: expected a positive number of frames per second, got {fps!r}")
+    model_path = model_path_of(model_path) if model is None or Path(model_path).exists() else Path(model_path)
     if out_path.suffix.lower() != ".gif":
         raise ValueError(f"output: a policy renders to a .gif animation, got {str(out_path)!r}")
     if not (isinstance(seconds, (int, float)) and math.isfinite(seconds) and seconds > 0):
@@ -120,17 +154,13 @@ def render_policy(
         raise ValueError(f"--motion: no tempo.pt beside {model_path} to read the motion from; pass --motion walk|jog|run")
     if model is None:
         model = load_policy_model(model_path)
-    env = CMUHumanoidEnv(
-        motion,
-        control_freq=control_freq,
-        time_limit=None,
-        random_start=False,
-        randomize_heading=False,
-        render_mode="rgb_array",
-        render_width=width,
-        render_height=height,
-        render_reference=True,
-    )
+    normalizer = find_normalizer(model_path, model, vecnormalize)  # before any work: refuses missing statistics
+    env_kwargs = dict(read_manifest(model_path.parent).get("env_kwargs") or {})  # the env the run trained on
+    env_kwargs.update(
+        control_freq=control_freq, time_limit=None, random_start=random_starts, randomize_heading=False,
+        render_mode="rgb_array", render_width=width, render_height=height, render_reference=True,
+    )  # fmt: skip
+    env = CMUHumanoidEnv(motion, **env_kwargs)
     expected = model.observation_space.shape
     if expected != env.observation_space.shape:
         env.close()
@@ -138,31 +168,29 @@ def render_policy(
             f"--model: the policy expects observations of shape {expected} but the {motion!r} env gives "
             f"{env.observation_space.shape}; was it trained on another env or with observe_phase?"
         )
-    normalizer = _observation_normalizer(model_path, env)
     steps = max(1, int(round(seconds * control_freq)))
-    every = max(1, int(math.ceil(control_freq / MAX_GIF_FPS)))  # frames kept: at most 30 per second
+    every = max(1, int(math.ceil(control_freq / min(fps, MAX_GIF_FPS))))  # a frame every this many steps
     frames: list[np.ndarray] = []
-    falls = 0
+    falls = episode = 0
     try:
         obs, _ = env.reset(seed=seed)
         for step in range(steps):
             if step % every == 0:
-                label = f"{motion}  t={env.time_since_reset:4.1f}s  falls={falls}  (blue: reference)"
+                if step == 0 and fast:
+                    env.render()  # creates the renderer
+                    _simplify_scene(env)
+                label = f"{motion}  t={env.time_since_reset:4.1f}s  episode {episode + 1}  falls={falls}  (blue: reference)"
                 frames.append(_caption(env.render(), label))
             policy_obs = normalizer.normalize_obs(obs) if normalizer is not None else obs
             action, _ = model.predict(policy_obs, deterministic=deterministic)
             obs, _, terminated, truncated, _ = env.step(action)
             if terminated or truncated:
                 falls += int(terminated)
-                obs, _ = env.reset()
+                episode += 1
+                obs, _ = env.reset(seed=seed + episode)  # a new start time for each restart
     finally:
         env.close()
-    from sb3_tempo.render import import_imageio
-
-    imageio = import_imageio()
-    out_path.parent.mkdir(parents=True, exist_ok=True)
-    imageio.mimsave(out_path, frames, duration=1000.0 * every / control_freq, loop=0)
-    return out_path
+    return write_gif(out_path, frames, every / control_freq)
 
 
-__all__ = ["load_policy_model", "motion_from_tempo_file", "render_policy"]
+__all__ = ["DEFAULT_GIF_FPS", "load_policy_model", "motion_from_tempo_file", "render_policy", "write_gif"]

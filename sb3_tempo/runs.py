@@ -360,13 +360,111 @@ def load_run(
     return Run(folder, model, manifest, discriminator, tempo, None, venv, callback)
 
 
+def evaluate_run(
+    path: str | os.PathLike,
+    episodes: int = 10,
+    seed: int = 0,
+    deterministic: bool = True,
+    random_starts: bool = True,
+    motion: str | None = None,
+    max_seconds: float | None = None,
+    vecnormalize: str | os.PathLike | None = None,
+) -> dict[str, Any]:
+    """Evaluate a saved run with :func:`sb3_tempo.evaluation.evaluate_policy` (``sb3-tempo evaluate``).
+
+    The env is the run's (motion and control rate from ``tempo.pt``, options from ``run.json``),
+    with random clip starts and headings as in training unless ``random_starts=False``.
+
+    :param path: the run folder or its model file.
+    :param episodes: episodes to play, with reset seeds ``seed ... seed + episodes - 1``.
+    :param seed: the first seed.
+    :param deterministic: the policy's mean action (``False``: sampled actions).
+    :param random_starts: episodes start at random clip times (``False``: at the clip's start).
+    :param motion: the clip (default: the run's).
+    :param max_seconds: stop each episode after this long (default: the env's time limit).
+    :param vecnormalize: statistics file to use instead of the one beside the model.
+    :return: ``{"model", "motion", "deterministic", "random_starts", "seeds", "vecnormalize",
+        "style_reward_from", "summary", "episodes"}`` (plain values; NaN where nothing was measured).
+    """
+    from sb3_tempo.envs import CMUHumanoidEnv
+    from sb3_tempo.evaluation import evaluate_policy
+
+    run = load_run(path, vecnormalize=vecnormalize)
+    motion = motion or run.motion_type
+    if motion is None:
+        raise ValueError(f"--motion: no tempo.pt beside {model_path_of(path)} to read the motion from; pass --motion walk|jog|run")
+    env_kwargs = {**run.env_kwargs, "control_freq": run.control_freq, "random_start": bool(random_starts)}
+    if not random_starts:
+        env_kwargs["randomize_heading"] = False
+    env = CMUHumanoidEnv(motion, **env_kwargs)
+    try:
+        if run.model.observation_space.shape != env.observation_space.shape:
+            raise ValueError(
+                f"--model: the policy expects observations of shape {run.model.observation_space.shape} but the {motion!r} "
+                f"env gives {env.observation_space.shape}; was it trained on another env or with observe_phase?"
+            )
+        seeds = list(range(int(seed), int(seed) + int(episodes)))
+        result = evaluate_policy(
+            run.model, env, seeds, deterministic=deterministic, observation_normalizer=run.normalizer,
+            discriminator=run.discriminator, config=run.config, max_seconds=max_seconds,
+        )  # fmt: skip
+    finally:
+        env.close()
+    return {
+        "model": str(model_path_of(path)),
+        "motion": str(motion),
+        "config": run.config.name if run.config is not None else None,
+        "deterministic": bool(deterministic),
+        "random_starts": bool(random_starts),
+        "seeds": seeds,
+        "vecnormalize": run.normalizer is not None,
+        "style_reward_from": "tempo.pt" if run.discriminator is not None else None,
+        "summary": result["summary"],
+        "episodes": result["episodes"],
+    }
+
+
+def format_report(report: dict[str, Any]) -> str:
+    """A few readable lines of an :func:`evaluate_run` report."""
+    summary = report["summary"]
+
+    def number(value: Any, digits: int = 3) -> str:
+        return f"{value:.{digits}f}" if isinstance(value, (int, float)) and math.isfinite(value) else "n/a"
+
+    seeds = report["seeds"]
+    how = "deterministic" if report["deterministic"] else "stochastic"
+    starts = "random clip starts" if report["random_starts"] else "from the clip's start"
+    lines = [
+        f"{report['model']}: {report.get('config') or 'policy'} on {report['motion']}, {len(seeds)} episodes "
+        f"(seeds {seeds[0]}-{seeds[-1]}), {how}, {starts}",
+        f"  episode length   {number(summary['episode_seconds_mean'], 2)} s mean, {number(summary['episode_seconds_max'], 2)} s max; "
+        f"falls {summary['falls']}/{summary['episodes']}",
+        f"  pose error       {number(summary['pose_error_1s'])} over the first 1 s, {number(summary['pose_error_episode'])} per episode",
+    ]
+    if report.get("style_reward_from"):
+        lines.append(f"  style reward     {number(summary['style_reward'])} per step (the discriminator in tempo.pt)")
+    else:
+        lines.append("  style reward     n/a (no tempo.pt beside the model)")
+    clip = summary.get("clip_period")
+    if summary.get("gait_period") is not None:
+        lines.append(
+            f"  gait period      {number(summary['gait_period'])} s over {summary['gait_episodes']} episodes "
+            f"(clip {number(clip)} s, rhythm error {number(100 * summary.get('rhythm_error', math.nan), 1)} %)"
+        )
+    else:
+        lines.append(f"  gait period      n/a (no episode lasted two cycles{f' of the {clip:.2f} s clip' if clip else ''})")
+    return "\n".join(lines)
+
+
 __all__ = [
     "MANIFEST_FILE",
     "MODEL_FILE",
     "TEMPO_FILE",
     "VECNORMALIZE_FILE",
     "Run",
+    "evaluate_run",
     "find_normalizer",
+    "format_report",
     "load_model",
     "load_normalizer",
     "load_run",

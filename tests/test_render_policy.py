@@ -31,7 +31,7 @@ def saved_run(tmp_path_factory):
 
 def test_cli_renders_the_policy_beside_the_reference_ghost(saved_run, capsys):
     out = saved_run / "walk.gif"
-    code = main(["render", "--model", str(saved_run / "model.zip"), "-o", str(out), "--seconds", "0.3", "--width", "96", "--height", "72"])
+    code = main(["render", "--model", str(saved_run / "model.zip"), "-o", str(out), "--seconds", "0.3", "--fps", "30", "--width", "96", "--height", "72"])
     assert code == 0 and "wrote" in capsys.readouterr().out
     frames = np.stack(imageio.mimread(out))
     assert frames.shape == (9, 72, 96, 3)  # 0.3 s at 30 Hz
