@@ -13,18 +13,29 @@ against the clip's. Writes, under ``--out``:
 * ``best/``: the best run's ``model.zip``, ``tempo.pt``, ``vecnormalize.pkl`` (and ``best.gif``
   beside the reference when rendering works).
 
-    python benchmarks/efficacy.py --configs tracking run4 run0 --seeds 0 1 2 --steps 2000000
+Every run is its own process (``--backend local``, ``--workers`` at a time) or a Ray task
+(``--backend ray``, on the cluster at ``RAY_ADDRESS``; each worker needs ``sb3-tempo[ray]``
+installed). A run writes into a temporary folder where it runs; its files travel back with its
+result and the driver writes them under ``--out``, so a cluster needs no shared filesystem.
+A run that fails is reported (its partial curve kept) and the others go on.
+
+    python benchmarks/efficacy.py --configs tracking run4 run0 --seeds 0 1 2 --steps 2000000 --workers 3
+    RAY_ADDRESS=head:6379 python benchmarks/efficacy.py --backend ray --seeds 0 1 2 3 4
     python benchmarks/efficacy.py --quick          # a few thousand steps, what the tests run
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import math
 import os
+import socket
 import sys
+import tempfile
 import time
+import traceback
 from pathlib import Path
 from typing import Any
 
@@ -263,6 +274,90 @@ def _finite(value: Any) -> Any:
     return value
 
 
+# ---------------------------------------------------------------------- backends
+def run_in_sandbox(task: dict[str, Any]) -> dict[str, Any]:
+    """Run one ``task`` (``{"config", "seed", "args"}``) with :func:`run_one` in a temporary folder
+    and return its result with every file it wrote; never raises for a failed run.
+
+    :param task: the configuration, the seed and the command's arguments as plain values.
+    :return: ``{"job": task, "status": "ok"|"error", "result", "files": {relative path: bytes},
+        "error", "traceback", "host", "pid"}``.
+    """
+    args = argparse.Namespace(**task["args"])
+    outcome: dict[str, Any] = {"job": task, "status": "error", "result": None, "files": {}, "error": None,
+                               "traceback": None, "host": socket.gethostname(), "pid": os.getpid()}  # fmt: skip
+    with tempfile.TemporaryDirectory(prefix="efficacy-") as folder:
+        try:
+            outcome["result"] = run_one(task["config"], task["seed"], args, Path(folder))
+            outcome["status"] = "ok"
+        except Exception as exc:  # a failed run is reported, not raised: the others go on
+            outcome["error"], outcome["traceback"] = f"{type(exc).__name__}: {exc}", traceback.format_exc()
+        root = Path(folder)
+        outcome["files"] = {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+    return outcome
+
+
+def send_sandbox_result(task: dict[str, Any], connection: Any) -> None:
+    """A local worker process's target: :func:`run_in_sandbox`, its result sent through ``connection``."""
+    connection.send(run_in_sandbox(task))
+    connection.close()
+
+
+def failed_task(task: dict[str, Any], error: str) -> dict[str, Any]:
+    """The outcome of a task whose worker died or was lost without a result."""
+    return {"job": task, "status": "error", "result": None, "files": {}, "error": error, "traceback": None, "host": None, "pid": None}
+
+
+def study_backends() -> Any:
+    """``benchmarks/paper.py`` as a module: the study's local and Ray backends."""
+    spec = importlib.util.spec_from_file_location("sb3_tempo_benchmark_paper", Path(__file__).with_name("paper.py"))
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def make_backend(args: argparse.Namespace) -> Any:
+    """The backend ``--backend``/``--workers``/``--cpus-per-run`` ask for."""
+    paper = study_backends()
+    if args.backend == "ray":
+        return paper.RayBackend(function=run_in_sandbox, num_cpus=args.cpus_per_run, failed=failed_task)
+    return paper.LocalBackend(args.workers, target=send_sandbox_result, failed=failed_task)
+
+
+def run_all(args: argparse.Namespace, backend: Any = None) -> tuple[list[dict[str, Any]], dict[str, str]]:
+    """Every configuration x seed on ``backend``, each run's files written under ``args.out``.
+
+    :param args: the parsed command line.
+    :param backend: where runs go (default :func:`make_backend`).
+    :return: the finished runs' results in configuration x seed order, and ``{name: error}`` of the failed.
+    """
+    plain = {key: str(value) if isinstance(value, Path) else value for key, value in vars(args).items()}
+    tasks = [{"config": name, "seed": seed, "args": plain} for name in args.configs for seed in args.seeds]
+    outcomes: dict[tuple[str, int], dict[str, Any]] = {}
+
+    def on_result(outcome: dict[str, Any]) -> None:
+        for relative, data in outcome["files"].items():
+            target = args.out / relative
+            target.parent.mkdir(parents=True, exist_ok=True)
+            tmp = target.with_name(target.name + ".tmp")
+            tmp.write_bytes(data)
+            os.replace(tmp, target)
+        task = outcome["job"]
+        outcomes[(task["config"], task["seed"])] = outcome
+        if outcome["status"] != "ok":
+            print(f"efficacy.py: {task['config']}-seed{task['seed']} failed: {outcome['error']}", file=sys.stderr)
+
+    (backend or make_backend(args)).run(tasks, on_result)
+    results, failed = [], {}
+    for task in tasks:
+        outcome = outcomes.get((task["config"], task["seed"]))
+        if outcome is not None and outcome["status"] == "ok":
+            results.append(outcome["result"])
+        else:
+            failed[f"{task['config']}-seed{task['seed']}"] = outcome["error"] if outcome else "no result"
+    return results, failed
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--configs", nargs="+", default=["tracking", "run4", "run0"], help="tracking and/or run0 ... run7 (default: %(default)s)")
@@ -279,6 +374,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--max-wall", type=float, default=3600.0, help="wall-clock cap per run, seconds (default: %(default)s)")
     parser.add_argument("--out", type=Path, default=RESULTS, help="results folder (default: benchmarks/results/efficacy)")
     parser.add_argument("--quick", action="store_true", help="a few thousand steps on tiny nets (for tests)")
+    parser.add_argument("--backend", choices=("local", "ray"), default="local",
+                        help="where runs go: local processes or Ray tasks at RAY_ADDRESS (default: %(default)s)")  # fmt: skip
+    parser.add_argument("--workers", type=int, default=1, help="runs at a time, local backend (default: %(default)s)")
+    parser.add_argument("--cpus-per-run", type=float, default=1.0, help="CPUs Ray reserves per run (default: %(default)s)")
     return parser
 
 
@@ -288,20 +387,31 @@ def main(argv: list[str] | None = None) -> int:
         args.steps, args.eval_every, args.eval_episodes = 2048, 1024, 2
         args.seeds, args.n_envs, args.n_steps = args.seeds[:1], 1, 512
         args.hidden = args.hidden or [32, 32]
-    for name, value in (("--steps", args.steps), ("--eval-every", args.eval_every), ("--eval-episodes", args.eval_episodes)):
+    for name, value in (("--steps", args.steps), ("--eval-every", args.eval_every), ("--eval-episodes", args.eval_episodes),
+                        ("--workers", args.workers)):  # fmt: skip
         if value < 1:
             print(f"efficacy.py: {name}: expected a positive number, got {value}", file=sys.stderr)
             return 2
+    if not args.cpus_per_run > 0:
+        print(f"efficacy.py: --cpus-per-run: expected a positive number, got {args.cpus_per_run}", file=sys.stderr)
+        return 2
     command = "python benchmarks/efficacy.py " + " ".join(argv if argv is not None else sys.argv[1:])
     args.out.mkdir(parents=True, exist_ok=True)
-    results = [run_one(name, seed, args, args.out) for name in args.configs for seed in args.seeds]
+    try:
+        results, failed = run_all(args)
+    except (ImportError, ConnectionError) as exc:
+        print(f"efficacy.py: {exc}", file=sys.stderr)
+        return 2
+    if not results:
+        print(f"efficacy.py: every run failed ({len(failed)})", file=sys.stderr)
+        return 1
     summary = summarize(results)
     _write_json(args.out / "summary.json", {"command": command, "motion": args.motion, "recipe": args.recipe, "configs": summary})
     write_table(summary, args.out / "table.md", command)
     plot_curves(results, args.out / "curves.png", f"{command} ({args.motion})")
     keep_best(results, args.out)
     print(json.dumps(_finite(summary), indent=1))
-    return 0
+    return 1 if failed else 0
 
 
 if __name__ == "__main__":

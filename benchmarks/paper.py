@@ -46,13 +46,19 @@ from __future__ import annotations
 
 import argparse
 import csv
+import fcntl
 import io
 import json
 import math
 import multiprocessing
 import multiprocessing.connection
 import os
+import platform
+import signal
+import socket
+import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Any, Callable, Iterable, Protocol, Sequence
@@ -109,22 +115,97 @@ def failed_result(job: dict[str, Any], error: str, trace: str | None = None) -> 
     }  # fmt: skip
 
 
+class ByValue:
+    """A callable that travels to a worker process by value (cloudpickle), so functions of scripts
+    that the worker cannot import (``benchmarks/*.py``, a test's helpers) can be its target.
+
+    :param function: the callable.
+    """
+
+    def __init__(self, function: Callable[..., Any]) -> None:
+        self.function = function
+
+    def __call__(self, *args: Any) -> Any:
+        return self.function(*args)
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        import cloudpickle
+
+        return (cloudpickle.loads, (cloudpickle.dumps(self.function),))
+
+
+#: How often a worker checks that the process that started it still runs (seconds).
+PARENT_CHECK_S = 0.5
+
+
+def die_with_parent(driver_pid: int | None = None) -> None:
+    """Make this process end as soon as its parent (or the study's driver ``driver_pid``) does.
+
+    On Linux the kernel sends SIGKILL when the parent exits (``prctl(PR_SET_PDEATHSIG)``);
+    everywhere a daemon thread also checks every :data:`PARENT_CHECK_S` seconds that the
+    parent and the driver still run, and ends the process otherwise.
+
+    :param driver_pid: the driver's process id when it is not the parent (a fork server's child).
+    """
+    parent = os.getppid()
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        try:
+            ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGKILL), 0, 0, 0)  # PR_SET_PDEATHSIG = 1
+        except (OSError, AttributeError):
+            pass
+
+    def alive(pid: int) -> bool:
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return False
+        except PermissionError:
+            return True
+        return True
+
+    def watch() -> None:
+        while os.getppid() == parent and (driver_pid is None or alive(driver_pid)):
+            time.sleep(PARENT_CHECK_S)
+        os._exit(1)
+
+    if os.getppid() != parent or (driver_pid is not None and not alive(driver_pid)):
+        os._exit(1)  # the parent died before the guard was in place
+    threading.Thread(target=watch, name="die-with-parent", daemon=True).start()
+
+
+def _worker_main(target: Callable[[dict[str, Any], Any], None], job: dict[str, Any], connection: Any, driver_pid: int) -> None:
+    die_with_parent(driver_pid)
+    target(job, connection)
+
+
 class LocalBackend:
     """One fresh process per job, at most ``workers`` at a time; a worker that dies fails only its job.
 
     Processes start from a fork server that has imported sb3-tempo once (spawn where there is
-    no fork server), so each job gets a clean process without paying the imports again.
+    no fork server), so each job gets a clean process without paying the imports again. Workers
+    end with the driver: killed (even with SIGKILL) or interrupted, it takes its workers with it
+    (:func:`die_with_parent`; the rest are killed when :meth:`run` leaves on an exception).
 
     :param workers: concurrent jobs.
     :param target: what each process runs, ``target(job, connection)``; it must send one result
         dict through the connection (default :func:`sb3_tempo.experiment.send_training_job_result`).
+        It travels by value (:class:`ByValue`), so it may live in a script.
+    :param failed: the result of a job whose worker died without sending one, ``failed(job, error)``.
     """
 
-    def __init__(self, workers: int, target: Callable[[dict[str, Any], Any], None] = send_training_job_result) -> None:
-        if workers < 1:
+    def __init__(
+        self,
+        workers: int,
+        target: Callable[[dict[str, Any], Any], None] = send_training_job_result,
+        failed: Callable[[dict[str, Any], str], dict[str, Any]] = failed_result,
+    ) -> None:
+        if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
             raise ValueError(f"workers: expected a positive number of processes, got {workers!r}")
-        self.workers = int(workers)
+        self.workers = workers
         self.target = target
+        self.failed = failed
         methods = multiprocessing.get_all_start_methods()
         self.context = multiprocessing.get_context("forkserver" if "forkserver" in methods else "spawn")
         if "forkserver" in methods:
@@ -133,68 +214,190 @@ class LocalBackend:
     def run(self, jobs: Sequence[dict[str, Any]], on_result: Callable[[dict[str, Any]], None]) -> None:
         queue = list(jobs)
         running: dict[Any, tuple[Any, dict[str, Any]]] = {}  # reader -> (process, job)
-        while queue or running:
-            while queue and len(running) < self.workers:
-                job = queue.pop(0)
-                reader, writer = self.context.Pipe(duplex=False)
-                process = self.context.Process(target=self.target, args=(job, writer), daemon=True)
-                process.start()
-                writer.close()  # the reader sees EOF if the child dies without sending
-                running[reader] = (process, job)
-            for reader in multiprocessing.connection.wait(list(running)):
-                process, job = running.pop(reader)
-                try:
-                    result = reader.recv()
-                except (EOFError, OSError):
+        entry, target = ByValue(_worker_main), ByValue(self.target)
+        try:
+            while queue or running:
+                while queue and len(running) < self.workers:
+                    job = queue.pop(0)
+                    reader, writer = self.context.Pipe(duplex=False)
+                    process = self.context.Process(target=entry, args=(target, job, writer, os.getpid()))
+                    process.start()
+                    writer.close()  # the reader sees EOF if the child dies without sending
+                    running[reader] = (process, job)
+                for reader in multiprocessing.connection.wait(list(running)):
+                    process, job = running.pop(reader)
+                    try:
+                        result = reader.recv()
+                    except (EOFError, OSError):
+                        process.join()
+                        result = self.failed(job, f"worker process exited with code {process.exitcode} before sending a result")
+                    reader.close()
                     process.join()
-                    result = failed_result(job, f"worker process exited with code {process.exitcode} before sending a result")
-                reader.close()
+                    on_result(result)
+        finally:
+            for reader, (process, _) in running.items():  # interrupted: no worker outlives the driver
+                process.kill()
                 process.join()
-                on_result(result)
+                reader.close()
+
+
+def _call(function: Callable[[dict[str, Any]], dict[str, Any]], job: dict[str, Any]) -> dict[str, Any]:
+    """A Ray task's body: ``function(job)`` (the function travels as an argument, so any callable will do)."""
+    return function(job)
 
 
 class RayBackend:
-    """Each job a Ray task (1 CPU) on the cluster at ``address`` (default: ``RAY_ADDRESS``, as ``ray.init`` reads it).
+    """Each job a Ray task on the cluster at ``address`` (default: ``RAY_ADDRESS``, as ``ray.init`` reads it).
 
-    The tasks run :func:`sb3_tempo.experiment.run_training_job`, so every Ray worker needs
-    sb3-tempo installed (the results travel back as plain dicts; nothing is written on the
-    workers). Each task sets torch to one thread.
+    The tasks run ``function`` (default :func:`sb3_tempo.experiment.run_training_job`, so every
+    Ray worker needs sb3-tempo installed; a function of a script travels by value). Results
+    travel back as plain dicts; nothing is written on the workers. Ray ends a driver's tasks
+    when the driver dies; :meth:`run` cancels its own when it leaves on an exception.
 
     :param address: Ray cluster address; ``None`` lets ``ray.init()`` use ``RAY_ADDRESS`` or start a local Ray.
-    :param ray_module: the ``ray`` module (tests pass a stand-in); imported lazily by default.
+    :param function: what each task runs, ``function(job) -> result dict`` (any picklable callable).
+    :param num_cpus: CPUs Ray reserves per task.
+    :param retries: times Ray reruns a task whose worker died (a job that fails is not rerun:
+        the next call of the study reruns it).
+    :param failed: the result of a job whose task was lost, ``failed(job, error)``.
+    :param ray_module: the ``ray`` module; imported lazily by default.
     """
 
-    def __init__(self, address: str | None = None, ray_module: Any = None) -> None:
+    def __init__(
+        self,
+        address: str | None = None,
+        function: Callable[[dict[str, Any]], dict[str, Any]] = run_training_job,
+        num_cpus: float = 1,
+        retries: int = 0,
+        failed: Callable[[dict[str, Any], str], dict[str, Any]] = failed_result,
+        ray_module: Any = None,
+    ) -> None:
         if ray_module is None:
             try:
                 import ray as ray_module  # type: ignore[no-redef]
             except ImportError as exc:
-                raise ImportError(
-                    "--backend ray needs Ray, which is not installed: pip install 'ray[default]'"
-                ) from exc
+                raise ImportError("--backend ray needs Ray, which is not installed: pip install 'sb3-tempo[ray]'") from exc
         self.ray = ray_module
         self.address = address if address is not None else os.environ.get("RAY_ADDRESS")
+        self.function, self.num_cpus, self.retries, self.failed = function, num_cpus, retries, failed
 
     def run(self, jobs: Sequence[dict[str, Any]], on_result: Callable[[dict[str, Any]], None]) -> None:
         ray = self.ray
         if not ray.is_initialized():
-            ray.init(address=self.address)
-        task = ray.remote(num_cpus=1)(run_training_job)
-        pending = {task.remote(job): job for job in jobs}
-        while pending:
-            done, _ = ray.wait(list(pending), num_returns=1)
-            for ref in done:
-                job = pending.pop(ref)
+            try:
+                ray.init(address=self.address)
+            except ConnectionError as exc:
+                raise ConnectionError(f"no Ray cluster at {self.address or 'RAY_ADDRESS/this machine'}: {exc}") from exc
+        task = ray.remote(num_cpus=self.num_cpus, max_retries=self.retries)(_call)
+        function = ray.put(self.function)
+        pending = {task.remote(function, job): job for job in jobs}
+        try:
+            while pending:
+                done, _ = ray.wait(list(pending), num_returns=1)
+                for ref in done:
+                    job = pending.pop(ref)
+                    try:
+                        result = ray.get(ref)
+                    except Exception as exc:  # the worker died or Ray lost the task
+                        result = self.failed(job, f"Ray task failed: {type(exc).__name__}: {str(exc).strip().splitlines()[0]}")
+                    on_result(result)
+        finally:
+            for ref in pending:  # interrupted: cancel what is still queued or running
                 try:
-                    result = ray.get(ref)
-                except Exception as exc:  # the worker died or Ray lost the task
-                    result = failed_result(job, f"Ray task failed: {type(exc).__name__}: {exc}")
-                on_result(result)
+                    ray.cancel(ref, force=True)
+                except Exception:  # already finished or gone
+                    pass
+
+
+# ---------------------------------------------------------------------- claims
+CLAIM_FILE = "claim.lock"
+
+
+class RunClaim:
+    """This process's exclusive claim on one run folder: an ``flock`` on ``claim.lock`` in it.
+
+    The kernel drops the lock when its owner ends, however it ends, so a claim left by a killed
+    driver is free for the next call (which takes it over; the file then still names the old
+    owner, see :attr:`previous`). Two drivers of one output folder never run a job at once.
+
+    :param path: the claim file.
+    :param fd: its locked file descriptor.
+    :param previous: the owner the file named when this claim took it over (``None``: a fresh claim).
+    """
+
+    def __init__(self, path: Path, fd: int, previous: dict[str, Any] | None) -> None:
+        self.path, self.fd, self.previous = path, fd, previous
+
+    def release(self) -> None:
+        """Remove the claim file and drop the lock (idempotent)."""
+        if self.fd < 0:
+            return
+        try:
+            self.path.unlink(missing_ok=True)
+        finally:
+            os.close(self.fd)
+            self.fd = -1
+
+
+def claim_owner(path: Path) -> dict[str, Any] | None:
+    """Who a claim file names (``{"pid", "host", "since", "command"}``), or ``None``."""
+    try:
+        return json.loads(path.read_text() or "null")
+    except (OSError, ValueError):
+        return None
+
+
+def claim_run(out: Path, job: TrainingJob) -> RunClaim | None:
+    """Claim ``job``'s run folder for this process, or return ``None`` while a live process holds it."""
+    folder = run_dir(out, job)
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / CLAIM_FILE
+    while True:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            return None
+        try:
+            same = os.fstat(fd).st_ino == os.stat(path).st_ino
+        except FileNotFoundError:
+            same = False
+        if same:
+            break
+        os.close(fd)  # the owner released (and removed) it between our open and our lock: try again
+    previous = claim_owner(path)
+    owner = {"pid": os.getpid(), "host": socket.gethostname(), "since": _utc_now(), "command": " ".join(sys.argv)}
+    os.ftruncate(fd, 0)
+    os.pwrite(fd, json.dumps(owner).encode(), 0)
+    return RunClaim(path, fd, previous)
 
 
 # ---------------------------------------------------------------------- run folders
 def run_dir(out: Path, job: TrainingJob) -> Path:
     return out / "runs" / job.name
+
+
+def _utc_now() -> str:
+    return time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+
+
+def strict(value: Any) -> Any:
+    """``value`` with every NaN or infinite float as ``None``, so ``json.dumps(allow_nan=False)`` takes it."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {key: strict(item) for key, item in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [strict(item) for item in value]
+    if isinstance(value, np.generic):
+        return strict(value.item())
+    return value
+
+
+def dumps(value: Any) -> str:
+    """Strict JSON (no bare ``NaN``: missing values are ``null``), indented."""
+    return json.dumps(strict(value), indent=1, allow_nan=False)
 
 
 def _write_atomic(path: Path, text: str) -> None:
@@ -230,22 +433,22 @@ def store_result(out: Path, result: dict[str, Any]) -> Path:
     (folder / DONE_FILE).unlink(missing_ok=True)
     if result["status"] != "ok":
         error = {key: result.get(key) for key in ("job", "error", "traceback", "host", "pid", "wall_time_s")}
-        _write_atomic(folder / ERROR_FILE, json.dumps(error, indent=1))
+        _write_atomic(folder / ERROR_FILE, dumps(error))
         if result.get("traceback"):
             _write_atomic(folder / "traceback.txt", result["traceback"])
         return folder
     (folder / ERROR_FILE).unlink(missing_ok=True)
     metrics = {key: result[key] for key in ("job", "final", "wall_time_s", "steps", "steps_per_s", "host", "rows")}
-    _write_atomic(folder / "metrics.json", json.dumps(metrics, indent=1))
+    _write_atomic(folder / "metrics.json", dumps(metrics))
     _write_atomic(folder / "metrics.csv", metrics_csv(result["rows"]))
     done = {key: result[key] for key in ("job", "final", "wall_time_s", "steps", "steps_per_s")}
-    done["finished_at"] = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
-    _write_atomic(folder / DONE_FILE, json.dumps(done, indent=1))
+    done["finished_at"] = _utc_now()
+    _write_atomic(folder / DONE_FILE, dumps(done))
     return folder
 
 
 def load_run(out: Path, job: TrainingJob) -> dict[str, Any] | None:
-    """The stored ``metrics.json`` of a finished job, or ``None``."""
+    """The stored ``metrics.json`` of a finished job (missing values ``None``), or ``None``."""
     if not is_done(out, job):
         return None
     return json.loads((run_dir(out, job) / "metrics.json").read_text())
@@ -264,32 +467,77 @@ def run_study(
 ) -> dict[str, Any]:
     """Run the jobs not done yet on ``backend``, storing each result as it arrives.
 
-    :return: ``{"ran": [...], "skipped": [...], "failed": {name: error}}``.
+    Each job is claimed first (:func:`claim_run`) and released once its result is stored: a
+    job that another live process holds is left to it (``busy``), one whose owner died is
+    taken over.
+
+    :return: ``{"ran": [...], "skipped": [...], "failed": {name: error}, "busy": {name: owner}}``.
     """
     todo = [job for job in jobs if force or not is_done(out, job)]
     skipped = [job.name for job in jobs if job not in todo]
     if skipped:
         log(f"skipping {len(skipped)} finished run(s)")
-    failed: dict[str, str] = {}
-    count = [0]
+    claims: dict[str, RunClaim] = {}
+    busy: dict[str, str] = {}
+    try:
+        for job in todo:
+            claim = claim_run(out, job)
+            if claim is None:
+                owner = claim_owner(run_dir(out, job) / CLAIM_FILE) or {}
+                busy[job.name] = f"pid {owner.get('pid', '?')} on {owner.get('host', '?')} since {owner.get('since', '?')}"
+                log(f"{job.name}: running in another process ({busy[job.name]}), left to it")
+                continue
+            if not force and is_done(out, job):  # finished by another process since we looked
+                claim.release()
+                skipped.append(job.name)
+                continue
+            if claim.previous:
+                log(f"{job.name}: taking over the claim of pid {claim.previous.get('pid')} (no longer running)")
+            claims[job.name] = claim
+        claimed = [job for job in todo if job.name in claims]
+        failed: dict[str, str] = {}
+        count = [0]
 
-    def on_result(result: dict[str, Any]) -> None:
-        store_result(out, result)
-        count[0] += 1
-        name = TrainingJob.from_dict(result["job"]).name
-        if result["status"] == "ok":
-            final = result["final"]
-            log(
-                f"[{count[0]}/{len(todo)}] {name}: reward {final.get('reward', math.nan):.3f}, pose error "
-                f"{final.get('pose_error', math.nan):.3f}, {result['wall_time_s']:.1f} s"
-            )
-        else:
-            failed[name] = str(result["error"])
-            log(f"[{count[0]}/{len(todo)}] {name}: FAILED: {result['error']}")
+        def on_result(result: dict[str, Any]) -> None:
+            store_result(out, result)
+            count[0] += 1
+            name = TrainingJob.from_dict(result["job"]).name
+            if name in claims:
+                claims.pop(name).release()
+            if result["status"] == "ok":
+                final = result["final"]
+                log(
+                    f"[{count[0]}/{len(claimed)}] {name}: reward {final.get('reward', math.nan):.3f}, pose error "
+                    f"{final.get('pose_error', math.nan):.3f}, {result['wall_time_s']:.1f} s"
+                )
+            else:
+                failed[name] = str(result["error"])
+                log(f"[{count[0]}/{len(claimed)}] {name}: FAILED: {result['error']}")
 
-    if todo:
-        backend.run([job.to_dict() for job in todo], on_result)
-    return {"ran": [job.name for job in todo], "skipped": skipped, "failed": failed}
+        if claimed:
+            backend.run([job.to_dict() for job in claimed], on_result)
+    finally:
+        for claim in claims.values():
+            claim.release()
+    return {"ran": [job.name for job in claimed], "skipped": skipped, "failed": failed, "busy": busy}
+
+
+def _mean_curve(runs: Sequence[dict[str, Any]], metric: str) -> dict[str, list[float]]:
+    """``{"step": [...], "mean": [...]}``: ``metric`` per row, mean over the runs (their common rows)."""
+    runs = [run for run in runs if run.get("rows")]
+    if not runs:
+        return {"step": [], "mean": []}
+    length = min(len(run["rows"]) for run in runs)
+    table = np.array([[_number(row.get(metric)) for row in run["rows"][:length]] for run in runs], dtype=np.float64)
+    finite = np.isfinite(table)
+    counts = finite.sum(axis=0)
+    mean = np.where(counts > 0, np.where(finite, table, 0.0).sum(axis=0) / np.maximum(counts, 1), np.nan)
+    return {"step": [int(row["step"]) for row in runs[0]["rows"][:length]], "mean": [float(v) for v in mean]}
+
+
+def _number(value: Any) -> float:
+    """A stored value as a float (``None``, the strict-JSON NaN, as NaN)."""
+    return math.nan if value is None else float(value)
 
 
 def _mean_std(values: Sequence[float]) -> dict[str, float]:
@@ -337,6 +585,8 @@ def summarize(jobs: Sequence[TrainingJob], out: Path) -> dict[str, Any]:
                 ours = _change(cell[metric]["mean"], base[metric]["mean"]) if base else math.nan
                 cell[f"{metric}_change_vs_run0_pct"] = ours
             cell["paper"] = paper_values(config, motion)
+    for (config, motion), runs in groups.items():
+        cells[config][motion]["disc_loss_curve"] = _mean_curve(runs, "disc_loss")
     steps = sorted({job.total_timesteps for job in jobs})
     return {
         "cells": cells,
@@ -378,7 +628,7 @@ METRIC_NOTES = (
 
 # ---------------------------------------------------------------------- table and figure
 def _fmt(stat: dict[str, float] | None, digits: int = 3) -> str:
-    if not stat or not math.isfinite(stat["mean"]):
+    if not stat or not math.isfinite(_number(stat["mean"])):
         return "–"
     if stat["n"] > 1:
         return f"{stat['mean']:.{digits}f} ± {stat['std']:.{digits}f}"
@@ -493,100 +743,325 @@ def write_table(summary: dict[str, Any], configs: Sequence[str], motions: Sequen
     return "\n".join(lines) + "\n"
 
 
-def write_figure(jobs: Sequence[TrainingJob], summary: dict[str, Any], out_path: Path) -> Path:
-    """The paper's Figure 1: loss curves (top left), final pose errors (top right), mean rewards (bottom)."""
+def figure_title(summary: dict[str, Any], configs: Sequence[str], motions: Sequence[str]) -> str:
+    """The figure's title: what was run, which seeds, what the error bars are; a ``--quick`` study says so first."""
+    seeds = study_seeds(summary)
+    steps = ", ".join(f"{n:,}" for n in summary.get("total_timesteps", []))
+    seed_text = f"seed{'s' if len(seeds) != 1 else ''} {', '.join(map(str, seeds)) or '–'}"
+    bars = f"mean ± std over {len(seeds)} seeds" if len(seeds) > 1 else "one seed: no error bars"
+    title = f"Tempo-Match study: {len(configs)} configurations × {len(motions)} motions, {steps} steps per run, {seed_text} ({bars})"
+    if summary.get("quick"):
+        title = f"QUICK RUN (--quick): a smoke test, not the study's results\n{title}"
+    return title
+
+
+def study_seeds(summary: dict[str, Any]) -> list[int]:
+    """Every seed of the summary's cells."""
+    return sorted({int(s) for by_motion in summary["cells"].values() for cell in by_motion.values() for s in cell["seeds"]})
+
+
+def write_figure(
+    summary: dict[str, Any], out_path: Path, configs: Sequence[str] | None = None, motions: Sequence[str] | None = None
+) -> Path:
+    """The paper's Figure 1 from ``summary``: discriminator loss curves (top left), final pose
+    errors (top right), mean discriminator rewards with Run 0 dashed (bottom).
+
+    Every panel has its own legend; error bars (± std over seeds) appear only for cells with
+    more than one seed; the pose-error axis spans the values, not 0. A summary without loss
+    curves (one written before they were kept) shows the final loss per cell instead.
+
+    :param summary: :func:`summarize`'s result (or a ``summary.json``).
+    :param out_path: the PNG to write.
+    :param configs: configurations in order (default: the summary's).
+    :param motions: motions in order (default: the summary's).
+    """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    configs = list(dict.fromkeys(job.config for job in jobs))
-    motions = list(dict.fromkeys(job.motion for job in jobs))
-    out = out_path.parent
-    colors = {config: plt.cm.tab10(i) for i, config in enumerate(ALL_CONFIGS)}
-    styles = {"walk": ":", "jog": "--", "run": "-"}
-    figure = plt.figure(figsize=(12, 8))
-    grid = figure.add_gridspec(2, 2)
-    loss_axis, pose_axis, reward_axis = figure.add_subplot(grid[0, 0]), figure.add_subplot(grid[0, 1]), figure.add_subplot(grid[1, :])
-
-    for config in configs:
-        for motion in motions:
-            runs = [load_run(out, job) for job in jobs if job.config == config and job.motion == motion]
-            runs = [run for run in runs if run and run["rows"]]
-            if not runs:
-                continue
-            length = min(len(run["rows"]) for run in runs)
-            steps = [row["step"] for row in runs[0]["rows"][:length]]
-            loss = np.nanmean(
-                np.array([[row["disc_loss"] for row in run["rows"][:length]] for run in runs], dtype=np.float64), axis=0
-            )
-            loss_axis.plot(steps, loss, styles.get(motion, "-"), color=colors[config], label=f"{config} {motion}")
-    loss_axis.set(title="Discriminator loss", xlabel="environment steps", ylabel="BCE loss")
-    loss_axis.legend(fontsize=6, ncol=len(motions))
+    from matplotlib.lines import Line2D
 
     cells = summary["cells"]
+    configs = list(configs or [c for c in ALL_CONFIGS if c in cells] + [c for c in cells if c not in ALL_CONFIGS])
+    motions = list(motions or [m for m in MOTIONS if any(m in by_motion for by_motion in cells.values())])
+    colors = {config: plt.cm.tab10(i % 10) for i, config in enumerate(ALL_CONFIGS)}
+    styles = {"walk": ":", "jog": "--", "run": "-"}
+    label = lambda config: CONFIG_LABELS.get(config, config)  # noqa: E731
+    figure = plt.figure(figsize=(13, 10), layout="constrained")
+    grid = figure.add_gridspec(2, 2)
+    loss_axis, pose_axis, reward_axis = figure.add_subplot(grid[0, 0]), figure.add_subplot(grid[0, 1]), figure.add_subplot(grid[1, :])
+    legend_below = dict(loc="upper center", bbox_to_anchor=(0.5, -0.12), fontsize=8, frameon=False)
     width = 0.8 / max(1, len(configs))
     positions = np.arange(len(motions))
-    for axis, metric, title in ((pose_axis, "pose_error", "Final pose error"), (reward_axis, "reward", "Mean discriminator reward")):
-        for index, config in enumerate(configs):
-            stats = [cells.get(config, {}).get(motion, {}).get(metric) for motion in motions]
-            means = [s["mean"] if s else np.nan for s in stats]
-            stds = [s["std"] if s else 0.0 for s in stats]
-            axis.bar(positions + (index - (len(configs) - 1) / 2) * width, means, width, yerr=stds, color=colors[config],
-                     label=CONFIG_LABELS.get(config, config), capsize=2)  # fmt: skip
+    offsets = {config: (index - (len(configs) - 1) / 2) * width for index, config in enumerate(configs)}
+
+    def stat(config: str, motion: str, metric: str) -> tuple[float, float, int]:
+        value = cells.get(config, {}).get(motion, {}).get(metric) or {}
+        return _number(value.get("mean")), _number(value.get("std")), int(value.get("n") or 0)
+
+    def dots(axis: Any, metric: str) -> None:
+        """One marker per cell, ± std bars only where a cell has more than one seed."""
+        for config in configs:
+            x = positions + offsets[config]
+            values = [stat(config, motion, metric) for motion in motions]
+            axis.plot(x, [v[0] for v in values], "o", color=colors.get(config, "k"), label=label(config))
+            spread = [(xi, v) for xi, v in zip(x, values) if v[2] > 1 and math.isfinite(v[1])]
+            if spread:
+                axis.errorbar([s[0] for s in spread], [s[1][0] for s in spread], yerr=[s[1][1] for s in spread],
+                              fmt="none", ecolor=colors.get(config, "k"), capsize=3)  # fmt: skip
         axis.set_xticks(positions, motions)
-        axis.set_title(title)
+        axis.margins(y=0.15)
+
+    has_curves = any(cells.get(c, {}).get(m, {}).get("disc_loss_curve", {}).get("step") for c in configs for m in motions)
+    if has_curves:
+        for config in configs:
+            for motion in motions:
+                curve = cells.get(config, {}).get(motion, {}).get("disc_loss_curve") or {}
+                if curve.get("step"):
+                    loss_axis.plot(curve["step"], [_number(v) for v in curve["mean"]], styles.get(motion, "-"), color=colors.get(config, "k"))
+        handles = [Line2D([], [], color=colors.get(c, "k"), label=label(c)) for c in configs]
+        handles += [Line2D([], [], color="k", linestyle=styles.get(m, "-"), label=m) for m in motions]
+        loss_axis.legend(handles=handles, ncol=3, **legend_below)
+        loss_axis.set(title="Discriminator loss (mean over seeds)", xlabel="environment steps", ylabel="BCE loss")
+    else:
+        dots(loss_axis, "disc_loss")
+        loss_axis.legend(ncol=3, **legend_below)
+        loss_axis.set(title="Final discriminator loss (the curves are not in this summary.json)", ylabel="BCE loss")
+
+    dots(pose_axis, "pose_error")
+    pose_axis.legend(ncol=3, **legend_below)
+    pose_axis.set(title="Final pose error (axis spans the values, not 0)", ylabel="pose error")
+
+    for config in configs:
+        values = [stat(config, motion, "reward") for motion in motions]
+        x = positions + offsets[config]
+        reward_axis.bar(x, [v[0] for v in values], width, color=colors.get(config, "k"), label=label(config))
+        spread = [(xi, v) for xi, v in zip(x, values) if v[2] > 1 and math.isfinite(v[1])]
+        if spread:
+            reward_axis.errorbar([s[0] for s in spread], [s[1][0] for s in spread], yerr=[s[1][1] for s in spread],
+                                 fmt="none", ecolor="k", capsize=2, elinewidth=0.8)  # fmt: skip
     for index, motion in enumerate(motions):
-        base = cells.get("run0", {}).get(motion, {}).get("reward")
-        if base and math.isfinite(base["mean"]):
-            reward_axis.hlines(base["mean"], index - 0.45, index + 0.45, colors="k", linestyles="dashed",
+        base = stat("run0", motion, "reward")[0]
+        if math.isfinite(base):
+            reward_axis.hlines(base, index - 0.45, index + 0.45, colors="k", linestyles="dashed",
                                label="Run 0 (baseline)" if index == 0 else None)  # fmt: skip
-    pose_axis.set_ylabel("pose error")
-    reward_axis.set_ylabel("mean D per step")
-    top = reward_axis.get_ylim()[1]
-    reward_axis.set_ylim(0.0, 1.3 * top)  # room for the legend above the bars
-    reward_axis.legend(fontsize=8, ncol=3, loc="upper center")
-    figure.tight_layout()
+    reward_axis.set_xticks(positions, motions)
+    reward_axis.set(title="Mean discriminator reward (D per step; from 0)", ylabel="mean D per step")
+    reward_axis.legend(ncol=5, **{**legend_below, "bbox_to_anchor": (0.5, -0.08)})
+    figure.suptitle(figure_title(summary, configs, motions), fontsize=11, color="firebrick" if summary.get("quick") else "k")
     figure.savefig(out_path, dpi=110)
     plt.close(figure)
     return out_path
 
 
+# ---------------------------------------------------------------------- provenance
+PROVENANCE_FILE = "PROVENANCE.md"
+REPO_ROOT = Path(__file__).resolve().parent.parent
+PACKAGES: tuple[str, ...] = ("sb3-tempo", "torch", "stable-baselines3", "gymnasium", "mujoco", "dm-control", "numpy", "ray")
+
+
+def _git(*args: str) -> str | None:
+    try:
+        done = subprocess.run(["git", "-C", str(REPO_ROOT), *args], capture_output=True, text=True, timeout=10)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return done.stdout.strip() if done.returncode == 0 else None
+
+
+def collect_provenance(argv: Sequence[str], started: float, backend: str, workers: int) -> dict[str, Any]:
+    """What made a study: command, commit, machine, time and package versions (plain values).
+
+    :param argv: the command's arguments (without the program).
+    :param started: ``time.time()`` when the study began.
+    :param backend: ``"local"`` or ``"ray"``.
+    :param workers: local worker processes.
+    """
+    from importlib import metadata
+
+    versions = {"python": platform.python_version()}
+    for name in PACKAGES:
+        try:
+            versions[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            pass
+    cpu = next((line.split(":", 1)[1].strip() for line in _read_lines("/proc/cpuinfo") if line.startswith("model name")), platform.processor())
+    memory = next((int(line.split()[1]) / 2**20 for line in _read_lines("/proc/meminfo") if line.startswith("MemTotal")), None)
+    dirty = _git("status", "--porcelain", "--untracked-files=no")
+    return {
+        "command": "python benchmarks/paper.py " + " ".join(argv),
+        "commit": _git("rev-parse", "HEAD"),
+        "uncommitted_changes": bool(dirty) if dirty is not None else None,
+        "backend": backend if backend == "local" else f"ray ({os.environ.get('RAY_ADDRESS') or 'a Ray started on this machine'})",
+        "workers": workers if backend == "local" else None,
+        "machine": {"host": socket.gethostname(), "platform": platform.platform(), "cpu": cpu, "cores": os.cpu_count(),
+                    "memory_gib": None if memory is None else round(memory, 1)},  # fmt: skip
+        "started_utc": time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime(started)),
+        "finished_utc": time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime()),
+        "packages": versions,
+    }
+
+
+def _read_lines(path: str) -> list[str]:
+    try:
+        return Path(path).read_text().splitlines()
+    except OSError:
+        return []
+
+
+def write_provenance(summary: dict[str, Any], jobs: Sequence[TrainingJob]) -> str:
+    """``PROVENANCE.md`` from ``summary["provenance"]`` (:func:`collect_provenance`) and the jobs."""
+    info = summary["provenance"]
+    job = jobs[0] if jobs else None
+    commit = info["commit"] or "unknown (not a git checkout)"
+    changes = " with uncommitted changes" if info["uncommitted_changes"] else ""
+    machine = info["machine"]
+    lines = [
+        "# How these results were made",
+        "",
+        "Written by `benchmarks/paper.py` at the end of the study (`--replot` keeps this record).",
+        "",
+        f"- Command (from the repository root): `{info['command']}`",
+        f"- Code: commit `{commit}`{changes}",
+        f"- Backend: {info['backend']}" + (f", {info['workers']} worker process(es)" if info.get("workers") else ""),
+        f"- Jobs: {len(jobs)} ({len(summary.get('ran', []))} ran, {len(summary.get('skipped', []))} finished before and "
+        f"skipped, {len(summary.get('failed', {}))} failed, {len(summary.get('busy', {}))} left to another process)",
+        f"- Seeds: {', '.join(map(str, study_seeds(summary))) or '–'}"
+        + ("; **--quick**: a smoke test, not the study's results" if summary.get("quick") else ""),
+    ]
+    if job is not None:
+        lines.append(
+            f"- Per run: {job.total_timesteps:,} steps, PPO n_steps {job.n_steps}, {job.n_epochs} epochs, batch {job.batch_size}; "
+            f"discriminator hidden {list(job.disc_hidden) if job.disc_hidden else 'the configuration’s (1024, 1024)'}, "
+            f"warm start {job.warm_start if job.warm_start is not None else 'the configuration’s'}, "
+            f"scoring {job.score_dtype or 'the configuration’s (auto)'}; {job.torch_threads} torch thread(s) per job"
+        )
+    lines += [
+        f"- Machine: {machine['host']}, {machine['platform']}, {machine['cpu']}, {machine['cores']} cores, "
+        f"{machine['memory_gib']} GiB",
+        f"- Time: {info['started_utc']} – {info['finished_utc']} UTC ({summary.get('study_wall_time_s', math.nan):.0f} s)",
+        "- Packages: " + ", ".join(f"{name} {version}" for name, version in info["packages"].items()),
+        "",
+    ]
+    return "\n".join(lines)
+
+
+REPLOT_HEADING = "## Re-plotted"
+
+
+def replot_note(provenance: str, argv: Sequence[str]) -> str:
+    """``provenance`` with its re-plot section (what ``--replot`` redrew, when, at which commit) replaced."""
+    kept = provenance.split(REPLOT_HEADING)[0].rstrip() + "\n\n" if provenance.strip() else ""
+    commit = (_git("rev-parse", "--short", "HEAD") or "unknown")
+    return kept + "\n".join([
+        REPLOT_HEADING,
+        "",
+        f"`figure1.png` and `table.md` were redrawn from this folder's `summary.json`, without training, by "
+        f"`python benchmarks/paper.py {' '.join(argv)}` at commit `{commit}`, {time.strftime('%Y-%m-%d %H:%M', time.gmtime())} UTC.",
+        "",
+    ])  # fmt: skip
+
+
 # ---------------------------------------------------------------------- command line
+class UsageError(Exception):
+    """A bad flag or setting, reported as one line."""
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """An argument parser whose errors are one line (``paper.py: error: ...``), exit status 2."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
+
+
+def positive_int(text: str) -> int:
+    """``argparse`` type: an integer of at least 1."""
+    return _int_at_least(text, 1, "a positive integer")
+
+
+def non_negative_int(text: str) -> int:
+    """``argparse`` type: an integer of at least 0."""
+    return _int_at_least(text, 0, "an integer of at least 0")
+
+
+def _int_at_least(text: str, low: int, what: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
+    if value < low:
+        raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}")
+    return value
+
+
 def make_backend(name: str, workers: int) -> Backend:
     if name == "local":
         return LocalBackend(workers)
     if name == "ray":
         return RayBackend()
-    raise ValueError(f"--backend: expected 'local' or 'ray', got {name!r}")
+    raise UsageError(f"--backend: expected 'local' or 'ray', got {name!r}")
 
 
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--configs", nargs="+", choices=list(ALL_CONFIGS), default=list(CONFIGS))
-    parser.add_argument("--motions", nargs="+", choices=list(MOTIONS), default=list(MOTIONS))
-    parser.add_argument("--seeds", nargs="+", type=int, default=None, help="default 0 1 2 (--quick: 0)")
-    parser.add_argument("--steps", type=int, default=None, help="steps per run (default 10,000; --quick: 384)")
-    parser.add_argument("--n-steps", type=int, default=None, help="PPO rollout length (default 2048; --quick: 128)")
-    parser.add_argument("--n-epochs", type=int, default=None, help="PPO epochs (default 10; --quick: 2)")
-    parser.add_argument("--warm-start", type=int, default=None, help="discriminator warm start (default: the config's 300; --quick: 100)")
-    parser.add_argument("--disc-hidden", type=int, nargs="+", default=None, help="discriminator hidden sizes (default 1024 1024)")
+    parser = OneLineParser(prog="paper.py", description=__doc__.splitlines()[0])
+    parser.add_argument("--configs", nargs="+", choices=list(ALL_CONFIGS), default=None,
+                        help=f"default {' '.join(CONFIGS)} (--replot: the summary's)")  # fmt: skip
+    parser.add_argument("--motions", nargs="+", choices=list(MOTIONS), default=None, help="default walk jog run (--replot: the summary's)")
+    parser.add_argument("--seeds", nargs="+", type=non_negative_int, default=None, help="default 0 1 2 (--quick: 0)")
+    parser.add_argument("--steps", type=positive_int, default=None, help="steps per run (default 10,000; --quick: 384)")
+    parser.add_argument("--n-steps", type=positive_int, default=None, help="PPO rollout length (default 2048; --quick: 128)")
+    parser.add_argument("--n-epochs", type=positive_int, default=None, help="PPO epochs (default 10; --quick: 2)")
+    parser.add_argument("--warm-start", type=non_negative_int, default=None,
+                        help="discriminator warm start (default: the config's 300; --quick: 100)")  # fmt: skip
+    parser.add_argument("--disc-hidden", type=positive_int, nargs="+", default=None, help="discriminator hidden sizes (default 1024 1024)")
     parser.add_argument(
         "--score-dtype", choices=SCORE_DTYPES, default=None,
         help="rollout scoring precision (default: the configuration's 'auto'; the committed results used float32)",
-    )
-    parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="parallel worker processes (local backend)")
-    parser.add_argument("--backend", choices=("local", "ray"), default="local")
-    parser.add_argument("--out", type=Path, default=DEFAULT_OUT)
+    )  # fmt: skip
+    parser.add_argument("--workers", type=positive_int, default=os.cpu_count() or 1,
+                        help="parallel worker processes (local backend; default: the number of cores)")  # fmt: skip
+    parser.add_argument("--backend", choices=("local", "ray"), default="local", help="where jobs run (default local; ray: RAY_ADDRESS)")
+    parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help="results folder (default benchmarks/results/paper)")
     parser.add_argument("--quick", action="store_true", help="384 steps, one seed, 128-step rollouts: a few minutes")
     parser.add_argument("--force", action="store_true", help="rerun finished runs too")
+    parser.add_argument("--replot", action="store_true",
+                        help="train nothing: redraw table.md and figure1.png from --out's summary.json")  # fmt: skip
     parser.add_argument("--no-figure", action="store_true")
     parser.add_argument("--json", action="store_true", help="print summary.json to stdout")
     return parser.parse_args(argv)
 
 
+def replot(args: argparse.Namespace, argv: Sequence[str]) -> dict[str, Any]:
+    """``--replot``: redraw ``table.md`` and ``figure1.png`` from ``summary.json``; note it in ``PROVENANCE.md``."""
+    out = Path(args.out)
+    try:
+        summary = json.loads((out / "summary.json").read_text())
+    except FileNotFoundError:
+        raise UsageError(f"--replot: no summary.json in {out} (run the study first)") from None
+    except ValueError as exc:
+        raise UsageError(f"--replot: {out / 'summary.json'} is not JSON: {exc}") from None
+    configs = args.configs or [c for c in ALL_CONFIGS if c in summary["cells"]]
+    motions = args.motions or [m for m in MOTIONS if any(m in by_motion for by_motion in summary["cells"].values())]
+    _write_atomic(out / "table.md", write_table(summary, configs, motions))
+    if not args.no_figure:
+        write_figure(summary, out / "figure1.png", configs, motions)
+    provenance = out / PROVENANCE_FILE
+    _write_atomic(provenance, replot_note(provenance.read_text() if provenance.is_file() else "", argv))
+    return summary
+
+
 def main(argv: Sequence[str] | None = None, backend: Backend | None = None) -> dict[str, Any]:
+    """Run (or resume) the study and write its outputs; return the summary (NaN where a value is missing).
+
+    :param argv: command-line arguments (default ``sys.argv[1:]``).
+    :param backend: where jobs run (default: from ``--backend``/``--workers``).
+    """
+    argv = list(sys.argv[1:] if argv is None else argv)
     args = parse_args(argv)
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out: {out} is a file, not a folder")
+    if args.replot:
+        return replot(args, argv)
     defaults = QUICK if args.quick else dict(steps=10_000, n_steps=2048, n_epochs=10, warm_start=None, seeds=[0, 1, 2])
     pick = lambda value, key: defaults[key] if value is None else value  # noqa: E731
     job_kwargs: dict[str, Any] = dict(
@@ -597,29 +1072,51 @@ def main(argv: Sequence[str] | None = None, backend: Backend | None = None) -> d
         disc_hidden=tuple(args.disc_hidden) if args.disc_hidden else None,
         score_dtype=args.score_dtype,
     )
-    jobs = plan_jobs(args.configs, args.motions, pick(args.seeds, "seeds"), **job_kwargs)
-    out = Path(args.out)
+    configs, motions = args.configs or list(CONFIGS), args.motions or list(MOTIONS)
+    jobs = plan_jobs(configs, motions, pick(args.seeds, "seeds"), **job_kwargs)
     out.mkdir(parents=True, exist_ok=True)
     log = (lambda message: print(message, file=sys.stderr)) if args.json else print
     backend = backend if backend is not None else make_backend(args.backend, args.workers)
     log(f"{len(jobs)} job(s) -> {out}")
-    started = time.perf_counter()
+    started, started_at = time.perf_counter(), time.time()
     status = run_study(jobs, out, backend, force=args.force, log=log)
     summary = summarize(jobs, out)
     summary.update(status)
+    summary["quick"] = bool(args.quick)
     summary["study_wall_time_s"] = time.perf_counter() - started
-    _write_atomic(out / "summary.json", json.dumps(summary, indent=1, allow_nan=True))
-    table = write_table(summary, args.configs, args.motions)
+    summary["provenance"] = collect_provenance(argv, started_at, args.backend, args.workers)
+    _write_atomic(out / "summary.json", dumps(summary))
+    table = write_table(summary, configs, motions)
     _write_atomic(out / "table.md", table)
+    _write_atomic(out / PROVENANCE_FILE, write_provenance(summary, jobs))
     if not args.no_figure:
-        write_figure(jobs, summary, out / "figure1.png")
+        write_figure(summary, out / "figure1.png", configs, motions)
     if args.json:
-        print(json.dumps(summary, indent=1))
+        print(dumps(summary))
     else:
         print(table)
     return summary
 
 
+def _exit_on_signal(signum: int, frame: Any) -> None:
+    raise SystemExit(128 + signum)  # unwinds through the backends, which stop their workers
+
+
+def cli(argv: Sequence[str] | None = None) -> int:
+    """The command: :func:`main` with one-line errors and exit statuses (0 done, 1 runs failed
+    or left to another process, 2 bad usage, 130 interrupted); SIGTERM/SIGHUP stop the workers."""
+    for signum in (signal.SIGTERM, signal.SIGHUP):
+        signal.signal(signum, _exit_on_signal)
+    try:
+        summary = main(argv)
+    except KeyboardInterrupt:
+        print("paper.py: interrupted; finished runs are kept, rerun to go on", file=sys.stderr)
+        return 130
+    except (UsageError, ImportError, ConnectionError, ValueError, OSError) as exc:
+        print(f"paper.py: error: {exc}", file=sys.stderr)
+        return 2
+    return 1 if summary.get("failed") or summary.get("busy") else 0
+
+
 if __name__ == "__main__":
-    summary = main()
-    sys.exit(1 if summary["failed"] else 0)
+    sys.exit(cli())

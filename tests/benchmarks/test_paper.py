@@ -1,4 +1,7 @@
-"""benchmarks/paper.py: job plan, run folders and resuming, failures, Ray dispatch, summary/table/figure, --quick."""
+"""benchmarks/paper.py: job plan, run folders and resuming, claims, failures, flags, summary/table/figure/provenance, --replot, --quick.
+
+Real Ray: tests/benchmarks/test_ray_backend.py; kills: tests/benchmarks/test_paper_faults.py.
+"""
 
 from __future__ import annotations
 
@@ -135,70 +138,13 @@ def test_study_stores_runs_resumes_and_reports_failures(tmp_path):
     assert "| Run 1: fixed 30 | 0.600 ± 0.000 | 0.87 |" in table
     assert "| Run 1: fixed 30 | +50.0% | +61.1% |" in table
     assert "sum or rescaled" in table  # the metric definition that differs from the paper's
-    figure = paper.write_figure(jobs, summary, tmp_path / "figure1.png")
+    figure = paper.write_figure(summary, tmp_path / "figure1.png")
     assert Image.open(figure).size[0] > 800
-
-
-class FakeRay:
-    """Stands in for the ``ray`` module: tasks run when ray.get asks for them."""
-
-    def __init__(self, crash_config: str | None = None) -> None:
-        self.initialized = False
-        self.init_address = "unset"
-        self.remote_options: dict[str, Any] = {}
-        self.crash_config = crash_config
-
-    def is_initialized(self) -> bool:
-        return self.initialized
-
-    def init(self, address=None) -> None:
-        self.initialized, self.init_address = True, address
-
-    def remote(self, **options):
-        self.remote_options = options
-
-        def decorate(function):
-            class Task:
-                def remote(self, job):
-                    return FakeObjectRef(function, job)
-
-            return Task()
-
-        return decorate
-
-    def wait(self, refs, num_returns=1):
-        return refs[:num_returns], refs[num_returns:]
-
-    def get(self, ref):
-        if ref.job["config"] == self.crash_config:
-            raise RuntimeError("node died")
-        return ref.function(ref.job)
-
-
-class FakeObjectRef:
-    """Hashable, like Ray's ObjectRef."""
-
-    def __init__(self, function, job) -> None:
-        self.function, self.job = function, job
-
-
-def test_ray_backend_dispatches_every_job_and_reports_a_lost_task(monkeypatch):
-    monkeypatch.setenv("RAY_ADDRESS", "ray://head:10001")
-    fake = FakeRay(crash_config="run4")
-    jobs = [TrainingJob("run0", "run", 0, total_timesteps=100).to_dict(), TrainingJob("run4", "run", 0, total_timesteps=100).to_dict()]
-    monkeypatch.setattr(paper, "run_training_job", lambda job: synthetic_result(job))
-    backend = paper.RayBackend(ray_module=fake)
-    results: list[dict[str, Any]] = []
-    backend.run(jobs, results.append)
-    assert fake.init_address == "ray://head:10001" and fake.remote_options == {"num_cpus": 1}
-    assert [r["job"]["config"] for r in results] == ["run0", "run4"]
-    assert results[0]["status"] == "ok"
-    assert results[1]["status"] == "error" and "node died" in results[1]["error"]
 
 
 def test_ray_backend_without_ray_says_how_to_install(monkeypatch):
     monkeypatch.setitem(sys.modules, "ray", None)
-    with pytest.raises(ImportError, match="pip install 'ray"):
+    with pytest.raises(ImportError, match=r"pip install 'sb3-tempo\[ray\]'"):
         paper.make_backend("ray", 1)
 
 
@@ -222,7 +168,7 @@ def test_quick_study_in_worker_processes_writes_every_output_and_resumes(tmp_pat
     assert metrics["job"]["n_steps"] == 128 and metrics["job"]["disc_hidden"] is None  # the paper's 1024x1024 nets
     last = metrics["rows"][-1]
     assert all(math.isfinite(last[key]) for key in ("reward", "pose_error", "disc_loss", "d_local", "d_global"))
-    assert 0.0 <= last["reward"] <= 1.0 and math.isnan(last["d_amp"])
+    assert 0.0 <= last["reward"] <= 1.0 and last["d_amp"] is None  # strict JSON: a missing value is null
     assert last["reward_neg_log"] >= last["reward"]  # -log(1 - D) >= D step by step
     cell = summary["cells"]["run4"]["run"]
     assert cell["steps_per_s"]["mean"] > 0 and math.isfinite(cell["reward_change_vs_run0_pct"])
@@ -244,3 +190,117 @@ def test_a_worker_that_dies_fails_only_its_own_job():
     paper.LocalBackend(2, target=die_without_result).run(jobs, results.append)
     assert sorted(r["job"]["seed"] for r in results) == [0, 1, 2]
     assert all(r["status"] == "error" and "exited with code 7" in r["error"] for r in results)
+
+
+def strict_json(text: str) -> Any:
+    """Parse ``text`` as strict JSON: a bare NaN/Infinity fails."""
+
+    def refuse(name: str) -> None:
+        raise ValueError(f"not strict JSON: {name}")
+
+    return json.loads(text, parse_constant=refuse)
+
+
+@pytest.mark.parametrize(
+    "flags, message",
+    [
+        (["--workers", "0"], "argument --workers: expected a positive integer, got '0'"),
+        (["--steps", "0"], "argument --steps: expected a positive integer, got '0'"),
+        (["--n-steps", "-5"], "argument --n-steps: expected a positive integer, got '-5'"),
+        (["--seeds", "0", "x"], "argument --seeds: expected an integer of at least 0, got 'x'"),
+        (["--disc-hidden", "0"], "argument --disc-hidden: expected a positive integer, got '0'"),
+        (["--warm-start", "-1"], "argument --warm-start: expected an integer of at least 0, got '-1'"),
+    ],
+)
+def test_bad_flags_are_one_line_errors(flags, message, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        paper.parse_args(flags)
+    err = capsys.readouterr().err
+    assert exit_info.value.code == 2 and err.count("\n") == 1 and message in err and "Traceback" not in err
+
+
+def test_the_command_reports_bad_settings_in_one_line(tmp_path, capsys):
+    (tmp_path / "file").write_text("")
+    handlers = {signum: paper.signal.getsignal(signum) for signum in (paper.signal.SIGTERM, paper.signal.SIGHUP)}
+    try:
+        assert paper.cli(["--out", str(tmp_path / "file")]) == 2
+        assert capsys.readouterr().err == f"paper.py: error: --out: {tmp_path / 'file'} is a file, not a folder\n"
+        assert paper.cli(["--replot", "--out", str(tmp_path)]) == 2
+        assert "--replot: no summary.json in" in capsys.readouterr().err
+    finally:
+        for signum, handler in handlers.items():
+            paper.signal.signal(signum, handler)
+
+
+def test_a_job_claimed_by_a_live_process_is_left_to_it_and_a_dead_owners_claim_is_taken_over(tmp_path):
+    jobs = paper.plan_jobs(["run0"], ["run"], [0, 1], total_timesteps=200)
+    held = paper.claim_run(tmp_path, jobs[0])  # another live owner (a second lock in this process conflicts too)
+    assert held is not None and paper.claim_run(tmp_path, jobs[0]) is None
+    logs: list[str] = []
+    backend = FakeBackend()
+    status = paper.run_study(jobs, tmp_path, backend, log=logs.append)
+    assert backend.received == ["run0-run-seed1"] and list(status["busy"]) == ["run0-run-seed0"]
+    assert f"pid {os.getpid()}" in status["busy"]["run0-run-seed0"] and any("left to it" in line for line in logs)
+    assert not (paper.run_dir(tmp_path, jobs[1]) / paper.CLAIM_FILE).exists()  # released once stored
+    # The owner dies: its lock goes with it, the file still names it; the next call takes the job over.
+    os.close(held.fd)
+    claim_file = paper.run_dir(tmp_path, jobs[0]) / paper.CLAIM_FILE
+    assert paper.claim_owner(claim_file)["pid"] == os.getpid()
+    again = FakeBackend()
+    status = paper.run_study(jobs, tmp_path, again, log=logs.append)
+    assert again.received == ["run0-run-seed0"] and status["busy"] == {} and status["skipped"] == ["run0-run-seed1"]
+    assert any("taking over the claim of pid" in line for line in logs) and not claim_file.exists()
+
+
+def test_outputs_are_strict_json_with_provenance_and_replot_redraws_them(tmp_path, capsys):
+    argv = ["--configs", "run0", "run1", "--motions", "run", "--seeds", "0", "1", "--steps", "300", "--out", str(tmp_path)]
+    summary = paper.main(argv, backend=FakeBackend(rewards={"run0": 0.4, "run1": 0.6}))
+    assert math.isnan(summary["cells"]["run0"]["run"]["reward_neg_log"]["mean"])  # in memory: NaN (not recorded)
+    stored = strict_json((tmp_path / "summary.json").read_text())
+    assert stored["cells"]["run0"]["run"]["reward_neg_log"]["mean"] is None and stored["quick"] is False
+    assert stored["cells"]["run1"]["run"]["disc_loss_curve"]["step"] == [100, 200, 300]
+    metrics = strict_json((tmp_path / "runs" / "run1-run-seed0" / "metrics.json").read_text())
+    assert metrics["rows"][0]["d_amp"] is None and metrics["final"]["d_amp"] is None
+    strict_json((tmp_path / "runs" / "run1-run-seed0" / "done.json").read_text())
+    provenance = (tmp_path / "PROVENANCE.md").read_text()
+    for needle in ("python benchmarks/paper.py --configs run0 run1", "commit `", "Seeds: 0, 1", "300 steps", "Machine:", "UTC", "torch "):
+        assert needle in provenance, needle
+    assert summary["provenance"]["packages"]["sb3-tempo"]
+    # --replot: the same table from summary.json alone (no runs/), the figure redrawn, the record kept.
+    import shutil
+
+    shutil.rmtree(tmp_path / "runs")
+    table = (tmp_path / "table.md").read_text()
+    (tmp_path / "table.md").unlink()
+    (tmp_path / "figure1.png").unlink()
+    capsys.readouterr()
+    paper.main(["--replot", "--out", str(tmp_path)])
+    assert (tmp_path / "table.md").read_text() == table and (tmp_path / "figure1.png").is_file()
+    replotted = (tmp_path / "PROVENANCE.md").read_text()
+    assert replotted.startswith(provenance.rstrip()) and replotted.count(paper.REPLOT_HEADING) == 1
+    paper.main(["--replot", "--out", str(tmp_path)])  # a second re-plot replaces the note
+    assert (tmp_path / "PROVENANCE.md").read_text().count(paper.REPLOT_HEADING) == 1
+
+
+def test_figure_title_states_seeds_error_bars_and_quick():
+    summary = {"cells": {"run0": {"run": {"seeds": [0, 1, 2]}}}, "total_timesteps": [10000]}
+    title = paper.figure_title(summary, ["run0"], ["run"])
+    assert "seeds 0, 1, 2 (mean ± std over 3 seeds)" in title and "10,000 steps" in title and "QUICK" not in title
+    one = paper.figure_title({**summary, "cells": {"run0": {"run": {"seeds": [0]}}}, "quick": True}, ["run0"], ["run"])
+    assert one.startswith("QUICK RUN (--quick)") and "seed 0 (one seed: no error bars)" in one
+
+
+def test_error_bars_only_for_cells_with_more_than_one_seed(tmp_path, monkeypatch):
+    import matplotlib.axes
+
+    calls: list[int] = []
+    original = matplotlib.axes.Axes.errorbar
+    monkeypatch.setattr(matplotlib.axes.Axes, "errorbar", lambda self, x, *a, **k: calls.append(len(x)) or original(self, x, *a, **k))
+    jobs = paper.plan_jobs(["run0", "run1"], ["run"], [0], total_timesteps=300)
+    paper.run_study(jobs, tmp_path, FakeBackend(), log=lambda _: None)
+    paper.write_figure(paper.summarize(jobs, tmp_path), tmp_path / "one.png")
+    assert calls == []
+    jobs = paper.plan_jobs(["run0", "run1"], ["run"], [0, 1], total_timesteps=300)
+    paper.run_study(jobs, tmp_path, FakeBackend(), log=lambda _: None)
+    paper.write_figure(paper.summarize(jobs, tmp_path), tmp_path / "two.png")
+    assert calls and all(n == 1 for n in calls)
