@@ -119,10 +119,45 @@ def find_tempo_wrapper(env: gym.Env) -> "TempoRewardWrapper":
     raise ValueError(f"env: no TempoRewardWrapper found in {env}; wrap the env with TempoRewardWrapper(env)")
 
 
+#: What a VecEnv of envs without a TempoRewardWrapper is told.
+NOT_WRAPPED = (
+    "its envs are not wrapped with TempoRewardWrapper; build each as TempoRewardWrapper(env, config) "
+    "(e.g. make_vec_env(..., wrapper_class=TempoRewardWrapper, wrapper_kwargs={'config': ...}))"
+)
+
+
+def has_tempo_envs(env: VecEnv, method: str = "tempo_spec") -> bool:
+    """Whether ``env``'s envs answer ``method`` (a TempoRewardWrapper method), asked without calling it:
+    a ``SubprocVecEnv`` worker asked for a missing method dies with a traceback and leaves an empty
+    ``EOFError``. A VecEnv wrapper with its own ``env_method`` (e.g. ``TempoWarpRecorder``) answers itself.
+
+    :param env: the VecEnv.
+    :param method: the method to look for.
+    """
+    current = env
+    while isinstance(current, VecEnvWrapper):
+        if type(current).env_method is not VecEnvWrapper.env_method:
+            return True
+        current = current.venv
+    return bool(current.has_attr(method))
+
+
+def require_tempo_envs(env: VecEnv, who: str = "env", method: str = "tempo_spec") -> None:
+    """Raise a one-line ``ValueError`` (``who: its envs are not wrapped...``) unless ``env``'s envs are TempoRewardWrapper-wrapped.
+
+    :param env: the VecEnv.
+    :param who: how the message names it (e.g. ``"the model's env"``).
+    :param method: the method the caller needs.
+    """
+    if not has_tempo_envs(env, method):
+        raise ValueError(f"{who}: {NOT_WRAPPED}")
+
+
 def tempo_specs(env: gym.Env | VecEnv) -> list[dict[str, Any]]:
     """Return every env's :meth:`TempoRewardWrapper.tempo_spec` (one per sub-env of a VecEnv),
     after checking that they share :data:`SHARED_SPEC_KEYS`."""
     if isinstance(env, VecEnv):
+        require_tempo_envs(env)
         try:
             specs = list(env.env_method("tempo_spec"))
         except AttributeError as exc:

@@ -6,12 +6,21 @@
 * :class:`RolloutRecorder`, :class:`StepRecord` (:mod:`.recorder`): what each step leaves;
 * :class:`RolloutRelabeler`, :class:`StepRelabeler` (:mod:`.relabel`): the two reward paths;
 * :class:`TempoMetrics` (:mod:`.metrics`): the logged rows and the ``add_metric`` hook;
-* :mod:`.checkpoint`: ``tempo.pt`` files, :class:`TempoCheckpointCallback`;
+* :mod:`.checkpoint`: ``tempo.pt`` files (checksummed, atomic), :class:`TempoCheckpointCallback`,
+  :func:`latest_checkpoint`, :func:`resume_training`;
 * :class:`PolicyReplayBuffer` (:mod:`.replay_buffer`).
 """
 
 from sb3_tempo.training.callback import TempoCallback
-from sb3_tempo.training.checkpoint import CHECKPOINT_FORMAT, TempoCheckpointCallback, load_discriminator, load_tempo_file
+from sb3_tempo.training.checkpoint import (
+    CHECKPOINT_FORMAT,
+    Checkpoint,
+    TempoCheckpointCallback,
+    latest_checkpoint,
+    load_discriminator,
+    load_tempo_file,
+    resume_training,
+)
 from sb3_tempo.training.metrics import LOG_KEYS, TempoMetrics, level_log_keys
 from sb3_tempo.training.recorder import RolloutRecorder, StepRecord
 from sb3_tempo.training.relabel import RolloutRelabeler, StepRelabeler
@@ -20,6 +29,7 @@ from sb3_tempo.training.trainer import DiscriminatorTrainer
 
 __all__ = [
     "CHECKPOINT_FORMAT",
+    "Checkpoint",
     "LOG_KEYS",
     "DiscriminatorTrainer",
     "PolicyReplayBuffer",
@@ -30,7 +40,9 @@ __all__ = [
     "TempoCallback",
     "TempoCheckpointCallback",
     "TempoMetrics",
+    "latest_checkpoint",
     "level_log_keys",
     "load_discriminator",
     "load_tempo_file",
+    "resume_training",
 ]

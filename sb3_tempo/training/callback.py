@@ -32,6 +32,7 @@ from sb3_tempo.training.recorder import RolloutRecorder, StepRecord
 from sb3_tempo.training.relabel import Relabeler, choose_relabeler
 from sb3_tempo.training.setup import build_for_setup, resolve_setup
 from sb3_tempo.training.trainer import DiscriminatorTrainer
+from sb3_tempo.wrapper import require_tempo_envs
 
 
 class TempoCallback(BaseCallback):
@@ -47,7 +48,8 @@ class TempoCallback(BaseCallback):
     :param motions: reference clips (names, paths or clips); default: the envs' own.
     :param device: torch device of the discriminator.
     :param seed: seed of the sampling generator (default: random).
-    :param save_buffer: include the replay buffer in :meth:`save` files.
+    :param save_buffer: include the replay buffer in :meth:`save` files (default; a full
+        1e5-frame buffer adds about 51 MB), so a resumed run trains on what it had gathered.
     :param log_interval: record metrics every this many env steps (the paper: 100).
     :param background_training: on the batched path, run the updates in a thread while SB3
         trains the policy and collects the next rollout (same result as in line).
@@ -64,7 +66,7 @@ class TempoCallback(BaseCallback):
         motions: Sequence[str | os.PathLike | MotionClip] | None = None,
         device: str | torch.device = "cpu",
         seed: int | None = None,
-        save_buffer: bool = False,
+        save_buffer: bool = True,
         log_interval: int = 100,
         background_training: bool = True,
         verbose: int = 0,
@@ -135,6 +137,7 @@ class TempoCallback(BaseCallback):
         env = self.training_env
         if self.trainer is None:  # created without an env (e.g. by rl-zoo3): use the model's
             self._build(env)
+        require_tempo_envs(env, "the model's env", "tempo_history")  # one line, not an AttributeError at training start
         if env.num_envs != self.n_envs:
             raise ValueError(
                 f"env: the model's env has {env.num_envs} envs but TempoCallback was built for {self.n_envs}; "
@@ -236,9 +239,20 @@ class TempoCallback(BaseCallback):
             return save_inference_state(path, trainer, self.config, self.motion_type, self.control_dt)
         return save_training_state(path, trainer, self.config, self.motion_type, self.control_dt, self.save_buffer)
 
-    def load(self, path: str | os.PathLike) -> None:
-        """Restore a :meth:`save` file (also of older versions) written for the same discriminator;
-        a ``ValueError`` names what differs."""
+    def load(self, path: str | os.PathLike, use_file_config: bool = False) -> None:
+        """Restore a :meth:`save` file (also of older versions) written for the same discriminator
+        and configuration; a ``ValueError`` names what differs, and nothing is replaced when any
+        part does not fit (call it before ``learn``).
+
+        :param use_file_config: take the file's configuration (``disc_lr``, ``disc_batch_size``,
+            ``replay_capacity``, ``warm_start``...) instead of refusing a file saved with other
+            settings; :attr:`config` then is the file's. The discriminator and reward fields must match.
+        """
         trainer = self._trainer("load")
         self.finish_training()
-        load_training_state(path, trainer)
+        before = self.config
+        self.config = load_training_state(path, trainer, use_file_config)
+        if self.config is not before:
+            if self.discriminator_updates == before.disc_updates:  # it followed the config, not an argument
+                self.discriminator_updates = trainer.updates = self.config.disc_updates
+            self.score_dtype = resolve_score_dtype(self.config.score_dtype, self.device)

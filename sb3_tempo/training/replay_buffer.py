@@ -1,13 +1,20 @@
 """A replay buffer of policy frames that serves state windows by index.
 
-Every frame is stored ONCE, in a per-environment ring, together with the position where
-its episode starts; a window is gathered at sampling time from the frame and its
+Every frame is stored ONCE, in a per-environment ring of rows, together with the position
+where its episode starts; a window is gathered at sampling time from the frame and its
 predecessors in the same episode. Memory therefore does not grow with the window size.
 
 Episode starts: :meth:`PolicyReplayBuffer.start_episode` stores *history* rows (the
 reference frames before the reset, then the reset state) that are never sampled as window
 ends but fill the start of windows ending in the episode's first frames, so that a
 discriminator sees a full window from the first step on.
+
+Capacity counts POLICY frames: the buffer keeps the newest ``capacity // n_envs`` policy
+frames of each env, and the history rows their windows need come on top. The ring starts
+with one row per policy frame and grows (by an eighth or more, never shrinking) when a new
+row would overwrite a row a kept frame still needs, up to ``max_rows``: short episodes
+cost ``max_window`` extra rows each (13-step episodes with 34-frame windows: about 3.6 rows
+per kept frame).
 
 Many clips: each episode remembers the index of the reference clip it followed
 (``start_episode(..., clip_index=i)``), and ``sample_windows(..., return_clip_indices=True)``
@@ -22,25 +29,30 @@ from typing import Any
 import numpy as np
 
 _MAX_CLIP_INDEX = np.iinfo(np.int16).max
+#: Default bound on stored rows per kept policy frame (history included), see ``max_rows``.
+DEFAULT_MAX_ROWS_PER_FRAME = 8
 
 
 class PolicyReplayBuffer:
     """Per-environment ring buffers of state rows with episode boundaries.
 
-    A frame at absolute position ``a`` (count of rows ever written to its env) lives in slot
-    ``a % env_capacity``. The window ending at ``a`` is rows ``a - max_window + 1 ... a``,
-    each clamped to the first stored row of ``a``'s episode: windows never cross an episode
+    A row at absolute position ``a`` (count of rows ever written to its env) lives in slot
+    ``a % rows``. The window ending at ``a`` is rows ``a - max_window + 1 ... a``, each
+    clamped to the first stored row of ``a``'s episode: windows never cross an episode
     boundary. With ``max_window`` history rows (the usual case) no clamping happens; with
-    fewer, the earliest history row is repeated. A frame is *sampleable* while it is a policy
-    frame (added with :meth:`add` / :meth:`add_env`, not a history row) and every row its
-    window needs is still stored (not overwritten by the ring).
+    fewer, the earliest history row is repeated. A frame is *sampleable* while it is one of
+    its env's newest ``env_capacity`` policy frames (added with :meth:`add` / :meth:`add_env`,
+    not a history row) and every row its window needs is still stored.
 
-    :param capacity: total number of stored rows (history included), split evenly across
+    :param capacity: policy frames kept (history rows do not count), split evenly across
         environments (``capacity // n_envs`` each; the remainder is unused).
     :param max_window: frames per sampled window.
     :param n_envs: number of environments that write frames.
     :param warm_start: sampleable frames needed before :attr:`ready` is true.
     :param state_size: floats per state row.
+    :param max_rows: most rows stored (policy and history), all envs together; default
+        ``8 * capacity``. Past it the oldest rows are overwritten even if kept frames need them
+        (then fewer than ``capacity`` frames are sampleable: only with episodes of a few steps).
     """
 
     def __init__(
@@ -50,6 +62,7 @@ class PolicyReplayBuffer:
         n_envs: int = 1,
         warm_start: int = 300,
         state_size: int = 125,
+        max_rows: int | None = None,
     ) -> None:
         for name, value, minimum in (("max_window", max_window, 1), ("n_envs", n_envs, 1), ("state_size", state_size, 1)):
             if int(value) != value or value < minimum:
@@ -58,7 +71,7 @@ class PolicyReplayBuffer:
             raise ValueError(f"warm_start: expected a non-negative integer, got {warm_start!r}")
         if int(capacity) != capacity or capacity // n_envs < max_window:
             raise ValueError(
-                f"capacity: expected at least max_window * n_envs = {max_window * n_envs} rows, got {capacity!r}"
+                f"capacity: expected at least max_window * n_envs = {max_window * n_envs} policy frames, got {capacity!r}"
             )
         self.max_window = int(max_window)
         self.n_envs = int(n_envs)
@@ -66,16 +79,78 @@ class PolicyReplayBuffer:
         self.state_size = int(state_size)
         self.env_capacity = int(capacity) // self.n_envs
         self.capacity = self.env_capacity * self.n_envs
-        self._states = np.zeros((self.n_envs, self.env_capacity, self.state_size), dtype=np.float32)
-        # Absolute position of the first stored row of each slot's episode (its "episode id").
-        self._episode_start = np.full((self.n_envs, self.env_capacity), -1, dtype=np.int64)
-        self._is_policy = np.zeros((self.n_envs, self.env_capacity), dtype=bool)
-        # each row's episode's clip; int16 keeps the bookkeeping at a few bytes per frame
-        self._clip_index = np.zeros((self.n_envs, self.env_capacity), dtype=np.int16)
+        max_rows = DEFAULT_MAX_ROWS_PER_FRAME * self.capacity if max_rows is None else max_rows
+        if int(max_rows) != max_rows or max_rows < self.capacity:
+            raise ValueError(f"max_rows: expected an integer of at least capacity = {self.capacity}, got {max_rows!r}")
+        #: Most rows per env (see ``max_rows``).
+        self.max_env_rows = int(max_rows) // self.n_envs
+        self._allocate(self.env_capacity)
         self._current_clip = np.zeros(self.n_envs, dtype=np.int64)
         self._n_written = np.zeros(self.n_envs, dtype=np.int64)
         self._current_start = np.full(self.n_envs, -1, dtype=np.int64)  # -1: no episode begun
+        # Absolute positions of the kept policy frames: ordinal o (count of policy frames
+        # before it) in slot o % env_capacity; _n_policy counts them.
+        self._policy_pos = np.zeros((self.n_envs, self.env_capacity), dtype=np.int64)
+        self._n_policy = np.zeros(self.n_envs, dtype=np.int64)
         self._sampleable: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # cache
+
+    def _allocate(self, rows: int) -> None:
+        self._rows = int(rows)
+        self._room = 0  # rows that may be written before _make_room checks again
+        self._states = np.zeros((self.n_envs, rows, self.state_size), dtype=np.float32)
+        # Absolute position of the first stored row of each slot's episode (its "episode id").
+        self._episode_start = np.full((self.n_envs, rows), -1, dtype=np.int64)
+        self._is_policy = np.zeros((self.n_envs, rows), dtype=bool)
+        # each row's episode's clip; int16 keeps the bookkeeping at a few bytes per frame
+        self._clip_index = np.zeros((self.n_envs, rows), dtype=np.int16)
+
+    @property
+    def rows(self) -> int:
+        """Rows each env's ring holds now (grows from ``env_capacity`` as histories need)."""
+        return self._rows
+
+    # ------------------------------------------------------------------ ring size
+    def _oldest_kept(self) -> np.ndarray:
+        """Absolute position of each env's oldest kept policy frame (``n_written`` where none)."""
+        n = self._n_policy
+        oldest = self._policy_pos[np.arange(self.n_envs), np.maximum(n - self.env_capacity, 0) % self.env_capacity]
+        return np.where(n > 0, oldest, self._n_written)
+
+    def _make_room(self, new_rows: np.ndarray) -> None:
+        """Grow the rings so that writing ``new_rows[e]`` rows to env ``e`` keeps every row a kept frame
+        (or the current episode's next frames) needs; up to :attr:`max_env_rows`.
+
+        The first needed row never moves back, so after a check the ring has room for
+        ``_room`` more rows per env without checking again.
+        """
+        most = int(new_rows.max())
+        if self._room >= most:
+            self._room -= most
+            return
+        oldest = self._oldest_kept()
+        stored = self._episode_start[np.arange(self.n_envs), oldest % self._rows]
+        # a kept frame not written yet (the one being added) belongs to the current episode
+        episode = np.where(oldest >= self._n_written, self._current_start, stored)
+        first_needed = np.where(self._n_policy > 0, np.maximum(oldest - self.max_window + 1, episode), self._n_written)
+        # the current episode's next frame needs its last max_window - 1 rows
+        last = self._n_written + new_rows - 1
+        current = np.where(self._current_start >= 0, np.maximum(last - self.max_window + 1, self._current_start), last)
+        needed = int(np.max(last + 1 - np.minimum(first_needed, current)))
+        if needed > self._rows and self._rows < self.max_env_rows:
+            self._resize(min(max(needed, self._rows + self._rows // 8), self.max_env_rows))
+        # at max_rows the ring overwrites what it must: nothing left to check
+        self._room = max(self._rows - needed, 0) if self._rows < self.max_env_rows else 1 << 62
+
+    def _resize(self, rows: int) -> None:
+        old = (self._states, self._episode_start, self._is_policy, self._clip_index)
+        old_rows = self._rows
+        self._allocate(rows)
+        for env in range(self.n_envs):
+            written = int(self._n_written[env])
+            positions = np.arange(max(written - min(old_rows, rows), 0), written)
+            for new, previous in zip((self._states, self._episode_start, self._is_policy, self._clip_index), old):
+                new[env, positions % rows] = previous[env, positions % old_rows]
+        self._sampleable = None
 
     # ------------------------------------------------------------------ writing
     def start_episode(self, env_index: int, history: np.ndarray, clip_index: int = 0) -> None:
@@ -89,12 +164,16 @@ class PolicyReplayBuffer:
         env_index = self._check_env_index(env_index)
         if int(clip_index) != clip_index or not 0 <= clip_index <= _MAX_CLIP_INDEX:
             raise ValueError(f"clip_index: expected an integer in [0, {_MAX_CLIP_INDEX}], got {clip_index!r}")
-        self._current_clip[env_index] = int(clip_index)
         history = np.asarray(history, dtype=np.float32)
         if history.ndim != 2 or history.shape[0] < 1 or history.shape[1] != self.state_size:
             raise ValueError(f"history: expected shape (k >= 1, {self.state_size}), got {history.shape}")
         self._check_finite(history, "history")
         history = history[-self.max_window :]
+        self._current_clip[env_index] = int(clip_index)
+        self._current_start[env_index] = -1  # the ended episode's rows are no longer needed for new frames
+        new_rows = np.zeros(self.n_envs, dtype=np.int64)
+        new_rows[env_index] = len(history)
+        self._make_room(new_rows)
         self._current_start[env_index] = self._n_written[env_index]
         for row in history:
             self._write(env_index, row, is_policy=False)
@@ -111,8 +190,10 @@ class PolicyReplayBuffer:
         missing = np.flatnonzero(self._current_start < 0)
         if missing.size:
             raise RuntimeError(f"add: call start_episode(env_index, history) first for env(s) {missing.tolist()}")
-        slots = self._n_written % self.env_capacity
         envs = np.arange(self.n_envs)
+        self._keep_policy(envs)
+        self._make_room(np.ones(self.n_envs, dtype=np.int64))
+        slots = self._n_written % self._rows
         self._states[envs, slots] = states
         self._episode_start[envs, slots] = self._current_start
         self._is_policy[envs, slots] = True
@@ -132,10 +213,19 @@ class PolicyReplayBuffer:
         self._check_finite(state, "state")
         if self._current_start[env_index] < 0:
             raise RuntimeError(f"add_env: call start_episode({env_index}, history) first")
+        self._keep_policy(np.array([env_index]))
+        new_rows = np.zeros(self.n_envs, dtype=np.int64)
+        new_rows[env_index] = 1
+        self._make_room(new_rows)
         self._write(env_index, state, is_policy=True)
 
+    def _keep_policy(self, envs: np.ndarray) -> None:
+        """Record that the next row of each of ``envs`` is a policy frame (before writing it)."""
+        self._policy_pos[envs, self._n_policy[envs] % self.env_capacity] = self._n_written[envs]
+        self._n_policy[envs] += 1
+
     def _write(self, env_index: int, row: np.ndarray, is_policy: bool) -> None:
-        slot = self._n_written[env_index] % self.env_capacity
+        slot = self._n_written[env_index] % self._rows
         self._states[env_index, slot] = row
         self._episode_start[env_index, slot] = self._current_start[env_index]
         self._is_policy[env_index, slot] = is_policy
@@ -148,11 +238,12 @@ class PolicyReplayBuffer:
         """Return (env, absolute position, episode start) of every sampleable frame (cached)."""
         if self._sampleable is None:
             written = self._n_written[:, None]
-            slots = np.arange(self.env_capacity)[None, :]
-            position = written - 1 - (written - 1 - slots) % self.env_capacity  # absolute row in each slot
-            oldest_stored = np.maximum(written - self.env_capacity, 0)
+            slots = np.arange(self._rows)[None, :]
+            position = written - 1 - (written - 1 - slots) % self._rows  # absolute row in each slot
+            oldest_stored = np.maximum(written - self._rows, 0)
             first_needed = np.maximum(position - self.max_window + 1, self._episode_start)
-            ok = (position >= 0) & self._is_policy & (first_needed >= oldest_stored)
+            kept = position >= self._oldest_kept()[:, None]  # one of the env's newest env_capacity policy frames
+            ok = (position >= 0) & self._is_policy & kept & (first_needed >= oldest_stored)
             envs, slot_index = np.nonzero(ok)
             self._sampleable = (envs, position[envs, slot_index], self._episode_start[envs, slot_index])
         return self._sampleable
@@ -175,7 +266,7 @@ class PolicyReplayBuffer:
         picks = rng.integers(0, positions.size, size=int(batch_size))
         offsets = np.arange(self.max_window) - (self.max_window - 1)
         rows = np.maximum(positions[picks, None] + offsets[None, :], starts[picks, None])
-        flat_rows = envs[picks, None] * self.env_capacity + rows % self.env_capacity
+        flat_rows = envs[picks, None] * self._rows + rows % self._rows
         windows = np.take(self._states.reshape(-1, self.state_size), flat_rows, axis=0)
         if return_clip_indices:
             return windows, self._clip_index.reshape(-1)[flat_rows[:, -1]].astype(np.int64)
@@ -192,12 +283,14 @@ class PolicyReplayBuffer:
 
     @property
     def nbytes(self) -> int:
-        """Bytes of storage (states, episode starts, policy flags, counters)."""
+        """Bytes of storage (states, episode starts, policy flags, clips, kept positions, counters)."""
         arrays = (
             self._states,
             self._episode_start,
             self._is_policy,
             self._clip_index,
+            self._policy_pos,
+            self._n_policy,
             self._n_written,
             self._current_start,
             self._current_clip,
@@ -206,7 +299,8 @@ class PolicyReplayBuffer:
 
     @property
     def bytes_per_frame(self) -> float:
-        """:attr:`nbytes` per stored row; does not depend on ``max_window``."""
+        """:attr:`nbytes` per policy frame of capacity; does not depend on ``max_window`` until
+        histories make the ring grow (:attr:`rows`)."""
         return self.nbytes / self.capacity
 
     # ------------------------------------------------------------------ saving
@@ -218,6 +312,7 @@ class PolicyReplayBuffer:
             "n_envs": self.n_envs,
             "warm_start": self.warm_start,
             "state_size": self.state_size,
+            "capacity_counts": "policy_frames",
             "states": self._states.copy(),
             "episode_start": self._episode_start.copy(),
             "is_policy": self._is_policy.copy(),
@@ -227,35 +322,74 @@ class PolicyReplayBuffer:
             "current_clip": self._current_clip.copy(),
         }
 
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        """Restore a :meth:`state_dict` of a buffer with the same capacity, ``max_window``, ``n_envs``, ``state_size``."""
+    def check_state_dict(self, state: dict[str, Any]) -> dict[str, np.ndarray]:
+        """Check that :meth:`load_state_dict` can restore ``state`` (changing nothing); return its arrays.
+
+        The file's ring may hold more rows than this buffer's (its histories made it grow);
+        capacity, ``max_window``, ``n_envs`` and ``state_size`` must match. States of older
+        versions (capacity counting rows, no clip indices) load too.
+
+        :raises ValueError: naming the field that does not fit.
+        """
         for key in ("capacity", "max_window", "n_envs", "state_size"):
             if key not in state:
                 raise ValueError(f"state: missing field {key!r}")
             if int(state[key]) != getattr(self, key):
                 raise ValueError(f"state: {key} is {state[key]} but this buffer has {getattr(self, key)}")
-        arrays = {
-            "states": self._states,
-            "episode_start": self._episode_start,
-            "is_policy": self._is_policy,
-            "n_written": self._n_written,
-            "current_start": self._current_start,
+        missing = [key for key in ("states", "episode_start", "is_policy", "n_written", "current_start") if key not in state]
+        if missing:
+            raise ValueError(f"state: missing field(s) {', '.join(missing)}")
+        arrays = {key: np.asarray(value) for key, value in state.items() if isinstance(value, np.ndarray) or hasattr(value, "shape")}
+        rows = arrays["states"].shape[1] if arrays["states"].ndim == 3 else -1
+        if not self.max_window <= rows <= max(self.max_env_rows, rows if "capacity_counts" not in state else 0):
+            raise ValueError(f"state: states expected shape ({self.n_envs}, rows, {self.state_size}), got {arrays['states'].shape}")
+        shapes = {
+            "states": (self.n_envs, rows, self.state_size),
+            "episode_start": (self.n_envs, rows),
+            "is_policy": (self.n_envs, rows),
+            "clip_index": (self.n_envs, rows),
+            "n_written": (self.n_envs,),
+            "current_start": (self.n_envs,),
+            "current_clip": (self.n_envs,),
         }
-        for key, target in arrays.items():
-            value = np.asarray(state.get(key))
-            if value.shape != target.shape:
-                raise ValueError(f"state: {key} expected shape {target.shape}, got {value.shape}")
+        for key, shape in shapes.items():
+            if key in arrays and arrays[key].shape != shape:
+                raise ValueError(f"state: {key} expected shape {shape}, got {arrays[key].shape}")
+        written, current = arrays["n_written"].astype(np.int64), arrays["current_start"].astype(np.int64)
+        if np.any(written < 0) or np.any(current > written) or np.any(current < -1):
+            raise ValueError("state: n_written/current_start are not consistent counters")
+        if not np.all(np.isfinite(arrays["states"])):
+            raise ValueError("state: states expected finite values, got NaN or inf")
+        return arrays
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore a :meth:`state_dict` of a buffer with the same capacity, ``max_window``, ``n_envs``,
+        ``state_size``; a state that does not fit raises a ``ValueError`` and changes nothing."""
+        arrays = self.check_state_dict(state)
+        rows = arrays["states"].shape[1]
+        self._allocate(rows)
+        self._states[...] = arrays["states"]
+        self._episode_start[...] = arrays["episode_start"]
+        self._is_policy[...] = arrays["is_policy"]
         # Clip indices came later: a state without them is of single-clip episodes (clip 0).
-        optional = {"clip_index": self._clip_index, "current_clip": self._current_clip}
-        for key, target in optional.items():
-            if key in state and np.asarray(state[key]).shape != target.shape:
-                raise ValueError(f"state: {key} expected shape {target.shape}, got {np.asarray(state[key]).shape}")
-        for key, target in arrays.items():
-            target[...] = state[key]
-        for key, target in optional.items():
-            target[...] = state[key] if key in state else 0
+        self._clip_index[...] = arrays.get("clip_index", 0)
+        self._current_clip[...] = arrays.get("current_clip", 0)
+        self._n_written[...] = arrays["n_written"]
+        self._current_start[...] = arrays["current_start"]
         self.warm_start = int(state.get("warm_start", self.warm_start))
+        self._rebuild_kept_positions()
         self._sampleable = None
+
+    def _rebuild_kept_positions(self) -> None:
+        """Renumber the stored policy frames: the newest ``env_capacity`` of each env are kept."""
+        self._policy_pos[...] = 0
+        self._n_policy[...] = 0
+        for env in range(self.n_envs):
+            written = int(self._n_written[env])
+            positions = np.arange(max(written - self._rows, 0), written)
+            policy = positions[self._is_policy[env, positions % self._rows]][-self.env_capacity :]
+            self._policy_pos[env, np.arange(len(policy)) % self.env_capacity] = policy
+            self._n_policy[env] = len(policy)
 
     # ------------------------------------------------------------------ checks
     def _check_env_index(self, env_index: int) -> int:

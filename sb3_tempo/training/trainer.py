@@ -211,22 +211,72 @@ class DiscriminatorTrainer:
             }
         return state
 
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        """Restore a :meth:`state_dict` (the caller checks that the discriminators match)."""
+    def load_state_dict(self, state: dict[str, Any], config: TempoConfig | None = None) -> None:
+        """Restore a :meth:`state_dict`; every part is checked before any is replaced, so on a
+        ``ValueError`` (naming the part) the trainer is unchanged. The caller checks that the
+        discriminators are built alike.
+
+        :param config: train on with this configuration (e.g. the file's): its learning rate,
+            batch size, capacity and warm start; a new capacity or warm start rebuilds the buffer.
+        """
         self.finish()
+        config = self.config if config is None else config
+        for key in ("discriminator", "optimizer"):
+            if key not in state:
+                raise ValueError(f"missing {key!r}")
+        # Check on copies: torch would change the real ones part-way before raising.
+        scratch = copy.deepcopy(self.discriminator)
+        try:
+            scratch.load_state_dict(state["discriminator"])
+        except (RuntimeError, KeyError, TypeError, ValueError) as exc:
+            raise ValueError(f"discriminator: {_first_line(exc)}") from exc
+        try:
+            fused_adam(scratch, config.disc_lr).load_state_dict(copy.deepcopy(state["optimizer"]))
+        except (RuntimeError, KeyError, TypeError, ValueError, IndexError) as exc:
+            raise ValueError(f"optimizer: {_first_line(exc)}") from exc
+        rng_state = None
+        if "rng" in state:
+            try:
+                rng_state = rng_state_from_strings(state["rng"])
+                np.random.default_rng().bit_generator.state = rng_state
+            except (KeyError, TypeError, ValueError) as exc:
+                raise ValueError(f"rng: {_first_line(exc)}") from exc
+        updates_done = state.get("disc_updates_done", 0)
+        if isinstance(updates_done, bool) or not isinstance(updates_done, (int, np.integer)) or updates_done < 0:
+            raise ValueError(f"disc_updates_done: expected a non-negative int, got {updates_done!r}")
+        replay = self.replay
+        if config.replay_capacity != self.config.replay_capacity or config.warm_start != self.config.warm_start:
+            replay = PolicyReplayBuffer(
+                capacity=max(config.replay_capacity, self.replay.max_window * self.replay.n_envs),
+                max_window=self.replay.max_window,
+                n_envs=self.replay.n_envs,
+                warm_start=config.warm_start,
+                state_size=self.replay.state_size,
+            )
+        buffer = None
+        if "replay_buffer" in state:
+            buffer = {key: value.numpy() if isinstance(value, torch.Tensor) else value for key, value in state["replay_buffer"].items()}
+            try:
+                replay.check_state_dict(buffer)
+            except ValueError as exc:
+                raise ValueError(f"replay buffer: {exc}") from exc
+        # Everything fits: replace (none of these raise now).
         self.discriminator.load_state_dict(state["discriminator"])
         self.discriminator.eval()
         self.discriminator.invalidate_scoring_cache()
         self.optimizer.load_state_dict(copy.deepcopy(state["optimizer"]))  # torch would alias the moments
-        self.updates_done = int(state.get("disc_updates_done", 0))
-        if "rng" in state:
-            self.rng.bit_generator.state = rng_state_from_strings(state["rng"])
-        if "replay_buffer" in state:
-            buffer = {key: value.numpy() if isinstance(value, torch.Tensor) else value for key, value in state["replay_buffer"].items()}
-            try:
-                self.replay.load_state_dict(buffer)
-            except ValueError as exc:
-                raise ValueError(f"replay buffer: {exc}") from exc
+        self.updates_done = int(updates_done)
+        if rng_state is not None:
+            self.rng.bit_generator.state = rng_state
+        self.replay = replay
+        if buffer is not None:
+            self.replay.load_state_dict(buffer)
+        self.config = config
+
+
+def _first_line(exc: BaseException) -> str:
+    lines = str(exc).strip().splitlines()
+    return lines[0] if lines else type(exc).__name__
 
 
 class _BackgroundUpdates:

@@ -14,10 +14,11 @@ from sb3_tempo.configs import TempoConfig
 from sb3_tempo.envs import CMUHumanoidEnv
 from sb3_tempo.ppo import TempoPPO
 from sb3_tempo.training import CHECKPOINT_FORMAT, TempoCallback, TempoCheckpointCallback, load_discriminator, load_tempo_file
+from sb3_tempo.training.checkpoint import UncheckedStateFileWarning
 from sb3_tempo.wrapper import TempoRewardWrapper
 
 DATA = Path(__file__).resolve().parent / "data"
-#: Keys of a tempo.pt file (the same as sb3-tempo 0.1 wrote).
+#: Keys of a tempo.pt file (the same as sb3-tempo 0.1 wrote), besides the checksum (#14).
 FILE_KEYS = {"format", "config", "motion_type", "control_dt", "discriminator_config", "discriminator", "optimizer", "disc_updates_done", "rng"}
 
 
@@ -29,7 +30,7 @@ def test_save_load_round_trip_gives_identical_outputs_and_resumes_the_same_draws
     path = callback.save(tmp_path)
     assert path == tmp_path / "tempo.pt" and not list(tmp_path.glob("*.tmp"))
     payload = load_tempo_file(path)
-    assert set(payload) == FILE_KEYS | {"replay_buffer"} and payload["format"] == CHECKPOINT_FORMAT
+    assert set(payload) == FILE_KEYS | {"replay_buffer", "checksum"} and payload["format"] == CHECKPOINT_FORMAT
     assert payload["config"] == callback.config.to_dict() and payload["disc_updates_done"] == 6
     restored = TempoCallback(env)
     restored.load(path)
@@ -45,7 +46,7 @@ def test_save_load_round_trip_gives_identical_outputs_and_resumes_the_same_draws
     assert stats_a["disc_loss"] == pytest.approx(stats_b["disc_loss"], rel=1e-6)
     for key, value in callback.discriminator.state_dict().items():
         torch.testing.assert_close(restored.discriminator.state_dict()[key], value)
-    without_buffer = TempoCallback(env)
+    without_buffer = TempoCallback(env, save_buffer=False)
     assert "replay_buffer" not in load_tempo_file(without_buffer.save(tmp_path / "plain.pt"))
 
 
@@ -53,13 +54,16 @@ def test_save_load_round_trip_gives_identical_outputs_and_resumes_the_same_draws
 def test_files_written_by_sb3_tempo_0_1_still_load_and_score_as_they_did(name, motion):
     # Written by tests/training/data/make_v1_files.py on the 0.1 tree, with the scores it gave.
     path, expected = DATA / f"{name}.pt", np.load(DATA / f"{name}.npz")
-    payload = load_tempo_file(path)
+    with pytest.warns(UncheckedStateFileWarning, match=f"{name}.pt: no checksum"):  # 0.1 wrote none
+        payload = load_tempo_file(path)
     assert payload["format"] == CHECKPOINT_FORMAT and payload["disc_updates_done"] == 6
     config = TempoConfig.from_dict(payload["config"])
     env = TempoRewardWrapper(CMUHumanoidEnv(motion, time_limit=1.0), config)
     callback = TempoCallback(env, discriminator_updates=1)
-    callback.load(path)
-    for disc in (callback.discriminator, load_discriminator(path)):
+    with pytest.warns(UncheckedStateFileWarning):
+        callback.load(path)
+        discriminators = (callback.discriminator, load_discriminator(path))
+    for disc in discriminators:
         scores = disc.score(expected["windows"], clip_indices=expected["clip_indices"])
         for key in ("d", "d/local", "d/global", "logits/global"):
             np.testing.assert_allclose(scores[key], expected[key], atol=1e-6, err_msg=key)
@@ -74,7 +78,7 @@ def test_load_names_what_does_not_match(tmp_path):
     with pytest.raises(ValueError, match="run1.pt: saved for discriminator windows/sizes that do not match.*windows"):
         TempoCallback(make_env("run3")).load(path)
     (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
-    with pytest.raises(ValueError, match="junk.pt: not a Tempo-Match state file"):
+    with pytest.raises(ValueError, match="junk.pt: not a Tempo-Match state file, or a damaged or truncated one"):
         cb30.load(tmp_path / "junk.pt")
     torch.save({"format": "something else"}, tmp_path / "other.pt")
     with pytest.raises(ValueError, match="expected format"):

@@ -61,14 +61,16 @@ class Recorder:
                 self.buffer.add_env(env, row)
 
     def expected_windows(self) -> dict[tuple[int, int], np.ndarray]:
-        """(env, end position) -> the window the buffer must return, for every sampleable frame."""
+        """(env, end position) -> the window the buffer must return, for every sampleable frame:
+        each env's newest ``env_capacity`` policy frames whose rows are among the ring's ``rows`` newest."""
         w, cap = self.buffer.max_window, self.buffer.env_capacity
         out = {}
         for env, log in enumerate(self.log):
-            oldest = max(len(log) - cap, 0)
-            for end, (_, start, policy) in enumerate(log):
-                rows = [max(end - w + 1 + j, start) for j in range(w)]
-                if policy and end >= oldest and rows[0] >= oldest:
+            oldest = max(len(log) - self.buffer.rows, 0)
+            kept = [end for end, (_, _, policy) in enumerate(log) if policy][-cap:]
+            for end in kept:
+                rows = [max(end - w + 1 + j, log[end][1]) for j in range(w)]
+                if rows[0] >= oldest:
                     out[(env, end)] = np.stack([log[r][0] for r in rows])
         return out
 
@@ -159,7 +161,7 @@ def test_memory_does_not_grow_with_the_window():
     large = PolicyReplayBuffer(capacity=10_000, max_window=60, n_envs=4)
     assert small.nbytes == large.nbytes
     assert small.bytes_per_frame == large.bytes_per_frame
-    assert 125 * 4 <= large.bytes_per_frame < 125 * 4 + 16  # states plus a few bytes of bookkeeping
+    assert 125 * 4 <= large.bytes_per_frame < 125 * 4 + 24  # states plus a few bytes of bookkeeping
 
 
 def test_bad_arguments_name_themselves():
@@ -226,3 +228,65 @@ def test_the_old_import_path_and_the_characters_state_size():
     buffer = PolicyReplayBuffer(capacity=10, max_window=2, state_size=CMU_HUMANOID.state_size)
     with pytest.raises(ValueError, match=f"\\(k >= 1, {CMU_HUMANOID.state_size}\\)"):
         buffer.start_episode(0, np.zeros((2, 8)))
+
+
+def run_short_episodes(buffer: PolicyReplayBuffer, episode_steps: int, total_steps: int, seed: int = 0) -> Recorder:
+    """Drive ``buffer`` with episodes of ``episode_steps`` policy frames, each after ``max_window`` history rows."""
+    rec = Recorder(buffer)
+    for env in range(buffer.n_envs):
+        rec.start(env, buffer.max_window)
+    for step in range(1, total_steps + 1):
+        rec.step()
+        if step % episode_steps == 0:
+            for env in range(buffer.n_envs):
+                rec.start(env, buffer.max_window)
+    return rec
+
+
+def test_a_full_buffer_holds_the_promised_policy_frames_with_13_step_episodes():
+    # #14 item 3: history rows counted against the capacity; 13-step episodes with 34-row
+    # histories left 28 % of the promised frames.
+    buffer = PolicyReplayBuffer(capacity=2 * 1300, max_window=34, n_envs=2, warm_start=0, state_size=STATE)
+    rec = run_short_episodes(buffer, 13, 3 * 1300)
+    assert len(buffer) == buffer.capacity == 2600
+    check_against_log(rec, np.random.default_rng(0))
+    # Each kept frame costs its row plus its episode's share of history: 34 / 13 rows.
+    assert buffer.rows <= 1.2 * 1300 * (1 + 34 / 13)
+    assert buffer.bytes_per_frame < 1.2 * (1 + 34 / 13) * (STATE * 4 + 24)
+    # Long episodes do not grow the ring beyond one episode's history.
+    long = PolicyReplayBuffer(capacity=1000, max_window=30, n_envs=1, warm_start=0, state_size=STATE)
+    run_short_episodes(long, 500, 3000)
+    assert len(long) == 1000 and long.rows <= 1000 + 2 * 30 + 1000 // 8
+
+
+def test_max_rows_bounds_the_ring_and_windows_stay_whole():
+    buffer = PolicyReplayBuffer(capacity=200, max_window=10, n_envs=1, warm_start=0, state_size=STATE, max_rows=400)
+    rec = run_short_episodes(buffer, 1, 1000)  # 1-step episodes would need 11 rows per frame
+    assert buffer.rows == 400 and 0 < len(buffer) < 200
+    check_against_log(rec, np.random.default_rng(1))
+    with pytest.raises(ValueError, match="max_rows"):
+        PolicyReplayBuffer(capacity=200, max_window=10, max_rows=100)
+
+
+def test_a_state_that_does_not_fit_changes_nothing_and_old_states_load():
+    rng = np.random.default_rng(4)
+    buffer = PolicyReplayBuffer(capacity=60, max_window=4, n_envs=1, warm_start=0, state_size=STATE)
+    rec = run_short_episodes(buffer, 3, 100)
+    before = buffer.sample_windows(32, np.random.default_rng(0))
+    state = buffer.state_dict()
+    bad = dict(state, is_policy=state["is_policy"][:, :-1])
+    with pytest.raises(ValueError, match="is_policy expected shape"):
+        buffer.load_state_dict(bad)
+    with pytest.raises(ValueError, match="finite"):
+        buffer.load_state_dict(dict(state, states=np.full_like(state["states"], np.nan)))
+    np.testing.assert_array_equal(buffer.sample_windows(32, np.random.default_rng(0)), before)
+    check_against_log(rec, rng)
+    # A state of the 0.1 layout (capacity counted rows, no clip indices, no capacity_counts).
+    young = PolicyReplayBuffer(capacity=60, max_window=4, n_envs=1, warm_start=0, state_size=STATE)
+    run_short_episodes(young, 20, 40)  # 2 episodes: 48 rows, the ring has not grown
+    assert young.rows == 60
+    legacy = {key: value for key, value in young.state_dict().items() if key not in ("capacity_counts", "clip_index", "current_clip")}
+    twin = PolicyReplayBuffer(capacity=60, max_window=4, n_envs=1, warm_start=0, state_size=STATE)
+    twin.load_state_dict(legacy)
+    assert twin.rows == 60 and len(twin) == len(young) == 40
+    np.testing.assert_array_equal(twin.sample_windows(64, np.random.default_rng(2)), young.sample_windows(64, np.random.default_rng(2)))
