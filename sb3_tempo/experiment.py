@@ -110,6 +110,8 @@ class TrainingJob:
     n_envs: int | None = None
 
     def __post_init__(self) -> None:
+        if isinstance(self.config, str) and self.config.lower() in ALL_CONFIGS:
+            object.__setattr__(self, "config", self.config.lower())  # names are case-insensitive, as in get_config
         if self.config not in ALL_CONFIGS:
             raise ValueError(f"config: expected one of {', '.join(ALL_CONFIGS)}, got {self.config!r}")
         if self.motion not in ENV_IDS:
