@@ -1,13 +1,16 @@
 """Train PPO under Tempo-Match with one of the package's configurations: a plain SB3 program.
 
 The CMU humanoid env (``gym.make``), wrapped with ``TempoRewardWrapper`` (the style reward
-replaces the env's reward), trained by ``TempoPPO`` with the paper's PPO settings
-(``sb3_tempo.PAPER_PPO``: actor lr 2e-4, critic lr 1e-3, batch 32, clip 0.2) while
-``TempoCallback`` trains the discriminator; then ``model.zip`` and ``tempo.pt`` are saved.
+replaces the env's reward), trained by ``TempoPPO`` with a recipe's PPO settings (``--recipe
+paper``, the default: ``sb3_tempo.recipes.PAPER``, actor lr 2e-4, critic lr 1e-3, batch 32,
+clip 0.2, n_steps 2048; ``--recipe practical``: batch 512, 2 envs, VecNormalize, ...) while
+``TempoCallback`` trains the discriminator; then ``sb3_tempo.save_run`` writes the run folder
+(``model.zip``, ``tempo.pt``, ``vecnormalize.pkl`` when normalising, ``run.json``).
 
     python examples/train.py --config run4 --motion run --steps 10000 --logdir runs/tb
-    tensorboard --logdir runs/tb                      # tempo/reward_mean, tempo/pose_error, ...
-    sb3-tempo render --model runs/run4-run-seed0/model.zip -o run4.gif
+    tensorboard --logdir runs/tb                      # tempo/ep_style_reward_mean, tempo/reward_mean, ...
+    sb3-tempo evaluate --model runs/run4-run-seed0
+    sb3-tempo render --model runs/run4-run-seed0 -o run4.gif
 
 ``examples/run0_baseline_amp.py`` ... ``run4_adaptive.py`` are this script with ``--config`` set.
 """
@@ -22,11 +25,12 @@ from typing import Any
 import gymnasium as gym
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.monitor import Monitor
-from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNormalize
 
-from sb3_tempo import PAPER_PPO, TempoCallback, TempoPPO, TempoRewardWrapper, get_config
+from sb3_tempo import PAPER_PPO, TempoCallback, TempoPPO, TempoRewardWrapper, save_run
 from sb3_tempo.configs import ALL_CONFIGS
 from sb3_tempo.envs import ENV_IDS
+from sb3_tempo.recipes import RECIPES, get_recipe
 
 
 def parse_args(argv: list[str] | None = None, config: str | None = None, description: str | None = None) -> argparse.Namespace:
@@ -40,11 +44,12 @@ def parse_args(argv: list[str] | None = None, config: str | None = None, descrip
     if config is None:
         parser.add_argument("--config", choices=list(ALL_CONFIGS), default="run4", help="configuration (default: run4)")
     parser.add_argument("--motion", choices=sorted(ENV_IDS), default="run", help="reference motion (default: run)")
+    parser.add_argument("--recipe", choices=sorted(RECIPES), default="paper", help="PPO/discriminator preset (default: paper)")
     parser.add_argument("--steps", type=int, default=PAPER_PPO.total_timesteps, help="environment steps (the paper: 10,000)")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--n-envs", type=int, default=1, help="parallel envs (make_vec_env when > 1)")
+    parser.add_argument("--n-envs", type=int, default=None, help="parallel envs, make_vec_env when > 1 (default: the recipe's, 1 paper / 2 practical)")
     parser.add_argument("--subproc", action="store_true", help="one process per env (with --n-envs > 1)")
-    parser.add_argument("--n-steps", type=int, default=2048, help="PPO rollout length per env")
+    parser.add_argument("--n-steps", type=int, default=None, help="PPO rollout length per env (default: the recipe's, 2048 paper / 1024 practical)")
     parser.add_argument("--logdir", default=None, help="TensorBoard folder (default: none)")
     parser.add_argument("--out", default=None, help="output folder (default: runs/CONFIG-MOTION-seedSEED)")
     parser.add_argument("--disc-hidden", type=int, nargs="+", default=None, help="discriminator hidden sizes (default: 1024 1024)")
@@ -52,13 +57,19 @@ def parse_args(argv: list[str] | None = None, config: str | None = None, descrip
     args = parser.parse_args(argv)
     if config is not None:
         args.config = config
+    recipe = get_recipe(args.recipe)
+    args.n_envs = args.n_envs or recipe.ppo.n_envs
+    args.n_steps = args.n_steps or recipe.ppo.n_steps
+    args.subproc = args.subproc or (args.n_envs > 1 and args.recipe != "paper")  # the recipe's choice
     args.out = Path(args.out or f"runs/{args.config}-{args.motion}-seed{args.seed}")
     args.progress_bar = not args.no_progress_bar and progress_bar_available()
     return args
 
 
 def progress_bar_available() -> bool:
-    """SB3's progress bar needs both tqdm and rich (``pip install sb3-tempo[progress]``)."""
+    """SB3's progress bar needs both tqdm and rich (``pip install sb3-tempo[progress]``). It counts
+    env steps during collection, stands still while PPO updates the policy and ends at the whole
+    rollouts trained (10,240 of 10,000 at n_steps 2048)."""
     missing = [name for name in ("tqdm", "rich") if importlib.util.find_spec(name) is None]
     if missing:
         print(f"(no progress bar: pip install {' '.join(missing)})")
@@ -66,29 +77,31 @@ def progress_bar_available() -> bool:
 
 
 def train(args: argparse.Namespace) -> Path:
-    """Train ``args.config`` on ``args.motion`` and save ``model.zip`` and ``tempo.pt`` to ``args.out``."""
-    config = get_config(args.config)
+    """Train ``args.config`` on ``args.motion`` and save the run folder (``sb3_tempo.save_run``) to ``args.out``."""
+    recipe = get_recipe(args.recipe)
+    config = recipe.tempo_config(args.config)  # the configuration with the recipe's discriminator settings
     if args.disc_hidden:
         config = config.replace(hidden_sizes=tuple(args.disc_hidden))
     env: Any
-    if args.n_envs == 1:
+    if args.n_envs == 1 and not recipe.env_kwargs:
         # Monitor inside the wrapper: rollout/ep_rew_mean shows the env's own reward, as with make_vec_env.
         env = TempoRewardWrapper(Monitor(gym.make(ENV_IDS[args.motion])), config)
     else:
         vec_env_cls = SubprocVecEnv if args.subproc else DummyVecEnv
         env = make_vec_env(
-            ENV_IDS[args.motion], n_envs=args.n_envs, seed=args.seed, vec_env_cls=vec_env_cls,
+            ENV_IDS[args.motion], n_envs=args.n_envs, seed=args.seed, vec_env_cls=vec_env_cls, env_kwargs=dict(recipe.env_kwargs),
             wrapper_class=TempoRewardWrapper, wrapper_kwargs=dict(config=config),
         )  # fmt: skip
-    model = TempoPPO(
-        "MlpPolicy", env, n_steps=args.n_steps, seed=args.seed, tensorboard_log=args.logdir, verbose=1, **PAPER_PPO.ppo_kwargs()
-    )
+    if recipe.ppo.normalize_observations:
+        env = VecNormalize(env, norm_obs=True, norm_reward=False)  # the callback reads raw states from info
+    ppo_kwargs = recipe.ppo_kwargs()
+    ppo_kwargs["n_steps"] = args.n_steps
+    # verbose=1: SB3's table after each rollout, with tempo/ep_style_reward_mean beside rollout/ep_rew_mean
+    model = TempoPPO("MlpPolicy", env, seed=args.seed, tensorboard_log=args.logdir, verbose=1, **ppo_kwargs)
     callback = TempoCallback(env, seed=args.seed)  # trains the discriminator after each rollout
     model.learn(args.steps, callback=callback, tb_log_name=f"{args.config}-{args.motion}", progress_bar=args.progress_bar)
-    args.out.mkdir(parents=True, exist_ok=True)
-    model.save(args.out / "model.zip")
-    callback.save(args.out / "tempo.pt")
-    print(f"saved {args.out / 'model.zip'} and {args.out / 'tempo.pt'}")
+    save_run(args.out, model, callback, metadata={"recipe": recipe.to_dict(), "env_kwargs": dict(recipe.env_kwargs), "seed": args.seed})
+    print(f"saved {args.out}/ (model.zip, tempo.pt, run.json); sb3-tempo evaluate --model {args.out}")
     env.close()
     return args.out
 

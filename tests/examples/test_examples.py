@@ -71,6 +71,7 @@ def test_train_trains_and_saves_model_and_discriminator(train_script, tmp_path, 
     assert payload["config"]["name"] == config and payload["motion_type"] == motion
     assert payload["discriminator_config"]["hidden_sizes"] == [32]
     assert payload["disc_updates_done"] > 0  # the second rollout passes the 300-frame warm start
+    assert (tmp_path / "run.json").is_file()  # save_run: the whole run folder
     model = TempoPPO.load(tmp_path / "model.zip")
     assert model.num_timesteps == 320
     assert [group["lr"] for group in model.policy.optimizer.param_groups] == [PAPER_PPO.actor_lr, PAPER_PPO.critic_lr]
@@ -84,3 +85,9 @@ def test_progress_bar_needs_tqdm_and_rich(train_script, capsys, monkeypatch):
     assert train_script.progress_bar_available() is False
     assert "no progress bar: pip install rich" in capsys.readouterr().out
     assert train_script.parse_args([]).progress_bar is False
+
+
+def test_recipe_flag_takes_the_recipes_settings(train_script):
+    args = train_script.parse_args(["--recipe", "practical"])
+    assert (args.n_envs, args.n_steps, args.subproc) == (2, 1024, True)
+    assert train_script.parse_args(["--recipe", "practical", "--n-steps", "64", "--n-envs", "1"]).n_steps == 64
