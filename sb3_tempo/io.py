@@ -49,10 +49,24 @@ def _fsync_file(path: str | os.PathLike) -> None:
         os.fsync(f.fileno())
 
 
+def _umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+_UMASK = _umask()
+
+
 def _temporary_beside(path: Path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     handle, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=TMP_SUFFIX, dir=path.parent)
-    os.close(handle)
+    try:
+        os.fchmod(handle, 0o666 & ~_UMASK)  # mkstemp's 0600 would make every saved file private
+    except (AttributeError, OSError):
+        pass
+    finally:
+        os.close(handle)
     return Path(tmp)
 
 

@@ -49,7 +49,7 @@ class TempoCallback(BaseCallback):
     :param device: torch device of the discriminator.
     :param seed: seed of the sampling generator (default: random).
     :param save_buffer: include the replay buffer in :meth:`save` files (default; a full
-        1e5-frame buffer adds about 51 MB), so a resumed run trains on what it had gathered.
+        1e5-frame buffer of 10-s episodes adds about 58 MB), so a resumed run trains on what it had gathered.
     :param log_interval: record metrics every this many env steps (the paper: 100).
     :param background_training: on the batched path, run the updates in a thread while SB3
         trains the policy and collects the next rollout (same result as in line).

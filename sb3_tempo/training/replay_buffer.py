@@ -305,7 +305,9 @@ class PolicyReplayBuffer:
 
     # ------------------------------------------------------------------ saving
     def state_dict(self) -> dict[str, Any]:
-        """Return the configuration, the arrays (copies) and counters, for :meth:`load_state_dict`."""
+        """Return the configuration, the arrays (copies of the slots written so far) and counters,
+        for :meth:`load_state_dict`."""
+        used = min(self._rows, int(self._n_written.max()))
         return {
             "capacity": self.capacity,
             "max_window": self.max_window,
@@ -313,12 +315,13 @@ class PolicyReplayBuffer:
             "warm_start": self.warm_start,
             "state_size": self.state_size,
             "capacity_counts": "policy_frames",
-            "states": self._states.copy(),
-            "episode_start": self._episode_start.copy(),
-            "is_policy": self._is_policy.copy(),
+            "rows": self._rows,
+            "states": self._states[:, :used].copy(),
+            "episode_start": self._episode_start[:, :used].copy(),
+            "is_policy": self._is_policy[:, :used].copy(),
             "n_written": self._n_written.copy(),
             "current_start": self._current_start.copy(),
-            "clip_index": self._clip_index.copy(),
+            "clip_index": self._clip_index[:, :used].copy(),
             "current_clip": self._current_clip.copy(),
         }
 
@@ -340,14 +343,18 @@ class PolicyReplayBuffer:
         if missing:
             raise ValueError(f"state: missing field(s) {', '.join(missing)}")
         arrays = {key: np.asarray(value) for key, value in state.items() if isinstance(value, np.ndarray) or hasattr(value, "shape")}
-        rows = arrays["states"].shape[1] if arrays["states"].ndim == 3 else -1
+        used = arrays["states"].shape[1] if arrays["states"].ndim == 3 else -1
+        rows = int(state.get("rows", used))  # older states: every slot, no "rows"
         if not self.max_window <= rows <= max(self.max_env_rows, rows if "capacity_counts" not in state else 0):
-            raise ValueError(f"state: states expected shape ({self.n_envs}, rows, {self.state_size}), got {arrays['states'].shape}")
+            raise ValueError(f"state: rows is {rows}, expected {self.max_window} to {self.max_env_rows} per env")
+        written = arrays["n_written"].astype(np.int64) if arrays["n_written"].shape == (self.n_envs,) else None
+        if written is None or used != min(rows, int(written.max(initial=0))) and used != rows:
+            raise ValueError(f"state: states expected shape ({self.n_envs}, slots written, {self.state_size}), got {arrays['states'].shape}")
         shapes = {
-            "states": (self.n_envs, rows, self.state_size),
-            "episode_start": (self.n_envs, rows),
-            "is_policy": (self.n_envs, rows),
-            "clip_index": (self.n_envs, rows),
+            "states": (self.n_envs, used, self.state_size),
+            "episode_start": (self.n_envs, used),
+            "is_policy": (self.n_envs, used),
+            "clip_index": (self.n_envs, used),
             "n_written": (self.n_envs,),
             "current_start": (self.n_envs,),
             "current_clip": (self.n_envs,),
@@ -366,13 +373,13 @@ class PolicyReplayBuffer:
         """Restore a :meth:`state_dict` of a buffer with the same capacity, ``max_window``, ``n_envs``,
         ``state_size``; a state that does not fit raises a ``ValueError`` and changes nothing."""
         arrays = self.check_state_dict(state)
-        rows = arrays["states"].shape[1]
-        self._allocate(rows)
-        self._states[...] = arrays["states"]
-        self._episode_start[...] = arrays["episode_start"]
-        self._is_policy[...] = arrays["is_policy"]
+        used = arrays["states"].shape[1]
+        self._allocate(int(state.get("rows", used)))
+        self._states[:, :used] = arrays["states"]
+        self._episode_start[:, :used] = arrays["episode_start"]
+        self._is_policy[:, :used] = arrays["is_policy"]
         # Clip indices came later: a state without them is of single-clip episodes (clip 0).
-        self._clip_index[...] = arrays.get("clip_index", 0)
+        self._clip_index[:, :used] = arrays.get("clip_index", 0)
         self._current_clip[...] = arrays.get("current_clip", 0)
         self._n_written[...] = arrays["n_written"]
         self._current_start[...] = arrays["current_start"]
