@@ -15,10 +15,8 @@ actions agree closely for tens of steps and then drift apart as any chaotic simu
 
 from __future__ import annotations
 
-import math
 import numbers
 import os
-import warnings
 from typing import Any, Iterable, Sequence
 
 import numpy as np
@@ -29,14 +27,14 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvO
 from sb3_tempo.character import CharacterSpec
 from sb3_tempo.envs import warp_quantities as quantities
 from sb3_tempo.envs.cmu_humanoid import CMUHumanoidEnv
-from sb3_tempo.envs.warp_reference import DeviceClips, to_episode_frame
+from sb3_tempo.envs.warp_episodes import WorldEpisodes
+from sb3_tempo.envs.warp_host import FULL_INFO_KEYS, MINIMAL_INFO_KEYS, checked_actions, info_dicts, pack
+from sb3_tempo.envs.warp_reference import DeviceClips
+from sb3_tempo.envs.warp_simulation import WarpSimulation
 from sb3_tempo.motion import MotionClip, MotionLibrary
 
 #: What ``pip`` installs for this env.
 WARP_REQUIREMENT = 'mujoco-warp>=4.0 (pip install -e ".[gpu]")'
-#: Info keys of ``infos="full"`` (besides SB3's ``terminal_observation``/``TimeLimit.truncated``).
-FULL_INFO_KEYS = ("qpos", "qvel", "pose_error", "pose_error/root_pos", "pose_error/root_rot", "pose_error/joints", "ref_time", "clip_index")
-MINIMAL_INFO_KEYS = ("pose_error", "clip_index")
 
 
 def import_warp() -> tuple[Any, Any]:
@@ -104,7 +102,6 @@ class CMUHumanoidWarpVecEnv(VecEnv):
         **env_kwargs: Any,
     ) -> None:
         wp, mjw = import_warp()
-        self._wp, self._mjw = wp, mjw
         if isinstance(n_envs, bool) or not isinstance(n_envs, numbers.Integral) or n_envs < 1:
             raise ValueError(f"n_envs: expected a positive int, got {n_envs!r}")
         if infos not in ("full", "minimal"):
@@ -117,64 +114,31 @@ class CMUHumanoidWarpVecEnv(VecEnv):
         self.infos_mode = infos
         self.render_mode = None
         self.device = str(wp.get_device(device if device is not None else default_device()))
-        self.torch_device = torch.device(wp.device_to_torch(self.device))
+        self.torch_device = dev = torch.device(wp.device_to_torch(self.device))
         super().__init__(int(n_envs), self.template.observation_space, self.template.action_space)
-        self._build_simulation(nconmax, njmax, cuda_graph)
-        self._build_constants()
-        n, dev = self.num_envs, self.torch_device
-        self._generator = torch.Generator(device=dev)
-        self.seed_generator(seed)
-        # Episode state of each world (device).
-        self.clip_indices = torch.zeros(n, dtype=torch.int64, device=dev)
-        self.start_times = torch.zeros(n, dtype=torch.float64, device=dev)
-        self.yaws = torch.zeros(n, dtype=torch.float64, device=dev)
-        self.offsets = torch.zeros((n, 3), dtype=torch.float64, device=dev)
-        self.step_counts = torch.zeros(n, dtype=torch.int64, device=dev)
+        n, env = self.num_envs, self.template
+        #: The worlds' MuJoCo Warp model and data, with torch views of their arrays.
+        self.sim = WarpSimulation(wp, mjw, env.model, n, self.device, dev, env.physics_substeps, nconmax, njmax, cuda_graph)
+        self.character: CharacterSpec = env.character
+        self.clips = DeviceClips(env.motion_library, dev)
+        #: Each world's episode (clip, start time, yaw, offset, step count) and the reset draws.
+        self.episodes = WorldEpisodes(self.clips, n, env.control_dt, dev, seed)
+        servos, layout = env.servos, env.layout
+        self._actuator_hinge = torch.as_tensor(servos.actuator_hinge, dtype=torch.int64, device=dev)
+        self._ctrl_scale = torch.as_tensor(servos.ctrl_scale, dtype=torch.float64, device=dev)
+        self._ctrl_shift = torch.as_tensor(servos.ctrl_shift, dtype=torch.float64, device=dev)
+        self._end_effectors = torch.as_tensor(layout.end_effector_bodies, dtype=torch.int64, device=dev)
+        fall = torch.zeros(layout.ngeom * layout.ngeom, dtype=torch.bool)
+        if layout.fall_pairs:
+            fall[torch.tensor(sorted(layout.fall_pairs))] = True
+        self._fall_pairs = fall.reshape(layout.ngeom, layout.ngeom).to(dev)
+        self._obs_size = int(env.observation_space.shape[0])
         #: Whether each world's episode began at the end of the last step (or at :meth:`reset`).
         self.episode_starts = torch.ones(n, dtype=torch.bool, device=dev)
         #: The clip of the episode each world's last step belonged to (before any auto-reset).
         self.step_clip_indices = torch.zeros(n, dtype=torch.int64, device=dev)
         self._step_states = torch.zeros((n, self.character.state_size), dtype=torch.float32, device=dev)
         self._actions: np.ndarray | None = None
-
-    # ------------------------------------------------------------------ construction
-    def _build_simulation(self, nconmax: int | None, njmax: int | None, cuda_graph: bool) -> None:
-        wp, mjw = self._wp, self._mjw
-        model = self.template.model
-        with wp.ScopedDevice(self.device):
-            self.mjw_model = mjw.put_model(model)
-            self.mjw_data = mjw.make_data(model, nworld=self.num_envs, nconmax=nconmax, njmax=njmax)
-        data = self.mjw_data
-        # torch views of the warp arrays (same memory)
-        self._qpos, self._qvel = wp.to_torch(data.qpos), wp.to_torch(data.qvel)
-        self._ctrl, self._act = wp.to_torch(data.ctrl), wp.to_torch(data.act) if model.na else None
-        self._xpos, self._xmat = wp.to_torch(data.xpos), wp.to_torch(data.xmat)
-        self._contact_geom = wp.to_torch(data.contact.geom)
-        self._contact_world = wp.to_torch(data.contact.worldid)
-        self._nacon = wp.to_torch(data.nacon)
-        self._reset_mask = torch.zeros(self.num_envs, dtype=torch.bool, device=self.torch_device)
-        self._reset_mask_wp = wp.from_torch(self._reset_mask, dtype=wp.bool)
-        self._stream = wp.stream_from_torch(torch.cuda.current_stream(self.torch_device)) if self.torch_device.type == "cuda" else None
-        self._use_graph = bool(cuda_graph) and self.torch_device.type == "cuda"
-        self._graph = None
-
-    def _build_constants(self) -> None:
-        env, dev = self.template, self.torch_device
-        self.character: CharacterSpec = env.character
-        self.clips = DeviceClips(env.motion_library, dev)
-        # The template's servo map and layout (see CMUHumanoidEnv._index_model/_init_servo_mapping).
-        self._actuator_hinge = torch.as_tensor(env._actuator_hinge, dtype=torch.int64, device=dev)
-        self._ctrl_scale = torch.as_tensor(env._ctrl_scale, dtype=torch.float64, device=dev)
-        self._ctrl_shift = torch.as_tensor(env._ctrl_shift, dtype=torch.float64, device=dev)
-        self._root_body = int(env._root_body)
-        self._end_effectors = torch.as_tensor(env._end_effector_bodies, dtype=torch.int64, device=dev)
-        self._head_z_index = int(env._head_z_index)
-        ngeom = int(env._ngeom)
-        fall = torch.zeros(ngeom * ngeom, dtype=torch.bool)
-        if env._fall_pairs:
-            fall[torch.tensor(sorted(env._fall_pairs))] = True
-        self._fall_pairs = fall.reshape(ngeom, ngeom).to(dev)
-        self._obs_size = int(env.observation_space.shape[0])
 
     # ------------------------------------------------------------------ the template's facts
     motion_library = property(lambda self: self.template.motion_library, doc="All clips the worlds draw their episodes from.")
@@ -185,6 +149,14 @@ class CMUHumanoidWarpVecEnv(VecEnv):
     physics_substeps = property(lambda self: self.template.physics_substeps, doc="MuJoCo steps per control step.")
     max_episode_steps = property(lambda self: self.template.max_episode_steps, doc="Control steps before truncation (None: no limit).")
     actuator_names = property(lambda self: self.template.actuator_names, doc="Actuator names in action order.")
+    mjw_model = property(lambda self: self.sim.mjw_model, doc="The MuJoCo Warp model.")
+    mjw_data = property(lambda self: self.sim.mjw_data, doc="The MuJoCo Warp data of all worlds.")
+    # Each world's episode (device tensors of :attr:`episodes`).
+    clip_indices = property(lambda self: self.episodes.clip_indices, doc="``(n_envs,)`` int64 clip of each world's episode.")
+    start_times = property(lambda self: self.episodes.start_times, doc="``(n_envs,)`` clip time (s) of each world's reset.")
+    yaws = property(lambda self: self.episodes.yaws, doc="``(n_envs,)`` heading turn (rad) of each world's episode.")
+    offsets = property(lambda self: self.episodes.offsets, doc="``(n_envs, 3)`` position offset (m) of each world's episode.")
+    step_counts = property(lambda self: self.episodes.step_counts, doc="``(n_envs,)`` control steps since each world's reset.")
 
     def hinge_pose_to_action(self, hinge_angles: np.ndarray) -> np.ndarray:
         """Return the actions whose servo targets are ``hinge_angles`` (see :meth:`CMUHumanoidEnv.hinge_pose_to_action`)."""
@@ -197,7 +169,7 @@ class CMUHumanoidWarpVecEnv(VecEnv):
     # ------------------------------------------------------------------ batched device views
     def states(self) -> torch.Tensor:
         """``(n_envs, state_size)`` float32 ``qpos ++ qvel`` of every world now (after auto-resets), on the device."""
-        return torch.cat([self._qpos, self._qvel], dim=1)
+        return self.sim.states()
 
     def observations(self) -> torch.Tensor:
         """``(n_envs, obs_size)`` float32 observations of every world now (after auto-resets), on the device."""
@@ -216,24 +188,13 @@ class CMUHumanoidWarpVecEnv(VecEnv):
         """
         worlds = torch.arange(self.num_envs, device=self.torch_device) if worlds is None else worlds.to(self.torch_device)
         times = torch.as_tensor(times_since_reset, dtype=torch.float64, device=self.torch_device).reshape(1, -1)
-        qpos, qvel = self._reference(worlds, times)
+        qpos, qvel = self.episodes.reference(worlds, times)
         return torch.cat([qpos, qvel], dim=-1)
-
-    def _reference(self, worlds: torch.Tensor, times: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(w, k)`` times since reset -> reference qpos ``(w, k, nq)``, qvel ``(w, k, nv)`` in the episode frame."""
-        shape = (len(worlds), times.shape[-1])
-        clip = self.clip_indices[worlds].unsqueeze(1).expand(shape)
-        t = (times + self.start_times[worlds].unsqueeze(1)).expand(shape)
-        qpos, qvel = self.clips.qpos_qvel_at(clip, t)
-        return to_episode_frame(qpos, qvel, self.yaws[worlds].unsqueeze(1), self.offsets[worlds].unsqueeze(1))
 
     # ------------------------------------------------------------------ seeding and resets
     def seed_generator(self, seed: int | None = None) -> None:
         """Seed the device generator of the reset draws (``None``: from the OS)."""
-        if seed is None:
-            self._generator.seed()
-        else:
-            self._generator.manual_seed(int(seed))
+        self.episodes.seed(seed)
 
     def seed(self, seed: int | None = None) -> Sequence[int | None]:
         """Seed the next :meth:`reset` (SB3's convention: world ``i`` is named ``seed + i``)."""
@@ -249,10 +210,10 @@ class CMUHumanoidWarpVecEnv(VecEnv):
         forced = [options.get("clip_index") for options in self._options]
         clips = None
         if any(value is not None for value in forced):
-            drawn = self._draw_clips(self.num_envs)
+            drawn = self.episodes.draw_clips(self.num_envs)
             for index, value in enumerate(forced):
                 if value is not None:
-                    drawn[index] = self._check_clip_index(value, f"options[{index}]['clip_index']")
+                    drawn[index] = self.episodes.check_clip_index(value, f"options[{index}]['clip_index']")
             clips = drawn
         self._reset_seeds()
         self._reset_options()
@@ -261,8 +222,8 @@ class CMUHumanoidWarpVecEnv(VecEnv):
         self._step_states = self.states()
         self.step_clip_indices = self.clip_indices.clone()
         zeros = torch.zeros(self.num_envs, device=self.torch_device)
-        host = self._pack(obs, zeros, zeros, zeros, *self._pose_error()).cpu().numpy()
-        self.reset_infos = self._infos(host[:, self._obs_size + 3 :])
+        host = pack(obs, (zeros, zeros, zeros, *self._pose_error()), self.sim.qpos, self.sim.qvel).cpu().numpy()
+        self.reset_infos = info_dicts(host[:, self._obs_size + 3 :], self.character.nq, self.infos_mode)
         return host[:, : self._obs_size].astype(np.float32)
 
     def reset_worlds(
@@ -284,70 +245,15 @@ class CMUHumanoidWarpVecEnv(VecEnv):
         """
         dev, env = self.torch_device, self.template
         worlds = torch.as_tensor(worlds, dtype=torch.int64, device=dev).reshape(-1)
-        k = len(worlds)
-        if k == 0:
+        if len(worlds) == 0:
             return torch.zeros((0, self._obs_size), dtype=torch.float32, device=dev)
-        f64 = dict(dtype=torch.float64, device=dev)
-        # Draw in a fixed order (clip, time, yaw, noise), so that a seed repeats its episodes.
-        clip = self._draw_clips(k) if clip_indices is None else torch.as_tensor(clip_indices, dtype=torch.int64, device=dev)
-        if clip.min() < 0 or clip.max() >= len(self.clips):
-            raise ValueError(f"clip_indices: expected ints in [0, {len(self.clips)}), got {clip.tolist()}")
-        if start_times is None:
-            start = self._uniform(k) * self.clips.duration[clip] if env.random_start else torch.zeros(k, **f64)
-        else:
-            start = torch.as_tensor(start_times, **f64)
-        if yaws is None:
-            yaw = (2.0 * self._uniform(k) - 1.0) * math.pi if env.randomize_heading else torch.zeros(k, **f64)
-        else:
-            yaw = torch.as_tensor(yaws, **f64)
-        if xy_noise is None:
-            noise = (2.0 * self._uniform(2 * k).reshape(k, 2) - 1.0) * env.position_noise if env.position_noise else torch.zeros((k, 2), **f64)
-        else:
-            noise = torch.as_tensor(xy_noise, **f64).reshape(k, 2)
-        start_qpos, _ = self.clips.qpos_qvel_at(clip, start)
-        c, s = torch.cos(yaw), torch.sin(yaw)
-        x, y = start_qpos[:, 0], start_qpos[:, 1]
-        offset = torch.zeros((k, 3), **f64)
-        offset[:, 0] = -(c * x - s * y) + noise[:, 0]
-        offset[:, 1] = -(s * x + c * y) + noise[:, 1]
-        self.clip_indices[worlds], self.start_times[worlds], self.yaws[worlds], self.offsets[worlds] = clip, start, yaw, offset
-        self.step_counts[worlds] = 0
-        qpos, qvel = self._reference(worlds, torch.zeros((1, 1), **f64))
+        self.episodes.start(worlds, env.random_start, env.randomize_heading, env.position_noise, clip_indices, start_times, yaws, xy_noise)
+        qpos, qvel = self.episodes.reference(worlds, torch.zeros((1, 1), dtype=torch.float64, device=dev))
         qpos, qvel = qpos[:, 0], qvel[:, 0]
-        ctrl = self._hinges_to_ctrl(qpos[:, self.character.root_qpos :])
-        # mj_resetData for these worlds, the reference state, the servos settled on it, then
-        # positions, velocities and contacts made current (what step() expects to start from).
-        self._reset_mask.zero_()
-        self._reset_mask[worlds] = True
-        with self._warp_scope():
-            self._mjw.reset_data(self.mjw_model, self.mjw_data, reset=self._reset_mask_wp)
-        self._qpos[worlds] = qpos.to(torch.float32)
-        self._qvel[worlds] = qvel.to(torch.float32)
-        self._ctrl[worlds] = ctrl
-        if self._act is not None:
-            self._act[worlds] = ctrl
-        with self._warp_scope():
-            self._mjw.step1(self.mjw_model, self.mjw_data)
+        ctrl = quantities.servo_controls(qpos[:, self.character.root_qpos :], self._actuator_hinge, self._ctrl_scale, self._ctrl_shift)
+        self.sim.reset_worlds(worlds, qpos, qvel, ctrl)
         self.episode_starts[worlds] = True
         return self._observations(worlds)
-
-    def _check_clip_index(self, value: Any, name: str) -> int:
-        if isinstance(value, bool) or not isinstance(value, numbers.Integral) or not 0 <= value < len(self.clips):
-            raise ValueError(f"{name}: expected an int in [0, {len(self.clips)}), got {value!r}")
-        return int(value)
-
-    def _draw_clips(self, k: int) -> torch.Tensor:
-        if len(self.clips) == 1:  # a single clip draws nothing, as in CMUHumanoidEnv
-            return torch.zeros(k, dtype=torch.int64, device=self.torch_device)
-        return torch.multinomial(self.clips.weights, k, replacement=True, generator=self._generator)
-
-    def _uniform(self, k: int) -> torch.Tensor:
-        return torch.rand(k, dtype=torch.float64, device=self.torch_device, generator=self._generator)
-
-    def _hinges_to_ctrl(self, hinges: torch.Tensor) -> torch.Tensor:
-        """Servo controls (float32, clipped to [-1, 1]) targeting ``(k, 56)`` hinge angles."""
-        ctrl = hinges[:, self._actuator_hinge] * self._ctrl_scale + self._ctrl_shift
-        return ctrl.clamp(-1.0, 1.0).to(torch.float32)
 
     # ------------------------------------------------------------------ stepping
     def step_async(self, actions: np.ndarray) -> None:
@@ -358,16 +264,12 @@ class CMUHumanoidWarpVecEnv(VecEnv):
         """Run one control step in every world, auto-reset the ended ones; return SB3's ``(obs, rewards, dones, infos)``."""
         if self._actions is None:
             raise RuntimeError("step_wait: call step_async(actions) first")
-        host_actions = np.asarray(self._actions, dtype=np.float32)
-        if host_actions.shape != (self.num_envs, self._ctrl.shape[1]):
-            raise ValueError(f"actions: expected shape ({self.num_envs}, {self._ctrl.shape[1]}), got {host_actions.shape}")
-        if not np.isfinite(host_actions).all():
-            raise ValueError(f"actions: expected finite values, got NaN or inf for envs {np.flatnonzero(~np.isfinite(host_actions).all(axis=1)).tolist()}")
+        host_actions = checked_actions(self._actions, self.num_envs, self.sim.ctrl.shape[1])
         actions = torch.as_tensor(host_actions, device=self.torch_device)
         self._actions = None
-        self._ctrl.copy_(actions)  # MuJoCo clamps ctrl to the actuators' ctrlrange [-1, 1]
-        self._physics()
-        self.step_counts += 1
+        self.sim.ctrl.copy_(actions)  # MuJoCo clamps ctrl to the actuators' ctrlrange [-1, 1]
+        self.sim.physics()
+        self.episodes.step_counts += 1
         self.episode_starts.zero_()
         self.step_clip_indices = self.clip_indices.clone()
         obs = self._observations()
@@ -377,13 +279,13 @@ class CMUHumanoidWarpVecEnv(VecEnv):
         truncated = self.step_counts >= limit if limit is not None else torch.zeros_like(terminated)
         rewards = torch.where(terminated, torch.zeros_like(obs[:, 0]), self._reward(obs))
         self._step_states = self.states()
-        host = self._pack(obs, rewards, terminated.float(), truncated.float(), *pose).cpu().numpy()
+        host = pack(obs, (rewards, terminated.float(), truncated.float(), *pose), self.sim.qpos, self.sim.qvel).cpu().numpy()
         obs_host = host[:, : self._obs_size].astype(np.float32)
         o = self._obs_size
         rewards_host = host[:, o].astype(np.float32)
         terminated_host, truncated_host = host[:, o + 1] > 0.5, host[:, o + 2] > 0.5
         dones = terminated_host | truncated_host
-        infos = self._infos(host[:, o + 3 :])
+        infos = info_dicts(host[:, o + 3 :], self.character.nq, self.infos_mode)
         if dones.any():
             ended = np.flatnonzero(dones)
             for index in ended.tolist():
@@ -394,116 +296,36 @@ class CMUHumanoidWarpVecEnv(VecEnv):
             obs_host[ended] = first.cpu().numpy()
         return obs_host, rewards_host, dones, infos
 
-    def _warp_scope(self) -> Any:
-        """Run warp on torch's current stream (CUDA) so that both see each other's writes in order."""
-        wp = self._wp
-        return wp.ScopedStream(self._stream) if self._stream is not None else wp.ScopedDevice(self.device)
-
-    def _physics_body(self) -> None:
-        # ``substeps`` full steps, split so that the state ends with step1 done (as CMUHumanoidEnv).
-        mjw, model, data = self._mjw, self.mjw_model, self.mjw_data
-        mjw.step2(model, data)
-        for _ in range(self.physics_substeps - 1):
-            mjw.step(model, data)
-        mjw.step1(model, data)
-
-    def _physics(self) -> None:
-        wp = self._wp
-        with self._warp_scope():
-            if not self._use_graph:
-                self._physics_body()
-                return
-            if self._graph is None:
-                # This step runs plainly (and compiles the kernels); the capture only records
-                # the launches for the next steps.
-                self._physics_body()
-                try:
-                    with wp.ScopedCapture(device=self.device, stream=self._stream) as capture:
-                        self._physics_body()
-                    self._graph = capture.graph
-                except Exception as exc:  # noqa: BLE001 - fall back to plain launches
-                    warnings.warn(f"CMUHumanoidWarpVecEnv: CUDA graph capture failed ({exc}); stepping without it", stacklevel=3)
-                    self._use_graph = False
-                return
-            wp.capture_launch(self._graph)
-
     # ------------------------------------------------------------------ per-step quantities (device)
     def _observations(self, worlds: torch.Tensor | None = None) -> torch.Tensor:
         """``(w, obs_size)`` observations (float32) of ``worlds`` (default: all)."""
         sel = slice(None) if worlds is None else worlds
-        phase = self._clip_phase(sel) if self.template.observe_phase else None
+        phase = self.episodes.clip_phase(sel) if self.template.observe_phase else None
+        sim = self.sim
         return quantities.observations(
-            self._qpos[sel], self._qvel[sel], self._xpos[sel], self._xmat[sel], self._root_body, self._end_effectors, phase
+            sim.qpos[sel], sim.qvel[sel], sim.xpos[sel], sim.xmat[sel], self.template.layout.root_body, self._end_effectors, phase
         )
-
-    def _ref_times(self, sel: Any = slice(None)) -> torch.Tensor:
-        """Clip time (s) of each world's reference now: reset time + time since reset."""
-        return self.start_times[sel] + self.step_counts[sel].to(torch.float64) * self.control_dt
-
-    def _clip_phase(self, sel: Any) -> torch.Tensor:
-        clip = self.clip_indices[sel]
-        t = self._ref_times(sel)
-        duration = self.clips.duration[clip]
-        looped = torch.remainder(t / duration, 1.0)
-        held = (t / duration).clamp(0.0, 1.0)
-        return torch.where(self.clips.loop[clip], looped, held)
-
-    def _current_reference(self) -> tuple[torch.Tensor, torch.Tensor]:
-        worlds = torch.arange(self.num_envs, device=self.torch_device)
-        times = (self.step_counts.to(torch.float64) * self.control_dt).unsqueeze(1)
-        qpos, qvel = self._reference(worlds, times)
-        return qpos[:, 0], qvel[:, 0]
 
     def _pose_error(self) -> tuple[torch.Tensor, ...]:
         """``pose_error``, its root_pos, root_rot, joints parts, ``ref_time`` and the clip (each ``(n,)``, float64)."""
-        ref_qpos, _ = self._current_reference()
-        parts = quantities.pose_errors(self._qpos, ref_qpos)
-        return *parts, self._ref_times(), self.step_clip_indices.to(torch.float64)
+        ref_qpos, _ = self.episodes.current_reference()
+        parts = quantities.pose_errors(self.sim.qpos, ref_qpos)
+        return *parts, self.episodes.ref_times(), self.step_clip_indices.to(torch.float64)
 
     def _has_fallen(self, obs: torch.Tensor) -> torch.Tensor:
-        env = self.template
-        contacts = (self._contact_geom, self._contact_world, self._nacon) if env.terminate_on_contact else None
-        return quantities.fallen(obs, self._head_z_index, env.min_head_height, contacts, self._fall_pairs)
+        env, sim = self.template, self.sim
+        contacts = (sim.contact_geom, sim.contact_world, sim.nacon) if env.terminate_on_contact else None
+        return quantities.fallen(obs, env.layout.head_z_index, env.min_head_height, contacts, self._fall_pairs)
 
     def _reward(self, obs: torch.Tensor) -> torch.Tensor:
         env = self.template
-        ref_qpos, ref_qvel = self._current_reference()
+        ref_qpos, ref_qvel = self.episodes.current_reference()
         return quantities.velocity_reward(obs, ref_qpos, ref_qvel, self.character.forward_axis, env.alive_bonus, env.velocity_scale)
-
-    # ------------------------------------------------------------------ host side
-    def _pack(self, obs: torch.Tensor, *columns: torch.Tensor) -> torch.Tensor:
-        """One float64 block per step for one host copy: observations, the ``(n,)`` columns
-        (reward, terminated, truncated, the six of :meth:`_pose_error`), then qpos and qvel."""
-        parts = [obs.double()] + [column.double().unsqueeze(1) for column in columns]
-        parts += [self._qpos.double(), self._qvel.double()]
-        return torch.cat(parts, dim=1)
-
-    def _infos(self, block: np.ndarray) -> list[dict[str, Any]]:
-        """Build the list of info dicts from the packed host block's columns after obs, reward and flags."""
-        nq = self.character.nq
-        pose, root_pos, root_rot, joints, ref_time, clip = (block[:, i].tolist() for i in range(6))
-        clip = [int(value) for value in clip]
-        if self.infos_mode == "minimal":
-            return [{"pose_error": pose[i], "clip_index": clip[i]} for i in range(self.num_envs)]
-        qpos, qvel = block[:, 6 : 6 + nq], block[:, 6 + nq :]
-        return [
-            {
-                "qpos": qpos[i],
-                "qvel": qvel[i],
-                "pose_error": pose[i],
-                "pose_error/root_pos": root_pos[i],
-                "pose_error/root_rot": root_rot[i],
-                "pose_error/joints": joints[i],
-                "ref_time": ref_time[i],
-                "clip_index": clip[i],
-            }
-            for i in range(self.num_envs)
-        ]
 
     # ------------------------------------------------------------------ VecEnv plumbing
     def close(self) -> None:
         """Release the captured graph and the template env."""
-        self._graph = None
+        self.sim.close()
         self.template.close()
 
     def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
@@ -536,4 +358,4 @@ class CMUHumanoidWarpVecEnv(VecEnv):
         return indices
 
 
-__all__ = ["CMUHumanoidWarpVecEnv", "WARP_REQUIREMENT", "default_device", "import_warp"]
+__all__ = ["CMUHumanoidWarpVecEnv", "FULL_INFO_KEYS", "MINIMAL_INFO_KEYS", "WARP_REQUIREMENT", "default_device", "import_warp"]

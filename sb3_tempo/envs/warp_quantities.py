@@ -1,13 +1,13 @@
 """What :class:`~sb3_tempo.envs.warp_humanoid.CMUHumanoidWarpVecEnv` computes from its worlds'
 state each step, batched in torch on the simulator's memory: observations, pose errors, falls
 and the native reward, with the formulas of :class:`~sb3_tempo.envs.CMUHumanoidEnv` (see its
-class docstring)."""
+module docstring)."""
 
 from __future__ import annotations
 
 import torch
 
-from sb3_tempo.envs.cmu_humanoid import POSE_ERROR_WEIGHTS
+from sb3_tempo.envs.reference import POSE_ERROR_WEIGHTS
 from sb3_tempo.envs.warp_reference import forward_yaw_torch
 
 
@@ -123,3 +123,13 @@ def velocity_reward(
 
 
 __all__ = ["fallen", "observations", "pose_errors", "velocity_reward"]
+
+
+def servo_controls(hinges: torch.Tensor, actuator_hinge: torch.Tensor, ctrl_scale: torch.Tensor, ctrl_shift: torch.Tensor) -> torch.Tensor:
+    """Servo controls (float32, clipped to [-1, 1]) targeting ``(k, num_hinges)`` hinge angles.
+
+    :param hinges: target angles (rad); :param actuator_hinge: int64 hinge of each actuator.
+    :param ctrl_scale: ``(nu,)`` float64; :param ctrl_shift: ``(nu,)`` float64 (see :class:`~sb3_tempo.envs.servos.ServoMap`).
+    """
+    ctrl = hinges[:, actuator_hinge] * ctrl_scale + ctrl_shift
+    return ctrl.clamp(-1.0, 1.0).to(torch.float32)

@@ -1,0 +1,96 @@
+"""What :class:`~sb3_tempo.envs.CMUHumanoidEnv` reads off the simulator after each step: the
+observation vector and whether the humanoid has fallen.
+
+The hot path reads small vectors as Python floats (``tolist``) and does the 3-D maths in plain
+Python: a handful of numpy calls per step instead of dozens.
+"""
+
+from __future__ import annotations
+
+import math
+
+import mujoco
+import numpy as np
+
+from sb3_tempo.character import CharacterSpec
+from sb3_tempo.envs.layout import END_EFFECTORS, ROOT_OBSERVATION_SIZE, BodyLayout, observation_size
+
+
+class StateObserver:
+    """Observations and falls of one ``MjData``, through views cached for its lifetime.
+
+    :param data: the simulator state.
+    :param layout: the model's indices.
+    :param character: the character (state layout).
+    :param observe_phase: whether the observation ends with sin/cos of the clip phase.
+    """
+
+    def __init__(self, data: mujoco.MjData, layout: BodyLayout, character: CharacterSpec, observe_phase: bool) -> None:
+        self.data = data
+        self.layout = layout
+        self.num_hinges = character.num_hinges
+        #: The last observation (float64); :meth:`fallen` and the env's reward read it.
+        self.obs = np.zeros(observation_size(character, observe_phase), dtype=np.float64)
+        self._root_body = layout.root_body
+        self._end_effector_bodies = np.array(layout.end_effector_bodies)
+        self._xpos = data.xpos
+        self._root_xmat = data.xmat[layout.root_body]  # (9,) body-to-world, row-major
+        self._hinge_qvel = data.qvel[character.root_qvel :]
+        self._root_qvel = data.qvel[: character.root_qvel]
+        #: Views of the root's and the hinges' qpos.
+        self.root_qpos = data.qpos[: character.root_qpos]
+        self.hinge_qpos = data.qpos[character.root_qpos :]
+
+    def observe(self, phase: float | None) -> np.ndarray:
+        """Fill :attr:`obs` from the simulator state and return a float32 copy.
+
+        :param phase: the clip's cycle phase in [0, 1) (``None`` when the phase is not observed).
+        """
+        obs, n = self.obs, self.num_hinges
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = self._root_xmat.tolist()
+        vx, vy, vz, wx, wy, wz = self._root_qvel.tolist()
+        norm = math.hypot(r02, r12)  # the root's forward axis (local +z) in world x, y
+        c, s = (r02 / norm, r12 / norm) if norm > 1e-9 else (1.0, 0.0)
+        # body-frame angular velocity to world
+        ax, ay, az = r00 * wx + r01 * wy + r02 * wz, r10 * wx + r11 * wy + r12 * wz, r20 * wx + r21 * wy + r22 * wz
+        obs[:ROOT_OBSERVATION_SIZE] = (
+            self.root_qpos[2],
+            -r20, -r21, -r22,  # world gravity direction (0, 0, -1) in the root frame
+            c * vx + s * vy, -s * vx + c * vy, vz,
+            c * ax + s * ay, -s * ax + c * ay, az,
+        )  # fmt: skip
+        obs[10 : 10 + n] = self.hinge_qpos
+        obs[10 + n : 10 + 2 * n] = self._hinge_qvel
+        xpos = self._xpos
+        rx, ry, rz = xpos[self._root_body].tolist()
+        end = 10 + 2 * n + 3 * len(END_EFFECTORS)
+        obs[10 + 2 * n : end] = [
+            value
+            for x, y, z in xpos[self._end_effector_bodies].tolist()
+            for value in (c * (x - rx) + s * (y - ry), -s * (x - rx) + c * (y - ry), z - rz)
+        ]
+        if phase is not None:
+            angle = 2.0 * math.pi * phase
+            obs[end : end + 2] = (math.sin(angle), math.cos(angle))
+        return obs.astype(np.float32)
+
+    def fallen(self, min_head_height: float | None, terminate_on_contact: bool) -> bool:
+        """Whether the state of the last :meth:`observe` is a fall: the head below ``min_head_height``,
+        a fall contact (with ``terminate_on_contact``) or a non-finite state.
+
+        :param min_head_height: head height (m) below which the humanoid has fallen (``None``: no limit).
+        :param terminate_on_contact: whether a contact of :attr:`BodyLayout.fall_pairs` is a fall.
+        """
+        obs = self.obs
+        if min_head_height is not None and obs[0] + obs[self.layout.head_z_index] < min_head_height:
+            return True
+        if terminate_on_contact and self.data.ncon:
+            ngeom, fall_pairs = self.layout.ngeom, self.layout.fall_pairs
+            for g1, g2 in self.data.contact.geom.tolist():
+                if g1 * ngeom + g2 in fall_pairs:
+                    return True
+        # MuJoCo resets a diverging simulation itself; this catches what slips through.
+        return not math.isfinite(obs[:ROOT_OBSERVATION_SIZE].sum())
+
+
+__all__ = ["StateObserver"]

@@ -1,0 +1,98 @@
+"""The CMU humanoid's position servos: which hinge each actuator drives, the affine map between
+hinge target angles and actuator controls (:class:`ServoMap`), and the servo options
+(stiffness, damping, force limit) applied to a model (:func:`scale_servos`).
+
+Each actuator is a position servo whose target angle is ``(gain * ctrl + bias0) / kp``, so
+``ctrl = target * kp / gain - bias0 / gain``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import mujoco
+import numpy as np
+
+from sb3_tempo.character import CharacterSpec
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class ServoMap:
+    """The actuators of a model as servos on the character's hinges.
+
+    :param actuator_hinge: ``(nu,)`` hinge index (``hinge_names`` order) driven by each actuator.
+    :param ctrl_scale: ``(nu,)`` ``kp / gain``; :param ctrl_shift: ``(nu,)`` ``-bias0 / gain``.
+    :param actuator_names: actuator names without the character's prefix, in action order.
+    :param num_hinges: number of hinges of the character.
+    """
+
+    actuator_hinge: np.ndarray
+    ctrl_scale: np.ndarray
+    ctrl_shift: np.ndarray
+    actuator_names: tuple[str, ...]
+    num_hinges: int
+
+    @classmethod
+    def from_model(cls, model: mujoco.MjModel, character: CharacterSpec) -> ServoMap:
+        """Read the servo map of ``model`` (after :func:`scale_servos`, which keeps it).
+
+        :param model: a model whose every actuator is a position servo on one hinge.
+        :param character: the character (root joint size, name prefix, hinge count).
+        """
+        joint_ids = model.actuator_trnid[:, 0]
+        if np.any(model.jnt_type[joint_ids] != mujoco.mjtJoint.mjJNT_HINGE):
+            raise RuntimeError("every CMU humanoid actuator should drive one hinge")
+        gain = model.actuator_gainprm[:, 0].copy()
+        kp = -model.actuator_biasprm[:, 1].copy()
+        bias0 = model.actuator_biasprm[:, 0].copy()
+        if np.any(gain <= 0) or np.any(kp <= 0):
+            raise RuntimeError("the CMU humanoid actuators are not position servos with positive gains")
+        names = tuple(mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_ACTUATOR, i)[len(character.body_prefix) :] for i in range(model.nu))
+        return cls(model.jnt_qposadr[joint_ids] - character.root_qpos, kp / gain, -bias0 / gain, names, character.num_hinges)
+
+    @property
+    def nu(self) -> int:
+        """Number of actuators (the action size)."""
+        return len(self.actuator_hinge)
+
+    def hinge_pose_to_action(self, hinge_angles: np.ndarray) -> np.ndarray:
+        """Return the action (float32, clipped to [-1, 1]) whose servo targets are ``hinge_angles``.
+
+        :param hinge_angles: ``(..., num_hinges)`` target angles in rad, hinge order.
+        """
+        angles = np.asarray(hinge_angles, dtype=np.float64)
+        if angles.shape[-1:] != (self.num_hinges,):
+            raise ValueError(f"hinge_angles: expected shape (..., {self.num_hinges}), got {angles.shape}")
+        ctrl = angles[..., self.actuator_hinge] * self.ctrl_scale + self.ctrl_shift
+        return np.clip(ctrl, -1.0, 1.0).astype(np.float32)
+
+    def action_to_hinge_pose(self, action: np.ndarray) -> np.ndarray:
+        """Return the ``(..., num_hinges)`` servo target angles (rad, hinge order) of ``action``.
+
+        :param action: ``(..., nu)`` controls; values outside [-1, 1] are clipped first.
+        """
+        ctrl = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
+        if ctrl.shape[-1:] != (self.nu,):
+            raise ValueError(f"action: expected shape (..., {self.nu}), got {ctrl.shape}")
+        angles = np.empty_like(ctrl)
+        angles[..., self.actuator_hinge] = (ctrl - self.ctrl_shift) / self.ctrl_scale
+        return angles
+
+
+def scale_servos(model: mujoco.MjModel, stiffness: float, damping_ratio: float | None, force: float) -> None:
+    """Scale the position servos of ``model`` in place; the ctrl -> target angle map stays the same.
+
+    :param stiffness: factor on every servo's ``kp`` (and its gain and offset).
+    :param damping_ratio: ``None`` keeps the model's damping; ``r`` sets the velocity bias to ``-r * kp``.
+    :param force: factor on the force limits.
+    """
+    if stiffness != 1.0:  # target = (gain * ctrl + bias0) / kp: scale all three together
+        model.actuator_gainprm[:, 0] *= stiffness
+        model.actuator_biasprm[:, :2] *= stiffness
+    if damping_ratio is not None:
+        model.actuator_biasprm[:, 2] = damping_ratio * model.actuator_biasprm[:, 1]  # -ratio * kp
+    if force != 1.0:
+        model.actuator_forcerange[:] *= force
+
+
+__all__ = ["ServoMap", "scale_servos"]

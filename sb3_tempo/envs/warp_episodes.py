@@ -1,0 +1,137 @@
+"""Each world's episode in :class:`~sb3_tempo.envs.CMUHumanoidWarpVecEnv`, on the device: its
+clip, reset clip time, heading turn, offset and step count; the reset draws (one torch generator,
+in a fixed order, so that a seed repeats its episodes); and the reference in each world's
+episode frame (as :class:`~sb3_tempo.envs.reference.EpisodeReference` for one env)."""
+
+from __future__ import annotations
+
+import math
+import numbers
+from typing import Any, Sequence
+
+import torch
+
+from sb3_tempo.envs.warp_reference import DeviceClips, to_episode_frame
+
+
+class WorldEpisodes:
+    """The episodes of ``n_worlds`` worlds on ``device``.
+
+    :param clips: the library's clips on the device.
+    :param n_worlds: number of worlds.
+    :param control_dt: seconds per control step.
+    :param device: the torch device.
+    :param seed: seed of the reset draws (``None``: from the OS).
+    """
+
+    def __init__(self, clips: DeviceClips, n_worlds: int, control_dt: float, device: torch.device, seed: int | None = None) -> None:
+        self.clips, self.control_dt, self.device = clips, control_dt, device
+        self.generator = torch.Generator(device=device)
+        self.seed(seed)
+        self.clip_indices = torch.zeros(n_worlds, dtype=torch.int64, device=device)
+        self.start_times = torch.zeros(n_worlds, dtype=torch.float64, device=device)
+        self.yaws = torch.zeros(n_worlds, dtype=torch.float64, device=device)
+        self.offsets = torch.zeros((n_worlds, 3), dtype=torch.float64, device=device)
+        self.step_counts = torch.zeros(n_worlds, dtype=torch.int64, device=device)
+
+    def seed(self, seed: int | None = None) -> None:
+        """Seed the generator of the reset draws (``None``: from the OS)."""
+        if seed is None:
+            self.generator.seed()
+        else:
+            self.generator.manual_seed(int(seed))
+
+    def check_clip_index(self, value: Any, name: str) -> int:
+        """Return ``value`` as a clip index or raise a ValueError naming ``name``."""
+        if isinstance(value, bool) or not isinstance(value, numbers.Integral) or not 0 <= value < len(self.clips):
+            raise ValueError(f"{name}: expected an int in [0, {len(self.clips)}), got {value!r}")
+        return int(value)
+
+    def draw_clips(self, k: int) -> torch.Tensor:
+        """Draw ``k`` clip indices by the library's weights."""
+        if len(self.clips) == 1:  # a single clip draws nothing, as in CMUHumanoidEnv
+            return torch.zeros(k, dtype=torch.int64, device=self.device)
+        return torch.multinomial(self.clips.weights, k, replacement=True, generator=self.generator)
+
+    def _uniform(self, k: int) -> torch.Tensor:
+        return torch.rand(k, dtype=torch.float64, device=self.device, generator=self.generator)
+
+    def start(
+        self,
+        worlds: torch.Tensor,
+        random_start: bool,
+        randomize_heading: bool,
+        position_noise: float,
+        clip_indices: torch.Tensor | Sequence[int] | None = None,
+        start_times: torch.Tensor | Sequence[float] | None = None,
+        yaws: torch.Tensor | Sequence[float] | None = None,
+        xy_noise: torch.Tensor | Sequence[Sequence[float]] | None = None,
+    ) -> None:
+        """Begin new episodes in ``worlds`` (non-empty); what is not given is drawn, in the order clip, time, yaw, noise.
+
+        :param worlds: int64 world indices ``(k,)`` on the device.
+        :param random_start: draw start times uniform in the clip (else 0).
+        :param randomize_heading: draw yaws uniform in [-pi, pi) (else 0).
+        :param position_noise: half-width (m) of the drawn xy offsets.
+        :param clip_indices: each world's clip; :param start_times: clip times (s);
+        :param yaws: heading turns (rad); :param xy_noise: ``(k, 2)`` start offsets (m).
+        """
+        dev, k = self.device, len(worlds)
+        f64 = dict(dtype=torch.float64, device=dev)
+        clip = self.draw_clips(k) if clip_indices is None else torch.as_tensor(clip_indices, dtype=torch.int64, device=dev)
+        if clip.min() < 0 or clip.max() >= len(self.clips):
+            raise ValueError(f"clip_indices: expected ints in [0, {len(self.clips)}), got {clip.tolist()}")
+        if start_times is None:
+            start = self._uniform(k) * self.clips.duration[clip] if random_start else torch.zeros(k, **f64)
+        else:
+            start = torch.as_tensor(start_times, **f64)
+        if yaws is None:
+            yaw = (2.0 * self._uniform(k) - 1.0) * math.pi if randomize_heading else torch.zeros(k, **f64)
+        else:
+            yaw = torch.as_tensor(yaws, **f64)
+        if xy_noise is None:
+            noise = (2.0 * self._uniform(2 * k).reshape(k, 2) - 1.0) * position_noise if position_noise else torch.zeros((k, 2), **f64)
+        else:
+            noise = torch.as_tensor(xy_noise, **f64).reshape(k, 2)
+        start_qpos, _ = self.clips.qpos_qvel_at(clip, start)
+        c, s = torch.cos(yaw), torch.sin(yaw)
+        x, y = start_qpos[:, 0], start_qpos[:, 1]
+        offset = torch.zeros((k, 3), **f64)
+        offset[:, 0] = -(c * x - s * y) + noise[:, 0]
+        offset[:, 1] = -(s * x + c * y) + noise[:, 1]
+        self.clip_indices[worlds], self.start_times[worlds], self.yaws[worlds], self.offsets[worlds] = clip, start, yaw, offset
+        self.step_counts[worlds] = 0
+
+    def reference(self, worlds: torch.Tensor, times: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(w, k)`` times since reset -> reference qpos ``(w, k, nq)``, qvel ``(w, k, nv)`` in the episode frame.
+
+        :param worlds: int64 world indices ``(w,)``; :param times: seconds since each world's reset.
+        """
+        shape = (len(worlds), times.shape[-1])
+        clip = self.clip_indices[worlds].unsqueeze(1).expand(shape)
+        t = (times + self.start_times[worlds].unsqueeze(1)).expand(shape)
+        qpos, qvel = self.clips.qpos_qvel_at(clip, t)
+        return to_episode_frame(qpos, qvel, self.yaws[worlds].unsqueeze(1), self.offsets[worlds].unsqueeze(1))
+
+    def current_reference(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """Every world's reference ``(qpos, qvel)`` now, each ``(n_worlds, nq / nv)``."""
+        worlds = torch.arange(len(self.step_counts), device=self.device)
+        times = (self.step_counts.to(torch.float64) * self.control_dt).unsqueeze(1)
+        qpos, qvel = self.reference(worlds, times)
+        return qpos[:, 0], qvel[:, 0]
+
+    def ref_times(self, sel: Any = slice(None)) -> torch.Tensor:
+        """Clip time (s) of each world's reference now: reset time + time since reset."""
+        return self.start_times[sel] + self.step_counts[sel].to(torch.float64) * self.control_dt
+
+    def clip_phase(self, sel: Any) -> torch.Tensor:
+        """Cycle phase in [0, 1) of each selected world's clip now."""
+        clip = self.clip_indices[sel]
+        t = self.ref_times(sel)
+        duration = self.clips.duration[clip]
+        looped = torch.remainder(t / duration, 1.0)
+        held = (t / duration).clamp(0.0, 1.0)
+        return torch.where(self.clips.loop[clip], looped, held)
+
+
+__all__ = ["WorldEpisodes"]
