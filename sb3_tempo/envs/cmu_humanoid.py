@@ -229,7 +229,6 @@ class CMUHumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
         self.servos = ServoMap.from_model(self.model, self.character)
         self.actuator_names = self.servos.actuator_names
         self._observer = StateObserver(self.data, self.layout, self.character, self.observe_phase)
-        self._fall_pairs = self.layout.fall_pairs  # read by tests/motion/test_retarget_inputs.py
 
         obs_size = observation_size(self.character, self.observe_phase)
         self.observation_space = spaces.Box(-np.inf, np.inf, shape=(obs_size,), dtype=np.float32)

@@ -162,10 +162,10 @@ def test_auto_window_warns_on_a_loop_that_turns_over(deepmimic_dir) -> None:
 def test_allowed_contacts_presets_and_names() -> None:
     from sb3_tempo.envs.cmu_humanoid import CMUHumanoidEnv
 
-    counts = {name: len(CMUHumanoidEnv(allowed_contacts=name)._fall_pairs) for name in ("feet", "feet+hands", "limbs", "all")}
+    counts = {name: len(CMUHumanoidEnv(allowed_contacts=name).layout.fall_pairs) for name in ("feet", "feet+hands", "limbs", "all")}
     assert counts["feet"] > counts["feet+hands"] > counts["limbs"] > counts["all"] == 0
     assert CMUHumanoidEnv().allowed_contacts == ("lfoot", "rfoot", "ltoes", "rtoes")  # the default is unchanged
-    assert len(CMUHumanoidEnv(allowed_contacts=("lfoot", "rfoot", "ltoes", "rtoes"))._fall_pairs) == counts["feet"]
+    assert len(CMUHumanoidEnv(allowed_contacts=("lfoot", "rfoot", "ltoes", "rtoes")).layout.fall_pairs) == counts["feet"]
     with pytest.raises(ValueError, match="allowed_contacts: the humanoid has no body 'tail'"):
         CMUHumanoidEnv(allowed_contacts=("lfoot", "tail"))
     with pytest.raises(ValueError, match="allowed_contacts: expected one of"):
