@@ -152,7 +152,7 @@ def run_one(config_name: str, seed: int, args: argparse.Namespace, out: Path) ->
     if isinstance(venv, VecNormalize):
         venv.save(str(run_dir / "vecnormalize.pkl"))
     if tempo is not None:
-        tempo.save(run_dir / "tempo.pt")
+        tempo.save(run_dir / "tempo.pt", inference_only=True)  # weights and normalisers: enough to evaluate and watch
     _write_json(out / "runs" / f"{name}.json", result)
     venv.close()
     return result
