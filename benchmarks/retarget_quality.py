@@ -13,7 +13,8 @@ floor where the source's are, loop length), under ``"fidelity"``, with the bound
 misses under ``"problems"``. ``--all`` adds synthetic clips built from the walk to break
 what used to break (:func:`write_synthetic_sources`): a walk turning 360 degrees per cycle,
 the walk with its torso horizontal, a long take whose floor level drifts, a loop that is not
-a whole number of frames long, and a two-frame loop; and the time each bad input
+a whole number of frames long, a two-frame loop, and a stance with one foot flat and the
+other on its toes (from the stealthy walk); and the time each bad input
 (:data:`BAD_INPUTS`) takes to be refused, in process.
 
 Per clip: keypoint error (legs and arms apart, per keypoint), foot penetration, stance float,
@@ -201,7 +202,8 @@ def _turn_roots(frames: np.ndarray, angles: np.ndarray, axis: np.ndarray, about_
 
 
 def write_synthetic_sources(deepmimic_dir: str | os.PathLike, out_dir: str | os.PathLike) -> dict[str, Path]:
-    """Write DeepMimic clips built from the walk that exercise turns, lying torsos, floor drift and timing.
+    """Write DeepMimic clips built from the walk (and the stealthy walk) that exercise turns, lying torsos,
+    floor drift, timing and uneven stances.
 
     =========================  ==================================================================
     name                       what it is
@@ -214,9 +216,13 @@ def write_synthetic_sources(deepmimic_dir: str | os.PathLike, out_dir: str | os.
                                rising 12 cm over the take (the floor level drifts)
     ``odd_length_walk``        the walk loop slowed by 3.7 %: 1.3135 s, 39.4 frames at 30 fps
     ``two_frame_loop``         the walk's first two frames as a loop of one 1/30 s frame
+    ``tiptoe_stance``          16 frames (0.625 s) of the stealthy walk's double stance, played
+                               once: one foot flat, the other on its toes, both on the source's
+                               floor; on its toes the CMU foot reaches lower than DeepMimic's,
+                               so one root height leaves the flat foot 5 cm up
     =========================  ==================================================================
 
-    :param deepmimic_dir: the DeepMimic folder (``motions/humanoid3d_walk.txt``).
+    :param deepmimic_dir: the DeepMimic folder (``motions/humanoid3d_walk.txt``, ``humanoid3d_stealthy_walk.txt``).
     :param out_dir: where the ``humanoid3d_<name>.txt`` files go.
     :return: name -> file written.
     """
@@ -248,6 +254,10 @@ def write_synthetic_sources(deepmimic_dir: str | os.PathLike, out_dir: str | os.
     two = walk[:2].copy()
     two[:, 0] = [1.0 / 30.0, 0.0]
     put("two_frame_loop", "wrap", two)
+    _, stealthy = _frames(deepmimic_dir / "motions" / "humanoid3d_stealthy_walk.txt")
+    tiptoe = stealthy[44:60].copy()
+    tiptoe[-1, 0] = 0.0
+    put("tiptoe_stance", "none", tiptoe)
     return written
 
 

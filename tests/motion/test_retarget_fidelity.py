@@ -4,7 +4,8 @@ Each clip comes from ``benchmarks/retarget_quality.py``'s :func:`write_synthetic
 retargeted once per module. Before the fixes of issue 12 each of these checks failed: the
 turning walk's heading was 142 deg off (p95), the lying walk's 20 deg (legs p95 11.5 deg), the
 drifting floor left the feet 8.6 cm (p95) above the floor with the body hovering in half the
-contact frames, the odd-length loop was 1.03 % short and the two-frame loop twice as long.
+contact frames, the odd-length loop was 1.03 % short and the two-frame loop twice as long; in
+the tiptoe stance (one foot flat, the other on its toes) the flat foot floated 5.0 cm (p95).
 """
 
 from __future__ import annotations
@@ -41,7 +42,9 @@ def _meets_the_issue_bounds(report: retarget.RetargetReport) -> None:
     assert report.problems == []
 
 
-@pytest.mark.parametrize("name", ["turning_walk", "lying_walk", "drifting_floor_walk", "odd_length_walk", "two_frame_loop"])
+@pytest.mark.parametrize(
+    "name", ["turning_walk", "lying_walk", "drifting_floor_walk", "odd_length_walk", "two_frame_loop", "tiptoe_stance"]
+)
 def test_synthetic_clips_follow_their_source(synthetic, name: str) -> None:
     _meets_the_issue_bounds(synthetic[name][1])
 
@@ -77,6 +80,16 @@ def test_drifting_floor_follows_the_floor_level(synthetic, model) -> None:
     assert lowest.min() > -0.01 and np.median(lowest) < 0.01  # a foot on the floor in stance, start to end
     third = len(lowest) // 3
     assert np.median(lowest[-third:]) < 0.01  # the end too, 12 cm of source drift later
+
+
+def test_tiptoe_stance_puts_both_feet_down(synthetic, model) -> None:
+    clip, report = synthetic["tiptoe_stance"]
+    heights = retarget.foot_heights(model, clip.qpos)
+    higher = np.maximum(heights["left"], heights["right"])
+    assert np.median(higher) < 0.015  # both feet on the floor at once, as in the source
+    assert np.minimum(heights["left"], heights["right"]).min() > -0.01
+    assert report.fidelity.foot_contact_max_m < 0.02 and report.fidelity.hover_share == 0.0
+    assert report.fidelity.leg_direction_p95_deg < 10.0  # the legs bend to reach, within the bounds
 
 
 def test_loop_timing_is_exact(synthetic) -> None:

@@ -19,8 +19,11 @@ Pipeline (:func:`retarget_deepmimic`):
    (:class:`KeypointIKSolver`), warm-started from the previous frame, hinges kept within
    their ranges;
 4. close the loop on the solution, pin heels and toes during their contact phases
-   (:func:`lock_contact_feet`) and solve again, ground whatever touches the floor (feet,
-   hands, knees, back) on a floor level measured per frame (:func:`ground_contacts`),
+   (:func:`lock_contact_feet`), lower a foot that floats where the source's is on its floor
+   (:func:`floating_contacts`, :func:`floor_contact_feet`: one root height cannot put down
+   both feet of a source that stands them at different levels, so the legs bend instead)
+   and solve again, ground whatever touches the floor (feet, hands, knees, back) on a
+   floor level measured per frame (:func:`ground_contacts`),
    resample to a rate whose whole frames span the cycle exactly (:func:`output_timing`,
    slerp for the root) and derive velocities with ``mj_differentiatePos``
    (:func:`finite_difference_velocities`);
@@ -41,11 +44,15 @@ numbers) and :mod:`~.pipeline` (the whole run).
 
 from sb3_tempo.motion.retarget.contacts import (
     contact_phases,
+    floating_contacts,
+    floor_contact_feet,
     floor_contacts,
     foot_heights,
     ground_contacts,
     ground_feet,
     lock_contact_feet,
+    source_contacts,
+    source_foot_contacts,
 )
 from sb3_tempo.motion.retarget.fidelity import LIMITS as FIDELITY_LIMITS
 from sb3_tempo.motion.retarget.fidelity import SourceFidelity, measure_fidelity
@@ -84,6 +91,8 @@ __all__ = [
     "SourceFidelity",
     "check_fps",
     "check_output",
+    "floating_contacts",
+    "floor_contact_feet",
     "floor_contacts",
     "ground_contacts",
     "measure_fidelity",
@@ -119,4 +128,6 @@ __all__ = [
     "seam_blend",
     "smooth_yaw",
     "solve_frames",
+    "source_contacts",
+    "source_foot_contacts",
 ]

@@ -1,4 +1,6 @@
-"""Feet and floor: foot heights, grounding (:func:`ground_feet`) and pinning contact phases (:func:`lock_contact_feet`)."""
+"""Feet and floor: foot heights, grounding (:func:`ground_feet`), the source's own contacts
+(:func:`source_contacts`), and the feet's contact phases put on the floor (:func:`floor_contact_feet`)
+and pinned (:func:`lock_contact_feet`)."""
 
 from __future__ import annotations
 
@@ -9,6 +11,7 @@ import numpy as np
 
 from sb3_tempo.humanoid import mj_name
 from sb3_tempo.motion.clip import advance_cycles
+from sb3_tempo.motion.deepmimic import DeepMimicCharacter, DeepMimicMotion, body_lowest_points, forward_kinematics
 from sb3_tempo.motion.retarget.skeleton import CMUSkeleton, body_id
 from sb3_tempo.motion.retarget.targets import KeypointTargets
 
@@ -28,6 +31,12 @@ FOOT_GEOMS = {
 PLANTED_SPEED = 0.5
 _LOCK_CONTACT_HEIGHT = 0.015  # m: contact phases pinned by lock_contact_feet ...
 _LOCK_SPEED = 1.0  # m/s: ... are low and slow (a swinging foot may skim the floor fast)
+#: m: a source body this close above the source's local floor level is on it (see :func:`source_contacts`).
+SOURCE_CONTACT_HEIGHT = 0.02
+#: DeepMimic joint of each foot.
+SOURCE_FEET = {"left": "left_ankle", "right": "right_ankle"}
+#: m: :func:`floor_contact_feet` lowers a foot on the source's floor to at most this height.
+FLOOR_TOLERANCE = 0.01
 
 
 def foot_heights(
@@ -234,6 +243,137 @@ def advance_xy(xy: np.ndarray, cycles: int, offset: np.ndarray, yaw: float, orig
     return moved[:, :2].reshape(np.shape(xy))
 
 
+def source_contacts(
+    character: DeepMimicCharacter,
+    positions: np.ndarray,
+    rotations: np.ndarray,
+    times: np.ndarray,
+    loop: bool,
+    band: float = SOURCE_CONTACT_HEIGHT,
+) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """The source's own floor contacts, from its :func:`~sb3_tempo.motion.deepmimic.forward_kinematics`.
+
+    The floor level is local (:func:`rolling_min` over :data:`FLOOR_WINDOW` of the lowest point
+    of the whole body), so that a drifting or uneven source floor counts; a body is on it
+    within ``band``.
+
+    :param positions: ``(N, J, 3)`` joint positions; ``rotations``: ``(N, J, 4)`` orientations.
+    :param times: (N,) frame times; ``loop``: the frames are one cycle of a loop.
+    :return: side -> (N,) frames where that source foot is on the floor, and (N,) frames where any body is.
+    """
+    lowest = body_lowest_points(character, positions, rotations)
+    floor = rolling_min(lowest.min(axis=1), times, FLOOR_WINDOW, loop)
+    feet = {side: lowest[:, character.index(joint)] <= floor + band for side, joint in SOURCE_FEET.items()}
+    return feet, lowest.min(axis=1) <= floor + band
+
+
+def source_foot_contacts(character: DeepMimicCharacter, motion: DeepMimicMotion) -> dict[str, np.ndarray]:
+    """Side -> (N,) frames of ``motion`` where the source's foot is on its floor (:func:`source_contacts`)."""
+    positions, rotations = forward_kinematics(character, motion)
+    return source_contacts(character, positions, rotations, motion.times, motion.is_loop)[0]
+
+
+def floating_contacts(
+    model: mujoco.MjModel,
+    qpos: np.ndarray,
+    targets: KeypointTargets,
+    feet_down: dict[str, np.ndarray],
+    loop: bool,
+    tolerance: float = FLOOR_TOLERANCE,
+) -> dict[str, np.ndarray]:
+    """Side -> (N,) frames of the source's contact phases in which the CMU foot floats.
+
+    One root height per frame cannot put both feet down when the source stands them at
+    different levels (an uneven source floor, a toe-down foot that the CMU foot pitches
+    lower): grounding (:func:`ground_contacts`) puts the lowest on the floor and the other
+    floats. A contact phase (a run of frames where ``feet_down`` says the source's foot is
+    down) floats when the grounded CMU foot's median height over it is above ``tolerance``;
+    a foot that only lifts at a phase's ends (a heel rising within the source's contact
+    band) does not.
+
+    :param qpos: (N, 63) solved frames (not grounded).
+    :param feet_down: ``"left"``, ``"right"`` -> (N,) frames where the source's foot is down
+        (:func:`source_foot_contacts`).
+    :param loop: the frames are one closed cycle (the last repeats the first, one cycle on).
+    """
+    heights = _grounded_foot_heights(model, qpos, targets, loop)
+    unique = _unique_frames(len(qpos), loop)
+    out = {}
+    for side, down in feet_down.items():
+        mask = np.zeros(len(qpos), dtype=bool)
+        for phase in _phases(np.asarray(down[:unique], dtype=bool), loop):
+            mask[phase] = np.median(heights[side][phase]) > tolerance
+        if unique < len(qpos):
+            mask[-1] = mask[0]
+        out[side] = mask
+    return out
+
+
+def floor_contact_feet(
+    model: mujoco.MjModel,
+    qpos: np.ndarray,
+    targets: KeypointTargets,
+    floating: dict[str, np.ndarray],
+    skeleton: CMUSkeleton,
+    loop: bool,
+    tolerance: float = FLOOR_TOLERANCE,
+    blend_frames: int = 2,
+) -> tuple[KeypointTargets, float]:
+    """Lower each foot's targets onto the floor in the frames where it floats (:func:`floating_contacts`).
+
+    With ``qpos`` grounded (:func:`ground_contacts`), a foot more than ``tolerance`` above
+    the floor in one of ``floating``'s frames gets its ankle and toe targets lowered by the
+    excess, faded in and out over ``blend_frames`` frames; the knee target is recomputed as
+    in :func:`lock_contact_feet`, so that solving again bends the legs instead of floating
+    a foot. Repeat after solving to take up what the solver did not reach.
+
+    :param qpos: (N, 63) solved frames (not grounded).
+    :param floating: ``"left"``, ``"right"`` -> (N,) frames to put the foot down in.
+    :param loop: the frames are one closed cycle (the last repeats the first, one cycle on).
+    :return: the new targets and the largest vertical move (m) made.
+    """
+    heights = _grounded_foot_heights(model, qpos, targets, loop)
+    positions = {key: value.copy() for key, value in targets.positions.items()}
+    unique = _unique_frames(len(qpos), loop)
+    largest = 0.0
+    for side, s in (("left", "l"), ("right", "r")):
+        down = np.asarray(floating[side][:unique], dtype=bool)
+        drop = np.where(down, np.maximum(heights[side][:unique] - tolerance, 0.0), 0.0)
+        drop = _fade_edges(drop, down, blend_frames, loop)
+        if unique < len(qpos):
+            drop = np.concatenate([drop, drop[:1]])
+        for keypoint in (f"{s}ankle", f"{s}toe"):
+            positions[keypoint][:, 2] -= drop
+        largest = max(largest, float(drop.max(initial=0.0)))
+    _retie_knees(positions, skeleton)
+    return dataclasses.replace(targets, positions=positions), largest
+
+
+def _grounded_foot_heights(
+    model: mujoco.MjModel, qpos: np.ndarray, targets: KeypointTargets, loop: bool
+) -> dict[str, np.ndarray]:
+    """Side -> (N,) lowest point of each foot once ``qpos`` is grounded (:func:`ground_contacts`)."""
+    grounded, _ = ground_contacts(model, qpos, targets, loop)
+    return foot_heights(model, grounded)
+
+
+def _unique_frames(count: int, loop: bool) -> int:
+    """Frames of a closed cycle before the closing one (all of them for a clip that is not a loop)."""
+    return count - 1 if loop and count > 1 else count
+
+
+def _phases(mask: np.ndarray, loop: bool) -> list[np.ndarray]:
+    """Frame indices of each run of ``mask`` (a run may wrap around the ends of a loop)."""
+    if not mask.any():
+        return []
+    if mask.all():
+        return [np.arange(len(mask))]
+    start = int(np.flatnonzero(~mask)[0]) if loop else 0
+    order = (np.arange(len(mask)) + start) % len(mask)
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], mask[order].astype(int), [0]])))
+    return [order[first:end] for first, end in zip(edges[::2], edges[1::2])]
+
+
 def contact_phases(
     model: mujoco.MjModel, qpos: np.ndarray, targets: KeypointTargets, loop: bool
 ) -> dict[str, np.ndarray]:
@@ -278,12 +418,17 @@ def lock_contact_feet(
         shift = _pin_shift(positions[keypoint][:, :2], contact[part], targets, loop, blend_frames)
         positions[keypoint][:, :2] += shift
         largest = max(largest, float(np.linalg.norm(shift, axis=1).max()))
+    _retie_knees(positions, skeleton)
+    return dataclasses.replace(targets, positions=positions), largest
+
+
+def _retie_knees(positions: dict[str, np.ndarray], skeleton: CMUSkeleton) -> None:
+    """Recompute both knee targets in place from hip, ankle and the CMU bone lengths (:func:`_knee_between`)."""
     for s in "lr":
         positions[f"{s}knee"] = _knee_between(
             positions[f"{s}hip"], positions[f"{s}ankle"], positions[f"{s}knee"],
             skeleton.lengths["thigh"], skeleton.lengths["shin"],
         )  # fmt: skip
-    return dataclasses.replace(targets, positions=positions), largest
 
 
 def _target_speed(targets: KeypointTargets, keypoint: str, loop: bool) -> np.ndarray:
@@ -315,19 +460,39 @@ def _pin_shift(
     edges = np.flatnonzero(np.diff(np.concatenate([[0], in_contact.astype(int), [0]])))
     for first, end in zip(edges[::2], edges[1::2]):
         shift[first:end] = walked[first:end].mean(axis=0) - walked[first:end]
-        for k in range(1, blend_frames + 1):
-            fade = 1.0 - k / (blend_frames + 1)
-            before, after = first - k, end - 1 + k
-            if loop:  # fades may cross the ends of the walk, never the phase itself
-                before, after = before % unique, after % unique
-            if 0 <= before < unique and not in_contact[before]:
-                shift[before] += fade * shift[first]
-            if 0 <= after < unique and not in_contact[after]:
-                shift[after] += fade * shift[end - 1]
+    shift = _fade_edges(shift, in_contact, blend_frames, loop)
     shift[later] = _turn(shift[later], -yaw)  # moves made one cycle on, back in the frame's own cycle
     out = np.zeros((unique, 2))
     out[order] = shift
     return np.concatenate([out, _turn(out[:1], yaw)]) if loop else out
+
+
+def _fade_edges(shift: np.ndarray, in_contact: np.ndarray, blend_frames: int, loop: bool) -> np.ndarray:
+    """``shift (N, ...)``, set inside contact phases, faded out over ``blend_frames`` free frames
+    on either side of each phase (fades from neighbouring phases add; cyclic for a loop)."""
+    out = shift.copy()
+    count = len(in_contact)
+    starts = np.flatnonzero(in_contact & ~_neighbour(in_contact, -1, loop))
+    ends = np.flatnonzero(in_contact & ~_neighbour(in_contact, 1, loop))
+    for k in range(1, blend_frames + 1):
+        fade = 1.0 - k / (blend_frames + 1)
+        for edges, step in ((starts, -k), (ends, k)):
+            frames = edges + step
+            if loop:
+                frames %= count
+            keep = (frames >= 0) & (frames < count)
+            frames, edges_kept = frames[keep], edges[keep]
+            free = ~in_contact[frames]
+            np.add.at(out, frames[free], fade * shift[edges_kept[free]])
+    return out
+
+
+def _neighbour(mask: np.ndarray, step: int, loop: bool) -> np.ndarray:
+    """``mask`` of each frame's neighbour ``step`` (+-1) frames on (False past the ends unless ``loop``)."""
+    rolled = np.roll(mask, -step)
+    if not loop:
+        rolled[-1 if step > 0 else 0] = False
+    return rolled
 
 
 def _turn(vectors: np.ndarray, yaw: float) -> np.ndarray:

@@ -28,8 +28,14 @@ import mujoco
 import numpy as np
 
 from sb3_tempo.motion.clip import MotionClip
-from sb3_tempo.motion.deepmimic import DeepMimicCharacter, DeepMimicMotion, body_lowest_points, forward_kinematics
-from sb3_tempo.motion.retarget.contacts import FOOT_GEOMS, geom_tracks, rolling_min, walker_geoms
+from sb3_tempo.motion.deepmimic import DeepMimicCharacter, DeepMimicMotion, forward_kinematics
+from sb3_tempo.motion.retarget.contacts import (
+    FOOT_GEOMS,
+    SOURCE_CONTACT_HEIGHT,
+    geom_tracks,
+    source_contacts,
+    walker_geoms,
+)
 from sb3_tempo.motion.retarget.skeleton import body_id, deepmimic_to_cmu_vectors
 from sb3_tempo.rotations import robust_heading
 from sb3_tempo.humanoid import mj_name
@@ -56,8 +62,7 @@ LIMITS = {
     "penetration_m": 0.01,
     "duration_error": 1e-3,
 }
-CONTACT_HEIGHT = 0.02  # m: a source foot this close to its floor is on it
-_SOURCE_FEET = {"left": "left_ankle", "right": "right_ankle"}
+CONTACT_HEIGHT = SOURCE_CONTACT_HEIGHT  # m: a source foot this close to its floor is on it
 _MIN_HEADING_CONFIDENCE = 0.5
 
 
@@ -142,17 +147,11 @@ def measure_fidelity(
     angles = {group: _bone_angles(character, positions, xpos, model, bones) for group, bones in BONES.items()}
     heading = _heading_errors(source.root_rotation, qpos[:, 3:7])
 
-    source_low = body_lowest_points(character, positions, rotations)
-    loop = source.is_loop
-    floor = rolling_min(source_low.min(axis=1), times, 0.5, loop)
+    feet_down, touching = source_contacts(character, positions, rotations, times, source.is_loop, CONTACT_HEIGHT)
     lowest, _ = geom_tracks(model, qpos, walker_geoms(model))
-    feet = []
-    for side, joint in _SOURCE_FEET.items():
-        on_floor = source_low[:, character.index(joint)] <= floor + CONTACT_HEIGHT
-        cmu_foot = _group_lowest(model, qpos, FOOT_GEOMS[side])
-        feet.append(np.abs(cmu_foot[on_floor]))
-    feet = np.concatenate(feet)
-    touching = source_low.min(axis=1) <= floor + CONTACT_HEIGHT
+    feet = np.concatenate(
+        [np.abs(_group_lowest(model, qpos, FOOT_GEOMS[side])[down]) for side, down in feet_down.items()]
+    )
     hover = lowest.min(axis=1)[touching] > CONTACT_HEIGHT
     clip_lowest = _group_lowest(model, clip.qpos, None)
 

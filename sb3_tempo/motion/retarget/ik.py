@@ -201,18 +201,23 @@ def solve_frames(
 
 
 def refine_frames(
-    solver: KeypointIKSolver, targets: KeypointTargets, qpos: np.ndarray, iterations: int = 12
+    solver: KeypointIKSolver,
+    targets: KeypointTargets,
+    qpos: np.ndarray,
+    iterations: int = 12,
+    frames: np.ndarray | None = None,
 ) -> np.ndarray:
-    """Solve every frame again from its previous solution (after the targets moved a little).
+    """Solve frames again from their previous solutions (after the targets moved a little).
 
     :param solver: the IK solver.
     :param targets: the new targets.
     :param qpos: (N, 63) earlier solutions, one warm start per frame.
     :param iterations: iteration cap per frame.
+    :param frames: the frames to solve (default all); the others keep their solution.
     """
     positions = np.stack([targets.positions[k] for k in solver.position_names], axis=1)
     orientations = np.stack([targets.orientations[b] for b in solver.orientation_names], axis=1)
-    out = np.empty_like(qpos)
-    for frame in range(targets.num_frames):
+    out = qpos.copy()
+    for frame in range(targets.num_frames) if frames is None else frames:
         out[frame], _ = solver.solve(qpos[frame], positions[frame], orientations[frame], iterations)
     return out

@@ -8,23 +8,35 @@ import time
 import warnings
 from pathlib import Path
 
+import mujoco
 import numpy as np
 
 from sb3_tempo.humanoid import make_model
 from sb3_tempo.motion.clip import MotionClip
 from sb3_tempo.motion.deepmimic import DEFAULT_CHARACTER, DeepMimicCharacter, load_character, load_motion_file
-from sb3_tempo.motion.retarget.contacts import contact_phases, ground_contacts, lock_contact_feet
+from sb3_tempo.motion.retarget.contacts import (
+    contact_phases,
+    floating_contacts,
+    floor_contact_feet,
+    ground_contacts,
+    lock_contact_feet,
+    source_foot_contacts,
+)
 from sb3_tempo.motion.retarget.fidelity import measure_fidelity
 from sb3_tempo.motion.retarget.ik import KeypointIKSolver, refine_frames, solve_frames
 from sb3_tempo.motion.retarget.loop import STRAIGHTEN_TURN, close_solution_loop, close_source_loop
 from sb3_tempo.motion.retarget.report import RetargetReport, build_report, measure_source_seam_gap
 from sb3_tempo.motion.retarget.resample import finite_difference_velocities, resample_qpos
 from sb3_tempo.motion.retarget.skeleton import CMUSkeleton
-from sb3_tempo.motion.retarget.targets import build_targets
+from sb3_tempo.motion.retarget.targets import KeypointTargets, build_targets
 
 
 #: Output rates accepted (frames per second).
 FPS_RANGE = (1.0, 1000.0)
+#: Solves, at most, that lower floating feet onto the floor after the pins (:func:`floor_contact_feet`) ...
+FLOOR_PASSES = 2
+#: m: ... stopping once no foot target moves more than this.
+_FLOOR_SETTLED = 3e-3
 
 
 def retarget_deepmimic(
@@ -50,8 +62,10 @@ def retarget_deepmimic(
         (:data:`~sb3_tempo.motion.deepmimic.DEFAULT_CHARACTER`).
     :param root_scale: factor for the root trajectory; default the CMU/DeepMimic leg length
         ratio, which keeps stance feet still (1.0 keeps DeepMimic's distance per cycle).
-    :param lock_feet: pin each foot's contact phases to one spot (:func:`lock_contact_feet`)
-        and solve again, removing the foot skating the source and the retargeting leave.
+    :param lock_feet: lower each foot onto the floor wherever the source's is on its own
+        (:func:`floor_contact_feet`), pin each foot's contact phases to one spot
+        (:func:`lock_contact_feet`) and solve again, removing the floating feet and the foot
+        skating the source and the retargeting leave.
     :param straighten_turn: loops turning less than this (rad) per cycle are straightened;
         others keep their turn as the clip's ``cycle_yaw`` (see :func:`close_source_loop`).
     :return: the clip and its quality report.
@@ -79,11 +93,18 @@ def retarget_deepmimic(
         qpos = close_solution_loop(qpos, targets)
     lock_shift = 0.0
     if lock_feet:
+        # Pins where the feet touch as solved; floating feet lowered where the source's are down.
         contact = contact_phases(model, qpos, targets, motion.is_loop)
+        feet_down = source_foot_contacts(character, motion)
+        floating = floating_contacts(model, qpos, targets, feet_down, motion.is_loop)
+        targets, _ = floor_contact_feet(model, qpos, targets, floating, skeleton, motion.is_loop)
         targets, lock_shift = lock_contact_feet(targets, contact, skeleton, motion.is_loop)
         qpos = refine_frames(solver, targets, qpos)
         if motion.is_loop:
             qpos = close_solution_loop(qpos, targets)
+        again = floating_contacts(model, qpos, targets, feet_down, motion.is_loop)  # the pins move feet too
+        floating = {side: floating[side] | again[side] for side in floating}
+        qpos, targets = _lower_feet(model, solver, skeleton, qpos, targets, floating, motion.is_loop)
     solve_seconds = time.perf_counter() - started
     qpos, heights = ground_contacts(model, qpos, targets, motion.is_loop)
     report_positions = {k: v + heights[:, None] * [0.0, 0.0, 1.0] for k, v in targets.positions.items()}
@@ -112,6 +133,33 @@ def retarget_deepmimic(
     if report.problems:
         warnings.warn(f"{source_path}: retargeted clip is off its source: " + "; ".join(report.problems), stacklevel=2)
     return clip, report
+
+
+def _lower_feet(
+    model: mujoco.MjModel,
+    solver: KeypointIKSolver,
+    skeleton: CMUSkeleton,
+    qpos: np.ndarray,
+    targets: KeypointTargets,
+    floating: dict[str, np.ndarray],
+    loop: bool,
+) -> tuple[np.ndarray, KeypointTargets]:
+    """Lower floating feet onto the floor (:func:`floor_contact_feet`) and solve again the frames
+    whose targets moved, up to :data:`FLOOR_PASSES` times; return the new frames and targets."""
+    if not any(mask.any() for mask in floating.values()):
+        return qpos, targets
+    for _ in range(FLOOR_PASSES):
+        lowered, drop = floor_contact_feet(model, qpos, targets, floating, skeleton, loop)
+        if drop <= _FLOOR_SETTLED:
+            break
+        moved = np.flatnonzero(
+            np.any([lowered.positions[k] != targets.positions[k] for k in targets.positions], axis=(0, 2))
+        )
+        targets = lowered
+        qpos = refine_frames(solver, targets, qpos, frames=moved)
+        if loop:
+            qpos = close_solution_loop(qpos, targets)
+    return qpos, targets
 
 
 def check_fps(fps: float) -> float:
