@@ -1,0 +1,127 @@
+"""The README's code runs as written: every ```python block, and the sb3-tempo / examples command
+lines of its bash blocks, each in a subprocess in one scratch folder, in README order, with the
+step counts and sizes made small; and its configuration reference lists every field."""
+
+from __future__ import annotations
+
+import dataclasses
+import inspect
+import os
+import re
+import shlex
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from helpers import REPO_ROOT
+
+README = (REPO_ROOT / "README.md").read_text()
+BLOCKS = re.findall(r"^```(\w+)\n(.*?)^```", README, flags=re.S | re.M)
+#: Command lines of the bash blocks that the test runs (the rest install, test, retarget a
+#: user's own file, run the study or need rl-zoo3).
+RUNNABLE = re.compile(r"^(?:MUJOCO_GL=\w+ )?(?:sb3-tempo (?:train|evaluate|render --model)|python examples/)")
+
+
+def shrink_python(code: str) -> str:
+    """The block with small step counts: short learn() calls, short rollouts, fewer envs and episodes."""
+    code = re.sub(r"\.learn\(\d[\d_]*", ".learn(64", code)
+    code = re.sub(r"n_steps=\d+", "n_steps=32", code)
+    code = re.sub(r'TempoPPO\("MlpPolicy", (\w+)(?![^)]*n_steps)', r'TempoPPO("MlpPolicy", \1, n_steps=64', code)
+    code = code.replace("n_envs=4", "n_envs=2").replace("seeds=range(5)", "seeds=range(2)")
+    return code
+
+
+def shrink_command(line: str) -> list[str]:
+    """A README command line as argv, with small steps and sizes."""
+    line = re.sub(r"--steps \d+", "--steps 64", line.split("#")[0].strip())
+    argv = shlex.split(line)
+    env_vars = [a for a in argv if re.match(r"^\w+=", a)]
+    argv = argv[len(env_vars) :]
+    if argv[0] == "sb3-tempo":
+        argv = [sys.executable, "-m", "sb3_tempo.cli", *argv[1:]]
+        command = argv[3]
+    else:  # python examples/...
+        argv = [sys.executable, str(REPO_ROOT / argv[1]), *argv[2:]]
+        command = "train"
+    if command == "train":
+        argv += ["--n-steps", "64", "--disc-hidden", "16"] + (["--progress-every", "64"] if "sb3_tempo.cli" in argv else ["--no-progress-bar"])
+    elif command == "evaluate":
+        argv = [("2" if prev == "--episodes" else a) for prev, a in zip([None, *argv], argv)]
+    elif command == "render":
+        argv += ["--seconds", "0.5", "--width", "64", "--height", "48", "--fast"]
+    return argv
+
+
+def run(argv: list[str], cwd: Path) -> subprocess.CompletedProcess:
+    env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"), OMP_NUM_THREADS="1", PYTHONWARNINGS="ignore")
+    return subprocess.run(argv, cwd=cwd, env=env, capture_output=True, text=True, timeout=600)
+
+
+@pytest.mark.slow
+def test_every_readme_block_runs_as_written(tmp_path):
+    ran = []
+    for index, (language, code) in enumerate(BLOCKS):
+        if language == "python":
+            script = tmp_path / f"block{index}.py"
+            script.write_text(shrink_python(code))
+            result = run([sys.executable, str(script)], tmp_path)
+            assert result.returncode == 0, f"README python block {index}:\n{code}\n--- stderr:\n{result.stderr[-3000:]}"
+            ran.append(f"python block {index}")
+        elif language == "bash":
+            for line in code.splitlines():
+                if not RUNNABLE.match(line.strip()) or "logs/" in line or "tensorboard" in line:
+                    continue
+                argv = shrink_command(line)
+                result = run(argv, tmp_path)
+                assert result.returncode == 0, f"README line {line!r} as {argv}:\n{result.stdout[-2000:]}\n{result.stderr[-3000:]}"
+                ran.append(line)
+    assert sum(r.startswith("python") for r in ran) >= 5 and any("sb3-tempo evaluate" in r for r in ran), ran
+    assert (tmp_path / "runs" / "quickstart" / "tempo.pt").is_file() and (tmp_path / "runs" / "walk4" / "vecnormalize.pkl").is_file()
+    assert (tmp_path / "run4.gif").is_file() and (tmp_path / "runs" / "run4-run-seed0" / "run.json").is_file()
+
+
+def test_readme_blocks_are_complete_programs():
+    python_blocks = [code for language, code in BLOCKS if language == "python"]
+    for code in python_blocks:
+        assert "import" in code, code  # each block brings its own imports
+        if "SubprocVecEnv(" in code or "vec_env_cls=SubprocVecEnv" in code:
+            assert 'if __name__ == "__main__":' in code, code
+        if ".learn(" in code:
+            assert "save_run(" in code, code  # a training snippet saves what evaluate/render need
+
+
+def reference_section() -> str:
+    start = README.index("## Configuration reference")
+    return README[start : README.index("\n## ", start + 10)]
+
+
+def test_configuration_reference_lists_every_field():
+    from sb3_tempo.configs import TempoConfig
+    from sb3_tempo.recipes import PPOSettings, Recipe
+    from sb3_tempo.training import TempoCallback
+
+    section = reference_section()
+    listed = set(re.findall(r"^\| `(\w+)` \|", section, flags=re.M))
+    expected = {f.name for f in dataclasses.fields(TempoConfig)} | {f.name for f in dataclasses.fields(PPOSettings)}
+    expected |= {f.name for f in dataclasses.fields(Recipe) if f.name != "ppo"}
+    expected |= {name for name in inspect.signature(TempoCallback.__init__).parameters if name != "self"}
+    assert expected <= listed, f"missing from the README's configuration reference: {sorted(expected - listed)}"
+    assert "clip_fraction" in section and "approx_kl" in section
+
+
+def test_configuration_reference_defaults_match_the_code():
+    from sb3_tempo.configs import TempoConfig
+    from sb3_tempo.recipes import PAPER, PRACTICAL
+
+    section = reference_section()
+    config_table = section[section.index("| `TempoConfig` field") :].split("\n\n")[0]
+    rows = {m.group(1): m.group(2) for m in re.finditer(r"^\| `(\w+)` \| ([^|]*) \|", config_table, flags=re.M)}
+    recipe_table = section[section.index("| recipe field") :].split("\n\n")[0]
+    recipe_rows = {m.group(1): m.group(2) for m in re.finditer(r"^\| `(\w+)` \| ([^|]*) \|", recipe_table, flags=re.M)}
+    for field in dataclasses.fields(TempoConfig):
+        if field.name != "levels":
+            assert rows[field.name] == f"`{field.default!r}`", field.name
+    assert recipe_rows["n_steps"] == f"`{PAPER.ppo.n_steps!r}`" == "`2048`"
+    assert recipe_rows["batch_size"] == f"`{PAPER.ppo.batch_size!r}`" and PRACTICAL.ppo.batch_size == 512
