@@ -152,6 +152,7 @@ def run_drill(
     capacity: int = 20_000,
     kill_after: tuple[float, float] = (0.2, 6.0),
     startup_kills: float = 0.2,
+    save_kills: float = 0.3,
     seed: int = 0,
     folder: str | os.PathLike | None = None,
     child_timeout: float = 120.0,
@@ -165,6 +166,7 @@ def run_drill(
     :param kill_after: the window of kill times (s), after the child starts learning (or, for a
         ``startup_kills`` fraction of the kills, after its imports: building the env and resuming).
     :param startup_kills: the fraction of kills timed from the imports.
+    :param save_kills: the fraction of kills aimed at a save: 0-0.3 s after one begins.
     :param seed: seed of the kill times.
     :param folder: checkpoint folder (default: a new temporary one).
     :param child_timeout: longest wait for the last, unkilled run (s).
@@ -180,10 +182,13 @@ def run_drill(
     rows, started = [], time.perf_counter()
     for index in range(kills):
         before = len(read_events(folder))
-        delay = float(rng.uniform(*kill_after))
+        draw = float(rng.random())
+        mode = "startup" if draw < startup_kills else "save" if draw < startup_kills + save_kills else "training"
+        delay = float(rng.uniform(0.0, 0.3) if mode == "save" else rng.uniform(*kill_after))
         child = subprocess.Popen([*base, "--total", str(10**9)], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-        at_startup = bool(rng.random() < startup_kills)
-        _wait_until(folder, before, child, child_timeout, "started" if at_startup else "learning")
+        _wait_until(folder, before, child, child_timeout, "started" if mode == "startup" else "learning")
+        if mode == "save":
+            _wait_until(folder, len(read_events(folder)), child, child_timeout, "saving", poll=0.005)
         time.sleep(delay)
         if child.poll() is not None:
             raise RuntimeError(f"kill {index}: the child ended by itself (rc {child.returncode}): {child.stderr.read().decode()[-2000:]}")
@@ -191,7 +196,7 @@ def run_drill(
         child.wait()
         child.stderr.close()
         events = read_events(folder)[before:]
-        rows.append(_kill_row(index, delay, events, read_events(folder)[:before], inspect_folder(folder)))
+        rows.append({"aimed_at": mode, **_kill_row(index, delay, events, read_events(folder)[:before], inspect_folder(folder))})
     # A last run to the end, without a kill.
     before = len(read_events(folder))
     latest = inspect_folder(folder)["latest"] or 0
@@ -225,14 +230,14 @@ def run_drill(
     }
 
 
-def _wait_until(folder: Path, before: int, child: subprocess.Popen, timeout: float, event: str) -> None:
+def _wait_until(folder: Path, before: int, child: subprocess.Popen, timeout: float, event: str, poll: float = 0.05) -> None:
     """Wait for the child's ``event`` (``started``: imports done; ``learning``: resumed, learning),
     so kill times do not depend on the machine's load."""
     deadline = time.perf_counter() + timeout
     while not any(e["event"] == event for e in read_events(folder)[before:]):
         if child.poll() is not None or time.perf_counter() > deadline:
             raise RuntimeError(f"the child did not start (rc {child.poll()}): {child.stderr.read().decode()[-2000:] if child.poll() is not None else 'timeout'}")
-        time.sleep(0.05)
+        time.sleep(poll)
 
 
 def _resume_check(events: list[dict[str, Any]], history: list[dict[str, Any]]) -> dict[str, Any]:
@@ -278,6 +283,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--capacity", type=int, default=20_000, help="replay buffer policy frames")
     parser.add_argument("--kill-after", type=float, nargs=2, default=(0.2, 6.0), metavar=("MIN", "MAX"), help="kill window (s) after learning starts")
     parser.add_argument("--startup-kills", type=float, default=0.2, help="fraction of kills timed from the imports, not from learning")
+    parser.add_argument("--save-kills", type=float, default=0.3, help="fraction of kills aimed at a save (0-0.3 s after it begins)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--folder", default=None, help="checkpoint folder (default: a temporary one)")
     parser.add_argument("--json", action="store_true", help="print the figures as JSON")
@@ -289,7 +295,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if args.kills < 1 or args.save_freq < 1 or args.n_envs < 1 or not 0 <= args.kill_after[0] < args.kill_after[1]:
         parser.error("--kills, --save-freq and --n-envs must be positive and --kill-after MIN < MAX")
-    result = run_drill(args.kills, args.save_freq, args.n_envs, args.capacity, tuple(args.kill_after), args.startup_kills, args.seed, args.folder)
+    result = run_drill(args.kills, args.save_freq, args.n_envs, args.capacity, tuple(args.kill_after), args.startup_kills, args.save_kills, args.seed, args.folder)
     if args.json:
         print(json.dumps(result, indent=1))
     else:

@@ -524,8 +524,8 @@ def resume_training(
     TempoCheckpointCallback(r.callback, ...)]), reset_num_timesteps=False)``.
 
     :param folder: the checkpoints' ``save_path``.
-    :param env: a VecEnv (or env) of ``TempoRewardWrapper`` envs, as in training; wrapped in the
-        saved ``VecNormalize`` when the checkpoint has one (pass the un-normalised env).
+    :param env: a VecEnv (or env) of ``TempoRewardWrapper`` envs, as in training; when the
+        checkpoint has ``VecNormalize`` statistics, they wrap it (replacing a ``VecNormalize`` it has).
     :param algorithm: the SB3 class to load the zip with (default: the one the manifest names,
         else ``TempoPPO``/``PPO``).
     :param name_prefix: only checkpoints of this prefix.
@@ -543,8 +543,6 @@ def resume_training(
     if not checkpoints:
         raise FileNotFoundError(f"{folder}: no complete checkpoint (model zip, tempo.pt and manifest) to resume from")
     venv = env if isinstance(env, VecEnv) else DummyVecEnv([lambda: env])
-    if isinstance(venv, VecNormalize):
-        venv = venv.venv  # the saved statistics replace these
     errors = []
     for checkpoint in checkpoints if fall_back else checkpoints[:1]:
         try:
@@ -564,8 +562,9 @@ def _resume_from(
     callback = tempo_class(venv, **callback_kwargs)
     callback.load(checkpoint.tempo, use_file_config=use_file_config)  # checks first: nothing else is loaded if it fails
     if checkpoint.vecnormalize is not None:
+        base = venv.venv if isinstance(venv, vec_normalize) else venv  # the saved statistics replace these
         try:
-            venv = vec_normalize.load(str(checkpoint.vecnormalize), venv)
+            venv = vec_normalize.load(str(checkpoint.vecnormalize), base)
         except Exception as exc:
             raise ValueError(f"{checkpoint.vecnormalize}: VecNormalize statistics do not load ({_one_line(exc)})") from exc
     cls = algorithm or _import_algorithm(checkpoint.algorithm)

@@ -166,7 +166,7 @@ def test_kill_9_during_checkpointed_training_loses_only_the_steps_since_the_last
     # The drill's short version (benchmarks/kill_drill.py --kills 10 is the full one): 2 kills at
     # random moments (start-up, resume, training, saving), then a run to the end.
     drill = load_benchmark("kill_drill")
-    result = drill.run_drill(kills=2, save_freq=32, n_envs=1, capacity=2000, kill_after=(0.3, 3.0), startup_kills=0.0, seed=1, folder=tmp_path)
+    result = drill.run_drill(kills=2, save_freq=32, n_envs=1, capacity=2000, kill_after=(0.3, 3.0), startup_kills=0.0, save_kills=0.5, seed=1, folder=tmp_path)
     summary = {key: value for key, value in result.items() if key != "per_kill"}
     assert result["ok"], (summary, result["per_kill"])
     assert result["empty_files"] == result["damaged_files"] == 0 and result["newest_complete_never_behind"]
