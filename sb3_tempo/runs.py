@@ -34,6 +34,8 @@ import warnings
 from pathlib import Path
 from typing import Any
 
+from sb3_tempo.io import atomic_write
+
 MODEL_FILE = "model.zip"
 TEMPO_FILE = "tempo.pt"
 VECNORMALIZE_FILE = "vecnormalize.pkl"
@@ -64,18 +66,6 @@ def record_training_setup(model: Any, config: Any = None, motion_type: str | Non
     return setup
 
 
-def _replace_atomically(write: Any, path: Path) -> Path:
-    """Call ``write(tmp)`` for a temporary path beside ``path``, then rename it onto ``path``."""
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-    return path
-
-
 def strict_json(value: Any) -> Any:
     """``value`` with non-finite floats as ``None`` (strict JSON has no NaN) and paths as strings."""
     if isinstance(value, float):
@@ -94,7 +84,7 @@ def strict_json(value: Any) -> Any:
 def write_json(path: str | os.PathLike, data: Any) -> Path:
     """Write ``data`` as strict, indented JSON atomically; return the path."""
     text = json.dumps(strict_json(data), indent=2, allow_nan=False) + "\n"
-    return _replace_atomically(lambda tmp: Path(tmp).write_text(text), Path(path))
+    return atomic_write(path, lambda tmp: Path(tmp).write_text(text))
 
 
 def save_run(
@@ -125,7 +115,7 @@ def save_run(
     setup = getattr(model, TRAINING_SETUP_ATTRIBUTE, None)
     if setup is None:
         setup = record_training_setup(model, getattr(callback, "config", None), getattr(callback, "motion_type", None))
-    _replace_atomically(lambda tmp: model.save(tmp), folder / MODEL_FILE)
+    atomic_write(folder / MODEL_FILE, lambda tmp: model.save(tmp))
     files: dict[str, str | None] = {"model": MODEL_FILE, "tempo": None, "vecnormalize": None}
     manifest: dict[str, Any] = {"format": RUN_FORMAT, "algorithm": type(model).__name__, "num_timesteps": int(model.num_timesteps)}
     if callback is not None:
@@ -136,7 +126,7 @@ def save_run(
             n_envs=int(callback.n_envs), inference_only=bool(inference_only),
         )  # fmt: skip
     if normalizer is not None:
-        _replace_atomically(lambda tmp: normalizer.save(str(tmp)), folder / VECNORMALIZE_FILE)
+        atomic_write(folder / VECNORMALIZE_FILE, lambda tmp: normalizer.save(str(tmp)))
         files["vecnormalize"] = VECNORMALIZE_FILE
     elif (folder / VECNORMALIZE_FILE).exists():
         (folder / VECNORMALIZE_FILE).unlink()  # stale statistics of an earlier run in this folder
