@@ -14,10 +14,19 @@ address comes from ``RAY_ADDRESS`` as usual, Ray is an optional extra). Output u
   pose error and discriminator loss, wall time and steps/s, and the changes relative to Run 0;
 * ``table.md``: the paper's results layout, the paper's numbers beside ours;
 * ``figure1.png``: the paper's three panels (discriminator loss curves; final pose errors;
-  mean discriminator rewards with the baseline dashed).
+  mean discriminator rewards with the baseline dashed), a legend in each, the seeds in the
+  title, error bars only with more than one seed; a ``--quick`` figure says so;
+* ``PROVENANCE.md``: command, commit, backend, seeds, settings, machine, time, package versions.
+
+Every JSON file is strict JSON: a missing value is ``null``, never a bare ``NaN``.
 
 The study is resumable: a run whose ``done.json`` matches the requested job is skipped when
-the command is run again; failed or missing runs are (re)run. ``--force`` reruns everything.
+the command is run again; failed or missing runs are (re)run. ``--force`` reruns everything;
+``--replot`` trains nothing and redraws ``table.md`` and ``figure1.png`` from ``summary.json``.
+A driver claims each job before it runs it (an ``flock`` on ``runs/<job>/claim.lock``, which
+the kernel drops when the driver ends however it ends): a second command on the same
+``--out`` leaves the jobs a live driver holds to it and takes over those of a dead one, so no
+job ever runs twice at once. Worker processes end with their driver, a ``kill -9`` included.
 
 **Metric definitions** (ours may differ from the paper's, which does not define them):
 
@@ -39,12 +48,16 @@ Usage::
     python benchmarks/paper.py                    # the full study (45 jobs), all cores
     python benchmarks/paper.py --workers 2 --seeds 0 1 2
     python benchmarks/paper.py --quick --out /tmp/paper   # a few minutes: 384 steps, one seed
-    RAY_ADDRESS=ray://head:10001 python benchmarks/paper.py --backend ray
+    python benchmarks/paper.py --replot                   # redraw the committed table and figure
+    RAY_ADDRESS=head:6379 python benchmarks/paper.py --backend ray   # on a Ray cluster
+
+Exit status: 0 done, 1 some runs failed or are held by another driver, 2 bad usage.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
 import fcntl
 import io
@@ -54,6 +67,7 @@ import multiprocessing
 import multiprocessing.connection
 import os
 import platform
+import re
 import signal
 import socket
 import subprocess
@@ -61,7 +75,7 @@ import sys
 import threading
 import time
 from pathlib import Path
-from typing import Any, Callable, Iterable, Protocol, Sequence
+from typing import Any, Callable, Iterable, Iterator, Protocol, Sequence
 
 import numpy as np
 
@@ -180,11 +194,31 @@ def _worker_main(target: Callable[[dict[str, Any], Any], None], job: dict[str, A
     target(job, connection)
 
 
+#: Thread counts a worker process starts with unless the environment sets them: one job per
+#: core, as Ray does (``OMP_NUM_THREADS=1`` for a 1-CPU task); without them each worker's
+#: BLAS starts a thread per core and two workers on two cores run about twice as slow.
+WORKER_THREADS_ENV: dict[str, str] = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+
+@contextlib.contextmanager
+def _worker_environment() -> Iterator[None]:
+    """:data:`WORKER_THREADS_ENV` in ``os.environ`` (where unset) while a worker (or the fork server) starts."""
+    added = {key: value for key, value in WORKER_THREADS_ENV.items() if key not in os.environ}
+    os.environ.update(added)
+    try:
+        yield
+    finally:
+        for key in added:
+            os.environ.pop(key, None)
+
+
 class LocalBackend:
     """One fresh process per job, at most ``workers`` at a time; a worker that dies fails only its job.
 
     Processes start from a fork server that has imported sb3-tempo once (spawn where there is
-    no fork server), so each job gets a clean process without paying the imports again. Workers
+    no fork server), so each job gets a clean process without paying the imports again; they
+    start with one BLAS/OpenMP thread (:data:`WORKER_THREADS_ENV`) unless the environment says
+    otherwise (a fork server already running keeps the settings it started with). Workers
     end with the driver: killed (even with SIGKILL) or interrupted, it takes its workers with it
     (:func:`die_with_parent`; the rest are killed when :meth:`run` leaves on an exception).
 
@@ -221,7 +255,8 @@ class LocalBackend:
                     job = queue.pop(0)
                     reader, writer = self.context.Pipe(duplex=False)
                     process = self.context.Process(target=entry, args=(target, job, writer, os.getpid()))
-                    process.start()
+                    with _worker_environment():
+                        process.start()
                     writer.close()  # the reader sees EOF if the child dies without sending
                     running[reader] = (process, job)
                 for reader in multiprocessing.connection.wait(list(running)):
@@ -244,6 +279,15 @@ class LocalBackend:
 def _call(function: Callable[[dict[str, Any]], dict[str, Any]], job: dict[str, Any]) -> dict[str, Any]:
     """A Ray task's body: ``function(job)`` (the function travels as an argument, so any callable will do)."""
     return function(job)
+
+
+def _ray_error(exc: BaseException) -> str:
+    """One line for a task's failure: the task's own exception where it raised one, else Ray's."""
+    cause = getattr(exc, "cause", None)
+    if isinstance(cause, BaseException):
+        return f"Ray task raised {type(cause).__name__}: {cause}"
+    lines = re.sub(r"\x1b\[[0-9;]*m", "", str(exc)).strip().splitlines()
+    return f"Ray task failed: {type(exc).__name__}: {lines[0] if lines else ''}"
 
 
 class RayBackend:
@@ -298,8 +342,8 @@ class RayBackend:
                     job = pending.pop(ref)
                     try:
                         result = ray.get(ref)
-                    except Exception as exc:  # the worker died or Ray lost the task
-                        result = self.failed(job, f"Ray task failed: {type(exc).__name__}: {str(exc).strip().splitlines()[0]}")
+                    except Exception as exc:  # the task raised, its worker died or Ray lost it
+                        result = self.failed(job, _ray_error(exc))
                     on_result(result)
         finally:
             for ref in pending:  # interrupted: cancel what is still queued or running
@@ -955,7 +999,8 @@ def replot_note(provenance: str, argv: Sequence[str]) -> str:
     return kept + "\n".join([
         REPLOT_HEADING,
         "",
-        f"`figure1.png` and `table.md` were redrawn from this folder's `summary.json`, without training, by "
+        f"`figure1.png` and `table.md` were redrawn from this folder's `summary.json` (rewritten as strict JSON, "
+        f"same values), without training, by "
         f"`python benchmarks/paper.py {' '.join(argv)}` at commit `{commit}`, {time.strftime('%Y-%m-%d %H:%M', time.gmtime())} UTC.",
         "",
     ])  # fmt: skip
@@ -1031,7 +1076,8 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
 
 
 def replot(args: argparse.Namespace, argv: Sequence[str]) -> dict[str, Any]:
-    """``--replot``: redraw ``table.md`` and ``figure1.png`` from ``summary.json``; note it in ``PROVENANCE.md``."""
+    """``--replot``: redraw ``table.md`` and ``figure1.png`` from ``summary.json`` (rewritten as
+    strict JSON, same values); note it in ``PROVENANCE.md``."""
     out = Path(args.out)
     try:
         summary = json.loads((out / "summary.json").read_text())
@@ -1041,6 +1087,7 @@ def replot(args: argparse.Namespace, argv: Sequence[str]) -> dict[str, Any]:
         raise UsageError(f"--replot: {out / 'summary.json'} is not JSON: {exc}") from None
     configs = args.configs or [c for c in ALL_CONFIGS if c in summary["cells"]]
     motions = args.motions or [m for m in MOTIONS if any(m in by_motion for by_motion in summary["cells"].values())]
+    _write_atomic(out / "summary.json", dumps(summary))  # the same values, as strict JSON
     _write_atomic(out / "table.md", write_table(summary, configs, motions))
     if not args.no_figure:
         write_figure(summary, out / "figure1.png", configs, motions)

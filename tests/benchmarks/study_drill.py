@@ -12,12 +12,16 @@ import fcntl
 import functools
 import os
 import signal
+import subprocess
 import sys
 import time
 from pathlib import Path
 from typing import Any
 
+from helpers import REPO_ROOT, load_benchmark
 from sb3_tempo.experiment import TrainingJob, run_training_job
+
+HERE = Path(__file__).resolve().parent
 
 #: A job small enough to train in seconds: 256 steps (two 128-step rollouts), a 16-unit discriminator.
 TINY: dict[str, Any] = dict(total_timesteps=200, n_steps=128, n_epochs=1, disc_hidden=(16,), warm_start=50, score_dtype="float32")
@@ -103,9 +107,62 @@ def make_backend(paper: Any, backend: str, log_dir: str) -> Any:
 
 def drive(out: str, log_dir: str, backend: str) -> None:
     """The driver a test kills: the tiny study of :func:`tiny_jobs` (two configurations, seeds 0 and 1) into ``out``."""
-    from helpers import load_benchmark
-
     paper = load_benchmark("paper")
     for signum in (signal.SIGTERM, signal.SIGHUP):
         signal.signal(signum, paper._exit_on_signal)
     paper.run_study(tiny_jobs(seeds=(0, 1)), Path(out), make_backend(paper, backend, log_dir))
+
+
+#: Seconds the driver gets to import, start its worker and have the first job begin.
+START_TIMEOUT_S = 120
+#: Seconds within which the worker must be gone after its driver was killed.
+WORKER_GONE_S = 5
+
+
+def start_driver(out: Path, log_dir: Path, backend: str, env: dict[str, str] | None = None) -> subprocess.Popen:
+    """The tiny study in a subprocess (:func:`study_drill.drive`), bounded by the caller."""
+    code = (
+        f"import sys; sys.path[:0] = [{str(HERE)!r}, {str(REPO_ROOT / 'tests')!r}]; import study_drill; "
+        f"study_drill.drive({str(out)!r}, {str(log_dir)!r}, {backend!r})"
+    )
+    with open(Path(log_dir) / "driver.log", "w") as log:  # a file, not a pipe: a chatty driver never blocks
+        return subprocess.Popen([sys.executable, "-c", code], cwd=REPO_ROOT, env=env, stdout=log, stderr=subprocess.STDOUT)
+
+
+def kill_mid_job_and_rerun(tmp_path: Path, backend: str, signum: int, env: dict[str, str] | None = None) -> dict[str, float]:
+    """Kill the driver while its first job trains (``signum``); check its worker goes; rerun the
+    study in this process and check it finishes, taking the dead driver's claims over, with no
+    job running twice at once.
+
+    :return: ``{"worker_gone_s": ...}``, how long the worker outlived its driver.
+    """
+    paper = load_benchmark("paper")
+    out, log_dir = tmp_path / "study", tmp_path / "log"
+    log_dir.mkdir()
+    driver = start_driver(out, log_dir, backend, env)
+    try:
+        assert wait_for(lambda: starts(log_dir) or driver.poll() is not None, START_TIMEOUT_S), "no job started in time"
+        assert driver.poll() is None, f"the driver ended early: {(log_dir / 'driver.log').read_text()[-2000:]}"
+        name, worker = starts(log_dir)[0]
+        assert running(worker) and not (out / "runs" / name / paper.DONE_FILE).exists()  # mid-job
+        os.kill(driver.pid, signum)
+        driver.wait(timeout=30)
+        killed = time.monotonic()
+        gone = wait_for(lambda: not running(worker), WORKER_GONE_S)
+        worker_gone_s = time.monotonic() - killed
+        assert gone, f"worker {worker} still training {WORKER_GONE_S} s after its driver was killed"
+    finally:
+        if driver.poll() is None:
+            driver.kill()
+            driver.wait()
+    logs: list[str] = []
+    jobs = tiny_jobs(seeds=(0, 1))
+    status = paper.run_study(jobs, out, make_backend(paper, backend, str(log_dir)), log=logs.append)  # the rerun
+    assert status["failed"] == {} and status["busy"] == {}
+    assert all(paper.is_done(out, job) for job in jobs), logs
+    assert overlaps(log_dir) == "", "a job ran twice at once"
+    assert name in status["ran"]  # the interrupted job ran again, after the kill
+    if signum == signal.SIGKILL:  # a killed driver's claim is left behind, and taken over
+        assert any(f"{name}: taking over the claim of pid {driver.pid}" in line for line in logs), logs
+    assert not list(out.glob(f"runs/*/{paper.CLAIM_FILE}"))  # every claim released
+    return {"worker_gone_s": worker_gone_s}
