@@ -4,7 +4,7 @@ A child process trains a small TempoPPO + TempoCallback on the CMU humanoid with
 :class:`~sb3_tempo.training.TempoCheckpointCallback` (every ``--save-freq`` steps, replay buffer
 included, ``keep_last=2``), resuming from :func:`~sb3_tempo.training.latest_checkpoint` when
 there is one. It appends events to ``events.jsonl`` (unbuffered, so a kill loses none it wrote):
-``progress`` (steps reached), ``saved`` (a checkpoint and the digest of the state it holds) and
+``progress`` (steps reached), ``saving``/``saved`` (a checkpoint begun/complete), ``digest`` (of the state it holds) and
 ``resumed`` (the digest of the state it loaded). The driver kills it at random moments (during
 start-up, training or a save), then checks the folder:
 
@@ -97,7 +97,8 @@ def run_child(folder: Path, total: int, save_freq: int, n_envs: int, capacity: i
         def save_checkpoint(self):  # noqa: ANN201
             _log(folder, event="saving", steps=int(self.num_timesteps))
             checkpoint = super().save_checkpoint()
-            _log(folder, event="saved", steps=checkpoint.steps, digest=state_digest(self.model, self.tempo_callback))
+            _log(folder, event="saved", steps=checkpoint.steps)
+            _log(folder, event="digest", steps=checkpoint.steps, digest=state_digest(self.model, self.tempo_callback))
             return checkpoint
 
     class Progress(BaseCallback):
@@ -152,7 +153,7 @@ def run_drill(
     capacity: int = 20_000,
     kill_after: tuple[float, float] = (0.2, 6.0),
     startup_kills: float = 0.2,
-    save_kills: float = 0.3,
+    save_kills: float = 0.4,
     seed: int = 0,
     folder: str | os.PathLike | None = None,
     child_timeout: float = 120.0,
@@ -245,7 +246,7 @@ def _resume_check(events: list[dict[str, Any]], history: list[dict[str, Any]]) -
     resumed = next((e for e in events if e["event"] == "resumed"), None)
     if resumed is None:
         return {"resumed_from": None, "resume_ok": None}
-    saved = {e["steps"]: e["digest"] for e in history if e["event"] == "saved"}
+    saved = {e["steps"]: e["digest"] for e in history if e["event"] == "digest"}
     expected = saved.get(resumed["steps"])
     # a kill between the manifest and the "saved" line: nothing to compare with, not a failure
     return {"resumed_from": resumed["steps"], "resume_ok": expected is None or expected == resumed["digest"], "compared": expected is not None}
@@ -283,7 +284,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--capacity", type=int, default=20_000, help="replay buffer policy frames")
     parser.add_argument("--kill-after", type=float, nargs=2, default=(0.2, 6.0), metavar=("MIN", "MAX"), help="kill window (s) after learning starts")
     parser.add_argument("--startup-kills", type=float, default=0.2, help="fraction of kills timed from the imports, not from learning")
-    parser.add_argument("--save-kills", type=float, default=0.3, help="fraction of kills aimed at a save (0-0.3 s after it begins)")
+    parser.add_argument("--save-kills", type=float, default=0.4, help="fraction of kills aimed at a save (0-0.3 s after it begins)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--folder", default=None, help="checkpoint folder (default: a temporary one)")
     parser.add_argument("--json", action="store_true", help="print the figures as JSON")
