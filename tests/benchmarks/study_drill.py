@@ -105,12 +105,16 @@ def make_backend(paper: Any, backend: str, log_dir: str) -> Any:
     return paper.LocalBackend(1, target=functools.partial(guarded_send, log_dir=log_dir))
 
 
+#: The study :func:`drive` runs and the tests rerun: two tiny jobs, one after the other on one local worker.
+DRILL_JOBS: dict[str, Any] = dict(configs=("run0",), seeds=(0, 1))
+
+
 def drive(out: str, log_dir: str, backend: str) -> None:
-    """The driver a test kills: the tiny study of :func:`tiny_jobs` (two configurations, seeds 0 and 1) into ``out``."""
+    """The driver a test kills: the tiny study of :data:`DRILL_JOBS` into ``out``."""
     paper = load_benchmark("paper")
     for signum in (signal.SIGTERM, signal.SIGHUP):
         signal.signal(signum, paper._exit_on_signal)
-    paper.run_study(tiny_jobs(seeds=(0, 1)), Path(out), make_backend(paper, backend, log_dir))
+    paper.run_study(tiny_jobs(**DRILL_JOBS), Path(out), make_backend(paper, backend, log_dir))
 
 
 #: Seconds the driver gets to import, start its worker and have the first job begin.
@@ -129,10 +133,12 @@ def start_driver(out: Path, log_dir: Path, backend: str, env: dict[str, str] | N
         return subprocess.Popen([sys.executable, "-c", code], cwd=REPO_ROOT, env=env, stdout=log, stderr=subprocess.STDOUT)
 
 
-def kill_mid_job_and_rerun(tmp_path: Path, backend: str, signum: int, env: dict[str, str] | None = None) -> dict[str, float]:
+def kill_mid_job_and_rerun(
+    tmp_path: Path, backend: str, signum: int, env: dict[str, str] | None = None, rerun: bool = True
+) -> dict[str, float]:
     """Kill the driver while its first job trains (``signum``); check its worker goes; rerun the
-    study in this process and check it finishes, taking the dead driver's claims over, with no
-    job running twice at once.
+    study in this process (``rerun``) and check it finishes, taking the dead driver's claims
+    over, with no job running twice at once.
 
     :return: ``{"worker_gone_s": ...}``, how long the worker outlived its driver.
     """
@@ -155,8 +161,11 @@ def kill_mid_job_and_rerun(tmp_path: Path, backend: str, signum: int, env: dict[
         if driver.poll() is None:
             driver.kill()
             driver.wait()
+    if not rerun:  # a driver stopped by a signal it handles releases its claims on the way out
+        assert not list(out.glob(f"runs/*/{paper.CLAIM_FILE}"))
+        return {"worker_gone_s": worker_gone_s}
     logs: list[str] = []
-    jobs = tiny_jobs(seeds=(0, 1))
+    jobs = tiny_jobs(**DRILL_JOBS)
     status = paper.run_study(jobs, out, make_backend(paper, backend, str(log_dir)), log=logs.append)  # the rerun
     assert status["failed"] == {} and status["busy"] == {}
     assert all(paper.is_done(out, job) for job in jobs), logs

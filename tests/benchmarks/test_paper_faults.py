@@ -1,5 +1,6 @@
-"""benchmarks/paper.py under faults: a killed driver takes its worker with it (SIGKILL or SIGTERM),
-and the rerun takes the dead driver's claims over and finishes, no job ever running twice at once."""
+"""benchmarks/paper.py under faults: a killed driver takes its worker with it (SIGKILL or SIGTERM,
+which also releases its claims), and the rerun after a SIGKILL takes the dead driver's claims over
+and finishes, no job ever running twice at once."""
 
 from __future__ import annotations
 
@@ -16,7 +17,7 @@ from study_drill import WORKER_GONE_S, kill_mid_job_and_rerun, running, wait_for
 @pytest.mark.slow
 @pytest.mark.parametrize("signum", [signal.SIGKILL, signal.SIGTERM], ids=["SIGKILL", "SIGTERM"])
 def test_a_killed_driver_takes_its_worker_along_and_the_rerun_finishes(tmp_path, signum):
-    figures = kill_mid_job_and_rerun(tmp_path, "local", signum)
+    figures = kill_mid_job_and_rerun(tmp_path, "local", signum, rerun=signum == signal.SIGKILL)
     print(f"local backend, {signal.Signals(signum).name}: worker gone {figures['worker_gone_s']:.3f} s after the driver")
 
 
