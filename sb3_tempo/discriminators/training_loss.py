@@ -63,7 +63,9 @@ class AdversarialTraining:
         clips = None if ref_c is None else np.concatenate([ref_c, pol_c])
         # One pass over reference and policy together: half the matrix calls of two passes.
         inputs = head_inputs(self.heads, self.normalizers, self._window_source(torch.cat([ref, pol])), clips)
-        if self.grad_penalty > 0:
+        # The penalty needs gradients; under torch.no_grad (statistics only) it is left out.
+        penalise = self.grad_penalty > 0 and torch.is_grad_enabled()
+        if penalise:
             inputs = [(head, rows, value.detach().requires_grad_(True)) for head, rows, value in inputs]
         head_logits = [(head, rows, self.nets[head.name](value)) for head, rows, value in inputs]
         logits = assemble_levels(self.level_names, batch, head_logits)
@@ -73,7 +75,7 @@ class AdversarialTraining:
         objective_loss = self.objective.loss(ref_logits, pol_logits, self.level_names, weights.tensor(), weights.log_tensor())
         total = objective_loss
         stats: dict[str, float] = {}
-        if self.grad_penalty > 0:
+        if penalise:
             penalty = self._gradient_penalty(inputs, head_logits, n_ref)
             total = total + self.grad_penalty * penalty
             stats["grad_penalty"] = float(penalty.detach())

@@ -586,3 +586,18 @@ def test_adaptive_weights_round_trip(weighting):
     np.testing.assert_array_equal(twin.score(states)["d"], disc.score(states)["d"])
     copy = pickle.loads(pickle.dumps(disc))
     assert copy.current_weights() == pytest.approx(weights)
+
+
+def test_loss_with_a_gradient_penalty_gives_statistics_without_gradients():
+    # the callback reports statistics under torch.no_grad before the replay buffer is warm
+    from sb3_tempo.discriminators import TempoDiscriminator
+
+    disc = TempoDiscriminator(windows=(1, 4), hidden_sizes=(16, 16), grad_penalty=5.0)
+    rng = np.random.default_rng(0)
+    windows = rng.normal(size=(8, 4, 125)).astype(np.float32)
+    windows[..., 3:7] = (1.0, 0.0, 0.0, 0.0)
+    with torch.no_grad():
+        loss, stats = disc.loss(windows, windows)
+    assert torch.isfinite(loss) and "grad_penalty" not in stats and "bce" in stats
+    _, trained = disc.loss(windows, windows)
+    assert trained["grad_penalty"] >= 0
