@@ -3,8 +3,8 @@
 A :class:`Recipe` bundles the PPO settings, the policy's action noise and network, observation
 normalisation, the discriminator's regularisation, batches and reward, and environment options.
 ``"paper"`` is the paper's settings, unchanged (the study reproduces with it); ``"practical"``
-is the recipe under which Tempo-Match teaches the CMU humanoid to move, each choice backed by
-``benchmarks/efficacy.py`` (see the README's "Efficacy" section for the figures).
+is the best recipe measured so far for the CMU humanoid, each choice backed by a run in
+``benchmarks/results/efficacy/`` (see ``FINDINGS.md`` there and the README's "Efficacy" section).
 
 Use one from Python (``recipe = get_recipe("practical")``; ``recipe.tempo_config("run4")``,
 ``recipe.ppo_kwargs()``, ``recipe.env_kwargs``), from ``sb3-tempo train --recipe practical``
@@ -134,8 +134,9 @@ PAPER = Recipe(
 PRACTICAL = Recipe(
     name="practical",
     description=(
-        "what learns on the CMU humanoid: ordinary PPO settings (batch 512, 5 epochs, lr 3e-4, gamma 0.95, "
-        "action std 0.37, observation normalisation), reward -log(1 - D), gradient penalty 5"
+        "ordinary PPO settings (2 envs, batch 512, 5 epochs, lr 3e-4, gamma 0.95, action std 0.37, "
+        "observation normalisation) with AMP's discriminator regularisation (gradient penalty 5, logit "
+        "regularisation 0.05, weight decay 1e-4) and the reward -log(max(1 - D, 1e-4))"
     ),
     ppo=PPOSettings(
         n_steps=1024,
@@ -150,7 +151,7 @@ PRACTICAL = Recipe(
         n_envs=2,
         normalize_observations=True,
     ),
-    tempo=(("grad_penalty", 5.0), ("reward_transform", "neg_log")),
+    tempo=(("grad_penalty", 5.0), ("logit_reg", 0.05), ("weight_decay", 1e-4), ("reward_transform", "neg_log")),
 )
 
 #: The recipes known by name.
