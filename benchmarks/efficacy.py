@@ -42,6 +42,10 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+# The best policy's GIF renders offscreen; MuJoCo picks its OpenGL backend when first imported.
+if not os.environ.get("DISPLAY"):
+    os.environ.setdefault("MUJOCO_GL", "egl")
+
 RESULTS = Path(__file__).resolve().parent / "results" / "efficacy"
 EVAL_SEED_BASE = 10_000
 
