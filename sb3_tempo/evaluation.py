@@ -17,26 +17,10 @@ import numpy as np
 
 from sb3_tempo.features import pack_states
 from sb3_tempo.rewards import style_reward
+from sb3_tempo.wrapper import episode_start_states
 
 #: Seconds of an episode over which the "first second" pose error is taken.
 FIRST_SECOND = 1.0
-
-
-def episode_start_states(env: Any, reset_info: dict[str, Any], window: int) -> np.ndarray:
-    """The ``(window, state_size)`` rows a window ending at the reset state holds: the reference
-    ``window - 1`` control steps before the reset, then the reset state.
-
-    :param env: the (unwrapped) env with ``reference_state``, ``control_dt`` and ``character``.
-    :param reset_info: the reset's info (``qpos``, ``qvel``).
-    :param window: frames per window.
-    """
-    character = env.character
-    reset_state = pack_states(reset_info["qpos"], reset_info["qvel"], character)[None]
-    if window == 1:
-        return reset_state
-    times = -np.arange(window - 1, 0, -1, dtype=np.float64) * env.control_dt
-    ref_qpos, ref_qvel = env.reference_state(times)
-    return np.concatenate([pack_states(ref_qpos, ref_qvel, character), reset_state])
 
 
 def gait_period(hinge_angles: np.ndarray, control_freq: float, max_period: float) -> float | None:
@@ -87,7 +71,8 @@ def evaluate_policy(
         clip = base.motion_clip
         clip_index = int(info.get("clip_index", 0))
         window = discriminator.window_for_clip(clip_index) if discriminator is not None else 1
-        states = [episode_start_states(base, info, max(window, 1))]
+        reset_state = pack_states(info["qpos"], info["qvel"], base.character)
+        states = [episode_start_states(base, reset_state, max(window, 1), base.character)]
         hinges, pose_errors = [], []
         terminated = truncated = False
         steps = 0

@@ -109,6 +109,29 @@ def write_score_infos(infos: Sequence[dict[str, Any]], outputs: dict[str, np.nda
         info["tempo/reward"] = float(rewards[index])
 
 
+def episode_start_states(env: Any, reset_state: np.ndarray, window: int, character: CharacterSpec) -> np.ndarray:
+    """The ``(window, state_size)`` rows a window ending at the reset state holds: the reference
+    ``window - 1`` control steps before the reset (``env.reference_state``), then the reset state.
+
+    :param env: the unwrapped env (``reference_state``, ``control_dt``).
+    :param reset_state: the ``(state_size,)`` state after the reset.
+    :param window: frames per window.
+    :param character: whose state layout.
+    """
+    reset_state = np.asarray(reset_state, dtype=np.float32).reshape(1, character.state_size)
+    if window == 1:
+        return reset_state
+    times = -np.arange(window - 1, 0, -1, dtype=np.float64) * env.control_dt
+    ref_qpos, ref_qvel = env.reference_state(times)
+    before = pack_states(np.asarray(ref_qpos), np.asarray(ref_qvel), character)
+    if before.shape != (window - 1, character.state_size):
+        raise ValueError(
+            f"env.reference_state: expected ({window - 1}, {character.nq}) qpos and (..., "
+            f"{character.nv}) qvel for {window - 1} times, got states of shape {before.shape}"
+        )
+    return np.concatenate([before, reset_state], axis=0)
+
+
 def find_tempo_wrapper(env: gym.Env) -> "TempoRewardWrapper":
     """Return the outermost :class:`TempoRewardWrapper` in a chain of gymnasium wrappers."""
     current: Any = env
@@ -288,17 +311,7 @@ class TempoRewardWrapper(gym.Wrapper):
 
     def _episode_start_history(self, reset_info: dict[str, Any]) -> np.ndarray:
         reset_state = self._state_from_info(reset_info, "reset")
-        if self.max_window == 1:
-            return reset_state[None]
-        times = -np.arange(self.max_window - 1, 0, -1, dtype=np.float64) * self.control_dt
-        ref_qpos, ref_qvel = self.env.unwrapped.reference_state(times)
-        before = pack_states(np.asarray(ref_qpos), np.asarray(ref_qvel), self.character)
-        if before.shape != (self.max_window - 1, self.character.state_size):
-            raise ValueError(
-                f"env.reference_state: expected ({self.max_window - 1}, {self.character.nq}) qpos and (..., "
-                f"{self.character.nv}) qvel for {self.max_window - 1} times, got states of shape {before.shape}"
-            )
-        return np.concatenate([before, reset_state[None]], axis=0)
+        return episode_start_states(self.env.unwrapped, reset_state, self.max_window, self.character)
 
     # ------------------------------------------------------------------ read by the trainer (env_method)
     def tempo_spec(self) -> dict[str, Any]:
