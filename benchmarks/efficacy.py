@@ -46,6 +46,8 @@ import numpy as np
 if not os.environ.get("DISPLAY"):
     os.environ.setdefault("MUJOCO_GL", "egl")
 
+from sb3_tempo.runs import strict_json, write_json  # noqa: E402  (after the MUJOCO_GL default)
+
 RESULTS = Path(__file__).resolve().parent / "results" / "efficacy"
 EVAL_SEED_BASE = 10_000
 
@@ -126,7 +128,7 @@ def run_one(config_name: str, seed: int, args: argparse.Namespace, out: Path) ->
         metrics["train_style_reward"] = float(np.nanmean(recent)) if recent else math.nan
         result["curve"].append(metrics)
         result["wall_s"] = metrics["wall_s"]
-        _write_json(out / "runs" / f"{name}.json", result)
+        write_json(out / "runs" / f"{name}.json", result)
         print(f"{name} step {step}: {metrics['episode_seconds_mean']:.2f} s (max {metrics['episode_seconds_max']:.2f}), "
               f"pose error 1 s {metrics['pose_error_1s']:.3f}", flush=True)
 
@@ -157,7 +159,7 @@ def run_one(config_name: str, seed: int, args: argparse.Namespace, out: Path) ->
         venv.save(str(run_dir / "vecnormalize.pkl"))
     if tempo is not None:
         tempo.save(run_dir / "tempo.pt", inference_only=True)  # weights and normalisers: enough to evaluate and watch
-    _write_json(out / "runs" / f"{name}.json", result)
+    write_json(out / "runs" / f"{name}.json", result)
     venv.close()
     return result
 
@@ -250,7 +252,7 @@ def keep_best(results: list[dict[str, Any]], out: Path) -> Path | None:
     if target.exists():
         shutil.rmtree(target)
     shutil.copytree(out / "models" / best["name"], target)
-    (target / "run.json").write_text(json.dumps({"name": best["name"], "final": _finite(best["curve"][-1])}, indent=1) + "\n")
+    (target / "run.json").write_text(json.dumps({"name": best["name"], "final": strict_json(best["curve"][-1])}, indent=1) + "\n")
     try:
         from sb3_tempo.render_policy import render_policy
 
@@ -258,24 +260,6 @@ def keep_best(results: list[dict[str, Any]], out: Path) -> Path | None:
     except Exception as exc:  # rendering needs an OpenGL backend and imageio; the numbers do not
         print(f"efficacy.py: no GIF of the best policy ({type(exc).__name__}: {exc})", file=sys.stderr)
     return target
-
-
-def _write_json(path: Path, data: Any) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(_finite(data), indent=1) + "\n")
-    os.replace(tmp, path)
-
-
-def _finite(value: Any) -> Any:
-    """``value`` with NaN/inf floats as ``None`` (strict JSON)."""
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return {k: _finite(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_finite(v) for v in value]
-    return value
 
 
 # ---------------------------------------------------------------------- backends
@@ -410,11 +394,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"efficacy.py: every run failed ({len(failed)})", file=sys.stderr)
         return 1
     summary = summarize(results)
-    _write_json(args.out / "summary.json", {"command": command, "motion": args.motion, "recipe": args.recipe, "configs": summary})
+    write_json(args.out / "summary.json", {"command": command, "motion": args.motion, "recipe": args.recipe, "configs": summary})
     write_table(summary, args.out / "table.md", command)
     plot_curves(results, args.out / "curves.png", f"{command} ({args.motion})")
     keep_best(results, args.out)
-    print(json.dumps(_finite(summary), indent=1))
+    print(json.dumps(strict_json(summary), indent=1))
     return 1 if failed else 0
 
 

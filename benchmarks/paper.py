@@ -428,15 +428,9 @@ def _utc_now() -> str:
 
 def strict(value: Any) -> Any:
     """``value`` with every NaN or infinite float as ``None``, so ``json.dumps(allow_nan=False)`` takes it."""
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return {key: strict(item) for key, item in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [strict(item) for item in value]
-    if isinstance(value, np.generic):
-        return strict(value.item())
-    return value
+    from sb3_tempo.runs import strict_json
+
+    return strict_json(value)
 
 
 def dumps(value: Any) -> str:
