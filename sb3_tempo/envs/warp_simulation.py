@@ -14,6 +14,8 @@ from typing import Any
 import mujoco
 import torch
 
+from sb3_tempo.rotations import quat_to_matrix_torch
+
 
 class WarpSimulation:
     """``n_worlds`` copies of ``model`` stepped together on one warp device.
@@ -50,7 +52,10 @@ class WarpSimulation:
         # torch views of the warp arrays (same memory)
         self.qpos, self.qvel = wp.to_torch(data.qpos), wp.to_torch(data.qvel)
         self.ctrl, self.act = wp.to_torch(data.ctrl), wp.to_torch(data.act) if model.na else None
-        self.xpos, self.xmat = wp.to_torch(data.xpos), wp.to_torch(data.xmat)
+        self.xpos = wp.to_torch(data.xpos)
+        # mujoco-warp 4.1 keeps body rotations as quaternions only (no ``xmat``)
+        self._xmat = wp.to_torch(data.xmat) if hasattr(data, "xmat") else None
+        self._xquat = wp.to_torch(data.xquat)
         self.contact_geom = wp.to_torch(data.contact.geom)
         self.contact_world = wp.to_torch(data.contact.worldid)
         self.nacon = wp.to_torch(data.nacon)
@@ -59,6 +64,13 @@ class WarpSimulation:
         self._stream = wp.stream_from_torch(torch.cuda.current_stream(torch_device)) if torch_device.type == "cuda" else None
         self._use_graph = bool(cuda_graph) and torch_device.type == "cuda"
         self._graph = None
+
+    @property
+    def xmat(self) -> torch.Tensor:
+        """``(n_worlds, nbody, 3, 3)`` body-to-world rotations (from ``xquat`` where mujoco-warp has no ``xmat``)."""
+        if self._xmat is not None:
+            return self._xmat
+        return quat_to_matrix_torch(self._xquat)
 
     def states(self) -> torch.Tensor:
         """``(n_worlds, nq + nv)`` float32 ``qpos ++ qvel`` of every world now."""
