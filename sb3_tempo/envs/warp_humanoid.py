@@ -67,7 +67,7 @@ class CMUHumanoidWarpVecEnv(VecEnv):
     parts, ``ref_time``, ``clip_index``; ``infos="minimal"`` keeps ``pose_error`` and
     ``clip_index`` only. For a device-side consumer the same step is also kept batched on the
     device (:meth:`states`, :meth:`step_states`, :attr:`clip_indices`, :attr:`step_clip_indices`,
-    :attr:`episode_starts`, :meth:`reference_states`).
+    :attr:`step_pose_errors`, :attr:`episode_starts`, :meth:`reference_states`).
 
     Randomness comes from one torch generator on the device (``seed``, :meth:`seed`): the
     same seed, ``n_envs`` and actions give the same episodes (not the same draws as
@@ -138,6 +138,8 @@ class CMUHumanoidWarpVecEnv(VecEnv):
         #: The clip of the episode each world's last step belonged to (before any auto-reset).
         self.step_clip_indices = torch.zeros(n, dtype=torch.int64, device=dev)
         self._step_states = torch.zeros((n, self.character.state_size), dtype=torch.float32, device=dev)
+        #: ``(n_envs,)`` float64 ``pose_error`` of each world after the last step (what ``info["pose_error"]`` holds).
+        self.step_pose_errors = torch.zeros(n, dtype=torch.float64, device=dev)
         self._actions: np.ndarray | None = None
 
     # ------------------------------------------------------------------ the template's facts
@@ -222,7 +224,9 @@ class CMUHumanoidWarpVecEnv(VecEnv):
         self._step_states = self.states()
         self.step_clip_indices = self.clip_indices.clone()
         zeros = torch.zeros(self.num_envs, device=self.torch_device)
-        host = pack(obs, (zeros, zeros, zeros, *self._pose_error()), self.sim.qpos, self.sim.qvel).cpu().numpy()
+        pose = self._pose_error()
+        self.step_pose_errors = pose[0]
+        host = pack(obs, (zeros, zeros, zeros, *pose), self.sim.qpos, self.sim.qvel).cpu().numpy()
         self.reset_infos = info_dicts(host[:, self._obs_size + 3 :], self.character.nq, self.infos_mode)
         return host[:, : self._obs_size].astype(np.float32)
 
@@ -274,6 +278,7 @@ class CMUHumanoidWarpVecEnv(VecEnv):
         self.step_clip_indices = self.clip_indices.clone()
         obs = self._observations()
         pose = self._pose_error()
+        self.step_pose_errors = pose[0]
         terminated = self._has_fallen(obs)
         limit = self.max_episode_steps
         truncated = self.step_counts >= limit if limit is not None else torch.zeros_like(terminated)

@@ -7,16 +7,23 @@
 
 Every world's last ``max_window`` states live in one device tensor (:meth:`windows`); each step
 rolls them with the step's states, and worlds whose episode began get the reference rows before
-their reset time plus the reset state, computed for all of them at once. The infos carry what
-``TempoRewardWrapper`` puts there (``tempo/state``, ``tempo/env_reward``, ``tempo/clip_index``,
-``tempo/episode_history`` on an episode's first step, ``tempo/nonfinite_state``), built from one
-host copy of the batched states, so :class:`~sb3_tempo.training.TempoCallback` and
-:class:`~sb3_tempo.wrapper.TempoVecRewardWrapper` use it unchanged; ``env_method("tempo_spec")``
-and ``env_method("tempo_history")`` answer as the gymnasium wrapper's methods do.
+their reset time plus the reset state, computed for all of them at once.
+
+Each step is kept as one :class:`WarpStepBatch` of device tensors (:meth:`last_step_batch`):
+what :class:`~sb3_tempo.training.TempoCallback` reads on its device path
+(:mod:`sb3_tempo.training.device_rollout`, chosen automatically for on-policy algorithms), with
+no per-env info keys (:attr:`TempoWarpRecorder.write_infos` is then ``False``). With
+``write_infos`` the infos also carry what ``TempoRewardWrapper`` puts there (``tempo/state``,
+``tempo/env_reward``, ``tempo/clip_index``, ``tempo/episode_history`` on an episode's first step,
+``tempo/nonfinite_state``), built from one host copy of the batched states, for the info-dict
+consumers (off-policy relabelling, :class:`~sb3_tempo.wrapper.TempoVecRewardWrapper`);
+``env_method("tempo_spec")`` and ``env_method("tempo_history")`` answer as the gymnasium
+wrapper's methods do.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 import numpy as np
@@ -31,6 +38,33 @@ from sb3_tempo.rewards import combine_rewards
 from sb3_tempo.wrapper import PLACEHOLDER_REWARD, check_window_fits
 
 
+@dataclasses.dataclass(frozen=True)
+class WarpStepBatch:
+    """One vectorised step as :class:`TempoWarpRecorder` recorded it, all tensors on its device
+    (fresh tensors each step: a consumer may keep them).
+
+    :param states: ``(n_envs, state_size)`` float32 the states after the step (the last finite
+        frame where the simulation diverged), what ``info["tempo/state"]`` holds.
+    :param env_rewards: ``(n_envs,)`` float32 the wrapped env's own rewards.
+    :param clip_indices: ``(n_envs,)`` int64 the clip of the episode each step belonged to.
+    :param episode_starts: ``(n_envs,)`` bool worlds whose step was their episode's first.
+    :param start_worlds: ``(k,)`` int64 those worlds, ascending.
+    :param histories: ``(k, max_window, state_size)`` float32 their episodes' histories (reference
+        rows before the reset, then the reset state), what ``info["tempo/episode_history"]`` holds.
+    :param pose_errors: ``(n_envs,)`` float64 each world's ``pose_error`` after the step.
+    :param nonfinite: ``(n_envs,)`` bool worlds whose simulated state was not finite.
+    """
+
+    states: torch.Tensor
+    env_rewards: torch.Tensor
+    clip_indices: torch.Tensor
+    episode_starts: torch.Tensor
+    start_worlds: torch.Tensor
+    histories: torch.Tensor
+    pose_errors: torch.Tensor
+    nonfinite: torch.Tensor
+
+
 class TempoWarpRecorder(VecEnvWrapper):
     """Record the states a Tempo-Match discriminator judges, for all worlds of a warp VecEnv at once.
 
@@ -43,6 +77,8 @@ class TempoWarpRecorder(VecEnvWrapper):
     :param task_weight: weight of the env's own reward (default: the config's).
     :param style_weight: weight of the style reward (default: the config's).
     :param reward_transform: how D becomes a reward (default: the config's).
+    :param write_infos: also put the per-env ``tempo/*`` keys into the infos (see the module
+        docstring); ``TempoCallback`` sets :attr:`write_infos` for the path it takes.
     """
 
     def __init__(
@@ -52,6 +88,7 @@ class TempoWarpRecorder(VecEnvWrapper):
         task_weight: float | None = None,
         style_weight: float | None = None,
         reward_transform: str | None = None,
+        write_infos: bool = True,
     ) -> None:
         super().__init__(venv)
         base = venv.unwrapped
@@ -79,6 +116,9 @@ class TempoWarpRecorder(VecEnvWrapper):
         self.pending = torch.zeros(n, dtype=torch.bool, device=dev)
         #: The clip of each world's current episode.
         self.clip_indices = torch.zeros(n, dtype=torch.int64, device=dev)
+        #: Whether each step writes the per-env ``tempo/*`` info keys (else only :meth:`last_step_batch`).
+        self.write_infos: bool = bool(write_infos)
+        self._last_batch: WarpStepBatch | None = None
         self._before = -torch.arange(self.max_window - 1, 0, -1, dtype=torch.float64, device=dev) * self.control_dt
 
     # ------------------------------------------------------------------ VecEnv API
@@ -94,27 +134,49 @@ class TempoWarpRecorder(VecEnvWrapper):
         finite = torch.isfinite(states).all(dim=1)
         # A diverged simulation ends the episode; hold the last finite frame (as TempoRewardWrapper).
         states = torch.where(finite.unsqueeze(1), states, self.histories[:, -1])
-        pending = self.pending.clone()
-        sent = pending.nonzero().squeeze(1)
-        histories_sent = self.histories[sent].cpu().numpy() if len(sent) else None
+        starts = self.pending.clone()
+        sent = starts.nonzero().squeeze(1)
+        self._last_batch = WarpStepBatch(
+            states=states,
+            env_rewards=torch.as_tensor(np.asarray(env_rewards, dtype=np.float32), device=base.torch_device),
+            clip_indices=base.step_clip_indices.clone(),
+            episode_starts=starts,
+            start_worlds=sent,
+            histories=self.histories[sent],
+            pose_errors=base.step_pose_errors.clone(),
+            nonfinite=~finite,
+        )
         self.histories = torch.cat([self.histories[:, 1:], states.unsqueeze(1)], dim=1)
         self.pending.zero_()
-        self.clip_indices = base.step_clip_indices.clone()
-        states_host = states.cpu().numpy()
-        nonfinite = (~finite).cpu().numpy()
-        clips = self.clip_indices.tolist()
+        self.clip_indices = self._last_batch.clip_indices.clone()
+        if self.write_infos:
+            self._write_infos(infos, env_rewards)
+        if np.any(dones):
+            self._start_episodes(torch.as_tensor(np.flatnonzero(dones), device=base.torch_device))
+        return obs, np.full(self.num_envs, PLACEHOLDER_REWARD, dtype=np.float32), dones, infos
+
+    def _write_infos(self, infos: list[dict[str, Any]], env_rewards: np.ndarray) -> None:
+        """Put the last step's ``tempo/*`` keys into each world's info (one host copy of the batch)."""
+        batch = self._last_batch
+        states_host = batch.states.cpu().numpy()
+        nonfinite = batch.nonfinite.cpu().numpy()
+        clips = batch.clip_indices.tolist()
         for index, info in enumerate(infos):
             info["tempo/state"] = states_host[index]
             info["tempo/env_reward"] = float(env_rewards[index])
             info["tempo/clip_index"] = clips[index]
             if nonfinite[index]:
                 info["tempo/nonfinite_state"] = True
-        if histories_sent is not None:
-            for row, index in enumerate(sent.tolist()):
-                infos[index]["tempo/episode_history"] = histories_sent[row]
-        if np.any(dones):
-            self._start_episodes(torch.as_tensor(np.flatnonzero(dones), device=base.torch_device))
-        return obs, np.full(self.num_envs, PLACEHOLDER_REWARD, dtype=np.float32), dones, infos
+        if len(batch.start_worlds):
+            histories = batch.histories.cpu().numpy()
+            for row, index in enumerate(batch.start_worlds.tolist()):
+                infos[index]["tempo/episode_history"] = histories[row]
+
+    def last_step_batch(self) -> WarpStepBatch:
+        """The last step's :class:`WarpStepBatch` (device tensors, no host copy)."""
+        if self._last_batch is None:
+            raise RuntimeError("last_step_batch: no step recorded yet; call step() first")
+        return self._last_batch
 
     def reset_worlds(self, worlds: torch.Tensor | list[int], **episode: Any) -> torch.Tensor:
         """Start new episodes in ``worlds`` (:meth:`CMUHumanoidWarpVecEnv.reset_worlds`, same keywords)
@@ -185,4 +247,4 @@ class TempoWarpRecorder(VecEnvWrapper):
         }
 
 
-__all__ = ["TempoWarpRecorder"]
+__all__ = ["TempoWarpRecorder", "WarpStepBatch"]
