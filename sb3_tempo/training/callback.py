@@ -5,7 +5,8 @@ A thin adapter from SB3's hooks to a :class:`~.trainer.DiscriminatorTrainer` (th
 discriminator, its optimiser, replay buffer and reference library), a
 :class:`~.recorder.RolloutRecorder`, the reward path (:mod:`.relabel`: whole rollouts for
 on-policy algorithms, each step for off-policy ones, or a ``TempoVecRewardWrapper`` in the env
-chain) and :class:`~.metrics.TempoMetrics`. States come from ``info``, never the observations.
+chain) and :class:`~.metrics.TempoMetrics`. States come from ``info``, never the observations
+(from a ``TempoWarpRecorder``'s device batches on :mod:`.device_rollout`'s path).
 On the batched path SB3's episode monitor sums placeholders: watch ``tempo/ep_style_reward_mean``
 (each episode's summed style reward, beside SB3's ``rollout/ep_rew_mean``) and ``tempo/reward_mean``.
 """
@@ -27,6 +28,7 @@ from sb3_tempo.configs import TempoConfig
 from sb3_tempo.discriminators import resolve_score_dtype
 from sb3_tempo.motion import MotionClip
 from sb3_tempo.training.checkpoint import load_training_state, save_inference_state, save_training_state
+from sb3_tempo.training.device_rollout import DeviceRolloutRecorder, choose_rollout_recorder
 from sb3_tempo.training.metrics import MetricFn, TempoMetrics
 from sb3_tempo.training.recorder import RolloutRecorder, StepRecord
 from sb3_tempo.training.relabel import Relabeler, choose_relabeler
@@ -143,6 +145,8 @@ class TempoCallback(BaseCallback):
                 f"env: the model's env has {env.num_envs} envs but TempoCallback was built for {self.n_envs}; "
                 "pass the same (vectorised) env to the model and the callback"
             )
+        # a TempoWarpRecorder's batches on its device, or the info dicts (device_rollout)
+        self.recorder = choose_rollout_recorder(self.model, self.recorder, self.trainer, self.batched_requested)
         self.relabeler = choose_relabeler(
             self.model, self.recorder, self.discriminator, self.config, self.score_dtype, self.batched_requested
         )
@@ -168,13 +172,16 @@ class TempoCallback(BaseCallback):
         self.metrics.start_rollout()
 
     def _on_step(self) -> bool:
-        step = StepRecord.from_infos(self.locals["infos"], self.state_size, self.recorder.clip_indices)
         rewards = self.locals["rewards"]
-        relabelled = self.relabeler.on_step(rewards, self.locals["infos"])
-        if relabelled is not None:
-            step.rewards = relabelled
-        self.trainer.record(step)
-        self.recorder.add(step, rewards)  # the placeholders, before SB3 adds the timeout bootstrap
+        if isinstance(self.recorder, DeviceRolloutRecorder):  # records and fills the replay buffer on the device
+            step = self.recorder.add_batch(rewards, self.trainer)
+        else:
+            step = StepRecord.from_infos(self.locals["infos"], self.state_size, self.recorder.clip_indices)
+            relabelled = self.relabeler.on_step(rewards, self.locals["infos"])
+            if relabelled is not None:
+                step.rewards = relabelled
+            self.trainer.record(step)
+            self.recorder.add(step, rewards)  # the placeholders, before SB3 adds the timeout bootstrap
         self.metrics.record(
             self.num_timesteps, step.rewards, step.pose_errors, step.clip_indices, lambda: len(self.replay),
             env_rewards=step.env_rewards, dones=self.locals.get("dones"),
