@@ -1,7 +1,8 @@
 """Each world's episode in :class:`~sb3_tempo.envs.CMUHumanoidWarpVecEnv`, on the device: its
 clip, reset clip time, heading turn, offset and step count; the reset draws (one torch generator,
 in a fixed order, so that a seed repeats its episodes); and the reference in each world's
-episode frame (as :class:`~sb3_tempo.envs.reference.EpisodeReference` for one env)."""
+episode frame, with the pose error's re-anchored root path (as
+:class:`~sb3_tempo.envs.reference.EpisodeReference` for one env)."""
 
 from __future__ import annotations
 
@@ -11,7 +12,7 @@ from typing import Any, Sequence
 
 import torch
 
-from sb3_tempo.envs.warp_reference import DeviceClips, to_episode_frame
+from sb3_tempo.envs.warp_reference import DeviceClips, forward_yaw_torch, to_episode_frame
 
 
 class WorldEpisodes:
@@ -33,6 +34,12 @@ class WorldEpisodes:
         self.yaws = torch.zeros(n_worlds, dtype=torch.float64, device=device)
         self.offsets = torch.zeros((n_worlds, 3), dtype=torch.float64, device=device)
         self.step_counts = torch.zeros(n_worlds, dtype=torch.int64, device=device)
+        #: Control steps between re-anchorings of each world's pose error (0: never).
+        self.anchor_steps = torch.zeros(n_worlds, dtype=torch.int64, device=device)
+        #: Whether each world's episode has been re-anchored, and its last anchor
+        #: ``(agent x, y, reference x, y, cos, sin of the turn)``.
+        self.anchored = torch.zeros(n_worlds, dtype=torch.bool, device=device)
+        self.anchors = torch.zeros((n_worlds, 6), dtype=torch.float64, device=device)
 
     def seed(self, seed: int | None = None) -> None:
         """Seed the generator of the reset draws (``None``: from the OS)."""
@@ -66,6 +73,7 @@ class WorldEpisodes:
         start_times: torch.Tensor | Sequence[float] | None = None,
         yaws: torch.Tensor | Sequence[float] | None = None,
         xy_noise: torch.Tensor | Sequence[Sequence[float]] | None = None,
+        anchor_steps: int | None = None,
     ) -> None:
         """Begin new episodes in ``worlds`` (non-empty); what is not given is drawn, in the order clip, time, yaw, noise.
 
@@ -75,6 +83,7 @@ class WorldEpisodes:
         :param position_noise: half-width (m) of the drawn xy offsets.
         :param clip_indices: each world's clip; :param start_times: clip times (s);
         :param yaws: heading turns (rad); :param xy_noise: ``(k, 2)`` start offsets (m).
+        :param anchor_steps: control steps between re-anchorings of the pose error (``None``: never).
         """
         dev, k = self.device, len(worlds)
         f64 = dict(dtype=torch.float64, device=dev)
@@ -101,6 +110,8 @@ class WorldEpisodes:
         offset[:, 1] = -(s * x + c * y) + noise[:, 1]
         self.clip_indices[worlds], self.start_times[worlds], self.yaws[worlds], self.offsets[worlds] = clip, start, yaw, offset
         self.step_counts[worlds] = 0
+        self.anchor_steps[worlds] = int(anchor_steps or 0)
+        self.anchored[worlds] = False
 
     def reference(self, worlds: torch.Tensor, times: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``(w, k)`` times since reset -> reference qpos ``(w, k, nq)``, qvel ``(w, k, nv)`` in the episode frame.
@@ -119,6 +130,29 @@ class WorldEpisodes:
         times = (self.step_counts.to(torch.float64) * self.control_dt).unsqueeze(1)
         qpos, qvel = self.reference(worlds, times)
         return qpos[:, 0], qvel[:, 0]
+
+    def anchored_reference(self, ref_qpos: torch.Tensor) -> torch.Tensor:
+        """Return a copy of every world's reference qpos ``(n_worlds, nq)`` whose root ``x, y`` follow
+        the reference's path since the world's last anchor, from the agent's root there (the pose error's reference)."""
+        ax, ay, bx, by, c, s = self.anchors.unbind(1)
+        rx, ry = ref_qpos[:, 0] - bx, ref_qpos[:, 1] - by
+        out = ref_qpos.clone()
+        out[:, 0] = torch.where(self.anchored, ax + c * rx - s * ry, ref_qpos[:, 0])
+        out[:, 1] = torch.where(self.anchored, ay + s * rx + c * ry, ref_qpos[:, 1])
+        return out
+
+    def anchor_if_due(self, qpos: torch.Tensor, ref_qpos: torch.Tensor, forward_axis: int) -> None:
+        """Re-anchor the worlds whose step count is a multiple of their anchor period on their agent's root and heading.
+
+        :param qpos: ``(n_worlds, nq)`` the agents' states; :param ref_qpos: ``(n_worlds, nq)`` their (unanchored) references.
+        :param forward_axis: the root body's facing axis (the heading's).
+        """
+        due = (self.anchor_steps > 0) & (torch.remainder(self.step_counts, self.anchor_steps.clamp(min=1)) == 0)
+        root, ref = qpos[:, :7].to(torch.float64), ref_qpos[:, :7].to(torch.float64)
+        turn = forward_yaw_torch(root[:, 3:7], forward_axis) - forward_yaw_torch(ref[:, 3:7], forward_axis)
+        new = torch.stack([root[:, 0], root[:, 1], ref[:, 0], ref[:, 1], torch.cos(turn), torch.sin(turn)], dim=1)
+        self.anchors = torch.where(due.unsqueeze(1), new, self.anchors)
+        self.anchored |= due
 
     def ref_times(self, sel: Any = slice(None)) -> torch.Tensor:
         """Clip time (s) of each world's reference now: reset time + time since reset."""

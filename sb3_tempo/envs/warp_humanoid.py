@@ -27,6 +27,7 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvO
 from sb3_tempo.character import CharacterSpec
 from sb3_tempo.envs import warp_quantities as quantities
 from sb3_tempo.envs.cmu_humanoid import CMUHumanoidEnv
+from sb3_tempo.envs.reference import anchor_steps
 from sb3_tempo.envs.warp_episodes import WorldEpisodes
 from sb3_tempo.envs.warp_host import FULL_INFO_KEYS, MINIMAL_INFO_KEYS, checked_actions, info_dicts, pack
 from sb3_tempo.envs.warp_reference import DeviceClips
@@ -57,7 +58,8 @@ class CMUHumanoidWarpVecEnv(VecEnv):
     """``n_envs`` CMU humanoids following reference clips, simulated together by MuJoCo Warp.
 
     Each world behaves as one :class:`~sb3_tempo.envs.CMUHumanoidEnv` with the same options
-    (see there for observations, actions, reset, episode end, reward and pose error), and the
+    (see there for observations, actions, reset, episode end, reward and pose error, re-anchored
+    every :attr:`pose_anchor_period` seconds), and the
     VecEnv auto-resets as SB3's ``DummyVecEnv`` does: an ended world's ``obs`` row is its new
     episode's first observation, its info holds ``terminal_observation`` and
     ``TimeLimit.truncated`` (truncated and not terminated). Resets run on the device for all
@@ -148,6 +150,16 @@ class CMUHumanoidWarpVecEnv(VecEnv):
     motion_type = property(lambda self: self.template.motion_library[0].motion_type, doc="The first clip's label.")
     control_freq = property(lambda self: self.template.control_freq, doc="Control steps per second (Hz).")
     control_dt = property(lambda self: self.template.control_dt, doc="Seconds per control step.")
+
+    @property
+    def pose_anchor_period(self) -> float | None:
+        """Seconds between re-anchorings of the pose error's root path (as :attr:`CMUHumanoidEnv.pose_anchor_period`; read at each reset)."""
+        return self.template.pose_anchor_period
+
+    @pose_anchor_period.setter
+    def pose_anchor_period(self, period: float | None) -> None:
+        self.template.pose_anchor_period = period
+
     physics_substeps = property(lambda self: self.template.physics_substeps, doc="MuJoCo steps per control step.")
     max_episode_steps = property(lambda self: self.template.max_episode_steps, doc="Control steps before truncation (None: no limit).")
     actuator_names = property(lambda self: self.template.actuator_names, doc="Actuator names in action order.")
@@ -251,7 +263,10 @@ class CMUHumanoidWarpVecEnv(VecEnv):
         worlds = torch.as_tensor(worlds, dtype=torch.int64, device=dev).reshape(-1)
         if len(worlds) == 0:
             return torch.zeros((0, self._obs_size), dtype=torch.float32, device=dev)
-        self.episodes.start(worlds, env.random_start, env.randomize_heading, env.position_noise, clip_indices, start_times, yaws, xy_noise)
+        self.episodes.start(
+            worlds, env.random_start, env.randomize_heading, env.position_noise, clip_indices, start_times, yaws, xy_noise,
+            anchor_steps(env.pose_anchor_period, env.control_freq),
+        )  # fmt: skip
         qpos, qvel = self.episodes.reference(worlds, torch.zeros((1, 1), dtype=torch.float64, device=dev))
         qpos, qvel = qpos[:, 0], qvel[:, 0]
         ctrl = quantities.servo_controls(qpos[:, self.character.root_qpos :], self._actuator_hinge, self._ctrl_scale, self._ctrl_shift)
@@ -277,7 +292,9 @@ class CMUHumanoidWarpVecEnv(VecEnv):
         self.episode_starts.zero_()
         self.step_clip_indices = self.clip_indices.clone()
         obs = self._observations()
-        pose = self._pose_error()
+        ref_qpos, _ = self.episodes.current_reference()
+        pose = self._pose_error(ref_qpos)  # against the anchor before this step's, as CMUHumanoidEnv
+        self.episodes.anchor_if_due(self.sim.qpos, ref_qpos, self.character.forward_axis)
         self.step_pose_errors = pose[0]
         terminated = self._has_fallen(obs)
         limit = self.max_episode_steps
@@ -311,10 +328,14 @@ class CMUHumanoidWarpVecEnv(VecEnv):
             sim.qpos[sel], sim.qvel[sel], sim.xpos[sel], sim.xmat[sel], self.template.layout.root_body, self._end_effectors, phase
         )
 
-    def _pose_error(self) -> tuple[torch.Tensor, ...]:
-        """``pose_error``, its root_pos, root_rot, joints parts, ``ref_time`` and the clip (each ``(n,)``, float64)."""
-        ref_qpos, _ = self.episodes.current_reference()
-        parts = quantities.pose_errors(self.sim.qpos, ref_qpos)
+    def _pose_error(self, ref_qpos: torch.Tensor | None = None) -> tuple[torch.Tensor, ...]:
+        """``pose_error``, its root_pos, root_rot, joints parts, ``ref_time`` and the clip (each ``(n,)``, float64).
+
+        :param ref_qpos: the worlds' current references (default: computed), before re-anchoring.
+        """
+        if ref_qpos is None:
+            ref_qpos, _ = self.episodes.current_reference()
+        parts = quantities.pose_errors(self.sim.qpos, self.episodes.anchored_reference(ref_qpos))
         return *parts, self.episodes.ref_times(), self.step_clip_indices.to(torch.float64)
 
     def _has_fallen(self, obs: torch.Tensor) -> torch.Tensor:

@@ -79,6 +79,34 @@ def test_same_trajectories_and_episode_ends_as_cmu_humanoid_env(venv):
     assert [e for e in ended if e[2]][0][0] == 30
 
 
+def test_pose_error_re_anchors_as_cmu_humanoid_env():
+    options = dict(time_limit=None, min_head_height=None, terminate_on_contact=False)
+    warp = CMUHumanoidWarpVecEnv("walk", n_envs=1, device="cpu", seed=0, **options)
+    cpu = CMUHumanoidEnv("walk", **options)
+    warp.pose_anchor_period = cpu.pose_anchor_period = 0.25  # every 8 control steps
+    _, info = cpu.reset(seed=2)
+    start, yaw = _episode_frame(cpu, info)
+    warp.reset_worlds([0], start_times=[start], yaws=[yaw])
+    rng = np.random.default_rng(1)
+    cpu_root, warp_root = [], []
+    for step in range(1, 41):
+        action = (cpu.reference_action() + rng.normal(0.0, 0.3, 56)).astype(np.float32)
+        _, _, _, infos = warp.step(action[None])
+        *_, cpu_info = cpu.step(action)
+        for key in ("pose_error", "pose_error/root_pos"):
+            assert infos[0][key] == pytest.approx(cpu_info[key], abs=SCALAR_TOL), (key, step)
+        cpu_root.append(cpu_info["pose_error/root_pos"])
+        warp_root.append(infos[0]["pose_error/root_pos"])
+    # without re-anchoring the root term differs after the first anchor (step 8)
+    cpu.pose_anchor_period = None
+    cpu.reset(seed=2)
+    rng = np.random.default_rng(1)
+    runaway = [cpu.step((cpu.reference_action() + rng.normal(0.0, 0.3, 56)).astype(np.float32))[4]["pose_error/root_pos"] for _ in range(40)]
+    np.testing.assert_allclose(warp_root[:8], runaway[:8], atol=SCALAR_TOL)
+    assert np.max(np.abs(np.array(warp_root[8:]) - runaway[8:])) > 10 * SCALAR_TOL
+    warp.close()
+
+
 def test_auto_reset_starts_the_next_episode_on_the_reference(venv):
     venv.seed(3)
     venv.reset()
@@ -187,4 +215,5 @@ def test_gpu_throughput_benchmark_smoke(tmp_path):
     assert json.loads(result.stdout) == figures
     assert [row["n_envs"] for row in figures["warp"]] == [2, 4]
     assert all(row["env_steps_per_s"] > 0 and row["train_steps_per_s"] > 0 for row in figures["warp"])
+    assert {row["rollout_recorder"] for row in figures["warp"]} == {"DeviceRolloutRecorder"}
     assert {row["vec_env"] for row in figures["cpu"]} == {"DummyVecEnv", "SubprocVecEnv"}
