@@ -8,6 +8,8 @@ For each ``--envs`` count ``n`` (default 256 1024 4096 8192):
 * ``train_steps_per_s``: env steps per second of ``TempoPPO.learn`` with a ``TempoCallback`` on a
   ``TempoWarpRecorder`` (collection, rollout relabelling, PPO and discriminator updates), policy
   and discriminator on the torch device of the env, timed over the rollouts after the first.
+  The callback takes its device path there (``rollout_recorder``: ``DeviceRolloutRecorder``:
+  the recorder's batches, scoring and the replay buffer on the device, no ``tempo/*`` infos).
 
 The CPU rows run ``CMUHumanoidEnv`` + ``TempoRewardWrapper`` in SB3's ``DummyVecEnv`` (1 env) and
 ``SubprocVecEnv`` (2 envs), the same two measures with ``--cpu-steps`` per rollout, everything
@@ -62,8 +64,9 @@ def steps_per_s_after_first_rollout(marks: list[tuple[float, int]]) -> float:
     return (s1 - s0) / max(t1 - t0, 1e-9)
 
 
-def train(env: Any, n_envs: int, n_steps: int, rollouts: int, device: str, config: str) -> float:
-    """Run TempoPPO + TempoCallback for ``rollouts`` rollouts; return the training steps/s after the first."""
+def train(env: Any, n_envs: int, n_steps: int, rollouts: int, device: str, config: str) -> tuple[float, str]:
+    """Run TempoPPO + TempoCallback for ``rollouts`` rollouts; return the training steps/s after
+    the first and the callback's rollout recorder (its path: device or info dicts)."""
     from sb3_tempo.ppo import TempoPPO
     from sb3_tempo.training import TempoCallback
 
@@ -75,7 +78,7 @@ def train(env: Any, n_envs: int, n_steps: int, rollouts: int, device: str, confi
         policy_kwargs=dict(net_arch=[256, 256]),
     )  # fmt: skip
     model.learn(batch * rollouts, callback=CallbackList([tempo, clock]))
-    return steps_per_s_after_first_rollout(clock.marks)
+    return steps_per_s_after_first_rollout(clock.marks), type(tempo.recorder).__name__
 
 
 def warp_rows(args: argparse.Namespace) -> list[dict[str, Any]]:
@@ -100,12 +103,13 @@ def warp_rows(args: argparse.Namespace) -> list[dict[str, Any]]:
             venv.step(actions)
         env_s = time.perf_counter() - start
         recorder = TempoWarpRecorder(venv, args.config)
-        train_rate = train(recorder, n_envs, args.steps, args.rollouts, str(venv.torch_device), args.config)
+        train_rate, path = train(recorder, n_envs, args.steps, args.rollouts, str(venv.torch_device), args.config)
         rows.append(
             {
                 "n_envs": n_envs,
                 "env_steps_per_s": n_envs * args.steps / env_s,
                 "train_steps_per_s": train_rate,
+                "rollout_recorder": path,
                 "build_and_warmup_s": ready_s,
             }
         )
@@ -136,9 +140,10 @@ def cpu_rows(args: argparse.Namespace) -> list[dict[str, Any]]:
         for _ in range(steps):
             venv.step(actions)
         env_rate = n_envs * steps / (time.perf_counter() - start)
-        train_rate = train(venv, n_envs, steps, args.rollouts, "cpu", args.config)
+        train_rate, path = train(venv, n_envs, steps, args.rollouts, "cpu", args.config)
         venv.close()
-        rows.append({"vec_env": cls.__name__, "n_envs": n_envs, "env_steps_per_s": env_rate, "train_steps_per_s": train_rate})
+        rows.append({"vec_env": cls.__name__, "n_envs": n_envs, "env_steps_per_s": env_rate, "train_steps_per_s": train_rate,
+                     "rollout_recorder": path})  # fmt: skip
         print(f"cpu {cls.__name__}({n_envs}): env {env_rate:.0f} steps/s, train {train_rate:.0f} steps/s", file=sys.stderr)
     return rows
 
