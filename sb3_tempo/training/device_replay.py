@@ -92,11 +92,14 @@ class DeviceReplayBuffer(PolicyReplayBuffer):
         self._is_policy[envs, new_slots] = old_policy[envs, old_slots]
         self._clip_index[envs, new_slots] = old_clip[envs, old_slots]
         envs_t = torch.as_tensor(envs, device=self.device)
-        self._states[envs_t, torch.as_tensor(new_slots, device=self.device)] = old_states[envs_t, torch.as_tensor(old_slots, device=self.device)]
+        old_slots_t = torch.as_tensor(old_slots, device=self.device)
+        self._states[envs_t, torch.as_tensor(new_slots, device=self.device)] = old_states[envs_t, old_slots_t]
         self._sampleable = None
 
     # ------------------------------------------------------------------ writing
-    def start_episodes(self, env_indices: np.ndarray | torch.Tensor, histories: torch.Tensor | np.ndarray, clip_indices: np.ndarray | torch.Tensor) -> None:
+    def start_episodes(
+        self, env_indices: np.ndarray | torch.Tensor, histories: torch.Tensor | np.ndarray, clip_indices: np.ndarray | torch.Tensor
+    ) -> None:
         """Begin new episodes in several envs at once (as :meth:`start_episode` for each).
 
         :param env_indices: ``(k,)`` distinct env indices.

@@ -21,7 +21,7 @@ algorithms with batched relabelling on a chain holding a ``TempoWarpRecorder`` (
 from __future__ import annotations
 
 import sys
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
@@ -34,6 +34,9 @@ from sb3_tempo.training.device_replay import DeviceReplayBuffer
 from sb3_tempo.training.recorder import RolloutRecorder, StepRecord
 from sb3_tempo.training.trainer import DiscriminatorTrainer
 from sb3_tempo.wrapper import find_vec_reward_wrapper
+
+if TYPE_CHECKING:
+    from sb3_tempo.envs.warp_tempo import TempoWarpRecorder
 
 #: Windows per ``score_sequence`` chunk when scoring a rollout on the device path.
 DEVICE_SCORE_CHUNK = 16384
@@ -50,7 +53,9 @@ class DeviceRolloutRecorder:
     :param score_chunk: windows per ``score_sequence`` chunk.
     """
 
-    def __init__(self, source: Any, n_envs: int, max_window: int, state_size: int, score_chunk: int = DEVICE_SCORE_CHUNK) -> None:
+    def __init__(
+        self, source: "TempoWarpRecorder", n_envs: int, max_window: int, state_size: int, score_chunk: int = DEVICE_SCORE_CHUNK
+    ) -> None:
         self.source = source
         self.n_envs = int(n_envs)
         self.max_window = int(max_window)
@@ -197,7 +202,7 @@ def device_replay(trainer: DiscriminatorTrainer) -> DeviceReplayBuffer:
     return trainer.replay
 
 
-def find_warp_recorder(env: VecEnv | None) -> Any:
+def find_warp_recorder(env: VecEnv | None) -> "TempoWarpRecorder | None":
     """Return the ``TempoWarpRecorder`` in a chain of VecEnv wrappers, or ``None``."""
     module = sys.modules.get("sb3_tempo.envs.warp_tempo")  # not imported: no TempoWarpRecorder exists
     if module is None:
@@ -227,7 +232,9 @@ def choose_rollout_recorder(
     if source is not None:
         source.write_infos = not device_path
     if not device_path:
-        return recorder if isinstance(recorder, RolloutRecorder) else RolloutRecorder(recorder.n_envs, recorder.max_window, recorder.state_size)
+        if isinstance(recorder, RolloutRecorder):
+            return recorder
+        return RolloutRecorder(recorder.n_envs, recorder.max_window, recorder.state_size)
     device_replay(trainer)
     return DeviceRolloutRecorder(source, recorder.n_envs, recorder.max_window, recorder.state_size)
 

@@ -79,8 +79,10 @@ def test_state_dicts_move_between_the_numpy_and_the_device_buffer():
     restored.load_state_dict(device_buffer.state_dict())
     converted = DeviceReplayBuffer.from_buffer(numpy_buffer, "cpu")
     host = device_buffer.to_host()
+    loaded = DeviceReplayBuffer(**kwargs)
+    loaded.load_state_dict(numpy_buffer.state_dict())
     expected = _draws(numpy_buffer, 3)
-    for buffer in (restored, converted, host):
+    for buffer in (restored, converted, host, loaded):
         np.testing.assert_array_equal(_draws(buffer, 3)[0], expected[0])
     # the copies are independent: writing one leaves the other as it was
     converted.add(torch.zeros((ENVS, STATE)))
