@@ -2,6 +2,10 @@
 trajectories exactly: observations, rewards, episode ends, info keys and servo maps of fixed
 seeded episodes compare with ``np.array_equal`` against ``tests/envs/data/env_trajectories.npz``.
 
+The warp arrays are exact only under the mujoco-warp release that wrote them (stored as
+``warp_version``); under another release, whose solver may round differently, they compare
+within :data:`WARP_TOLERANCE` (4.0 and 4.1 differ by at most 3.6e-4 in the observations).
+
 The arrays pin behaviour across refactors. They were written by this file's
 ``record()`` before the environments were split into components; regenerate them only for a
 deliberate change of behaviour: ``python tests/envs/test_env_determinism.py --write``.
@@ -19,6 +23,8 @@ import pytest
 DATA = Path(__file__).resolve().parent / "data" / "env_trajectories.npz"
 STEPS = 40
 SEEDS = (0, 1, 2)
+#: Absolute tolerance per warp array when the installed mujoco-warp is not the recording's.
+WARP_TOLERANCE = {"obs": 5e-3, "reward": 1e-4, "pose_error": 1e-5, "qpos": 1e-4}
 INFO_KEYS = ("pose_error", "pose_error/root_pos", "pose_error/root_rot", "pose_error/joints", "ref_time", "clip_index")
 #: name -> (motion, CMUHumanoidEnv options, pose_anchor_period)
 CASES: dict[str, tuple[Any, dict[str, Any], float | None]] = {
@@ -99,6 +105,12 @@ def record_warp() -> dict[str, np.ndarray]:
     return {f"warp/{key}": np.asarray(value) for key, value in arrays.items()}
 
 
+def installed_warp_version() -> str:
+    from importlib.metadata import version
+
+    return version("mujoco-warp")
+
+
 def _assert_same(recorded: dict[str, np.ndarray], expected: Any) -> None:
     """Every recorded array equals the stored one exactly (values, shape and dtype)."""
     for key, value in recorded.items():
@@ -108,7 +120,7 @@ def _assert_same(recorded: dict[str, np.ndarray], expected: Any) -> None:
 def test_cmu_humanoid_env_repeats_recorded_trajectories() -> None:
     recorded = record_env()
     with np.load(DATA) as expected:
-        assert {key for key in expected.files if not key.startswith("warp/")} == set(recorded)
+        assert {key for key in expected.files if not key.startswith("warp")} == set(recorded)
         _assert_same(recorded, expected)
 
 
@@ -117,10 +129,18 @@ def test_warp_vec_env_repeats_recorded_trajectories() -> None:
     recorded = record_warp()
     with np.load(DATA) as expected:
         assert {key for key in expected.files if key.startswith("warp/")} == set(recorded)
-        _assert_same(recorded, expected)
+        if str(expected["warp_version"]) == installed_warp_version():
+            _assert_same(recorded, expected)
+            return
+        for key, value in recorded.items():  # another release: same trajectory within its rounding
+            name = key.removeprefix("warp/")
+            if name in WARP_TOLERANCE:
+                np.testing.assert_allclose(value, expected[key], rtol=0, atol=WARP_TOLERANCE[name], err_msg=key)
+            else:
+                np.testing.assert_array_equal(value, expected[key], err_msg=key, strict=True)
 
 
 if __name__ == "__main__" and "--write" in sys.argv:
     DATA.parent.mkdir(exist_ok=True)
-    np.savez_compressed(DATA, **record_env(), **record_warp())
+    np.savez_compressed(DATA, **record_env(), **record_warp(), warp_version=np.array(installed_warp_version()))
     print(f"wrote {DATA}")
