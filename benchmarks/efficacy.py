@@ -77,6 +77,8 @@ def run_one(config_name: str, seed: int, args: argparse.Namespace, out: Path) ->
 
     torch.set_num_threads(args.threads)
     recipe = get_recipe(args.recipe)
+    if args.ppo or args.tempo or args.env:
+        recipe = recipe.replace(ppo=args.ppo, tempo=args.tempo, env_kwargs=args.env)
     tracking = config_name == "tracking"
     config = None if tracking else recipe.tempo_config(config_name)
     if config is not None and args.hidden:
@@ -346,10 +348,27 @@ def run_all(args: argparse.Namespace, backend: Any = None) -> tuple[list[dict[st
     return results, failed
 
 
+def json_object(text: str) -> dict[str, Any]:
+    """Parse a command-line JSON object (argparse type)."""
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise argparse.ArgumentTypeError(f"expected a JSON object, got {text!r} ({exc.msg})") from None
+    if not isinstance(value, dict):
+        raise argparse.ArgumentTypeError(f"expected a JSON object, got {text!r}")
+    return value
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--configs", nargs="+", default=["tracking", "run4", "run0"], help="tracking and/or run0 ... run7 (default: %(default)s)")
     parser.add_argument("--recipe", default="practical", help="training recipe, sb3_tempo.recipes (default: %(default)s)")
+    parser.add_argument("--ppo", type=json_object, default=None, metavar="JSON",
+                        help='recipe PPO settings to change, e.g. \'{"gamma": 0.99}\'')  # fmt: skip
+    parser.add_argument("--tempo", type=json_object, default=None, metavar="JSON",
+                        help='discriminator settings to change, e.g. \'{"style_weight": 2}\'')  # fmt: skip
+    parser.add_argument("--env", type=json_object, default=None, metavar="JSON",
+                        help="CMUHumanoidEnv keyword arguments to add")
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2], help="training seeds (default: %(default)s)")
     parser.add_argument("--steps", type=int, default=2_000_000, help="environment steps per run (default: %(default)s)")
     parser.add_argument("--eval-every", type=int, default=50_000, help="steps between evaluations (default: %(default)s)")

@@ -108,6 +108,36 @@ class Recipe:
         """Keyword arguments for :class:`sb3_tempo.ppo.TempoPPO`."""
         return self.ppo.ppo_kwargs()
 
+    def replace(
+        self,
+        *,
+        name: str | None = None,
+        ppo: dict[str, Any] | None = None,
+        tempo: dict[str, Any] | None = None,
+        env_kwargs: dict[str, Any] | None = None,
+    ) -> "Recipe":
+        """Return a copy with some settings changed (the others kept).
+
+        :param name: the new label (default: this one's name with ``+`` and the changes).
+        :param ppo: :class:`PPOSettings` fields to change, e.g. ``{"gamma": 0.99}``.
+        :param tempo: :class:`~sb3_tempo.configs.TempoConfig` fields to set on top of this recipe's.
+        :param env_kwargs: env keyword arguments to add or change.
+        """
+        ppo, tempo, env_kwargs = dict(ppo or {}), dict(tempo or {}), dict(env_kwargs or {})
+        known = {f.name for f in dataclasses.fields(PPOSettings)}
+        unknown = sorted(set(ppo) - known)
+        if unknown:
+            raise ValueError(f"Recipe.replace: ppo: unknown field(s) {', '.join(unknown)}; expected some of {', '.join(sorted(known))}")
+        changes = {**ppo, **tempo, **env_kwargs}
+        label = name or (self.name + "".join(f"+{key}={value}" for key, value in changes.items()))
+        return dataclasses.replace(
+            self,
+            name=label,
+            ppo=dataclasses.replace(self.ppo, **ppo),
+            tempo=tuple({**dict(self.tempo), **tempo}.items()),
+            env_kwargs={**self.env_kwargs, **env_kwargs},
+        )
+
     def to_dict(self) -> dict[str, Any]:
         """Plain-data form (for run folders and provenance)."""
         return {

@@ -50,6 +50,22 @@ def test_recipe_errors_name_the_field():
         PPOSettings(gamma=1.5)
 
 
+def test_recipe_replace_changes_only_what_it_is_given():
+    practical = get_recipe("practical")
+    changed = practical.replace(ppo={"gamma": 0.99}, tempo={"style_weight": 2.0}, env_kwargs={"servo_stiffness_scale": 2.0})
+    assert changed.ppo.gamma == 0.99 and changed.ppo.batch_size == practical.ppo.batch_size
+    assert changed.name == "practical+gamma=0.99+style_weight=2.0+servo_stiffness_scale=2.0"
+    config = changed.tempo_config("run4")
+    assert config.style_weight == 2.0 and config.grad_penalty == 5.0  # the recipe's own fields stay
+    assert changed.env_kwargs == {**practical.env_kwargs, "servo_stiffness_scale": 2.0}
+    assert practical.ppo.gamma != 0.99 or practical.replace(ppo={"gamma": 0.9}).ppo.gamma == 0.9  # the original is untouched
+    assert practical.replace(name="mine").name == "mine"
+    with pytest.raises(ValueError, match="ppo: unknown field.*gama"):
+        practical.replace(ppo={"gama": 0.99})
+    with pytest.raises(ValueError, match="gamma"):
+        practical.replace(ppo={"gamma": 2.0})
+
+
 def test_recipe_ppo_kwargs_build_a_tempo_ppo():
     from sb3_tempo.ppo import TempoPPO
 

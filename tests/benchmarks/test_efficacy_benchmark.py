@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from helpers import load_benchmark
 
 
@@ -24,3 +26,15 @@ def test_quick_efficacy_run_writes_curves_summary_table_and_best(tmp_path, one_t
     assert "| run4 | 1 | 2048 |" in table and "| tracking |" in table
     assert (tmp_path / "best" / "model.zip").is_file() and (tmp_path / "best" / "tempo.pt").is_file()
     assert (tmp_path / "curves.png").is_file()
+
+
+def test_efficacy_overrides_reach_the_run_and_bad_json_is_refused(tmp_path, one_torch_thread, capsys):
+    efficacy = load_benchmark("efficacy")
+    argv = ["--quick", "--configs", "run4", "--out", str(tmp_path), "--ppo", '{"gamma": 0.9}', "--tempo", '{"style_weight": 2}']
+    assert efficacy.main(argv) == 0
+    run = json.loads((tmp_path / "runs" / "run4-seed0.json").read_text())
+    assert run["recipe"]["ppo"]["gamma"] == 0.9 and run["recipe"]["name"] == "practical+gamma=0.9+style_weight=2"
+    assert run["tempo_config"]["style_weight"] == 2 and run["tempo_config"]["grad_penalty"] == 5.0
+    with pytest.raises(SystemExit):
+        efficacy.main(["--quick", "--ppo", "[0.9]"])
+    assert "--ppo: expected a JSON object" in capsys.readouterr().err
