@@ -250,6 +250,21 @@ def test_time_limit_truncates(clip):
     assert CMUHumanoidEnv(clip, time_limit=None).max_episode_steps is None
 
 
+def test_velocity_weight_zero_pays_for_staying_up_alone(clip):
+    def rewards(**kwargs) -> list[float]:
+        env = CMUHumanoidEnv(clip, **kwargs)
+        env.reset(seed=3)
+        return [env.step(env.reference_action())[1] for _ in range(5)]
+
+    default, alive_only = rewards(), rewards(alive_bonus=0.2, velocity_weight=0.0)
+    assert alive_only == [0.2] * 5
+    assert all(0.5 < r <= 1.5 for r in default) and len(set(default)) > 1  # the velocity term varies
+    halved = rewards(velocity_weight=0.5)
+    np.testing.assert_allclose(np.array(halved) - 0.5, (np.array(default) - 0.5) / 2, rtol=1e-12)
+    with pytest.raises(ValueError, match="velocity_weight"):
+        CMUHumanoidEnv(clip, velocity_weight=-1.0)
+
+
 def test_same_seed_same_trajectory(clip):
     def rollout(seed: int) -> np.ndarray:
         env = CMUHumanoidEnv(clip)

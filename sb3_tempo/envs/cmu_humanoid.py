@@ -45,11 +45,12 @@ the ``allowed_contacts``) touches the floor (``terminate_on_contact=True``) or t
 last step reports both, as gymnasium's ``TimeLimit`` does.
 
 **Reward** (native task reward, replaced or mixed by ``TempoRewardWrapper``):
-``alive_bonus + exp(-|v - v_ref|^2 / velocity_scale^2)`` with ``v`` the root's
+``alive_bonus + velocity_weight * exp(-|v - v_ref|^2 / velocity_scale^2)`` with ``v`` the root's
 horizontal velocity in its heading frame and ``v_ref`` the reference's horizontal root
 velocity in the reference's heading frame at the same time (m/s). Defaults
-``alive_bonus=0.5``, ``velocity_scale=0.5`` m/s: a step's reward is in [0.5, 1.5], and 0
-on the step that terminates (a fall).
+``alive_bonus=0.5``, ``velocity_weight=1``, ``velocity_scale=0.5`` m/s: a step's reward is in
+[0.5, 1.5], and 0 on the step that terminates (a fall). ``velocity_weight=0`` leaves a pay for
+staying up alone (the practical recipe's task reward).
 
 **Interface other code builds on** (reset info has the same keys):
 
@@ -135,6 +136,7 @@ class CMUHumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
     :param min_head_height: head height (m) below which the episode terminates; ``None`` disables.
     :param terminate_on_contact: terminate when a body other than the feet/toes touches the floor.
     :param alive_bonus: reward per step for not having fallen.
+    :param velocity_weight: weight of the velocity-following reward (0: the reward is ``alive_bonus`` alone).
     :param velocity_scale: tolerance (m/s) of the velocity-following reward.
     :param render_mode: ``None`` or ``"rgb_array"``.
     :param render_width: width of rendered images (pixels).
@@ -177,6 +179,7 @@ class CMUHumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
         terminate_on_contact: bool = True,
         alive_bonus: float = 0.5,
         velocity_scale: float = 0.5,
+        velocity_weight: float = 1.0,
         render_mode: str | None = None,
         render_width: int = 320,
         render_height: int = 240,
@@ -204,6 +207,7 @@ class CMUHumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
         self.terminate_on_contact = bool(terminate_on_contact)
         self.alive_bonus = float(alive_bonus)
         self.velocity_scale = positive(velocity_scale, "velocity_scale")
+        self.velocity_weight = non_negative(velocity_weight, "velocity_weight")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode: expected None or 'rgb_array', got {render_mode!r}")
         self.render_mode = render_mode
@@ -404,7 +408,7 @@ class CMUHumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
         obs = self._observer.obs  # obs[4:6]: the root's horizontal velocity in its heading frame
         ref_vx, ref_vy = self._reference.velocity(self._step_count)
         error_sq = (obs[4] - ref_vx) ** 2 + (obs[5] - ref_vy) ** 2
-        return self.alive_bonus + math.exp(-error_sq / self.velocity_scale**2)
+        return self.alive_bonus + self.velocity_weight * math.exp(-error_sq / self.velocity_scale**2)
 
     # ------------------------------------------------------------------ rendering
     def render(self) -> np.ndarray | None:

@@ -87,7 +87,7 @@ class CMUHumanoidWarpVecEnv(VecEnv):
     :param env_kwargs: the :class:`CMUHumanoidEnv` options ``control_freq``, ``physics_timestep``,
         ``time_limit``, ``random_start``, ``randomize_heading``, ``position_noise``,
         ``observe_phase``, ``min_head_height``, ``terminate_on_contact``, ``alive_bonus``,
-        ``velocity_scale``, ``motion_weights``, ``servo_stiffness_scale``,
+        ``velocity_scale``, ``velocity_weight``, ``motion_weights``, ``servo_stiffness_scale``,
         ``servo_damping_ratio``, ``force_limit_scale`` (rendering is not supported).
     """
 
@@ -346,7 +346,7 @@ class CMUHumanoidWarpVecEnv(VecEnv):
     def _reward(self, obs: torch.Tensor) -> torch.Tensor:
         env = self.template
         ref_qpos, ref_qvel = self.episodes.current_reference()
-        return quantities.velocity_reward(obs, ref_qpos, ref_qvel, self.character.forward_axis, env.alive_bonus, env.velocity_scale)
+        return quantities.velocity_reward(obs, ref_qpos, ref_qvel, self.character.forward_axis, env.alive_bonus, env.velocity_scale, env.velocity_weight)
 
     # ------------------------------------------------------------------ VecEnv plumbing
     def close(self) -> None:

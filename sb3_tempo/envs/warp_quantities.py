@@ -105,9 +105,10 @@ def fallen(
 
 
 def velocity_reward(
-    obs: torch.Tensor, ref_qpos: torch.Tensor, ref_qvel: torch.Tensor, forward_axis: int, alive_bonus: float, velocity_scale: float
+    obs: torch.Tensor, ref_qpos: torch.Tensor, ref_qvel: torch.Tensor, forward_axis: int, alive_bonus: float, velocity_scale: float,
+    velocity_weight: float = 1.0,
 ) -> torch.Tensor:
-    """Return ``alive_bonus + exp(-|v - v_ref|^2 / velocity_scale^2)`` ``(w,)`` float32, ``v`` and
+    """Return ``alive_bonus + velocity_weight * exp(-|v - v_ref|^2 / velocity_scale^2)`` ``(w,)`` float32, ``v`` and
     ``v_ref`` the horizontal root velocities in their own heading frames.
 
     :param obs: ``(w, obs_size)`` (``obs[:, 4:6]``: the root's heading-frame velocity).
@@ -119,7 +120,7 @@ def velocity_reward(
     ref_vx = c * ref_qvel[:, 0] + s * ref_qvel[:, 1]
     ref_vy = -s * ref_qvel[:, 0] + c * ref_qvel[:, 1]
     error_sq = (obs[:, 4].double() - ref_vx) ** 2 + (obs[:, 5].double() - ref_vy) ** 2
-    return (alive_bonus + torch.exp(-error_sq / velocity_scale**2)).to(torch.float32)
+    return (alive_bonus + velocity_weight * torch.exp(-error_sq / velocity_scale**2)).to(torch.float32)
 
 
 __all__ = ["fallen", "observations", "pose_errors", "velocity_reward"]

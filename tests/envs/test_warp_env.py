@@ -217,3 +217,13 @@ def test_gpu_throughput_benchmark_smoke(tmp_path):
     assert all(row["env_steps_per_s"] > 0 and row["train_steps_per_s"] > 0 for row in figures["warp"])
     assert {row["rollout_recorder"] for row in figures["warp"]} == {"DeviceRolloutRecorder"}
     assert {row["vec_env"] for row in figures["cpu"]} == {"DummyVecEnv", "SubprocVecEnv"}
+
+
+def test_velocity_weight_zero_pays_for_staying_up_alone():
+    env = CMUHumanoidWarpVecEnv("walk", n_envs=2, device="cpu", seed=1, alive_bonus=0.2, velocity_weight=0.0)
+    env.reset()
+    for _ in range(3):
+        _, rewards, dones, _ = env.step(np.zeros((2, 56), dtype=np.float32))
+        assert not dones.any()
+        np.testing.assert_allclose(rewards, 0.2, rtol=1e-6)
+    env.close()
