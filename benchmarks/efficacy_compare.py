@@ -2,9 +2,11 @@
 
     python benchmarks/efficacy_compare.py benchmarks/results/efficacy/gamma99* --out benchmarks/results/efficacy/gamma99-compare
     python benchmarks/efficacy_compare.py FOLDER ... --every 50000 --key pose_error_1s
+    python benchmarks/efficacy_compare.py base/ tracking/ "variant/=alive"   # variant's runs as "run4 (alive)"
 
 Reads every ``runs/*.json`` under the given folders (runs of one configuration and seed met
-twice: the one with more steps is kept) and writes, under ``--out``:
+twice: the one with more steps is kept; ``FOLDER=LABEL`` names that folder's configurations
+``"CONFIG (LABEL)"``, to compare variants of one configuration) and writes, under ``--out``:
 
 * ``compare.md``: per configuration, the mean over seeds of ``--key`` at every ``--every``
   steps, and each adversarial configuration's ratio to ``tracking`` at equal steps, seed by
@@ -28,13 +30,21 @@ from typing import Any
 YARDSTICK = "tracking"
 
 
-def load_runs(folders: list[Path]) -> list[dict[str, Any]]:
+def parse_folder(text: str) -> tuple[Path, str | None]:
+    """``FOLDER`` or ``FOLDER=LABEL``."""
+    folder, _, label = text.partition("=")
+    return Path(folder), (label or None)
+
+
+def load_runs(folders: list[Path | str]) -> list[dict[str, Any]]:
     """Every run JSON under ``folders/runs/`` (the longest of each configuration x seed).
 
+    :param folders: result folders, each optionally ``"FOLDER=LABEL"`` (its configurations become ``"CONFIG (LABEL)"``).
     :raises ValueError: naming the file, when a JSON is unreadable or not a run.
     """
     runs: dict[tuple[str, int], dict[str, Any]] = {}
-    for folder in folders:
+    for entry in folders:
+        folder, label = parse_folder(str(entry))
         files = sorted((folder / "runs").glob("*.json"))
         if not files:
             raise ValueError(f"{folder}: no runs/*.json (expected a benchmarks/efficacy.py --out folder)")
@@ -45,6 +55,9 @@ def load_runs(folders: list[Path]) -> list[dict[str, Any]]:
                 curve = run["curve"]
             except (json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
                 raise ValueError(f"{path}: not an efficacy run ({type(exc).__name__}: {exc})") from None
+            if label:
+                run["config"] = f"{run['config']} ({label})"
+                key = (run["config"], key[1])
             run["source"] = str(path)
             if key not in runs or curve[-1]["step"] > runs[key]["curve"][-1]["step"]:
                 runs[key] = run
@@ -165,7 +178,7 @@ def plot(runs: list[dict[str, Any]], key: str, path: Path, title: str) -> bool:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("folders", nargs="+", type=Path, help="benchmarks/efficacy.py --out folders")
+    parser.add_argument("folders", nargs="+", help="benchmarks/efficacy.py --out folders, each optionally FOLDER=LABEL")
     parser.add_argument("--key", default="episode_seconds_mean", help="curve field to compare (default: %(default)s)")
     parser.add_argument("--every", type=int, default=50_000, help="compare evaluations at multiples of this step (default: %(default)s)")
     parser.add_argument("--yardstick", default=YARDSTICK, help="the configuration the others are divided by (default: %(default)s)")

@@ -36,6 +36,17 @@ def test_ratios_pair_seeds_at_equal_steps_across_folders(tmp_path):
     assert (tmp_path / "out" / "compare.png").is_file()
 
 
+def test_a_labelled_folder_is_a_variant_of_its_configurations(tmp_path):
+    compare = load_benchmark("efficacy_compare")
+    write_run(tmp_path / "a", "tracking", 0, [0.4, 1.0])
+    write_run(tmp_path / "a", "run4", 0, [0.4, 0.5])
+    write_run(tmp_path / "b", "run4", 0, [0.4, 0.8])
+    table = compare.compare(compare.load_runs([tmp_path / "a", f"{tmp_path / 'b'}=alive"]), "episode_seconds_mean", 25_000)
+    assert set(table["configs"]) == {"tracking", "run4", "run4 (alive)"}
+    assert table["ratio_to_yardstick"]["run4 (alive)"][25_000]["mean"] == pytest.approx(0.8)
+    assert table["ratio_to_yardstick"]["run4"][25_000]["mean"] == pytest.approx(0.5)
+
+
 def test_bad_folders_and_files_get_one_line_errors(tmp_path, capsys):
     compare = load_benchmark("efficacy_compare")
     assert compare.main([str(tmp_path)]) == 2
