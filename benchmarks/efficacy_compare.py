@@ -10,7 +10,7 @@ twice: the one with more steps is kept; ``FOLDER=LABEL`` names that folder's con
 
 * ``compare.md``: per configuration, the mean over seeds of ``--key`` at every ``--every``
   steps, and each adversarial configuration's ratio to ``tracking`` at equal steps, seed by
-  seed where both ran that seed (the efficacy issue's "≥ 0.9 × the tracking reward"; ``--yardstick`` picks another);
+  seed where both ran that seed, and the mean of those ratios over the curve (the efficacy issue's "≥ 0.9 × the tracking reward"; ``--yardstick`` picks another);
 * ``compare.json``: the same numbers;
 * ``compare.png``: the curves, mean over seeds with the seeds' range shaded (with matplotlib).
 
@@ -116,6 +116,9 @@ def compare(runs: list[dict[str, Any]], key: str, every: int, yardstick_name: st
                 per_seed = [a / b for a, b in pairs]
                 ratios[step] = {"mean": sum(per_seed) / len(per_seed), "min": min(per_seed), "n": len(per_seed)}
         table["ratio_to_yardstick"][name] = ratios
+        trained = [r["mean"] for step, r in ratios.items() if step > 0]
+        if trained:  # the whole curve at once: the mean of the per-step ratios after step 0
+            table.setdefault("ratio_over_curve", {})[name] = {"mean": sum(trained) / len(trained), "steps": len(trained)}
     return table
 
 
@@ -142,6 +145,9 @@ def markdown(table: dict[str, Any], command: str) -> str:
             cells = [f"{r['mean']:.2f} ({r['min']:.2f}; {r['n']})" if (r := ratios.get(m)) else "" for m in marks]
             seeds = table["configs"][name]["seeds"]
             lines.append(f"| {name} | {','.join(str(s) for s in seeds)} | " + " | ".join(cells) + " |")
+        lines += ["", "Mean of those ratios over every compared step after 0:", ""]
+        for name, entry in table.get("ratio_over_curve", {}).items():
+            lines.append(f"- {name}: {entry['mean']:.2f} over {entry['steps']} steps")
     return "\n".join(lines) + "\n"
 
 

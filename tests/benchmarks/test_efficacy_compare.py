@@ -29,6 +29,7 @@ def test_ratios_pair_seeds_at_equal_steps_across_folders(tmp_path):
     assert ratios[25_000]["mean"] == pytest.approx((0.5 + 1.0) / 2) and ratios[25_000]["min"] == pytest.approx(0.5)
     assert ratios[50_000]["mean"] == pytest.approx((0.9 + 1.0) / 2) and ratios[50_000]["n"] == 2
     assert 75_000 not in ratios
+    assert table["ratio_over_curve"]["run4"] == {"mean": pytest.approx((0.75 + 0.95) / 2), "steps": 2}
     run4 = {int(k): v for k, v in table["configs"]["run4"]["at"].items()}
     assert run4[75_000] == {"mean": 3.0, "min": 3.0, "max": 3.0, "n": 1}
     text = (tmp_path / "out" / "compare.md").read_text()
