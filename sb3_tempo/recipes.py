@@ -164,9 +164,10 @@ PAPER = Recipe(
 PRACTICAL = Recipe(
     name="practical",
     description=(
-        "ordinary PPO settings (2 envs, batch 512, 5 epochs, lr 3e-4, gamma 0.95, action std 0.37, "
+        "ordinary PPO settings (2 envs, batch 512, 5 epochs, lr 3e-4, gamma 0.99, action std 0.37, "
         "observation normalisation) with AMP's discriminator regularisation (gradient penalty 5, logit "
-        "regularisation 0.05, weight decay 1e-4) and the reward -log(max(1 - D, 1e-4))"
+        "regularisation 0.05, weight decay 1e-4), the reward -log(max(1 - D, 1e-4)) and a task reward "
+        "of 0.2 per step for staying up"
     ),
     ppo=PPOSettings(
         n_steps=1024,
@@ -174,14 +175,22 @@ PRACTICAL = Recipe(
         n_epochs=5,
         actor_lr=3e-4,
         critic_lr=3e-4,
-        gamma=0.95,
+        gamma=0.99,
         gae_lambda=0.95,
         net_arch=(512, 256),
         log_std_init=-1.0,
         n_envs=2,
         normalize_observations=True,
     ),
-    tempo=(("grad_penalty", 5.0), ("logit_reg", 0.05), ("weight_decay", 1e-4), ("reward_transform", "neg_log")),
+    tempo=(
+        ("grad_penalty", 5.0),
+        ("logit_reg", 0.05),
+        ("weight_decay", 1e-4),
+        ("reward_transform", "neg_log"),
+        ("task_weight", 1.0),
+    ),
+    # the env's own reward as the task term: 0.2 per step standing, no velocity term
+    env_kwargs={"alive_bonus": 0.2, "velocity_weight": 0.0},
 )
 
 #: The recipes known by name.

@@ -38,7 +38,14 @@ def test_practical_recipe_sets_the_discriminator_fields_on_any_config():
         assert config.levels == get_config(name).levels
     assert practical.ppo.normalize_observations and practical.ppo_kwargs()["policy_kwargs"]["log_std_init"] == -1.0
     assert set(RECIPES) == {"paper", "practical"}
-    assert practical.to_dict()["tempo"] == {"grad_penalty": 5.0, "logit_reg": 0.05, "weight_decay": 1e-4, "reward_transform": "neg_log"}
+    assert practical.to_dict()["tempo"] == {
+        "grad_penalty": 5.0, "logit_reg": 0.05, "weight_decay": 1e-4, "reward_transform": "neg_log", "task_weight": 1.0,
+    }  # fmt: skip
+    # the task term: the env's own reward with the velocity term off, 0.2 per step standing
+    env = CMUHumanoidEnv(motion="walk", **practical.env_kwargs)
+    env.reset(seed=0)
+    assert env.step(env.reference_action())[1] == 0.2
+    assert practical.tempo_config("run4").task_weight == 1.0
 
 
 def test_recipe_errors_name_the_field():
@@ -52,13 +59,13 @@ def test_recipe_errors_name_the_field():
 
 def test_recipe_replace_changes_only_what_it_is_given():
     practical = get_recipe("practical")
-    changed = practical.replace(ppo={"gamma": 0.99}, tempo={"style_weight": 2.0}, env_kwargs={"servo_stiffness_scale": 2.0})
-    assert changed.ppo.gamma == 0.99 and changed.ppo.batch_size == practical.ppo.batch_size
-    assert changed.name == "practical+gamma=0.99+style_weight=2.0+servo_stiffness_scale=2.0"
+    changed = practical.replace(ppo={"gamma": 0.95}, tempo={"style_weight": 2.0}, env_kwargs={"servo_stiffness_scale": 2.0})
+    assert changed.ppo.gamma == 0.95 and changed.ppo.batch_size == practical.ppo.batch_size
+    assert changed.name == "practical+gamma=0.95+style_weight=2.0+servo_stiffness_scale=2.0"
     config = changed.tempo_config("run4")
     assert config.style_weight == 2.0 and config.grad_penalty == 5.0  # the recipe's own fields stay
     assert changed.env_kwargs == {**practical.env_kwargs, "servo_stiffness_scale": 2.0}
-    assert practical.ppo.gamma != 0.99 or practical.replace(ppo={"gamma": 0.9}).ppo.gamma == 0.9  # the original is untouched
+    assert practical.replace(ppo={"gamma": 0.9}).ppo.gamma == 0.9 and practical.ppo.gamma == 0.99  # the original is untouched
     assert practical.replace(name="mine").name == "mine"
     with pytest.raises(ValueError, match="ppo: unknown field.*gama"):
         practical.replace(ppo={"gama": 0.99})
@@ -72,7 +79,7 @@ def test_recipe_ppo_kwargs_build_a_tempo_ppo():
     kwargs = get_recipe("practical").ppo_kwargs()
     kwargs.update(n_steps=64, batch_size=32)
     model = TempoPPO("MlpPolicy", CMUHumanoidEnv(motion="walk"), **kwargs)
-    assert model.n_epochs == 5 and model.gamma == 0.95
+    assert model.n_epochs == 5 and model.gamma == 0.99
     assert math.isclose(float(model.policy.log_std.detach().mean()), -1.0)
 
 
