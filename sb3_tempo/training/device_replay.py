@@ -115,7 +115,7 @@ class DeviceReplayBuffer(PolicyReplayBuffer):
             raise ValueError(f"env_indices: expected distinct integers in [0, {self.n_envs}), got {envs.tolist()}")
         if clips.shape != envs.shape or clips.min() < 0 or clips.max() > _MAX_CLIP_INDEX:
             raise ValueError(f"clip_indices: expected {len(envs)} integers in [0, {_MAX_CLIP_INDEX}], got {clips.tolist()}")
-        rows = torch.as_tensor(histories, dtype=torch.float32).to(self.device)
+        rows = self._as_states(histories)
         if rows.ndim != 3 or rows.shape[0] != len(envs) or rows.shape[1] < 1 or rows.shape[2] != self.state_size:
             raise ValueError(f"histories: expected shape ({len(envs)}, h >= 1, {self.state_size}), got {tuple(rows.shape)}")
         self._check_finite(rows, "history")
@@ -129,7 +129,7 @@ class DeviceReplayBuffer(PolicyReplayBuffer):
         self._current_start[envs] = self._n_written[envs]
         positions = self._n_written[envs, None] + np.arange(h)[None, :]
         slots = positions % self._rows
-        self._states[torch.as_tensor(envs, device=self.device)[:, None], torch.as_tensor(slots, device=self.device)] = rows
+        self._store_rows(envs[:, None], slots, rows)
         self._episode_start[envs[:, None], slots] = self._current_start[envs, None]
         self._is_policy[envs[:, None], slots] = False
         self._clip_index[envs[:, None], slots] = clips[:, None]
@@ -146,49 +146,12 @@ class DeviceReplayBuffer(PolicyReplayBuffer):
             raise ValueError(f"history: expected shape (k >= 1, {self.state_size}), got {tuple(history.shape)}")
         self.start_episodes(np.array([env_index]), history[None], np.array([int(clip_index)]))
 
-    def add(self, states: np.ndarray | torch.Tensor) -> None:
-        """Append one policy frame per environment: ``(n_envs, state_size)`` (a tensor on any device, or numpy)."""
-        states = torch.as_tensor(states, dtype=torch.float32).to(self.device)
-        if tuple(states.shape) != (self.n_envs, self.state_size):
-            raise ValueError(f"states: expected shape ({self.n_envs}, {self.state_size}), got {tuple(states.shape)}")
-        self._check_finite(states, "states")
-        missing = np.flatnonzero(self._current_start < 0)
-        if missing.size:
-            raise RuntimeError(f"add: call start_episode(env_index, history) first for env(s) {missing.tolist()}")
-        envs = np.arange(self.n_envs)
-        self._keep_policy(envs)
-        self._make_room(np.ones(self.n_envs, dtype=np.int64))
-        slots = self._n_written % self._rows
-        self._states[torch.arange(self.n_envs, device=self.device), torch.as_tensor(slots, device=self.device)] = states
-        self._episode_start[envs, slots] = self._current_start
-        self._is_policy[envs, slots] = True
-        self._clip_index[envs, slots] = self._current_clip
-        self._n_written += 1
-        self._sampleable = None
+    def _as_states(self, values: np.ndarray | torch.Tensor) -> torch.Tensor:
+        """``values`` (a tensor on any device, or numpy) as float32 on this buffer's device."""
+        return torch.as_tensor(values, dtype=torch.float32).to(self.device)
 
-    def add_env(self, env_index: int, state: np.ndarray | torch.Tensor) -> None:
-        """Append one policy frame ``(state_size,)`` to env ``env_index``."""
-        env_index = self._check_env_index(env_index)
-        state = torch.as_tensor(state, dtype=torch.float32).to(self.device)
-        if tuple(state.shape) != (self.state_size,):
-            raise ValueError(f"state: expected shape ({self.state_size},), got {tuple(state.shape)}")
-        self._check_finite(state, "state")
-        if self._current_start[env_index] < 0:
-            raise RuntimeError(f"add_env: call start_episode({env_index}, history) first")
-        self._keep_policy(np.array([env_index]))
-        new_rows = np.zeros(self.n_envs, dtype=np.int64)
-        new_rows[env_index] = 1
-        self._make_room(new_rows)
-        self._write(env_index, state, is_policy=True)
-
-    def _write(self, env_index: int, row: torch.Tensor, is_policy: bool) -> None:
-        slot = int(self._n_written[env_index] % self._rows)
-        self._states[env_index, slot] = row
-        self._episode_start[env_index, slot] = self._current_start[env_index]
-        self._is_policy[env_index, slot] = is_policy
-        self._clip_index[env_index, slot] = self._current_clip[env_index]
-        self._n_written[env_index] += 1
-        self._sampleable = None
+    def _store_rows(self, envs: np.ndarray | int, slots: np.ndarray | int, rows: torch.Tensor) -> None:
+        self._states[torch.as_tensor(envs, device=self.device), torch.as_tensor(slots, device=self.device)] = rows
 
     # ------------------------------------------------------------------ reading
     def sample_windows(

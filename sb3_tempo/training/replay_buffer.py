@@ -24,6 +24,7 @@ against its own clip.
 
 from __future__ import annotations
 
+from typing import Any
 
 import numpy as np
 
@@ -184,9 +185,9 @@ class PolicyReplayBuffer(ReplayBufferState):
 
         :param states: ``(n_envs, state_size)``.
         """
-        states = np.asarray(states, dtype=np.float32)
-        if states.shape != (self.n_envs, self.state_size):
-            raise ValueError(f"states: expected shape ({self.n_envs}, {self.state_size}), got {states.shape}")
+        states = self._as_states(states)
+        if tuple(states.shape) != (self.n_envs, self.state_size):
+            raise ValueError(f"states: expected shape ({self.n_envs}, {self.state_size}), got {tuple(states.shape)}")
         self._check_finite(states, "states")
         missing = np.flatnonzero(self._current_start < 0)
         if missing.size:
@@ -195,7 +196,7 @@ class PolicyReplayBuffer(ReplayBufferState):
         self._keep_policy(envs)
         self._make_room(np.ones(self.n_envs, dtype=np.int64))
         slots = self._n_written % self._rows
-        self._states[envs, slots] = states
+        self._store_rows(envs, slots, states)
         self._episode_start[envs, slots] = self._current_start
         self._is_policy[envs, slots] = True
         self._clip_index[envs, slots] = self._current_clip
@@ -208,9 +209,9 @@ class PolicyReplayBuffer(ReplayBufferState):
         :param state: ``(state_size,)``.
         """
         env_index = self._check_env_index(env_index)
-        state = np.asarray(state, dtype=np.float32)
-        if state.shape != (self.state_size,):
-            raise ValueError(f"state: expected shape ({self.state_size},), got {state.shape}")
+        state = self._as_states(state)
+        if tuple(state.shape) != (self.state_size,):
+            raise ValueError(f"state: expected shape ({self.state_size},), got {tuple(state.shape)}")
         self._check_finite(state, "state")
         if self._current_start[env_index] < 0:
             raise RuntimeError(f"add_env: call start_episode({env_index}, history) first")
@@ -220,6 +221,14 @@ class PolicyReplayBuffer(ReplayBufferState):
         self._make_room(new_rows)
         self._write(env_index, state, is_policy=True)
 
+    def _as_states(self, values: Any) -> np.ndarray:
+        """``values`` as the storage's array type (float32)."""
+        return np.asarray(values, dtype=np.float32)
+
+    def _store_rows(self, envs: np.ndarray | int, slots: np.ndarray | int, rows: np.ndarray) -> None:
+        """Write ``rows`` into the state storage at ``(envs, slots)`` (bookkeeping is the caller's)."""
+        self._states[envs, slots] = rows
+
     def _keep_policy(self, envs: np.ndarray) -> None:
         """Record that the next row of each of ``envs`` is a policy frame (before writing it)."""
         self._policy_pos[envs, self._n_policy[envs] % self.env_capacity] = self._n_written[envs]
@@ -227,7 +236,7 @@ class PolicyReplayBuffer(ReplayBufferState):
 
     def _write(self, env_index: int, row: np.ndarray, is_policy: bool) -> None:
         slot = self._n_written[env_index] % self._rows
-        self._states[env_index, slot] = row
+        self._store_rows(env_index, slot, row)
         self._episode_start[env_index, slot] = self._current_start[env_index]
         self._is_policy[env_index, slot] = is_policy
         self._clip_index[env_index, slot] = self._current_clip[env_index]
