@@ -68,7 +68,7 @@ def run_one(config_name: str, seed: int, args: argparse.Namespace, out: Path) ->
     import torch
     from stable_baselines3.common.callbacks import BaseCallback, CallbackList
     from stable_baselines3.common.env_util import make_vec_env
-    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNormalize
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
     from sb3_tempo import TempoCallback, TempoPPO, TempoRewardWrapper
     from sb3_tempo.envs import CMUHumanoidEnv
@@ -93,7 +93,7 @@ def run_one(config_name: str, seed: int, args: argparse.Namespace, out: Path) ->
         env_kwargs=env_kwargs,
         wrapper_class=wrapper,
         wrapper_kwargs=None if tracking else {"config": config},
-        vec_env_cls=SubprocVecEnv if n_envs > 1 and not args.quick else DummyVecEnv,
+        vec_env_cls=DummyVecEnv if args.quick else recipe.ppo.vec_env_class(n_envs),
     )
     if recipe.ppo.normalize_observations or tracking:
         venv = VecNormalize(venv, norm_obs=True, norm_reward=tracking)

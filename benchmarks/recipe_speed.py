@@ -4,7 +4,7 @@
     python benchmarks/recipe_speed.py --steps 4096 --quick    # for the tests
 
 Each recipe trains ``--steps`` steps with its own PPO settings, envs and normalisation (the
-practical recipe's two envs run in a ``SubprocVecEnv``), alternating recipes ``--repeats``
+vectorisation each recipe names), alternating recipes ``--repeats``
 times; the best steps/s of each is reported with the ratio practical / paper.
 """
 
@@ -21,7 +21,7 @@ from typing import Any
 def train_speed(recipe_name: str, config: str, motion: str, steps: int, hidden: tuple[int, ...] | None, seed: int = 0) -> float:
     """Steps/s of one training of ``steps`` steps under ``recipe_name`` (building excluded)."""
     from stable_baselines3.common.env_util import make_vec_env
-    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNormalize
+    from stable_baselines3.common.vec_env import VecNormalize
 
     from sb3_tempo import TempoCallback, TempoPPO, TempoRewardWrapper
     from sb3_tempo.envs import CMUHumanoidEnv
@@ -39,7 +39,7 @@ def train_speed(recipe_name: str, config: str, motion: str, steps: int, hidden: 
         env_kwargs={"motion": motion, **recipe.env_kwargs},
         wrapper_class=TempoRewardWrapper,
         wrapper_kwargs={"config": tempo_config},
-        vec_env_cls=SubprocVecEnv if n_envs > 1 else DummyVecEnv,
+        vec_env_cls=recipe.ppo.vec_env_class(),
     )
     if recipe.ppo.normalize_observations:
         venv = VecNormalize(venv, norm_obs=True, norm_reward=False)

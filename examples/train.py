@@ -47,9 +47,9 @@ def parse_args(argv: list[str] | None = None, config: str | None = None, descrip
     parser.add_argument("--recipe", choices=sorted(RECIPES), default="paper", help="PPO/discriminator preset (default: paper)")
     parser.add_argument("--steps", type=int, default=PAPER_PPO.total_timesteps, help="environment steps (the paper: 10,000)")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--n-envs", type=int, default=None, help="parallel envs, make_vec_env when > 1 (default: the recipe's, 1 paper / 2 practical)")
-    parser.add_argument("--subproc", action="store_true", help="one process per env (with --n-envs > 1)")
-    parser.add_argument("--n-steps", type=int, default=None, help="PPO rollout length per env (default: the recipe's, 2048 paper / 1024 practical)")
+    parser.add_argument("--n-envs", type=int, default=None, help="parallel envs, make_vec_env when > 1 (default: the recipe's, 1 paper / 8 practical)")
+    parser.add_argument("--subproc", action="store_true", help="one process per env (with --n-envs > 1; default: the recipe's choice)")
+    parser.add_argument("--n-steps", type=int, default=None, help="PPO rollout length per env (default: the recipe's, 2048 paper / 256 practical)")
     parser.add_argument("--logdir", default=None, help="TensorBoard folder (default: none)")
     parser.add_argument("--out", default=None, help="output folder (default: runs/CONFIG-MOTION-seedSEED)")
     parser.add_argument("--disc-hidden", type=int, nargs="+", default=None, help="discriminator hidden sizes (default: 1024 1024)")
@@ -60,7 +60,7 @@ def parse_args(argv: list[str] | None = None, config: str | None = None, descrip
     recipe = get_recipe(args.recipe)
     args.n_envs = args.n_envs or recipe.ppo.n_envs
     args.n_steps = args.n_steps or recipe.ppo.n_steps
-    args.subproc = args.subproc or (args.n_envs > 1 and args.recipe != "paper")  # the recipe's choice
+    args.subproc = args.subproc or recipe.ppo.vec_env_class(args.n_envs) is SubprocVecEnv  # the recipe's choice
     args.out = Path(args.out or f"runs/{args.config}-{args.motion}-seed{args.seed}")
     args.progress_bar = not args.no_progress_bar and progress_bar_available()
     return args

@@ -91,7 +91,8 @@ class TrainingJob:
     :param recipe: ``None`` (the paper's settings, as the study runs them) or a recipe name of
         :data:`sb3_tempo.recipes.RECIPES`: its PPO, discriminator, env and normalisation
         settings, with ``n_steps``/``n_epochs``/``batch_size`` from this job (see :meth:`for_recipe`).
-    :param n_envs: parallel envs (``SubprocVecEnv`` when more than one); ``None``: the recipe's, else 1.
+    :param n_envs: parallel envs, vectorised as the recipe says (:meth:`PPOSettings.vec_env_class
+        <sb3_tempo.recipes.PPOSettings.vec_env_class>`); ``None``: the recipe's, else 1.
     """
 
     config: str
@@ -350,7 +351,7 @@ def _devices(device: str | None) -> tuple[dict[str, str], dict[str, str]]:
 def _build_recipe_job(job: TrainingJob, tensorboard_log: str | None, device: str | None, verbose: int) -> tuple[Any, RecordingTempoCallback]:
     """:func:`build_job` with a recipe: vectorised envs, the recipe's settings."""
     from stable_baselines3.common.env_util import make_vec_env
-    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNormalize
+    from stable_baselines3.common.vec_env import VecNormalize
 
     from sb3_tempo.ppo import TempoPPO
     from sb3_tempo.recipes import get_recipe
@@ -363,7 +364,7 @@ def _build_recipe_job(job: TrainingJob, tensorboard_log: str | None, device: str
     n_envs = job.n_envs or recipe.ppo.n_envs
     env = make_vec_env(
         ENV_IDS[job.motion], n_envs=n_envs, seed=job.seed, env_kwargs=dict(recipe.env_kwargs),
-        vec_env_cls=SubprocVecEnv if n_envs > 1 else DummyVecEnv,
+        vec_env_cls=recipe.ppo.vec_env_class(n_envs),
         wrapper_class=TempoRewardWrapper, wrapper_kwargs=dict(config=config),
     )  # fmt: skip
     if recipe.ppo.normalize_observations:

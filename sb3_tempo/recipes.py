@@ -35,7 +35,10 @@ class PPOSettings:
     :param ent_coef: entropy bonus.
     :param net_arch: hidden layers of the policy and value nets.
     :param log_std_init: initial log standard deviation of the actions (SB3 default 0: std 1).
-    :param n_envs: parallel envs (``SubprocVecEnv`` when more than one).
+    :param n_envs: parallel envs.
+    :param subprocess_envs: with more than one env, step each in its own process (SB3's
+        ``SubprocVecEnv``); ``False`` steps them all in the training process (``DummyVecEnv``),
+        which is faster where the cores are few and the policy's forward pass is shared by many envs.
     :param normalize_observations: wrap the envs in ``VecNormalize(norm_obs=True, norm_reward=False)``.
     """
 
@@ -51,6 +54,7 @@ class PPOSettings:
     net_arch: tuple[int, ...] = (64, 64)
     log_std_init: float = 0.0
     n_envs: int = 1
+    subprocess_envs: bool = True
     normalize_observations: bool = False
 
     def __post_init__(self) -> None:
@@ -63,7 +67,17 @@ class PPOSettings:
         for field in ("gamma", "gae_lambda"):
             if not 0 < getattr(self, field) <= 1:
                 raise ValueError(f"PPOSettings: {field}: expected a value in (0, 1], got {getattr(self, field)!r}")
+        if not isinstance(self.subprocess_envs, bool):
+            raise ValueError(f"PPOSettings: subprocess_envs: expected True or False, got {self.subprocess_envs!r}")
         object.__setattr__(self, "net_arch", tuple(int(h) for h in self.net_arch))
+
+    def vec_env_class(self, n_envs: int | None = None) -> type:
+        """SB3's vectorised env class for ``n_envs`` envs (default :attr:`n_envs`): ``SubprocVecEnv``
+        for several envs with :attr:`subprocess_envs`, else ``DummyVecEnv``."""
+        from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
+        n_envs = self.n_envs if n_envs is None else n_envs
+        return SubprocVecEnv if n_envs > 1 and self.subprocess_envs else DummyVecEnv
 
     def ppo_kwargs(self) -> dict[str, Any]:
         """Keyword arguments for :class:`sb3_tempo.ppo.TempoPPO` (``policy_kwargs`` included)."""
@@ -164,13 +178,13 @@ PAPER = Recipe(
 PRACTICAL = Recipe(
     name="practical",
     description=(
-        "ordinary PPO settings (2 envs, batch 512, 5 epochs, lr 3e-4, gamma 0.99, action std 0.37, "
+        "ordinary PPO settings (8 envs in one process, rollouts of 8 x 256 steps, batch 512, 5 epochs, lr 3e-4, gamma 0.99, action std 0.37, "
         "observation normalisation) with AMP's discriminator regularisation (gradient penalty 5, logit "
         "regularisation 0.05, weight decay 1e-4), the reward -log(max(1 - D, 1e-4)) and a task reward "
         "of 0.2 per step for staying up"
     ),
     ppo=PPOSettings(
-        n_steps=1024,
+        n_steps=256,
         batch_size=512,
         n_epochs=5,
         actor_lr=3e-4,
@@ -179,7 +193,8 @@ PRACTICAL = Recipe(
         gae_lambda=0.95,
         net_arch=(512, 256),
         log_std_init=-1.0,
-        n_envs=2,
+        n_envs=8,
+        subprocess_envs=False,  # on 2 cores 8 envs in-process train 2x faster than 2 SubprocVecEnv workers
         normalize_observations=True,
     ),
     tempo=(

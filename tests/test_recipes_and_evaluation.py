@@ -48,6 +48,17 @@ def test_practical_recipe_sets_the_discriminator_fields_on_any_config():
     assert practical.tempo_config("run4").task_weight == 1.0
 
 
+def test_recipe_names_how_its_envs_are_vectorised():
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
+    practical = get_recipe("practical")
+    assert (practical.ppo.n_envs, practical.ppo.n_steps, practical.ppo.subprocess_envs) == (8, 256, False)
+    assert practical.ppo.vec_env_class() is DummyVecEnv  # all 8 in the training process
+    assert practical.replace(ppo={"subprocess_envs": True}).ppo.vec_env_class() is SubprocVecEnv
+    assert PPOSettings().vec_env_class(4) is SubprocVecEnv and PPOSettings().vec_env_class(1) is DummyVecEnv
+    assert get_recipe("paper").ppo.vec_env_class() is DummyVecEnv
+
+
 def test_recipe_errors_name_the_field():
     with pytest.raises(ValueError, match="recipe: unknown recipe 'fast'"):
         get_recipe("fast")
@@ -55,6 +66,8 @@ def test_recipe_errors_name_the_field():
         PPOSettings(batch_size=0)
     with pytest.raises(ValueError, match="gamma"):
         PPOSettings(gamma=1.5)
+    with pytest.raises(ValueError, match="subprocess_envs: expected True or False"):
+        PPOSettings(subprocess_envs="no")
 
 
 def test_recipe_replace_changes_only_what_it_is_given():
