@@ -4,8 +4,8 @@ Every run trains PPO under one discriminator configuration (or the dense ``track
 the yardstick) with a recipe (:mod:`sb3_tempo.recipes`), and every ``--eval-every`` steps
 plays ``--eval-episodes`` episodes from fixed evaluation seeds with deterministic actions
 (:func:`sb3_tempo.evaluation.evaluate_policy`): mean and max episode length, pose error over
-the first second and over whole episodes, the style reward on its own, and the gait period
-against the clip's. Writes, under ``--out``:
+the first second and over whole episodes, the style reward on its own, and the gait period (with
+its score, how strongly the joint angles repeat) against the clip's. Writes, under ``--out``:
 
 * ``runs/<config>-seed<k>.json``: the run's curve (written after every evaluation) and wall time;
 * ``summary.json`` and ``table.md``: per configuration, mean and spread over seeds;
@@ -176,7 +176,7 @@ def summarize(results: list[dict[str, Any]]) -> dict[str, Any]:
         finals = [run["curve"][-1] for run in runs]
         entry: dict[str, Any] = {"seeds": [run["seed"] for run in runs], "steps": [run.get("steps") for run in runs]}
         for key in ("episode_seconds_mean", "episode_seconds_max", "pose_error_1s", "pose_error_episode",
-                    "style_reward", "gait_period", "rhythm_error", "train_style_reward"):  # fmt: skip
+                    "style_reward", "gait_period", "gait_score", "rhythm_error", "train_style_reward"):  # fmt: skip
             values = [f.get(key) for f in finals if f.get(key) is not None and math.isfinite(f.get(key))]
             entry[key] = {"mean": float(np.mean(values)), "std": float(np.std(values)), "n": len(values)} if values else None
         entry["untrained_pose_error_1s"] = float(np.mean([run["curve"][0]["pose_error_1s"] for run in runs]))
@@ -197,14 +197,14 @@ def write_table(summary: dict[str, Any], path: Path, command: str) -> None:
     lines = [
         f"`{command}`",
         "",
-        "| config | seeds | steps | episode (s) | max (s) | pose error 1 s (untrained) | style reward | gait period (s) | steps/s |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| config | seeds | steps | episode (s) | max (s) | pose error 1 s (untrained) | style reward | gait period (s) | gait score | steps/s |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for name, e in summary.items():
         lines.append(
             f"| {name} | {len(e['seeds'])} | {max(s or 0 for s in e['steps'])} | {cell(e['episode_seconds_mean'])} | "
             f"{cell(e['episode_seconds_max'])} | {cell(e['pose_error_1s'], 3)} ({e['untrained_pose_error_1s']:.3f}) | "
-            f"{cell(e['style_reward'], 3)} | {cell(e['gait_period'], 3)} | {e['train_steps_per_s']:.0f} |"
+            f"{cell(e['style_reward'], 3)} | {cell(e['gait_period'], 3)} | {cell(e.get('gait_score'), 2)} | {e['train_steps_per_s']:.0f} |"
         )
     path.write_text("\n".join(lines) + "\n")
 

@@ -5,7 +5,9 @@ in training) and measures, per episode: how long the character stays up, whether
 the pose error over the first second and over the whole episode, the style reward the
 discriminator gives it (when one is passed), and its gait period (from the hinge angles of
 episodes long enough to hold two cycles) against the clip's, the rhythm that Tempo-Match is
-about. The summary averages them.
+about, with its gait score (how strongly the joint angles repeat: the autocorrelation at the
+period, 1 for a perfect cycle; a period is reported only from a score of
+:data:`MIN_GAIT_SCORE`). The summary averages them.
 """
 
 from __future__ import annotations
@@ -22,6 +24,9 @@ from sb3_tempo.wrapper import episode_start_states
 #: Seconds of an episode over which the "first second" pose error is taken.
 FIRST_SECOND = 1.0
 
+#: The joint angles' autocorrelation at the period must reach this for a gait period to count.
+MIN_GAIT_SCORE = 0.25
+
 
 def gait_period(hinge_angles: np.ndarray, control_freq: float, max_period: float) -> float | None:
     """The period (s) of a joint-angle sequence, or ``None`` when it does not repeat clearly.
@@ -30,12 +35,26 @@ def gait_period(hinge_angles: np.ndarray, control_freq: float, max_period: float
     :param control_freq: samples per second.
     :param max_period: the longest period searched (s).
     """
+    period, score = gait_cycle(hinge_angles, control_freq, max_period)
+    return period if score is not None and score >= MIN_GAIT_SCORE else None
+
+
+def gait_cycle(hinge_angles: np.ndarray, control_freq: float, max_period: float) -> tuple[float | None, float | None]:
+    """The strongest repetition of a joint-angle sequence: ``(period in s, autocorrelation there)``.
+
+    ``(None, None)`` when the sequence is too short to hold two periods or its angles do not move.
+
+    :param hinge_angles: ``(T, hinges)`` angles at ``control_freq``.
+    :param control_freq: samples per second.
+    :param max_period: the longest period searched (s).
+    """
     from sb3_tempo.motion.periodicity import estimate_cycle
 
     try:
-        return float(estimate_cycle(hinge_angles, fps=control_freq, max_period=max_period, min_cycles=2.0).period)
+        estimate = estimate_cycle(hinge_angles, fps=control_freq, max_period=max_period, min_cycles=2.0, min_score=-1.0)
     except ValueError:
-        return None
+        return None, None
+    return float(estimate.period), float(estimate.score)
 
 
 def evaluate_policy(
@@ -100,6 +119,7 @@ def evaluate_policy(
             "pose_error_episode": float(np.nanmean(pose_errors)) if pose_errors else math.nan,
             "style_reward": math.nan,
             "gait_period": None,
+            "gait_score": None,
         }
         if discriminator is not None and steps:
             # pad to max_window history rows: this clip's heads read only their last window frames
@@ -109,7 +129,9 @@ def evaluate_policy(
             episode["style_reward"] = float(np.mean(style_reward(d, transform)))
         clip_cycle = float(clip.duration) if clip.loop else None
         if clip_cycle and seconds >= 2.0 * clip_cycle:
-            episode["gait_period"] = gait_period(np.asarray(hinges), 1.0 / dt, max_period=2.0 * clip_cycle)
+            period, score = gait_cycle(np.asarray(hinges), 1.0 / dt, max_period=2.0 * clip_cycle)
+            episode["gait_score"] = score
+            episode["gait_period"] = period if score is not None and score >= MIN_GAIT_SCORE else None
         episodes.append(episode)
     return {"episodes": episodes, "summary": summarize(episodes, env)}
 
@@ -126,6 +148,7 @@ def summarize(episodes: Sequence[dict[str, Any]], env: Any = None) -> dict[str, 
     """Averages of :func:`evaluate_policy`'s episodes (and the clip's own cycle, given the env)."""
     seconds = np.array([e["seconds"] for e in episodes], dtype=np.float64)
     periods = [e["gait_period"] for e in episodes if e["gait_period"] is not None]
+    scores = [e["gait_score"] for e in episodes if e.get("gait_score") is not None]
     summary: dict[str, Any] = {
         "episodes": len(episodes),
         "episode_seconds_mean": float(seconds.mean()) if seconds.size else math.nan,
@@ -136,6 +159,8 @@ def summarize(episodes: Sequence[dict[str, Any]], env: Any = None) -> dict[str, 
         "style_reward": _nanmean([e["style_reward"] for e in episodes]),
         "gait_period": float(np.mean(periods)) if periods else None,
         "gait_episodes": len(periods),
+        "gait_score": float(np.mean(scores)) if scores else None,
+        "gait_scored_episodes": len(scores),
     }
     clip = getattr(getattr(env, "unwrapped", None), "motion_clip", None)
     if clip is not None and clip.loop:

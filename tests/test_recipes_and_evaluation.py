@@ -9,7 +9,7 @@ import pytest
 
 from sb3_tempo.configs import PAPER_PPO, get_config
 from sb3_tempo.envs import CMUHumanoidEnv
-from sb3_tempo.evaluation import evaluate_policy, gait_period, summarize
+from sb3_tempo.evaluation import MIN_GAIT_SCORE, evaluate_policy, gait_cycle, gait_period, summarize
 from sb3_tempo.recipes import RECIPES, PPOSettings, get_recipe
 
 
@@ -128,6 +128,22 @@ def test_gait_period_finds_the_period_of_a_repeating_signal():
     angles = np.stack([np.sin(2 * np.pi * t / 1.25), np.cos(2 * np.pi * t / 1.25)], axis=1)
     assert gait_period(angles, 30.0, max_period=2.5) == pytest.approx(1.25, rel=0.02)
     assert gait_period(np.zeros((180, 2)), 30.0, max_period=2.5) is None
+
+
+def test_gait_cycle_scores_how_strongly_the_angles_repeat():
+    t = np.arange(0, 6, 1 / 30)
+    cycle = np.stack([np.sin(2 * np.pi * t / 1.25), np.cos(2 * np.pi * t / 1.25)], axis=1)
+    period, score = gait_cycle(cycle, 30.0, max_period=2.5)
+    assert period == pytest.approx(1.25, rel=0.02) and score > 0.9
+    # a random walk has peaks in its autocorrelation, but weak ones: scored, no period reported
+    wander = np.cumsum(np.random.default_rng(0).normal(size=(180, 2)), axis=0)
+    wander_period, wander_score = gait_cycle(wander, 30.0, max_period=2.5)
+    assert wander_score is not None and wander_score < MIN_GAIT_SCORE
+    assert gait_period(wander, 30.0, max_period=2.5) is None
+    assert gait_cycle(np.zeros((180, 2)), 30.0, max_period=2.5) == (None, None)
+    summary = summarize([{"seconds": 6.0, "fell": False, "pose_error_1s": 0.1, "pose_error_episode": 0.1,
+                          "style_reward": math.nan, "gait_period": None, "gait_score": wander_score}])  # fmt: skip
+    assert summary["gait_score"] == wander_score and summary["gait_scored_episodes"] == 1 and summary["gait_period"] is None
 
 
 def test_summarize_averages_only_measured_values():

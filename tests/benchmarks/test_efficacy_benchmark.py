@@ -23,7 +23,7 @@ def test_quick_efficacy_run_writes_curves_summary_table_and_best(tmp_path, one_t
     assert run4["tempo_config"]["grad_penalty"] == 5.0  # the practical recipe
     assert run4["curve"][-1]["style_reward"] is not None
     table = (tmp_path / "table.md").read_text()
-    assert "| run4 | 1 | 2048 |" in table and "| tracking |" in table
+    assert "| run4 | 1 | 2048 |" in table and "| tracking |" in table and "| gait score |" in table
     assert (tmp_path / "best" / "model.zip").is_file() and (tmp_path / "best" / "tempo.pt").is_file()
     assert (tmp_path / "curves.png").is_file()
 
