@@ -42,7 +42,8 @@ def gait_period(hinge_angles: np.ndarray, control_freq: float, max_period: float
 def gait_cycle(hinge_angles: np.ndarray, control_freq: float, max_period: float) -> tuple[float | None, float | None]:
     """The strongest repetition of a joint-angle sequence: ``(period in s, autocorrelation there)``.
 
-    ``(None, None)`` when the sequence is too short to hold two periods or its angles do not move.
+    ``(None, None)`` when the sequence is too short to hold two periods, its angles do not move, or
+    their autocorrelation has no peak at all (nothing repeats).
 
     :param hinge_angles: ``(T, hinges)`` angles at ``control_freq``.
     :param control_freq: samples per second.
@@ -120,6 +121,7 @@ def evaluate_policy(
             "style_reward": math.nan,
             "gait_period": None,
             "gait_score": None,
+            "gait_searched": False,
         }
         if discriminator is not None and steps:
             # pad to max_window history rows: this clip's heads read only their last window frames
@@ -130,6 +132,7 @@ def evaluate_policy(
         clip_cycle = float(clip.duration) if clip.loop else None
         if clip_cycle and seconds >= 2.0 * clip_cycle:
             period, score = gait_cycle(np.asarray(hinges), 1.0 / dt, max_period=2.0 * clip_cycle)
+            episode["gait_searched"] = True
             episode["gait_score"] = score
             episode["gait_period"] = period if score is not None and score >= MIN_GAIT_SCORE else None
         episodes.append(episode)
@@ -161,6 +164,7 @@ def summarize(episodes: Sequence[dict[str, Any]], env: Any = None) -> dict[str, 
         "gait_episodes": len(periods),
         "gait_score": float(np.mean(scores)) if scores else None,
         "gait_scored_episodes": len(scores),
+        "gait_searched_episodes": int(sum(bool(e.get("gait_searched")) for e in episodes)),
     }
     clip = getattr(getattr(env, "unwrapped", None), "motion_clip", None)
     if clip is not None and clip.loop:

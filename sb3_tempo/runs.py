@@ -416,6 +416,8 @@ def evaluate_run(
 
 def format_report(report: dict[str, Any]) -> str:
     """A few readable lines of an :func:`evaluate_run` report."""
+    from sb3_tempo.evaluation import MIN_GAIT_SCORE
+
     summary = report["summary"]
 
     def number(value: Any, digits: int = 3) -> str:
@@ -440,6 +442,13 @@ def format_report(report: dict[str, Any]) -> str:
         lines.append(
             f"  gait period      {number(summary['gait_period'])} s over {summary['gait_episodes']} episodes "
             f"(clip {number(clip)} s, rhythm error {number(100 * summary.get('rhythm_error', math.nan), 1)} %)"
+        )
+    elif summary.get("gait_searched_episodes"):
+        score = summary.get("gait_score")
+        lines.append(
+            f"  gait period      n/a (no clear cycle in the {summary['gait_searched_episodes']} episodes that lasted two "
+            f"cycles of the {clip:.2f} s clip: gait score {number(score, 2) if score is not None else 'n/a, no peak'}, "
+            f"{MIN_GAIT_SCORE:g} needed)"
         )
     else:
         lines.append(f"  gait period      n/a (no episode lasted two cycles{f' of the {clip:.2f} s clip' if clip else ''})")

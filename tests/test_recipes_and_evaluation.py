@@ -11,6 +11,7 @@ from sb3_tempo.configs import PAPER_PPO, get_config
 from sb3_tempo.envs import CMUHumanoidEnv
 from sb3_tempo.evaluation import MIN_GAIT_SCORE, evaluate_policy, gait_cycle, gait_period, summarize
 from sb3_tempo.recipes import RECIPES, PPOSettings, get_recipe
+from sb3_tempo.runs import format_report
 
 
 class ZeroPolicy:
@@ -144,6 +145,24 @@ def test_gait_cycle_scores_how_strongly_the_angles_repeat():
     summary = summarize([{"seconds": 6.0, "fell": False, "pose_error_1s": 0.1, "pose_error_episode": 0.1,
                           "style_reward": math.nan, "gait_period": None, "gait_score": wander_score}])  # fmt: skip
     assert summary["gait_score"] == wander_score and summary["gait_scored_episodes"] == 1 and summary["gait_period"] is None
+
+
+def _report_with(summary_extra: dict) -> dict:
+    episode = {"seconds": 2.7, "fell": True, "pose_error_1s": 0.2, "pose_error_episode": 0.3, "style_reward": 0.1,
+               "gait_period": None, "gait_score": None, "gait_searched": False}  # fmt: skip
+    episode.update(summary_extra)
+    summary = summarize([episode])
+    summary["clip_period"] = 1.27
+    return {"model": "run/model.zip", "config": "run4", "motion": "walk", "seeds": [0], "deterministic": True,
+            "random_starts": True, "style_reward_from": "tempo.pt", "summary": summary}  # fmt: skip
+
+
+def test_the_evaluation_report_tells_a_missing_cycle_from_a_short_episode():
+    assert "no episode lasted two cycles" in format_report(_report_with({"seconds": 1.5}))
+    searched = format_report(_report_with({"gait_searched": True, "gait_score": -0.1}))
+    assert "no clear cycle in the 1 episodes that lasted two cycles" in searched and "gait score -0.10" in searched
+    no_peak = format_report(_report_with({"gait_searched": True}))
+    assert "no clear cycle" in no_peak and "no peak" in no_peak
 
 
 def test_summarize_averages_only_measured_values():
