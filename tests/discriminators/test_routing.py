@@ -108,8 +108,10 @@ def test_a_window_is_scored_by_its_clips_global_net():
             np.testing.assert_allclose(out["d/global"], torch.sigmoid(logits).numpy(), rtol=1e-5, atol=1e-6)
     np.testing.assert_array_equal(as_a["d/local"], as_b["d/local"])
     np.testing.assert_allclose(as_a["d"], 0.5 * as_a["d/local"] + 0.5 * as_a["d/global"], atol=1e-6)
-    np.testing.assert_array_equal(mixed["d"][::2], as_a["d"][::2])
-    np.testing.assert_array_equal(mixed["d"][1::2], as_b["d"][1::2])
+    # a mixed batch runs each net on fewer rows, so float32 matmuls may round differently in the last bit
+    assert np.min(np.abs(as_a["d"] - as_b["d"])) > 1e-4  # the two nets disagree far beyond that
+    np.testing.assert_allclose(mixed["d"][::2], as_a["d"][::2], rtol=1e-6, atol=0)
+    np.testing.assert_allclose(mixed["d"][1::2], as_b["d"][1::2], rtol=1e-6, atol=0)
     # a 30-frame clip does not look at the frames before its window
     changed = windows.clone()
     changed[:, :30] += 1.0

@@ -1,6 +1,7 @@
 """CMUHumanoidEnv (and, with mujoco-warp, CMUHumanoidWarpVecEnv on the CPU) repeat recorded
 trajectories exactly: observations, rewards, episode ends, info keys and servo maps of fixed
-seeded episodes compare with ``np.array_equal`` against ``tests/envs/data/env_trajectories.npz``.
+seeded episodes compare with ``np.array_equal`` against ``tests/envs/data/env_trajectories.npz``
+(rewards and pose errors within a few ulps: their last bits depend on the CPU, :data:`ULP_RTOL`).
 
 The warp arrays are exact only under the mujoco-warp release that wrote them (stored as
 ``warp_version``); under another release, whose solver may round differently, they compare
@@ -111,10 +112,25 @@ def installed_warp_version() -> str:
     return version("mujoco-warp")
 
 
+#: Rewards and pose errors go through numpy's vectorised exp and sums, whose last bits depend on
+#: the CPU's instruction set (AVX2 vs AVX-512): they compare within a few ulps, the rest exactly.
+ULP_RTOL = 1e-12
+
+
+def _rounds_by_cpu(key: str) -> bool:
+    name = key.split("/", 2)[-1]
+    return name == "reward" or name.startswith("pose_error")
+
+
 def _assert_same(recorded: dict[str, np.ndarray], expected: Any) -> None:
-    """Every recorded array equals the stored one exactly (values, shape and dtype)."""
+    """Every recorded array equals the stored one (values, shape and dtype): exactly, or within
+    :data:`ULP_RTOL` for the rewards and pose errors."""
     for key, value in recorded.items():
-        np.testing.assert_array_equal(value, expected[key], err_msg=key, strict=True)
+        if _rounds_by_cpu(key):
+            assert value.shape == expected[key].shape and value.dtype == expected[key].dtype, key
+            np.testing.assert_allclose(value, expected[key], rtol=ULP_RTOL, atol=0, err_msg=key)
+        else:
+            np.testing.assert_array_equal(value, expected[key], err_msg=key, strict=True)
 
 
 def test_cmu_humanoid_env_repeats_recorded_trajectories() -> None:
