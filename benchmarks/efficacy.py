@@ -31,6 +31,7 @@ import importlib.util
 import json
 import math
 import os
+import shlex
 import socket
 import sys
 import tempfile
@@ -402,7 +403,7 @@ def main(argv: list[str] | None = None) -> int:
     if not args.cpus_per_run > 0:
         print(f"efficacy.py: --cpus-per-run: expected a positive number, got {args.cpus_per_run}", file=sys.stderr)
         return 2
-    command = "python benchmarks/efficacy.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    command = shlex.join(["python", "benchmarks/efficacy.py", *(argv if argv is not None else sys.argv[1:])])
     args.out.mkdir(parents=True, exist_ok=True)
     try:
         results, failed = run_all(args)

@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import shlex
 import sys
 from pathlib import Path
 from typing import Any
@@ -198,7 +199,7 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as exc:
         print(f"efficacy_compare.py: {exc}", file=sys.stderr)
         return 2
-    command = "python benchmarks/efficacy_compare.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    command = shlex.join(["python", "benchmarks/efficacy_compare.py", *(argv if argv is not None else sys.argv[1:])])
     table = compare(runs, args.key, args.every, args.yardstick)
     text = markdown(table, command)
     print(text)

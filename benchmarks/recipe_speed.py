@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import json
 import platform
+import shlex
 import sys
 import time
 from typing import Any
@@ -80,7 +81,7 @@ def main(argv: list[str] | None = None) -> int:
             runs[name].append(rate)
             best[name] = max(best.get(name, 0.0), rate)
     result: dict[str, Any] = {
-        "command": "python benchmarks/recipe_speed.py " + " ".join(argv if argv is not None else sys.argv[1:]),
+        "command": shlex.join(["python", "benchmarks/recipe_speed.py", *(argv if argv is not None else sys.argv[1:])]),
         "config": args.config,
         "motion": args.motion,
         "steps": args.steps,

@@ -56,3 +56,15 @@ def test_bad_folders_and_files_get_one_line_errors(tmp_path, capsys):
     (tmp_path / "runs" / "broken.json").write_text("{")
     assert compare.main([str(tmp_path)]) == 2
     assert "broken.json: not an efficacy run" in capsys.readouterr().err
+
+
+def test_the_recorded_command_runs_again_as_written(tmp_path):
+    import shlex
+
+    compare = load_benchmark("efficacy_compare")
+    write_run(tmp_path / "a", "tracking", 0, [0.4, 1.0])
+    write_run(tmp_path / "a b", "run4", 0, [0.4, 0.8])
+    argv = [str(tmp_path / "a"), f"{tmp_path / 'a b'}=alive, reward x0.1", "--every", "25000", "--out", str(tmp_path / "out")]
+    assert compare.main(argv) == 0
+    command = (tmp_path / "out" / "compare.md").read_text().splitlines()[0].strip("`")
+    assert shlex.split(command) == ["python", "benchmarks/efficacy_compare.py", *argv]
