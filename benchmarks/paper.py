@@ -68,6 +68,7 @@ import multiprocessing.connection
 import os
 import platform
 import re
+import shlex
 import signal
 import socket
 import subprocess
@@ -926,7 +927,7 @@ def collect_provenance(argv: Sequence[str], started: float, backend: str, worker
     memory = next((int(line.split()[1]) / 2**20 for line in _read_lines("/proc/meminfo") if line.startswith("MemTotal")), None)
     dirty = _git("status", "--porcelain", "--untracked-files=no")
     return {
-        "command": "python benchmarks/paper.py " + " ".join(argv),
+        "command": shlex.join(["python", "benchmarks/paper.py", *argv]),
         "commit": _git("rev-parse", "HEAD"),
         "uncommitted_changes": bool(dirty) if dirty is not None else None,
         "backend": backend if backend == "local" else f"ray ({os.environ.get('RAY_ADDRESS') or 'a Ray started on this machine'})",

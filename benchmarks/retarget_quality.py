@@ -34,6 +34,7 @@ import argparse
 import datetime
 import json
 import os
+import shlex
 import sys
 import tempfile
 import time
@@ -363,7 +364,7 @@ def write_reference_motions(
                 "source": f"{deepmimic_dir.name}/{relative}",
                 "source_sha256": clip.source_sha256,
                 "licence": licence,
-                "command": "sb3-tempo " + " ".join(argv),
+                "command": shlex.join(["sb3-tempo", *argv]),
                 "frames": clip.num_frames,
                 "fps": clip.fps,
                 "cycle_seconds": clip.duration,

@@ -147,10 +147,10 @@ def test_gait_cycle_scores_how_strongly_the_angles_repeat():
     assert summary["gait_score"] == wander_score and summary["gait_scored_episodes"] == 1 and summary["gait_period"] is None
 
 
-def _report_with(summary_extra: dict) -> dict:
+def _report_with(episode_fields: dict) -> dict:
     episode = {"seconds": 2.7, "fell": True, "pose_error_1s": 0.2, "pose_error_episode": 0.3, "style_reward": 0.1,
                "gait_period": None, "gait_score": None, "gait_searched": False}  # fmt: skip
-    episode.update(summary_extra)
+    episode.update(episode_fields)
     summary = summarize([episode])
     summary["clip_period"] = 1.27
     return {"model": "run/model.zip", "config": "run4", "motion": "walk", "seeds": [0], "deterministic": True,
