@@ -25,6 +25,7 @@ import json
 import math
 import shlex
 import sys
+import textwrap
 from pathlib import Path
 from typing import Any
 
@@ -152,6 +153,19 @@ def markdown(table: dict[str, Any], command: str) -> str:
     return "\n".join(lines) + "\n"
 
 
+def seed_label(group: list[dict[str, Any]], key: str = "episode_seconds_mean") -> str:
+    """How many seeds a curve averages, and up to which step: ``"3 seeds"`` when they all end
+    together, else e.g. ``"3 seeds to 475k, 1 to 2000k"`` (a mean past a seed's end is fewer seeds)."""
+    ends = sorted(max((row["step"] for row in run["curve"] if row.get(key) is not None), default=0) for run in group)
+    if len(set(ends)) == 1:
+        return f"{len(group)} seed{'s' if len(group) > 1 else ''}"
+    parts = []
+    for end in sorted(set(ends)):
+        remaining = sum(e >= end for e in ends)
+        parts.append(f"{remaining} seed{'s' if remaining > 1 else ''} to {end // 1000}k" if not parts else f"{remaining} to {end // 1000}k")
+    return ", ".join(parts)
+
+
 def plot(runs: list[dict[str, Any]], key: str, path: Path, title: str) -> bool:
     """``compare.png``: ``key`` against steps per configuration. False without matplotlib."""
     try:
@@ -170,13 +184,13 @@ def plot(runs: list[dict[str, Any]], key: str, path: Path, title: str) -> bool:
         columns = [[v for v in (value_at(run, s, key) for run in group) if v is not None] for s in steps]
         kept = [(s, c) for s, c in zip(steps, columns) if c]
         xs = [s for s, _ in kept]
-        line = ax.plot(xs, [sum(c) / len(c) for _, c in kept], label=f"{name} ({len(group)} seed{'s' if len(group) > 1 else ''})")[0]
+        line = ax.plot(xs, [sum(c) / len(c) for _, c in kept], label=f"{name} ({seed_label(group, key)})")[0]
         if len(group) > 1:
             ax.fill_between(xs, [min(c) for _, c in kept], [max(c) for _, c in kept], color=line.get_color(), alpha=0.2)
     ax.set_xlabel("environment steps")
     ax.set_ylabel(key)
     ax.legend(fontsize=8)
-    ax.set_title(title, fontsize=8)
+    ax.set_title(textwrap.fill(title, 120), fontsize=7)  # a long command wraps instead of running off the figure
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

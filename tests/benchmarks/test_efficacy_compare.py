@@ -68,3 +68,13 @@ def test_the_recorded_command_runs_again_as_written(tmp_path):
     assert compare.main(argv) == 0
     command = (tmp_path / "out" / "compare.md").read_text().splitlines()[0].strip("`")
     assert shlex.split(command) == ["python", "benchmarks/efficacy_compare.py", *argv]
+
+
+def test_the_plot_legend_says_where_seeds_stop(tmp_path):
+    compare = load_benchmark("efficacy_compare")
+    for seed, length in ((0, 5), (1, 3), (2, 3)):
+        write_run(tmp_path, "run4", seed, [1.0] * length)
+    runs = compare.load_runs([tmp_path])
+    assert compare.seed_label(runs) == "3 seeds to 50k, 1 to 100k"
+    assert compare.seed_label(runs[1:]) == "2 seeds"
+    assert compare.seed_label(runs[:1]) == "1 seed"
