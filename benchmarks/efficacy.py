@@ -47,7 +47,7 @@ import numpy as np
 if not os.environ.get("DISPLAY"):
     os.environ.setdefault("MUJOCO_GL", "egl")
 
-from sb3_tempo.runs import strict_json, write_json  # noqa: E402  (after the MUJOCO_GL default)
+from sb3_tempo.runs import machine_info, strict_json, write_json  # noqa: E402  (after the MUJOCO_GL default)
 
 RESULTS = Path(__file__).resolve().parent / "results" / "efficacy"
 EVAL_SEED_BASE = 10_000
@@ -116,6 +116,7 @@ def run_one(config_name: str, seed: int, args: argparse.Namespace, out: Path) ->
         "motion": args.motion,
         "n_envs": n_envs,
         "eval_seeds": seeds,
+        "machine": machine_info(),
         "curve": [],
     }
     started = time.perf_counter()

@@ -9,7 +9,7 @@ beside it, then a rename):
 ``tempo.pt``          the discriminator (``callback.save``: weights, normalisers, optimiser), or
                       with ``inference_only=True`` only what scoring needs
 ``vecnormalize.pkl``  the ``VecNormalize`` statistics, when the model's env has them
-``run.json``          the manifest: files, motion, configuration, env options, versions
+``run.json``          the manifest: files, motion, configuration, env options, machine, versions
 ====================  ==========================================================================
 
 ``load_run("runs/mine")`` gives the model, the discriminator and the frozen observation
@@ -26,10 +26,12 @@ from __future__ import annotations
 
 import dataclasses
 import datetime
+import importlib.metadata
 import json
 import math
 import os
 import pickle
+import platform
 import warnings
 from pathlib import Path
 from typing import Any
@@ -64,6 +66,39 @@ def record_training_setup(model: Any, config: Any = None, motion_type: str | Non
     }
     setattr(model, TRAINING_SETUP_ATTRIBUTE, setup)
     return setup
+
+
+def machine_info() -> dict[str, Any]:
+    """The machine and library versions a run trained on, for its manifest.
+
+    A seed repeats a run on one machine, but torch's and MuJoCo's floating-point results can
+    differ between CPUs (instruction sets, BLAS kernels) and library versions, and training
+    amplifies a last-digit difference into another curve. The record says which runs can be
+    expected to match.
+
+    :return: ``{"cpu", "torch_cpu_capability", "python", "platform", "versions"}``.
+    """
+    import torch  # lazily, like the rest of this module
+
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as cpuinfo:
+            cpu = next((line.split(":", 1)[1].strip() for line in cpuinfo if line.startswith("model name")), cpu)
+    except OSError:
+        pass
+    versions = {}
+    for package in ("sb3-tempo", "torch", "mujoco", "stable-baselines3", "numpy", "gymnasium"):
+        try:
+            versions[package] = importlib.metadata.version(package)
+        except importlib.metadata.PackageNotFoundError:
+            versions[package] = None
+    return {
+        "cpu": cpu,
+        "torch_cpu_capability": torch.backends.cpu.get_cpu_capability(),
+        "python": platform.python_version(),
+        "platform": platform.platform(),
+        "versions": versions,
+    }
 
 
 def strict_json(value: Any) -> Any:
@@ -135,6 +170,7 @@ def save_run(
     manifest.update(
         files=files, vecnormalize=normalizer is not None, trained_under_vecnormalize=bool(setup.get("vecnormalize")),
         sb3_tempo_version=__version__, saved_at=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        machine=machine_info(),
     )  # fmt: skip
     manifest.update(metadata or {})
     write_json(folder / MANIFEST_FILE, manifest)

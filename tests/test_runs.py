@@ -31,6 +31,9 @@ def test_save_run_writes_everything_with_a_strict_manifest(normalised_run):
     manifest = json.loads((folder / "run.json").read_text())  # NaN became null
     assert manifest["note"] is None and manifest["vecnormalize"] and manifest["trained_under_vecnormalize"]
     assert manifest["config"] == "run1" and manifest["num_timesteps"] == 128 and not manifest["inference_only"]
+    machine = manifest["machine"]  # a seed repeats a run only on a like machine: say which it was
+    assert machine["versions"]["torch"] == torch.__version__ and machine["versions"]["mujoco"]
+    assert machine["cpu"] and machine["torch_cpu_capability"] == torch.backends.cpu.get_cpu_capability()
 
 
 def test_load_run_for_watching_applies_the_saved_statistics(normalised_run):

@@ -19,6 +19,7 @@ def test_quick_efficacy_run_writes_curves_summary_table_and_best(tmp_path, one_t
         assert [row["step"] for row in run["curve"]] == [0, 1024, 2048]
         assert all(row["episode_seconds_mean"] > 0 for row in run["curve"])
         assert run["train_steps_per_s"] > 0
+        assert run["machine"]["cpu"] and run["machine"]["versions"]["stable-baselines3"]
     run4 = json.loads((tmp_path / "runs" / "run4-seed0.json").read_text())
     assert run4["tempo_config"]["grad_penalty"] == 5.0  # the practical recipe
     assert run4["curve"][-1]["style_reward"] is not None
