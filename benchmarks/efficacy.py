@@ -7,7 +7,9 @@ plays ``--eval-episodes`` episodes from fixed evaluation seeds with deterministi
 the first second and over whole episodes, the style reward on its own, and the gait period (with
 its score, how strongly the joint angles repeat) against the clip's. Writes, under ``--out``:
 
-* ``runs/<config>-seed<k>.json``: the run's curve (written after every evaluation) and wall time;
+* ``runs/<config>-seed<k>.json``: the run's curve and wall time; with the local backend it is
+  written after every evaluation (``"status": "running"`` until the run ends), so a run whose
+  machine goes down keeps its curve so far;
 * ``summary.json`` and ``table.md``: per configuration, mean and spread over seeds;
 * ``curves.png``: episode length and pose error against steps, one line per configuration;
 * ``best/``: the best run's ``model.zip``, ``tempo.pt``, ``vecnormalize.pkl`` (and ``best.gif``
@@ -64,8 +66,13 @@ class TrackingReward(gym.Wrapper):
         return obs, reward, terminated, truncated, info
 
 
-def run_one(config_name: str, seed: int, args: argparse.Namespace, out: Path) -> dict[str, Any]:
-    """Train one configuration with one seed, evaluating as it goes; return its result dict."""
+def run_one(config_name: str, seed: int, args: argparse.Namespace, out: Path, live: Path | None = None) -> dict[str, Any]:
+    """Train one configuration with one seed, evaluating as it goes; return its result dict.
+
+    :param out: the folder the run's files go to (the sandbox).
+    :param live: a folder to copy the run record to after every evaluation, marked
+        ``"status": "running"``, so a run whose process is killed leaves its curve so far.
+    """
     import torch
     from stable_baselines3.common.callbacks import BaseCallback, CallbackList
     from stable_baselines3.common.env_util import make_vec_env
@@ -133,6 +140,9 @@ def run_one(config_name: str, seed: int, args: argparse.Namespace, out: Path) ->
         result["curve"].append(metrics)
         result["wall_s"] = metrics["wall_s"]
         write_json(out / "runs" / f"{name}.json", result)
+        if live is not None:
+            (live / "runs").mkdir(parents=True, exist_ok=True)
+            write_json(live / "runs" / f"{name}.json", {**result, "status": "running"})
         print(f"{name} step {step}: {metrics['episode_seconds_mean']:.2f} s (max {metrics['episode_seconds_max']:.2f}), "
               f"pose error 1 s {metrics['pose_error_1s']:.3f}", flush=True)
 
@@ -280,7 +290,9 @@ def run_in_sandbox(task: dict[str, Any]) -> dict[str, Any]:
                                "traceback": None, "host": socket.gethostname(), "pid": os.getpid()}  # fmt: skip
     with tempfile.TemporaryDirectory(prefix="efficacy-") as folder:
         try:
-            outcome["result"] = run_one(task["config"], task["seed"], args, Path(folder))
+            # a local run shares the driver's filesystem: its curve goes to --out as it grows
+            live = Path(args.out) if getattr(args, "backend", "local") == "local" else None
+            outcome["result"] = run_one(task["config"], task["seed"], args, Path(folder), live)
             outcome["status"] = "ok"
         except Exception as exc:  # a failed run is reported, not raised: the others go on
             outcome["error"], outcome["traceback"] = f"{type(exc).__name__}: {exc}", traceback.format_exc()
@@ -390,12 +402,18 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def main(argv: list[str] | None = None) -> int:
+def parse_arguments(argv: list[str] | None = None) -> argparse.Namespace:
+    """The command line, with ``--quick``'s small settings applied."""
     args = build_parser().parse_args(argv)
     if args.quick:
         args.steps, args.eval_every, args.eval_episodes = 2048, 1024, 2
         args.seeds, args.n_envs, args.n_steps = args.seeds[:1], 1, 512
         args.hidden = args.hidden or [32, 32]
+    return args
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_arguments(argv)
     for name, value in (("--steps", args.steps), ("--eval-every", args.eval_every), ("--eval-episodes", args.eval_episodes),
                         ("--workers", args.workers)):  # fmt: skip
         if value < 1:

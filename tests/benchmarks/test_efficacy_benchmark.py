@@ -20,6 +20,7 @@ def test_quick_efficacy_run_writes_curves_summary_table_and_best(tmp_path, one_t
         assert all(row["episode_seconds_mean"] > 0 for row in run["curve"])
         assert run["train_steps_per_s"] > 0
         assert run["machine"]["cpu"] and run["machine"]["versions"]["stable-baselines3"]
+        assert "status" not in run  # the finished record replaced the one written while it ran
     run4 = json.loads((tmp_path / "runs" / "run4-seed0.json").read_text())
     assert run4["tempo_config"]["grad_penalty"] == 5.0  # the practical recipe
     assert run4["curve"][-1]["style_reward"] is not None
@@ -39,3 +40,17 @@ def test_efficacy_overrides_reach_the_run_and_bad_json_is_refused(tmp_path, one_
     with pytest.raises(SystemExit):
         efficacy.main(["--quick", "--ppo", "[0.9]"])
     assert "--ppo: expected a JSON object" in capsys.readouterr().err
+
+
+def test_a_local_run_writes_its_curve_to_out_while_it_trains(tmp_path, one_torch_thread):
+    """A run killed mid-way (a machine restart) must leave its curve so far under --out."""
+    efficacy = load_benchmark("efficacy")
+    args = vars(efficacy.parse_arguments(["--quick", "--configs", "tracking", "--out", str(tmp_path)]))
+    args = {key: str(value) if hasattr(value, "parent") else value for key, value in args.items()}
+    outcome = efficacy.run_in_sandbox({"config": "tracking", "seed": 0, "args": args})
+    assert outcome["status"] == "ok"
+    live = json.loads((tmp_path / "runs" / "tracking-seed0.json").read_text())  # written by the run, not the driver
+    assert live["status"] == "running" and [row["step"] for row in live["curve"]] == [0, 1024, 2048]
+    ray_args = {**args, "out": str(tmp_path / "ray"), "backend": "ray"}
+    assert efficacy.run_in_sandbox({"config": "tracking", "seed": 0, "args": ray_args})["status"] == "ok"
+    assert not (tmp_path / "ray").exists()  # a cluster worker does not share the driver's disk
