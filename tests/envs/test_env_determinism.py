@@ -1,7 +1,8 @@
 """CMUHumanoidEnv (and, with mujoco-warp, CMUHumanoidWarpVecEnv on the CPU) repeat recorded
-trajectories exactly: observations, rewards, episode ends, info keys and servo maps of fixed
-seeded episodes compare with ``np.array_equal`` against ``tests/envs/data/env_trajectories.npz``
-(rewards and pose errors within a few ulps: their last bits depend on the CPU, :data:`ULP_RTOL`).
+trajectories: observations, rewards, episode ends, info keys and servo maps of fixed seeded
+episodes compare against ``tests/envs/data/env_trajectories.npz``, exactly where the value
+does not go through the simulation and within the CPU's rounding where it does (MuJoCo's and
+numpy's last bits depend on the instruction set, :data:`SIMULATED_TOLERANCE`).
 
 The warp arrays are exact only under the mujoco-warp release that wrote them (stored as
 ``warp_version``); under another release, whose solver may round differently, they compare
@@ -112,23 +113,28 @@ def installed_warp_version() -> str:
     return version("mujoco-warp")
 
 
-#: Rewards and pose errors go through numpy's vectorised exp and sums, whose last bits depend on
-#: the CPU's instruction set (AVX2 vs AVX-512): they compare within a few ulps, the rest exactly.
-ULP_RTOL = 1e-12
+#: MuJoCo's physics and numpy's vectorised exp and sums round their last bits by the CPU's
+#: instruction set (AVX2 vs AVX-512): 40 steps on another CPU move the simulator state by up to
+#: ~2e-11 and a float32 observation by one ulp. Everything the simulation computes compares
+#: within these (rtol, atol), far below what a change of behaviour moves (1e-4 and more); what
+#: it does not compute (episode ends, clip indices, reference times, servo maps) compares exactly.
+SIMULATED_TOLERANCE = {np.dtype(np.float64): (1e-8, 1e-10), np.dtype(np.float32): (1e-6, 1e-9)}
+SIMULATED = ("obs", "reward", "qpos", "qvel")
 
 
 def _rounds_by_cpu(key: str) -> bool:
-    name = key.split("/", 2)[-1]
-    return name == "reward" or name.startswith("pose_error")
+    name = key.split("/", 2)[-1].removeprefix("reset/")
+    return name in SIMULATED or name.startswith("pose_error")
 
 
 def _assert_same(recorded: dict[str, np.ndarray], expected: Any) -> None:
     """Every recorded array equals the stored one (values, shape and dtype): exactly, or within
-    :data:`ULP_RTOL` for the rewards and pose errors."""
+    :data:`SIMULATED_TOLERANCE` for what the simulation computes."""
     for key, value in recorded.items():
         if _rounds_by_cpu(key):
             assert value.shape == expected[key].shape and value.dtype == expected[key].dtype, key
-            np.testing.assert_allclose(value, expected[key], rtol=ULP_RTOL, atol=0, err_msg=key)
+            rtol, atol = SIMULATED_TOLERANCE[value.dtype]
+            np.testing.assert_allclose(value, expected[key], rtol=rtol, atol=atol, err_msg=key)
         else:
             np.testing.assert_array_equal(value, expected[key], err_msg=key, strict=True)
 
