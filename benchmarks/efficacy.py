@@ -266,7 +266,9 @@ def keep_best(results: list[dict[str, Any]], out: Path) -> Path | None:
     if target.exists():
         shutil.rmtree(target)
     shutil.copytree(out / "models" / best["name"], target)
-    (target / "run.json").write_text(json.dumps({"name": best["name"], "final": strict_json(best["curve"][-1])}, indent=1) + "\n")
+    # the env options it trained under (servo stiffness, observe_phase...): what render, evaluate and watch rebuild
+    manifest = {"name": best["name"], "env_kwargs": best["recipe"]["env_kwargs"], "final": strict_json(best["curve"][-1])}
+    (target / "run.json").write_text(json.dumps(manifest, indent=1) + "\n")
     try:
         from sb3_tempo.render_policy import render_policy
 

@@ -32,10 +32,14 @@ def test_quick_efficacy_run_writes_curves_summary_table_and_best(tmp_path, one_t
 
 def test_efficacy_overrides_reach_the_run_and_bad_json_is_refused(tmp_path, one_torch_thread, capsys):
     efficacy = load_benchmark("efficacy")
-    argv = ["--quick", "--configs", "run4", "--out", str(tmp_path), "--ppo", '{"gamma": 0.9}', "--tempo", '{"style_weight": 2}']
+    argv = ["--quick", "--configs", "run4", "--out", str(tmp_path), "--ppo", '{"gamma": 0.9}', "--tempo", '{"style_weight": 2}',
+            "--env", '{"observe_phase": true}']  # fmt: skip
     assert efficacy.main(argv) == 0
     run = json.loads((tmp_path / "runs" / "run4-seed0.json").read_text())
-    assert run["recipe"]["ppo"]["gamma"] == 0.9 and run["recipe"]["name"] == "practical+gamma=0.9+style_weight=2"
+    # the best policy's folder names the env it trained on, so its GIF (and evaluate) rebuild that env
+    assert json.loads((tmp_path / "best" / "run.json").read_text())["env_kwargs"]["observe_phase"] is True
+    assert (tmp_path / "best" / "best.gif").is_file()
+    assert run["recipe"]["ppo"]["gamma"] == 0.9 and run["recipe"]["name"] == "practical+gamma=0.9+style_weight=2+observe_phase=True"
     assert run["tempo_config"]["style_weight"] == 2 and run["tempo_config"]["grad_penalty"] == 5.0
     with pytest.raises(SystemExit):
         efficacy.main(["--quick", "--ppo", "[0.9]"])
