@@ -49,7 +49,7 @@ import numpy as np
 if not os.environ.get("DISPLAY"):
     os.environ.setdefault("MUJOCO_GL", "egl")
 
-from sb3_tempo.runs import machine_info, strict_json, write_json  # noqa: E402  (after the MUJOCO_GL default)
+from sb3_tempo.runs import machine_info, read_manifest, save_run, strict_json, write_json  # noqa: E402  (after the MUJOCO_GL default)
 
 RESULTS = Path(__file__).resolve().parent / "results" / "efficacy"
 EVAL_SEED_BASE = 10_000
@@ -166,13 +166,9 @@ def run_one(config_name: str, seed: int, args: argparse.Namespace, out: Path, li
         evaluate(model.num_timesteps)
     result["steps"] = int(model.num_timesteps)
     result["train_steps_per_s"] = model.num_timesteps / train_wall
-    run_dir = out / "models" / name
-    run_dir.mkdir(parents=True, exist_ok=True)
-    model.save(run_dir / "model.zip")
-    if isinstance(venv, VecNormalize):
-        venv.save(str(run_dir / "vecnormalize.pkl"))
-    if tempo is not None:
-        tempo.save(run_dir / "tempo.pt", inference_only=True)  # weights and normalisers: enough to evaluate and watch
+    # a run folder as every other (model, VecNormalize statistics, a light tempo.pt: enough to evaluate
+    # and watch; run.json with the env options it trained under, which render and evaluate rebuild)
+    save_run(out / "models" / name, model, tempo, inference_only=True, metadata={"env_kwargs": dict(recipe.env_kwargs), "seed": seed})
     write_json(out / "runs" / f"{name}.json", result)
     venv.close()
     return result
@@ -266,9 +262,7 @@ def keep_best(results: list[dict[str, Any]], out: Path) -> Path | None:
     if target.exists():
         shutil.rmtree(target)
     shutil.copytree(out / "models" / best["name"], target)
-    # the env options it trained under (servo stiffness, observe_phase...): what render, evaluate and watch rebuild
-    manifest = {"name": best["name"], "env_kwargs": best["recipe"]["env_kwargs"], "final": strict_json(best["curve"][-1])}
-    (target / "run.json").write_text(json.dumps(manifest, indent=1) + "\n")
+    write_json(target / "run.json", {**read_manifest(target), "name": best["name"], "final": best["curve"][-1]})
     try:
         from sb3_tempo.render_policy import render_policy
 
@@ -330,6 +324,11 @@ def make_backend(args: argparse.Namespace) -> Any:
     return paper.LocalBackend(args.workers, target=send_sandbox_result, failed=failed_task)
 
 
+def task_arguments(args: argparse.Namespace) -> dict[str, Any]:
+    """The command's arguments as plain values (paths as strings), as a task carries them to its worker."""
+    return {key: str(value) if isinstance(value, Path) else value for key, value in vars(args).items()}
+
+
 def run_all(args: argparse.Namespace, backend: Any = None) -> tuple[list[dict[str, Any]], dict[str, str]]:
     """Every configuration x seed on ``backend``, each run's files written under ``args.out``.
 
@@ -337,7 +336,7 @@ def run_all(args: argparse.Namespace, backend: Any = None) -> tuple[list[dict[st
     :param backend: where runs go (default :func:`make_backend`).
     :return: the finished runs' results in configuration x seed order, and ``{name: error}`` of the failed.
     """
-    plain = {key: str(value) if isinstance(value, Path) else value for key, value in vars(args).items()}
+    plain = task_arguments(args)
     tasks = [{"config": name, "seed": seed, "args": plain} for name in args.configs for seed in args.seeds]
     outcomes: dict[tuple[str, int], dict[str, Any]] = {}
 

@@ -49,8 +49,7 @@ def test_efficacy_overrides_reach_the_run_and_bad_json_is_refused(tmp_path, one_
 def test_a_local_run_writes_its_curve_to_out_while_it_trains(tmp_path, one_torch_thread):
     """A run killed mid-way (a machine restart) must leave its curve so far under --out."""
     efficacy = load_benchmark("efficacy")
-    args = vars(efficacy.parse_arguments(["--quick", "--configs", "tracking", "--out", str(tmp_path)]))
-    args = {key: str(value) if hasattr(value, "parent") else value for key, value in args.items()}
+    args = efficacy.task_arguments(efficacy.parse_arguments(["--quick", "--configs", "tracking", "--out", str(tmp_path)]))
     outcome = efficacy.run_in_sandbox({"config": "tracking", "seed": 0, "args": args})
     assert outcome["status"] == "ok"
     live = json.loads((tmp_path / "runs" / "tracking-seed0.json").read_text())  # written by the run, not the driver
