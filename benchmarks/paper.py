@@ -297,7 +297,9 @@ class RayBackend:
     The tasks run ``function`` (default :func:`sb3_tempo.experiment.run_training_job`, so every
     Ray worker needs sb3-tempo installed; a function of a script travels by value). Results
     travel back as plain dicts; nothing is written on the workers. Ray ends a driver's tasks
-    when the driver dies; :meth:`run` cancels its own when it leaves on an exception.
+    when the driver dies, a moment later (a rerun started at once may share the CPUs with them
+    for that moment; their results go nowhere); :meth:`run` cancels its own when it leaves on
+    an exception.
 
     :param address: Ray cluster address; ``None`` lets ``ray.init()`` use ``RAY_ADDRESS`` or start a local Ray.
     :param function: what each task runs, ``function(job) -> result dict`` (any picklable callable).

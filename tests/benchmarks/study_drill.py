@@ -16,7 +16,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 from helpers import REPO_ROOT, load_benchmark
 from sb3_tempo.experiment import TrainingJob, run_training_job
@@ -85,6 +85,11 @@ def running(pid: int) -> bool:
         return False
 
 
+def live_workers(log_dir: Path) -> list[int]:
+    """The pids among :func:`starts` that still run."""
+    return [pid for _, pid in starts(log_dir) if running(pid)]
+
+
 def wait_for(condition: Any, timeout: float, step: float = 0.02) -> bool:
     """Poll ``condition()`` until it is true or ``timeout`` seconds pass; return its last value."""
     deadline = time.monotonic() + timeout
@@ -105,7 +110,8 @@ def make_backend(paper: Any, backend: str, log_dir: str) -> Any:
     return paper.LocalBackend(1, target=functools.partial(guarded_send, log_dir=log_dir))
 
 
-#: The study :func:`drive` runs and the tests rerun: two tiny jobs, one after the other on one local worker.
+#: The study :func:`drive` runs and the tests rerun: two tiny jobs, one after the other on one local
+#: worker, at once on the tests' 2-CPU Ray cluster.
 DRILL_JOBS: dict[str, Any] = dict(configs=("run0",), seeds=(0, 1))
 
 
@@ -119,8 +125,12 @@ def drive(out: str, log_dir: str, backend: str) -> None:
 
 #: Seconds the driver gets to import, start its worker and have the first job begin.
 START_TIMEOUT_S = 120
-#: Seconds within which the worker must be gone after its driver was killed.
+#: Seconds within which the workers must be gone after their driver was killed.
 WORKER_GONE_S = 5
+#: Seconds within which a cluster must be idle again after the driver was killed.
+CLUSTER_IDLE_S = 30
+#: Seconds to wait, once the workers are gone, for a late start of a task of the dead driver.
+SETTLE_S = 2.0
 
 
 def start_driver(out: Path, log_dir: Path, backend: str, env: dict[str, str] | None = None) -> subprocess.Popen:
@@ -134,13 +144,22 @@ def start_driver(out: Path, log_dir: Path, backend: str, env: dict[str, str] | N
 
 
 def kill_mid_job_and_rerun(
-    tmp_path: Path, backend: str, signum: int, env: dict[str, str] | None = None, rerun: bool = True
+    tmp_path: Path,
+    backend: str,
+    signum: int,
+    env: dict[str, str] | None = None,
+    rerun: bool = True,
+    cluster_idle: Callable[[], bool] | None = None,
 ) -> dict[str, float]:
-    """Kill the driver while its first job trains (``signum``); check its worker goes; rerun the
+    """Kill the driver while its first job trains (``signum``); check its workers go; rerun the
     study in this process (``rerun``) and check it finishes, taking the dead driver's claims
     over, with no job running twice at once.
 
-    :return: ``{"worker_gone_s": ...}``, how long the worker outlived its driver.
+    :param cluster_idle: whether the cluster runs nothing (Ray: every CPU free), checked before the
+        rerun: a task of the dead driver whose worker was still starting holds its CPU until Ray ends it.
+
+    :return: ``{"worker_gone_s": ..., "workers": ...}``: how long the workers outlived their
+        driver, and how many had started when it was killed.
     """
     paper = load_benchmark("paper")
     out, log_dir = tmp_path / "study", tmp_path / "log"
@@ -154,24 +173,31 @@ def kill_mid_job_and_rerun(
         os.kill(driver.pid, signum)
         driver.wait(timeout=30)
         killed = time.monotonic()
-        gone = wait_for(lambda: not running(worker), WORKER_GONE_S)
+        started = len(starts(log_dir))
+        # Every worker the driver started must go, not only the first: on Ray both jobs train at
+        # once, and a second worker outliving the driver would overlap the rerun's copy of its job.
+        gone = wait_for(lambda: not live_workers(log_dir), WORKER_GONE_S)
         worker_gone_s = time.monotonic() - killed
-        assert gone, f"worker {worker} still training {WORKER_GONE_S} s after its driver was killed"
+        if cluster_idle is not None:
+            assert wait_for(cluster_idle, CLUSTER_IDLE_S), f"the cluster still busy {CLUSTER_IDLE_S} s after the driver was killed"
+        time.sleep(SETTLE_S)  # a task that was starting as its driver died notes its start late
+        gone = gone and wait_for(lambda: not live_workers(log_dir), WORKER_GONE_S)
+        assert gone, f"workers {live_workers(log_dir)} still training {WORKER_GONE_S} s after their driver was killed"
     finally:
         if driver.poll() is None:
             driver.kill()
             driver.wait()
     if not rerun:  # a driver stopped by a signal it handles releases its claims on the way out
         assert not list(out.glob(f"runs/*/{paper.CLAIM_FILE}"))
-        return {"worker_gone_s": worker_gone_s}
+        return {"worker_gone_s": worker_gone_s, "workers": started}
     logs: list[str] = []
     jobs = tiny_jobs(**DRILL_JOBS)
     status = paper.run_study(jobs, out, make_backend(paper, backend, str(log_dir)), log=logs.append)  # the rerun
     assert status["failed"] == {} and status["busy"] == {}
     assert all(paper.is_done(out, job) for job in jobs), logs
-    assert overlaps(log_dir) == "", "a job ran twice at once"
+    assert overlaps(log_dir) == "", f"a job ran twice at once: overlaps {overlaps(log_dir)!r}, starts {starts(log_dir)}"
     assert name in status["ran"]  # the interrupted job ran again, after the kill
     if signum == signal.SIGKILL:  # a killed driver's claim is left behind, and taken over
         assert any(f"{name}: taking over the claim of pid {driver.pid}" in line for line in logs), logs
     assert not list(out.glob(f"runs/*/{paper.CLAIM_FILE}"))  # every claim released
-    return {"worker_gone_s": worker_gone_s}
+    return {"worker_gone_s": worker_gone_s, "workers": started}

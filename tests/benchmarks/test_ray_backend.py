@@ -96,8 +96,13 @@ def test_a_job_that_raises_or_dies_is_reported_and_rerun_by_the_next_call(cluste
 
 def test_killing_the_driver_mid_study_ends_its_tasks_and_the_rerun_finishes(cluster, tmp_path):
     env = {**os.environ, "RAY_ADDRESS": cluster}  # the driver joins this cluster through RAY_ADDRESS
-    figures = kill_mid_job_and_rerun(tmp_path, "ray", signal.SIGKILL, env)
-    print(f"Ray backend, SIGKILL: task's worker gone {figures['worker_gone_s']:.3f} s after the driver")
+    cpus = ray.cluster_resources()["CPU"]
+
+    def every_cpu_free() -> bool:
+        return ray.available_resources().get("CPU", 0.0) >= cpus
+
+    figures = kill_mid_job_and_rerun(tmp_path, "ray", signal.SIGKILL, env, cluster_idle=every_cpu_free)
+    print(f"Ray backend, SIGKILL: {figures['workers']} task workers gone {figures['worker_gone_s']:.3f} s after the driver")
 
 
 def test_the_efficacy_benchmark_on_ray_brings_results_and_models_back(cluster, tmp_path):
