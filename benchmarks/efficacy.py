@@ -24,6 +24,10 @@ A run that fails is reported (its partial curve kept) and the others go on.
     python benchmarks/efficacy.py --configs tracking run4 run0 --seeds 0 1 2 --steps 2000000 --workers 3
     RAY_ADDRESS=head:6379 python benchmarks/efficacy.py --backend ray --seeds 0 1 2 3 4
     python benchmarks/efficacy.py --quick          # a few thousand steps, what the tests run
+
+On a GPU (``--env-backend warp``) one run steps thousands of worlds at once; the PPO batch then
+has to grow with the rollout, e.g. ``--n-envs 4096 --n-steps 32 --ppo '{"batch_size": 32768}'``
+(131,072 samples per rollout, 4 minibatches). Evaluation stays on the CPU env, as for every run.
 """
 
 from __future__ import annotations
@@ -55,15 +59,37 @@ RESULTS = Path(__file__).resolve().parent / "results" / "efficacy"
 EVAL_SEED_BASE = 10_000
 
 
+def tracking_reward(info: dict[str, Any]) -> float:
+    """The yardstick's reward of one step's ``info``: 0.6 exp(-8 j^2) + 0.2 exp(-2 r^2) +
+    0.2 exp(-4 p^2) from the pose-error parts (joints, root rotation, root position)."""
+    j, r, p = (info[f"pose_error/{key}"] for key in ("joints", "root_rot", "root_pos"))
+    return 0.6 * math.exp(-8 * j * j) + 0.2 * math.exp(-2 * r * r) + 0.2 * math.exp(-4 * p * p)
+
+
 class TrackingReward(gym.Wrapper):
-    """The yardstick: 0.6 exp(-8 j^2) + 0.2 exp(-2 r^2) + 0.2 exp(-4 p^2) from the pose-error
-    parts (joints, root rotation, root position), 0 on a fall."""
+    """The yardstick on a gymnasium env: :func:`tracking_reward`, 0 on a fall."""
 
     def step(self, action):
         obs, _, terminated, truncated, info = self.env.step(action)
-        j, r, p = (info[f"pose_error/{key}"] for key in ("joints", "root_rot", "root_pos"))
-        reward = 0.0 if terminated else 0.6 * math.exp(-8 * j * j) + 0.2 * math.exp(-2 * r * r) + 0.2 * math.exp(-4 * p * p)
-        return obs, reward, terminated, truncated, info
+        return obs, 0.0 if terminated else tracking_reward(info), terminated, truncated, info
+
+
+def tracking_vec_env(venv: Any) -> Any:
+    """The yardstick on a VecEnv that writes the pose-error parts in its infos (the warp env with
+    ``infos="full"``): :func:`tracking_reward`, 0 on a fall (done and not truncated)."""
+    from stable_baselines3.common.vec_env import VecEnvWrapper
+
+    class TrackingVecReward(VecEnvWrapper):
+        def reset(self):
+            return self.venv.reset()
+
+        def step_wait(self):
+            obs, _, dones, infos = self.venv.step_wait()
+            fell = [bool(done) and not info.get("TimeLimit.truncated", False) for done, info in zip(dones, infos)]
+            rewards = np.array([0.0 if f else tracking_reward(info) for f, info in zip(fell, infos)], dtype=np.float32)
+            return obs, rewards, dones, infos
+
+    return TrackingVecReward(venv)
 
 
 def run_one(config_name: str, seed: int, args: argparse.Namespace, out: Path, live: Path | None = None) -> dict[str, Any]:
@@ -93,24 +119,32 @@ def run_one(config_name: str, seed: int, args: argparse.Namespace, out: Path, li
         config = config.replace(hidden_sizes=tuple(args.hidden))
     env_kwargs = {"motion": args.motion, **recipe.env_kwargs}
     n_envs = args.n_envs or recipe.ppo.n_envs
-    wrapper = TrackingReward if tracking else TempoRewardWrapper
-    venv = make_vec_env(
-        CMUHumanoidEnv,
-        n_envs=n_envs,
-        seed=seed,
-        env_kwargs=env_kwargs,
-        wrapper_class=wrapper,
-        wrapper_kwargs=None if tracking else {"config": config},
-        vec_env_cls=DummyVecEnv if args.quick else recipe.ppo.vec_env_class(n_envs),
-    )
+    device = "cpu"
+    if args.env_backend == "warp":  # n_envs worlds in one MuJoCo Warp batch; policy and discriminator on its device
+        from sb3_tempo.envs import CMUHumanoidWarpVecEnv, TempoWarpRecorder
+
+        worlds = CMUHumanoidWarpVecEnv(n_envs=n_envs, device=args.device, seed=seed, infos="full" if tracking else "minimal", **env_kwargs)
+        venv = tracking_vec_env(worlds) if tracking else TempoWarpRecorder(worlds, config)
+        device = str(worlds.torch_device)
+    else:
+        wrapper = TrackingReward if tracking else TempoRewardWrapper
+        venv = make_vec_env(
+            CMUHumanoidEnv,
+            n_envs=n_envs,
+            seed=seed,
+            env_kwargs=env_kwargs,
+            wrapper_class=wrapper,
+            wrapper_kwargs=None if tracking else {"config": config},
+            vec_env_cls=DummyVecEnv if args.quick else recipe.ppo.vec_env_class(n_envs),
+        )
     if recipe.ppo.normalize_observations or tracking:
         venv = VecNormalize(venv, norm_obs=True, norm_reward=tracking)
     ppo_kwargs = recipe.ppo_kwargs()
     if args.n_steps:
         ppo_kwargs["n_steps"] = args.n_steps
         ppo_kwargs["batch_size"] = min(ppo_kwargs["batch_size"], args.n_steps * n_envs)
-    model = TempoPPO("MlpPolicy", venv, seed=seed, device="cpu", **ppo_kwargs)
-    tempo = None if tracking else TempoCallback(venv, seed=seed)
+    model = TempoPPO("MlpPolicy", venv, seed=seed, device=device, **ppo_kwargs)
+    tempo = None if tracking else TempoCallback(venv, seed=seed, device=device)
     eval_env = CMUHumanoidEnv(**env_kwargs)
     seeds = [EVAL_SEED_BASE + i for i in range(args.eval_episodes)]
     name = f"{config_name}-seed{seed}"
@@ -122,6 +156,8 @@ def run_one(config_name: str, seed: int, args: argparse.Namespace, out: Path, li
         "tempo_config": None if config is None else config.to_dict(),
         "motion": args.motion,
         "n_envs": n_envs,
+        "env_backend": args.env_backend,
+        "device": device,
         "eval_seeds": seeds,
         "machine": machine_info(),
         "curve": [],
@@ -165,6 +201,8 @@ def run_one(config_name: str, seed: int, args: argparse.Namespace, out: Path, li
     if not result["curve"] or result["curve"][-1]["step"] != model.num_timesteps:
         evaluate(model.num_timesteps)
     result["steps"] = int(model.num_timesteps)
+    # the callback's path: DeviceRolloutRecorder (batches on the env's device) or RolloutRecorder (info dicts)
+    result["rollout_recorder"] = None if tempo is None else type(tempo.recorder).__name__
     result["train_steps_per_s"] = model.num_timesteps / train_wall
     # a run folder as every other (model, VecNormalize statistics, a light tempo.pt: enough to evaluate
     # and watch; run.json with the env options it trained under, which render and evaluate rebuild)
@@ -390,6 +428,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--eval-episodes", type=int, default=10, help="evaluation episodes, fixed seeds (default: %(default)s)")
     parser.add_argument("--motion", default="walk", help="walk, jog, run or a clip path (default: %(default)s)")
     parser.add_argument("--n-envs", type=int, default=None, help="parallel envs (default: the recipe's)")
+    parser.add_argument("--env-backend", choices=("cpu", "warp"), default="cpu",
+                        help="cpu: CMUHumanoidEnv in SB3 VecEnvs; warp: CMUHumanoidWarpVecEnv, --n-envs worlds in one MuJoCo "
+                             "Warp batch (the gpu extra), PPO and the discriminator on its device (default: %(default)s)")  # fmt: skip
+    parser.add_argument("--device", default=None, help="warp device for --env-backend warp: cuda:0, cpu (default: the GPU if there is one)")
     parser.add_argument("--n-steps", type=int, default=None, help="PPO rollout length per env (default: the recipe's)")
     parser.add_argument("--hidden", type=int, nargs="+", default=None, help="discriminator hidden sizes (default: the config's)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads per run (default: %(default)s)")
@@ -420,6 +462,12 @@ def main(argv: list[str] | None = None) -> int:
         if value < 1:
             print(f"efficacy.py: {name}: expected a positive number, got {value}", file=sys.stderr)
             return 2
+    if args.device is not None and args.env_backend != "warp":
+        print("efficacy.py: --device: only with --env-backend warp (the CPU env trains on the CPU)", file=sys.stderr)
+        return 2
+    if args.env_backend == "warp" and importlib.util.find_spec("mujoco_warp") is None:
+        print('efficacy.py: --env-backend warp: mujoco-warp is not installed (pip install -e ".[gpu]")', file=sys.stderr)
+        return 2
     if not args.cpus_per_run > 0:
         print(f"efficacy.py: --cpus-per-run: expected a positive number, got {args.cpus_per_run}", file=sys.stderr)
         return 2

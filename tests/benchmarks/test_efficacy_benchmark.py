@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 
 from helpers import load_benchmark
@@ -57,3 +58,42 @@ def test_a_local_run_writes_its_curve_to_out_while_it_trains(tmp_path, one_torch
     ray_args = {**args, "out": str(tmp_path / "ray"), "backend": "ray"}
     assert efficacy.run_in_sandbox({"config": "tracking", "seed": 0, "args": ray_args})["status"] == "ok"
     assert not (tmp_path / "ray").exists()  # a cluster worker does not share the driver's disk
+
+
+def test_the_device_option_needs_the_warp_backend(tmp_path, capsys):
+    efficacy = load_benchmark("efficacy")
+    assert efficacy.main(["--quick", "--device", "cpu", "--out", str(tmp_path)]) == 2
+    assert "--device: only with --env-backend warp" in capsys.readouterr().err
+
+
+def test_the_warp_backend_trains_on_the_warp_env_on_its_device_path(tmp_path, one_torch_thread):
+    pytest.importorskip("mujoco_warp", reason='mujoco-warp is not installed (pip install -e ".[gpu]")')
+    efficacy = load_benchmark("efficacy")
+    args = efficacy.parse_arguments(["--quick", "--configs", "run4", "--env-backend", "warp", "--device", "cpu", "--out", str(tmp_path)])
+    args.steps, args.eval_every, args.eval_episodes, args.n_envs, args.n_steps = 128, 64, 1, 2, 32  # warp's CPU device is slow
+    result = efficacy.run_one("run4", 0, args, tmp_path)
+    assert result["env_backend"] == "warp" and result["device"] == "cpu" and result["n_envs"] == 2
+    assert result["rollout_recorder"] == "DeviceRolloutRecorder"  # recorded, scored and relabelled on the env's device
+    assert [row["step"] for row in result["curve"]] == [0, 64, 128] and result["steps"] == 128
+    assert (tmp_path / "models" / "run4-seed0" / "model.zip").is_file()
+
+
+def test_the_tracking_yardstick_on_the_warp_env_pays_the_pose_terms_and_nothing_on_a_fall():
+    pytest.importorskip("mujoco_warp", reason='mujoco-warp is not installed (pip install -e ".[gpu]")')
+    from sb3_tempo.envs import CMUHumanoidWarpVecEnv
+
+    efficacy = load_benchmark("efficacy")
+    venv = efficacy.tracking_vec_env(CMUHumanoidWarpVecEnv("walk", n_envs=2, device="cpu", seed=0, infos="full"))
+    venv.reset()
+    actions = np.zeros((2, venv.action_space.shape[0]), dtype=np.float32)
+    falls = 0
+    for _ in range(20):  # zero actions fall in about 0.42 s (13 steps)
+        _, rewards, dones, infos = venv.step(actions)
+        for reward, done, info in zip(rewards, dones, infos):
+            if done and not info["TimeLimit.truncated"]:
+                falls += 1
+                assert reward == 0.0
+            else:
+                assert 0.0 < reward <= 1.0 and reward == pytest.approx(efficacy.tracking_reward(info), rel=1e-6)
+    venv.close()
+    assert falls >= 2
