@@ -25,6 +25,10 @@ A run that fails is reported (its partial curve kept) and the others go on.
     RAY_ADDRESS=head:6379 python benchmarks/efficacy.py --backend ray --seeds 0 1 2 3 4
     python benchmarks/efficacy.py --quick          # a few thousand steps, what the tests run
 
+``--algo sac`` trains SB3's SAC instead of PPO (:data:`SAC_SETTINGS`, changed with ``--sac``;
+the callback scores each step before SAC stores it), with the recipe's env and discriminator
+settings.
+
 On a GPU (``--env-backend warp``) one run steps thousands of worlds at once; the PPO batch then
 has to grow with the rollout, e.g. ``--n-envs 4096 --n-steps 32 --ppo '{"batch_size": 32768}'``
 (131,072 samples per rollout, 4 minibatches). Evaluation stays on the CPU env, as for every run.
@@ -56,6 +60,12 @@ if not os.environ.get("DISPLAY"):
 from sb3_tempo.runs import machine_info, read_manifest, save_run, strict_json, write_json  # noqa: E402  (after the MUJOCO_GL default)
 
 RESULTS = Path(__file__).resolve().parent / "results" / "efficacy"
+#: ``--algo sac``: SB3's SAC with rl-zoo3's Humanoid settings (one gradient step per env step);
+#: ``--sac`` changes them. The recipe's PPO settings do not apply, its env and discriminator settings do.
+SAC_SETTINGS: dict[str, Any] = {
+    "learning_rate": 3e-4, "buffer_size": 1_000_000, "batch_size": 256, "learning_starts": 10_000, "tau": 0.005,
+    "gamma": 0.99, "train_freq": 1, "gradient_steps": 1, "net_arch": [256, 256],
+}  # fmt: skip
 EVAL_SEED_BASE = 10_000
 
 
@@ -118,7 +128,8 @@ def run_one(config_name: str, seed: int, args: argparse.Namespace, out: Path, li
     if config is not None and args.hidden:
         config = config.replace(hidden_sizes=tuple(args.hidden))
     env_kwargs = {"motion": args.motion, **recipe.env_kwargs}
-    n_envs = args.n_envs or recipe.ppo.n_envs
+    sac = args.algo == "sac"
+    n_envs = args.n_envs or (1 if sac else recipe.ppo.n_envs)
     device = "cpu"
     if args.env_backend == "warp":  # n_envs worlds in one MuJoCo Warp batch; policy and discriminator on its device
         from sb3_tempo.envs import CMUHumanoidWarpVecEnv, TempoWarpRecorder
@@ -135,15 +146,25 @@ def run_one(config_name: str, seed: int, args: argparse.Namespace, out: Path, li
             env_kwargs=env_kwargs,
             wrapper_class=wrapper,
             wrapper_kwargs=None if tracking else {"config": config},
-            vec_env_cls=DummyVecEnv if args.quick else recipe.ppo.vec_env_class(n_envs),
+            vec_env_cls=DummyVecEnv if args.quick or sac else recipe.ppo.vec_env_class(n_envs),
         )
     if recipe.ppo.normalize_observations or tracking:
         venv = VecNormalize(venv, norm_obs=True, norm_reward=tracking)
-    ppo_kwargs = recipe.ppo_kwargs()
-    if args.n_steps:
-        ppo_kwargs["n_steps"] = args.n_steps
-        ppo_kwargs["batch_size"] = min(ppo_kwargs["batch_size"], args.n_steps * n_envs)
-    model = TempoPPO("MlpPolicy", venv, seed=seed, device=device, **ppo_kwargs)
+    if sac:
+        from stable_baselines3 import SAC
+
+        sac_settings = {**SAC_SETTINGS, **(args.sac or {})}
+        if args.quick:
+            sac_settings.update(learning_starts=256, buffer_size=10_000, batch_size=64, net_arch=[32, 32])
+        sac_kwargs = {key: value for key, value in sac_settings.items() if key != "net_arch"}
+        model = SAC("MlpPolicy", venv, seed=seed, device=device, policy_kwargs={"net_arch": list(sac_settings["net_arch"])}, **sac_kwargs)
+    else:
+        sac_settings = None
+        ppo_kwargs = recipe.ppo_kwargs()
+        if args.n_steps:
+            ppo_kwargs["n_steps"] = args.n_steps
+            ppo_kwargs["batch_size"] = min(ppo_kwargs["batch_size"], args.n_steps * n_envs)
+        model = TempoPPO("MlpPolicy", venv, seed=seed, device=device, **ppo_kwargs)
     tempo = None if tracking else TempoCallback(venv, seed=seed, device=device)
     eval_env = CMUHumanoidEnv(**env_kwargs)
     seeds = [EVAL_SEED_BASE + i for i in range(args.eval_episodes)]
@@ -156,6 +177,8 @@ def run_one(config_name: str, seed: int, args: argparse.Namespace, out: Path, li
         "tempo_config": None if config is None else config.to_dict(),
         "motion": args.motion,
         "n_envs": n_envs,
+        "algo": args.algo,
+        "sac": sac_settings,
         "env_backend": args.env_backend,
         "device": device,
         "eval_seeds": seeds,
@@ -422,6 +445,11 @@ def build_parser() -> argparse.ArgumentParser:
                         help='discriminator settings to change, e.g. \'{"style_weight": 2}\'')  # fmt: skip
     parser.add_argument("--env", type=json_object, default=None, metavar="JSON",
                         help="CMUHumanoidEnv keyword arguments to add")
+    parser.add_argument("--algo", choices=("ppo", "sac"), default="ppo",
+                        help="ppo: TempoPPO under the recipe's PPO settings; sac: SB3's SAC (SAC_SETTINGS), 1 env unless --n-envs "
+                             "(default: %(default)s)")  # fmt: skip
+    parser.add_argument("--sac", type=json_object, default=None, metavar="JSON",
+                        help='SAC settings to change (with --algo sac), e.g. \'{"gradient_steps": 2}\'')  # fmt: skip
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2], help="training seeds (default: %(default)s)")
     parser.add_argument("--steps", type=int, default=2_000_000, help="environment steps per run (default: %(default)s)")
     parser.add_argument("--eval-every", type=int, default=50_000, help="steps between evaluations (default: %(default)s)")
@@ -462,6 +490,16 @@ def main(argv: list[str] | None = None) -> int:
         if value < 1:
             print(f"efficacy.py: {name}: expected a positive number, got {value}", file=sys.stderr)
             return 2
+    if args.sac is not None and args.algo != "sac":
+        print("efficacy.py: --sac: only with --algo sac", file=sys.stderr)
+        return 2
+    unknown = sorted(set(args.sac or {}) - set(SAC_SETTINGS))
+    if unknown:
+        print(f"efficacy.py: --sac: unknown setting(s) {', '.join(unknown)}; expected some of {', '.join(SAC_SETTINGS)}", file=sys.stderr)
+        return 2
+    if args.algo == "sac" and args.env_backend == "warp":
+        print("efficacy.py: --algo sac: the CPU env only (the warp env's device path is on-policy)", file=sys.stderr)
+        return 2
     if args.device is not None and args.env_backend != "warp":
         print("efficacy.py: --device: only with --env-backend warp (the CPU env trains on the CPU)", file=sys.stderr)
         return 2

@@ -201,17 +201,25 @@ def model_path_of(path: str | os.PathLike) -> Path:
 
 
 def load_model(model_path: str | os.PathLike, env: Any = None, device: str = "auto") -> Any:
-    """Load a ``TempoPPO`` zip, or a plain SB3 ``PPO`` zip (e.g. from rl-zoo3).
+    """Load a ``TempoPPO`` zip, or a plain SB3 ``PPO`` zip (e.g. from rl-zoo3), or the SB3
+    algorithm (``SAC``, ...) that the ``run.json`` beside it names.
 
     :param model_path: the ``.zip``.
     :param env: the env to attach (for further training), or ``None``.
     :param device: torch device.
     """
+    import stable_baselines3
     from stable_baselines3 import PPO
 
     from sb3_tempo.ppo import TempoPPO
 
     path = model_path_of(model_path)
+    algorithm = read_manifest(Path(path).parent).get("algorithm")
+    if algorithm not in (None, "TempoPPO", "PPO"):
+        algorithm_class = getattr(stable_baselines3, str(algorithm), None)
+        if not (isinstance(algorithm_class, type) and hasattr(algorithm_class, "load")):
+            raise ValueError(f"--model: {Path(path).parent / MANIFEST_FILE}: algorithm {algorithm!r} is not one of stable_baselines3's")
+        return algorithm_class.load(path, env=env, device=device)
     try:
         return TempoPPO.load(path, env=env, device=device)
     except Exception as tempo_error:  # a plain PPO zip has one optimizer param group

@@ -64,3 +64,22 @@ def test_inference_only_discriminator_file(normalised_run, tmp_path):
     fresh = TempoCallback(vec_env("run1", n_envs=1))
     with pytest.raises(ValueError, match="inference-only"):
         fresh.load(light)
+
+
+def test_a_sac_run_loads_back_as_sac_and_an_unknown_algorithm_is_refused(tmp_path):
+    from stable_baselines3 import SAC
+
+    torch.set_num_threads(1)
+    env = vec_env("run1", n_envs=1)
+    model = SAC("MlpPolicy", env, learning_starts=16, buffer_size=200, batch_size=16, policy_kwargs=dict(net_arch=[16]), seed=0)
+    callback = TempoCallback(env, discriminator_updates=1, seed=0)
+    model.learn(32, callback=callback)
+    folder = save_run(tmp_path / "sac", model, callback)
+    run = load_run(folder)
+    assert isinstance(run.model, SAC)
+    obs = np.zeros((1, *env.observation_space.shape), dtype=np.float32)
+    np.testing.assert_allclose(run.model.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0], rtol=1e-6)
+    manifest = json.loads((folder / "run.json").read_text())
+    (folder / "run.json").write_text(json.dumps({**manifest, "algorithm": "NoSuchAlgorithm"}))
+    with pytest.raises(ValueError, match="algorithm 'NoSuchAlgorithm' is not one of stable_baselines3's"):
+        load_run(folder)

@@ -60,10 +60,27 @@ def test_a_local_run_writes_its_curve_to_out_while_it_trains(tmp_path, one_torch
     assert not (tmp_path / "ray").exists()  # a cluster worker does not share the driver's disk
 
 
-def test_the_device_option_needs_the_warp_backend(tmp_path, capsys):
+def test_options_that_do_not_fit_together_are_refused(tmp_path, capsys):
     efficacy = load_benchmark("efficacy")
-    assert efficacy.main(["--quick", "--device", "cpu", "--out", str(tmp_path)]) == 2
-    assert "--device: only with --env-backend warp" in capsys.readouterr().err
+    for argv, message in (
+        (["--device", "cpu"], "--device: only with --env-backend warp"),
+        (["--sac", '{"tau": 0.01}'], "--sac: only with --algo sac"),
+        (["--algo", "sac", "--sac", '{"tua": 0.01}'], "--sac: unknown setting(s) tua"),
+        (["--algo", "sac", "--env-backend", "warp"], "--algo sac: the CPU env only"),
+    ):
+        assert efficacy.main(["--quick", "--out", str(tmp_path), *argv]) == 2
+        assert message in capsys.readouterr().err
+    assert not (tmp_path / "runs").exists()
+
+
+def test_a_sac_run_trains_off_policy_and_its_best_folder_loads_and_renders(tmp_path, one_torch_thread):
+    efficacy = load_benchmark("efficacy")
+    assert efficacy.main(["--quick", "--algo", "sac", "--sac", '{"tau": 0.01}', "--configs", "run4", "--out", str(tmp_path)]) == 0
+    run = json.loads((tmp_path / "runs" / "run4-seed0.json").read_text())
+    assert run["algo"] == "sac" and run["sac"]["tau"] == 0.01 and run["n_envs"] == 1
+    assert [row["step"] for row in run["curve"]] == [0, 1024, 2048] and run["curve"][-1]["style_reward"] is not None
+    assert json.loads((tmp_path / "best" / "run.json").read_text())["algorithm"] == "SAC"
+    assert (tmp_path / "best" / "best.gif").is_file()  # render_policy loaded the SAC model
 
 
 def test_the_warp_backend_trains_on_the_warp_env_on_its_device_path(tmp_path, one_torch_thread):
