@@ -61,7 +61,8 @@ from sb3_tempo.runs import machine_info, read_manifest, save_run, strict_json, w
 
 RESULTS = Path(__file__).resolve().parent / "results" / "efficacy"
 #: ``--algo sac``: SB3's SAC with rl-zoo3's Humanoid settings (one gradient step per env step);
-#: ``--sac`` changes them. The recipe's PPO settings do not apply, its env and discriminator settings do.
+#: ``--sac`` changes them. Of the recipe's PPO settings only observation normalisation applies; its env
+#: and discriminator settings do.
 SAC_SETTINGS: dict[str, Any] = {
     "learning_rate": 3e-4, "buffer_size": 1_000_000, "batch_size": 256, "learning_starts": 10_000, "tau": 0.005,
     "gamma": 0.99, "train_freq": 1, "gradient_steps": 1, "net_arch": [256, 256],
@@ -153,9 +154,8 @@ def run_one(config_name: str, seed: int, args: argparse.Namespace, out: Path, li
     if sac:
         from stable_baselines3 import SAC
 
-        sac_settings = {**SAC_SETTINGS, **(args.sac or {})}
-        if args.quick:
-            sac_settings.update(learning_starts=256, buffer_size=10_000, batch_size=64, net_arch=[32, 32])
+        quick = {"learning_starts": 256, "buffer_size": 10_000, "batch_size": 64, "net_arch": [32, 32]} if args.quick else {}
+        sac_settings = {**SAC_SETTINGS, **quick, **(args.sac or {})}  # what --sac asks for wins over --quick
         sac_kwargs = {key: value for key, value in sac_settings.items() if key != "net_arch"}
         model = SAC("MlpPolicy", venv, seed=seed, device=device, policy_kwargs={"net_arch": list(sac_settings["net_arch"])}, **sac_kwargs)
     else:

@@ -75,9 +75,11 @@ def test_options_that_do_not_fit_together_are_refused(tmp_path, capsys):
 
 def test_a_sac_run_trains_off_policy_and_its_best_folder_loads_and_renders(tmp_path, one_torch_thread):
     efficacy = load_benchmark("efficacy")
-    assert efficacy.main(["--quick", "--algo", "sac", "--sac", '{"tau": 0.01}', "--configs", "run4", "--out", str(tmp_path)]) == 0
+    argv = ["--quick", "--algo", "sac", "--sac", '{"tau": 0.01, "batch_size": 32}', "--configs", "run4", "--out", str(tmp_path)]
+    assert efficacy.main(argv) == 0
     run = json.loads((tmp_path / "runs" / "run4-seed0.json").read_text())
     assert run["algo"] == "sac" and run["sac"]["tau"] == 0.01 and run["n_envs"] == 1
+    assert run["sac"]["batch_size"] == 32 and run["sac"]["learning_starts"] == 256  # --sac wins over --quick's small settings
     assert [row["step"] for row in run["curve"]] == [0, 1024, 2048] and run["curve"][-1]["style_reward"] is not None
     assert json.loads((tmp_path / "best" / "run.json").read_text())["algorithm"] == "SAC"
     assert (tmp_path / "best" / "best.gif").is_file()  # render_policy loaded the SAC model
