@@ -28,24 +28,13 @@ from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
+from efficacy import TrackingReward  # the yardstick, one definition (this script runs from benchmarks/)
 from sb3_tempo import TempoCallback, TempoRewardWrapper
 from sb3_tempo.configs import get_config
 from sb3_tempo.envs import CMUHumanoidEnv
 
 RUNS = Path(__file__).resolve().parent / "results" / "efficacy" / "runs"
 EVAL_SEEDS = tuple(range(10_000, 10_010))
-
-
-class TrackingReward(gym.Wrapper):
-    """Dense tracking reward 0.6 exp(-8 j^2) + 0.2 exp(-2 r^2) + 0.2 exp(-4 p^2); 0 on a fall."""
-
-    def step(self, action: np.ndarray):
-        obs, _, terminated, truncated, info = self.env.step(action)
-        if terminated:
-            return obs, 0.0, terminated, truncated, info
-        j, r, p = info["pose_error/joints"], info["pose_error/root_rot"], info["pose_error/root_pos"]
-        reward = 0.6 * math.exp(-8.0 * j * j) + 0.2 * math.exp(-2.0 * r * r) + 0.2 * math.exp(-4.0 * p * p)
-        return obs, reward, terminated, truncated, info
 
 
 def env_kwargs(args: argparse.Namespace) -> dict[str, Any]:

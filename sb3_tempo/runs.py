@@ -214,11 +214,11 @@ def load_model(model_path: str | os.PathLike, env: Any = None, device: str = "au
     from sb3_tempo.ppo import TempoPPO
 
     path = model_path_of(model_path)
-    algorithm = read_manifest(Path(path).parent).get("algorithm")
+    algorithm = read_manifest(path.parent).get("algorithm")
     if algorithm not in (None, "TempoPPO", "PPO"):
         algorithm_class = getattr(stable_baselines3, str(algorithm), None)
         if not (isinstance(algorithm_class, type) and hasattr(algorithm_class, "load")):
-            raise ValueError(f"--model: {Path(path).parent / MANIFEST_FILE}: algorithm {algorithm!r} is not one of stable_baselines3's")
+            raise ValueError(f"--model: {path.parent / MANIFEST_FILE}: algorithm {algorithm!r} is not one of stable_baselines3's")
         return algorithm_class.load(path, env=env, device=device)
     try:
         return TempoPPO.load(path, env=env, device=device)
