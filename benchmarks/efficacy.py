@@ -5,7 +5,10 @@ the yardstick) with a recipe (:mod:`sb3_tempo.recipes`), and every ``--eval-ever
 plays ``--eval-episodes`` episodes from fixed evaluation seeds with deterministic actions
 (:func:`sb3_tempo.evaluation.evaluate_policy`): mean and max episode length, pose error over
 the first second and over whole episodes, the style reward on its own, and the gait period (with
-its score, how strongly the joint angles repeat) against the clip's. Writes, under ``--out``:
+its score, how strongly the joint angles repeat) against the clip's. Each evaluation also
+records the training side (:func:`training_metrics`): the last training episodes' length with
+sampled actions, the policy's action std (PPO) or entropy coefficient (SAC), and the style reward
+PPO trained on. Writes, under ``--out``:
 
 * ``runs/<config>-seed<k>.json``: the run's curve and wall time; with the local backend it is
   written after every evaluation (``"status": "running"`` until the run ends), so a run whose
@@ -103,6 +106,27 @@ def tracking_vec_env(venv: Any) -> Any:
     return TrackingVecReward(venv)
 
 
+def training_metrics(model: Any, control_freq: float) -> dict[str, float | None]:
+    """What the policy does while it trains, beside the deterministic evaluation: the mean length
+    (s) of the last (up to 100) training episodes, with sampled actions, and the policy's action
+    noise: PPO's mean action std, SAC's entropy coefficient (``None`` where it has none).
+
+    :param model: the SB3 model (its ``ep_info_buffer`` holds Monitor's episode records).
+    :param control_freq: env steps per second.
+    """
+    import torch
+
+    episodes = [info["l"] for info in (model.ep_info_buffer or [])]
+    log_std = getattr(model.policy, "log_std", None)
+    log_ent_coef = getattr(model, "log_ent_coef", None)
+    with torch.no_grad():
+        return {
+            "train_episode_seconds": float(np.mean(episodes)) / control_freq if episodes else None,
+            "action_std": None if log_std is None else float(log_std.exp().mean()),
+            "ent_coef": None if log_ent_coef is None else float(log_ent_coef.exp().mean()),
+        }
+
+
 def run_one(config_name: str, seed: int, args: argparse.Namespace, out: Path, live: Path | None = None) -> dict[str, Any]:
     """Train one configuration with one seed, evaluating as it goes; return its result dict.
 
@@ -196,6 +220,7 @@ def run_one(config_name: str, seed: int, args: argparse.Namespace, out: Path, li
         rows = [] if tempo is None else [r for r in tempo.history if r["step"] <= step]
         recent = [r["tempo/reward_mean"] for r in rows[-max(1, args.eval_every // 100) :]]
         metrics["train_style_reward"] = float(np.nanmean(recent)) if recent else math.nan
+        metrics.update(training_metrics(model, eval_env.control_freq))
         result["curve"].append(metrics)
         result["wall_s"] = metrics["wall_s"]
         write_json(out / "runs" / f"{name}.json", result)

@@ -19,6 +19,10 @@ def test_quick_efficacy_run_writes_curves_summary_table_and_best(tmp_path, one_t
         run = json.loads((tmp_path / "runs" / f"{name}-seed0.json").read_text())
         assert [row["step"] for row in run["curve"]] == [0, 1024, 2048]
         assert all(row["episode_seconds_mean"] > 0 for row in run["curve"])
+        assert run["curve"][0]["train_episode_seconds"] is None  # no training episode has ended yet
+        assert 0 < run["curve"][-1]["train_episode_seconds"] < 10  # sampled-action episodes since training began
+        assert run["curve"][-1]["action_std"] == pytest.approx(np.exp(-1.0), rel=0.05)  # the recipe's log_std_init -1
+        assert run["curve"][-1]["ent_coef"] is None
         assert run["train_steps_per_s"] > 0
         assert run["machine"]["cpu"] and run["machine"]["versions"]["stable-baselines3"]
         assert "status" not in run  # the finished record replaced the one written while it ran
@@ -81,6 +85,7 @@ def test_a_sac_run_trains_off_policy_and_its_best_folder_loads_and_renders(tmp_p
     assert run["algo"] == "sac" and run["sac"]["tau"] == 0.01 and run["n_envs"] == 1
     assert run["sac"]["batch_size"] == 32 and run["sac"]["learning_starts"] == 256  # --sac wins over --quick's small settings
     assert [row["step"] for row in run["curve"]] == [0, 1024, 2048] and run["curve"][-1]["style_reward"] is not None
+    assert run["curve"][-1]["action_std"] is None and run["curve"][-1]["ent_coef"] > 0  # SAC's noise is its entropy coefficient
     assert json.loads((tmp_path / "best" / "run.json").read_text())["algorithm"] == "SAC"
     assert (tmp_path / "best" / "best.gif").is_file()  # render_policy loaded the SAC model
 
