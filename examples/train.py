@@ -3,7 +3,7 @@
 The CMU humanoid env (``gym.make``), wrapped with ``TempoRewardWrapper`` (the style reward
 replaces the env's reward), trained by ``TempoPPO`` with a recipe's PPO settings (``--recipe
 paper``, the default: ``sb3_tempo.recipes.PAPER``, actor lr 2e-4, critic lr 1e-3, batch 32,
-clip 0.2, n_steps 2048; ``--recipe practical``: batch 512, 2 envs, VecNormalize, ...) while
+clip 0.2, n_steps 2048; ``--recipe practical``: batch 512, 8 envs, VecNormalize, ...) while
 ``TempoCallback`` trains the discriminator; then ``sb3_tempo.save_run`` writes the run folder
 (``model.zip``, ``tempo.pt``, ``vecnormalize.pkl`` when normalising, ``run.json``).
 

@@ -117,6 +117,17 @@ def test_help_shows_defaults_without_backticks_and_version(capsys):
     assert capsys.readouterr().out.startswith("sb3-tempo 0.")
 
 
+def test_train_help_states_the_recipes_own_defaults():
+    """The help text is written by hand (building the parser imports no torch): it must follow the recipes."""
+    from sb3_tempo.recipes import PAPER, PRACTICAL
+
+    train_help = " ".join(build_parser()._subparsers._group_actions[0].choices["train"].format_help().split())
+    assert f"{PAPER.ppo.n_steps} paper / {PRACTICAL.ppo.n_steps} practical" in train_help  # --n-steps
+    assert f"{PAPER.ppo.n_envs} paper / {PRACTICAL.ppo.n_envs} practical" in train_help  # --n-envs
+    assert f"n-steps {PRACTICAL.ppo.n_steps}, {PRACTICAL.ppo.n_envs} envs" in train_help  # --recipe
+    assert (PRACTICAL.ppo.vec_env_class().__name__ == "DummyVecEnv") == ("in one process" in train_help)
+
+
 def test_help_imports_no_torch_sb3_or_mujoco():
     code = "import sys; from sb3_tempo.cli import build_parser; build_parser().format_help(); print(sorted(m for m in ('torch', 'stable_baselines3', 'mujoco') if m in sys.modules))"
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
