@@ -39,6 +39,7 @@ _LAZY: dict[str, str] = {
     "TempoMetrics": "sb3_tempo.training",
     "load_discriminator": "sb3_tempo.training",
     "load_tempo_file": "sb3_tempo.training",
+    "export_inference_file": "sb3_tempo.training",
     "latest_checkpoint": "sb3_tempo.training",
     "resume_training": "sb3_tempo.training",
     "Recipe": "sb3_tempo.recipes",

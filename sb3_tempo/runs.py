@@ -129,6 +129,7 @@ def save_run(
     venv: Any = None,
     inference_only: bool = False,
     metadata: dict[str, Any] | None = None,
+    weights_dtype: str | None = None,
 ) -> Path:
     """Save a run: ``model.zip``, ``tempo.pt``, ``vecnormalize.pkl`` and ``run.json`` in ``folder``.
 
@@ -138,6 +139,8 @@ def save_run(
     :param venv: the ``VecNormalize`` whose statistics to keep (default: the model's, if any).
     :param inference_only: a light ``tempo.pt`` (weights and normalisers; cannot resume training).
     :param metadata: extra manifest entries (plain values), e.g. ``{"env_kwargs": {...}}``.
+    :param weights_dtype: with ``inference_only``, the discriminator's weights as ``"float16"``
+        or ``"bfloat16"`` (a file half the size, e.g. to publish a run).
     :return: the folder.
     """
     from stable_baselines3.common.vec_env import VecNormalize, unwrap_vec_wrapper
@@ -154,11 +157,11 @@ def save_run(
     files: dict[str, str | None] = {"model": MODEL_FILE, "tempo": None, "vecnormalize": None}
     manifest: dict[str, Any] = {"format": RUN_FORMAT, "algorithm": type(model).__name__, "num_timesteps": int(model.num_timesteps)}
     if callback is not None:
-        callback.save(folder / TEMPO_FILE, inference_only=inference_only)  # atomic itself
+        callback.save(folder / TEMPO_FILE, inference_only=inference_only, weights_dtype=weights_dtype)  # atomic itself
         files["tempo"] = TEMPO_FILE
         manifest.update(
             config=callback.config.name, motion_type=callback.motion_type, control_dt=float(callback.control_dt),
-            n_envs=int(callback.n_envs), inference_only=bool(inference_only),
+            n_envs=int(callback.n_envs), inference_only=bool(inference_only), weights_dtype=weights_dtype,
         )  # fmt: skip
     if normalizer is not None:
         atomic_write(folder / VECNORMALIZE_FILE, lambda tmp: normalizer.save(str(tmp)))

@@ -66,6 +66,61 @@ def test_inference_only_discriminator_file(normalised_run, tmp_path):
         fresh.load(light)
 
 
+def random_windows(callback, count: int = 8) -> np.ndarray:
+    return np.random.default_rng(0).normal(size=(count, callback.discriminator.max_window, callback.state_size)).astype(np.float32)
+
+
+def test_a_half_precision_inference_file_is_half_the_size_and_scores_alike(normalised_run, tmp_path):
+    folder, model, callback, env = normalised_run
+    full = callback.save(tmp_path / "full.pt", inference_only=True)
+    half = callback.save(tmp_path / "half.pt", inference_only=True, weights_dtype="float16")
+    assert half.stat().st_size < 0.6 * full.stat().st_size
+    payload = torch.load(half, weights_only=True)
+    weights = {name for name, _ in callback.discriminator.named_parameters()}
+    assert payload["weights_dtype"] == "float16"
+    assert {payload["discriminator"][name].dtype for name in weights} == {torch.float16}
+    others = [value for key, value in payload["discriminator"].items() if key not in weights and value.is_floating_point()]
+    assert others and all(value.dtype != torch.float16 for value in others)  # the input normalisers keep their precision
+    loaded = load_discriminator(half)
+    assert {p.dtype for p in loaded.parameters()} == {torch.float32}  # cast back on load
+    windows = random_windows(callback)
+    np.testing.assert_allclose(loaded.score(windows)["d"], callback.discriminator.score(windows)["d"], atol=5e-3)
+    with pytest.raises(ValueError, match="weights_dtype: only with inference_only=True"):
+        callback.save(tmp_path / "x.pt", weights_dtype="float16")
+    with pytest.raises(ValueError, match="weights_dtype: expected None or one of float32, float16, bfloat16, got 'int8'"):
+        callback.save(tmp_path / "x.pt", inference_only=True, weights_dtype="int8")
+    assert not (tmp_path / "x.pt").exists()
+
+
+def test_export_inference_file_strips_a_training_file_and_leaves_it_untouched(normalised_run, tmp_path):
+    from sb3_tempo.training import export_inference_file
+
+    folder, model, callback, env = normalised_run
+    source = folder / "tempo.pt"
+    before = source.read_bytes()
+    light = export_inference_file(folder, tmp_path / "light.pt")
+    half = export_inference_file(source, tmp_path / "half", weights_dtype="bfloat16")
+    assert source.read_bytes() == before
+    assert half == tmp_path / "half"  # not a folder: the file itself
+    assert half.stat().st_size < 0.6 * light.stat().st_size < 0.6 * len(before)
+    windows = random_windows(callback)
+    np.testing.assert_allclose(load_discriminator(light).score(windows)["d"], callback.discriminator.score(windows)["d"], rtol=1e-5)
+    np.testing.assert_allclose(load_discriminator(half).score(windows)["d"], callback.discriminator.score(windows)["d"], atol=3e-2)
+    with pytest.raises(ValueError, match="inference-only"):
+        TempoCallback(vec_env("run1", n_envs=1)).load(light)
+    with pytest.raises(FileNotFoundError, match="no such Tempo-Match state file"):
+        export_inference_file(tmp_path / "missing.pt", tmp_path / "out.pt")
+
+
+def test_save_run_can_write_a_half_precision_discriminator(normalised_run, tmp_path):
+    folder, model, callback, env = normalised_run
+    light = save_run(tmp_path / "light", model, callback, inference_only=True, weights_dtype="float16")
+    assert json.loads((light / "run.json").read_text())["weights_dtype"] == "float16"
+    run = load_run(light)
+    windows = random_windows(callback)
+    np.testing.assert_allclose(run.discriminator.score(windows)["d"], callback.discriminator.score(windows)["d"], atol=5e-3)
+
+
 def test_a_sac_run_loads_back_as_sac_and_an_unknown_algorithm_is_refused(tmp_path):
     from stable_baselines3 import SAC
 

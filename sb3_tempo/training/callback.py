@@ -233,17 +233,21 @@ class TempoCallback(BaseCallback):
         """Return the clip index of the episode each rollout step ``start:stop`` of one env followed."""
         return self.recorder.sequence(env_index, start, stop)[2]
 
-    def save(self, path: str | os.PathLike, inference_only: bool = False) -> Path:
+    def save(self, path: str | os.PathLike, inference_only: bool = False, weights_dtype: str | None = None) -> Path:
         """Write the discriminator, its normalisers, the optimiser (and the buffer if ``save_buffer``) atomically;
         a folder gets ``tempo.pt``. Return the file written.
 
         :param inference_only: write only the weights and normalisers (about a third of the
             size: no Adam moments, no buffer), enough to score and evaluate but not to resume.
+        :param weights_dtype: with ``inference_only``, store the weights as ``"float16"`` or
+            ``"bfloat16"`` (half again); ``None`` keeps float32.
         """
+        if weights_dtype is not None and not inference_only:
+            raise ValueError("weights_dtype: only with inference_only=True (a file to resume from keeps full precision)")
         trainer = self._trainer("save")
         self.finish_training()
         if inference_only:
-            return save_inference_state(path, trainer, self.config, self.motion_type, self.control_dt)
+            return save_inference_state(path, trainer, self.config, self.motion_type, self.control_dt, weights_dtype)
         return save_training_state(path, trainer, self.config, self.motion_type, self.control_dt, self.save_buffer)
 
     def load(self, path: str | os.PathLike, use_file_config: bool = False) -> None:

@@ -197,20 +197,72 @@ def save_training_state(
     return write_tempo_file(path, {**meta, **trainer.state_dict(save_buffer)})
 
 
+#: The weight dtypes an inference-only file may store (:func:`save_inference_state`).
+WEIGHT_DTYPES = {"float32": torch.float32, "float16": torch.float16, "bfloat16": torch.bfloat16}
+
+
+def _weights_dtype(weights_dtype: str | torch.dtype | None) -> torch.dtype | None:
+    if weights_dtype is None or isinstance(weights_dtype, torch.dtype) and weights_dtype in WEIGHT_DTYPES.values():
+        return weights_dtype
+    if isinstance(weights_dtype, str) and weights_dtype in WEIGHT_DTYPES:
+        return WEIGHT_DTYPES[weights_dtype]
+    raise ValueError(f"weights_dtype: expected None or one of {', '.join(WEIGHT_DTYPES)}, got {weights_dtype!r}")
+
+
+def _inference_payload(
+    meta: dict[str, Any], discriminator_config: dict[str, Any], state: dict[str, Any], updates_done: int, weights_dtype: torch.dtype | None
+) -> dict[str, Any]:
+    if weights_dtype is not None:  # the learned weights only: normalisers and counters keep their precision
+        names = {name for name, _ in discriminator_from_config(discriminator_config).named_parameters()}
+        state = {key: value.to(weights_dtype) if key in names and value.is_floating_point() else value for key, value in state.items()}
+    return {
+        **meta,
+        "inference_only": True,
+        "weights_dtype": None if weights_dtype is None else str(weights_dtype).removeprefix("torch."),
+        "discriminator_config": discriminator_config,
+        "discriminator": state,
+        "disc_updates_done": updates_done,
+    }
+
+
 def save_inference_state(
-    path: str | os.PathLike, trainer: DiscriminatorTrainer, config: TempoConfig, motion_type: str, control_dt: float
+    path: str | os.PathLike,
+    trainer: DiscriminatorTrainer,
+    config: TempoConfig,
+    motion_type: str,
+    control_dt: float,
+    weights_dtype: str | torch.dtype | None = None,
 ) -> Path:
     """Write only what scoring needs (the discriminator's weights and input normalisers, the
     run's configuration, motion and control step: no optimiser, generator or buffer), marked
-    ``inference_only``; :func:`load_discriminator` reads it, resuming refuses it. Return the file."""
+    ``inference_only``; :func:`load_discriminator` reads it, resuming refuses it. Return the file.
+
+    :param weights_dtype: store the learned weights as ``"float16"`` or ``"bfloat16"`` (half
+        the file; loading casts them back to the discriminator's float32); ``None`` keeps them as they are.
+    """
+    dtype = _weights_dtype(weights_dtype)
     trainer.finish()
-    meta = {"config": config.to_dict(), "motion_type": motion_type, "control_dt": control_dt, "inference_only": True}
-    state = {
-        "discriminator_config": trainer.discriminator.config(),
-        "discriminator": trainer.discriminator.state_dict(),
-        "disc_updates_done": trainer.updates_done,
-    }
-    return write_tempo_file(path, {**meta, **state})
+    meta = {"config": config.to_dict(), "motion_type": motion_type, "control_dt": control_dt}
+    payload = _inference_payload(meta, trainer.discriminator.config(), trainer.discriminator.state_dict(), trainer.updates_done, dtype)
+    return write_tempo_file(path, payload)
+
+
+def export_inference_file(source: str | os.PathLike, target: str | os.PathLike, weights_dtype: str | torch.dtype | None = None) -> Path:
+    """Write an inference-only copy of a saved state file (training or inference) to ``target``:
+    the discriminator and what scoring needs, without the optimiser and the replay buffer, e.g. to
+    publish a run. ``source`` is read and verified first, and never changed. Return the file written.
+
+    :param source: a :meth:`TempoCallback.save <sb3_tempo.training.TempoCallback.save>` file or a folder holding ``tempo.pt``.
+    :param target: the file (or folder) to write; it may be ``source`` itself.
+    :param weights_dtype: as for :func:`save_inference_state`.
+    """
+    dtype = _weights_dtype(weights_dtype)
+    path = state_file_path(source)
+    payload = load_tempo_file(path)
+    _require_keys(path, payload, ("config", "motion_type", "control_dt", "discriminator_config", "discriminator"))
+    meta = {key: payload[key] for key in ("config", "motion_type", "control_dt")}
+    updates_done = int(payload.get("disc_updates_done", 0))
+    return write_tempo_file(target, _inference_payload(meta, payload["discriminator_config"], payload["discriminator"], updates_done, dtype))
 
 
 def config_differences(saved: TempoConfig, mine: TempoConfig) -> dict[str, tuple[Any, Any]]:
