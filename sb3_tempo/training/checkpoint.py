@@ -25,7 +25,7 @@ import os
 import re
 import warnings
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Callable
 
 import numpy as np
 import torch
@@ -210,10 +210,16 @@ def _weights_dtype(weights_dtype: str | torch.dtype | None) -> torch.dtype | Non
 
 
 def _inference_payload(
-    meta: dict[str, Any], discriminator_config: dict[str, Any], state: dict[str, Any], updates_done: int, weights_dtype: torch.dtype | None
+    meta: dict[str, Any],
+    discriminator_config: dict[str, Any],
+    state: dict[str, Any],
+    updates_done: int,
+    weights_dtype: torch.dtype | None,
+    weights_of: Callable[[], Discriminator],
 ) -> dict[str, Any]:
+    """``weights_of`` gives a discriminator of this layout, asked for only to cast (which entries are learned weights)."""
     if weights_dtype is not None:  # the learned weights only: normalisers and counters keep their precision
-        names = {name for name, _ in discriminator_from_config(discriminator_config).named_parameters()}
+        names = {name for name, _ in weights_of().named_parameters()}
         state = {key: value.to(weights_dtype) if key in names and value.is_floating_point() else value for key, value in state.items()}
     return {
         **meta,
@@ -243,7 +249,8 @@ def save_inference_state(
     dtype = _weights_dtype(weights_dtype)
     trainer.finish()
     meta = {"config": config.to_dict(), "motion_type": motion_type, "control_dt": control_dt}
-    payload = _inference_payload(meta, trainer.discriminator.config(), trainer.discriminator.state_dict(), trainer.updates_done, dtype)
+    disc = trainer.discriminator
+    payload = _inference_payload(meta, disc.config(), disc.state_dict(), trainer.updates_done, dtype, lambda: disc)
     return write_tempo_file(path, payload)
 
 
@@ -262,7 +269,9 @@ def export_inference_file(source: str | os.PathLike, target: str | os.PathLike, 
     _require_keys(path, payload, ("config", "motion_type", "control_dt", "discriminator_config", "discriminator"))
     meta = {key: payload[key] for key in ("config", "motion_type", "control_dt")}
     updates_done = int(payload.get("disc_updates_done", 0))
-    return write_tempo_file(target, _inference_payload(meta, payload["discriminator_config"], payload["discriminator"], updates_done, dtype))
+    config = payload["discriminator_config"]
+    payload = _inference_payload(meta, config, payload["discriminator"], updates_done, dtype, lambda: discriminator_from_config(config))
+    return write_tempo_file(target, payload)
 
 
 def config_differences(saved: TempoConfig, mine: TempoConfig) -> dict[str, tuple[Any, Any]]:
