@@ -143,6 +143,7 @@ def run_one(config_name: str, seed: int, args: argparse.Namespace, out: Path, li
     from sb3_tempo.envs import CMUHumanoidEnv
     from sb3_tempo.evaluation import evaluate_policy
     from sb3_tempo.recipes import get_recipe
+    from sb3_tempo.training.checkpoint import TempoCheckpointCallback, latest_checkpoint, resume_training
 
     torch.set_num_threads(args.threads)
     recipe = get_recipe(args.recipe)
@@ -189,10 +190,18 @@ def run_one(config_name: str, seed: int, args: argparse.Namespace, out: Path, li
             ppo_kwargs["n_steps"] = args.n_steps
             ppo_kwargs["batch_size"] = min(ppo_kwargs["batch_size"], args.n_steps * n_envs)
         model = TempoPPO("MlpPolicy", venv, seed=seed, device=device, **ppo_kwargs)
-    tempo = None if tracking else TempoCallback(venv, seed=seed, device=device)
+    name = f"{config_name}-seed{seed}"
+    checkpoints = None if args.checkpoint_dir is None else Path(args.checkpoint_dir) / name
+    resumed = None
+    if checkpoints is not None and latest_checkpoint(checkpoints) is not None:  # go on where the last session stopped
+        base = venv.venv if isinstance(venv, VecNormalize) else venv
+        resumed = resume_training(checkpoints, base, device=device, seed=seed)
+        model, tempo, venv = resumed.model, resumed.callback, resumed.env
+        print(f"{name}: resumed from {resumed.checkpoint.model.name} ({resumed.steps} steps)", flush=True)
+    else:
+        tempo = None if tracking else TempoCallback(venv, seed=seed, device=device)
     eval_env = CMUHumanoidEnv(**env_kwargs)
     seeds = [EVAL_SEED_BASE + i for i in range(args.eval_episodes)]
-    name = f"{config_name}-seed{seed}"
     result: dict[str, Any] = {
         "name": name,
         "config": config_name,
@@ -209,7 +218,16 @@ def run_one(config_name: str, seed: int, args: argparse.Namespace, out: Path, li
         "machine": machine_info(),
         "curve": [],
     }
-    started = time.perf_counter()
+    earlier_wall = 0.0
+    if resumed is not None:  # the curve so far, from the run record the last session left under --out
+        record = Path(args.out) / "runs" / f"{name}.json"
+        if record.exists():
+            previous = json.loads(record.read_text())
+            result["curve"] = [row for row in previous.get("curve", []) if row["step"] <= resumed.steps]
+            result["sessions"] = previous.get("sessions", [])
+            earlier_wall = float(result["curve"][-1]["wall_s"]) if result["curve"] else 0.0
+    started = time.perf_counter() - earlier_wall
+    session_started = time.perf_counter()  # --max-wall caps this session's share
 
     def evaluate(step: int) -> None:
         normalizer = venv if isinstance(venv, VecNormalize) else None
@@ -233,25 +251,36 @@ def run_one(config_name: str, seed: int, args: argparse.Namespace, out: Path, li
     class Evaluator(BaseCallback):
         def __init__(self) -> None:
             super().__init__()
-            self.next_eval = args.eval_every
+            done = 0 if resumed is None else resumed.steps
+            self.next_eval = (done // args.eval_every + 1) * args.eval_every
 
         def _on_step(self) -> bool:
             if self.num_timesteps >= self.next_eval:
                 self.next_eval += args.eval_every
                 evaluate(self.num_timesteps)
-            return time.perf_counter() - started < args.max_wall
+            return time.perf_counter() - session_started < args.max_wall
 
-    evaluate(0)
+    if resumed is None:
+        evaluate(0)
     callbacks = [Evaluator()] if tempo is None else [tempo, Evaluator()]
+    if checkpoints is not None:
+        if tempo is None:
+            raise ValueError("--checkpoint-dir: the tracking yardstick has no discriminator state to checkpoint")
+        callbacks.insert(1, TempoCheckpointCallback(tempo, max(1, args.checkpoint_every // n_envs), checkpoints, name_prefix="efficacy",
+                                                    save_replay_buffer=sac, keep_last=1))  # fmt: skip
+    steps_before = int(model.num_timesteps)
     train_started = time.perf_counter()
-    model.learn(args.steps, callback=CallbackList(callbacks))
+    model.learn(max(0, args.steps - steps_before), callback=CallbackList(callbacks), reset_num_timesteps=resumed is None)
     train_wall = time.perf_counter() - train_started
+    if checkpoints is not None:
+        callbacks[1].save_checkpoint()  # where the next session goes on (the wall cap stops learn() between saves)
+    result.setdefault("sessions", []).append({"from_step": steps_before, "to_step": int(model.num_timesteps), "wall_s": train_wall})
     if not result["curve"] or result["curve"][-1]["step"] != model.num_timesteps:
         evaluate(model.num_timesteps)
     result["steps"] = int(model.num_timesteps)
     # the callback's path: DeviceRolloutRecorder (batches on the env's device) or RolloutRecorder (info dicts)
     result["rollout_recorder"] = None if tempo is None else type(tempo.recorder).__name__
-    result["train_steps_per_s"] = model.num_timesteps / train_wall
+    result["train_steps_per_s"] = (model.num_timesteps - steps_before) / train_wall
     # a run folder as every other (model, VecNormalize statistics, a light tempo.pt: enough to evaluate
     # and watch; run.json with the env options it trained under, which render and evaluate rebuild)
     save_run(out / "models" / name, model, tempo, inference_only=True, metadata={"env_kwargs": dict(recipe.env_kwargs), "seed": seed})
@@ -488,6 +517,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--n-steps", type=int, default=None, help="PPO rollout length per env (default: the recipe's)")
     parser.add_argument("--hidden", type=int, nargs="+", default=None, help="discriminator hidden sizes (default: the config's)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads per run (default: %(default)s)")
+    parser.add_argument("--checkpoint-dir", type=Path, default=None,
+                        help="keep a complete checkpoint of each run (model, discriminator, SAC's replay buffer) in DIR/<run>, "
+                             "and resume a run from there when one exists; keep DIR outside the repository")
+    parser.add_argument("--checkpoint-every", type=int, default=25_000, help="steps between checkpoints (default: %(default)s)")
     parser.add_argument("--max-wall", type=float, default=3600.0, help="wall-clock cap per run, seconds (default: %(default)s)")
     parser.add_argument("--out", type=Path, default=RESULTS, help="results folder (default: benchmarks/results/efficacy)")
     parser.add_argument("--quick", action="store_true", help="a few thousand steps on tiny nets (for tests)")
@@ -500,9 +533,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 def parse_arguments(argv: list[str] | None = None) -> argparse.Namespace:
     """The command line, with ``--quick``'s small settings applied."""
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
     if args.quick:
-        args.steps, args.eval_every, args.eval_episodes = 2048, 1024, 2
+        if args.steps == parser.get_default("steps"):  # --quick's length unless --steps says otherwise
+            args.steps = 2048
+        args.eval_every, args.eval_episodes = 1024, 2
         args.seeds, args.n_envs, args.n_steps = args.seeds[:1], 1, 512
         args.hidden = args.hidden or [32, 32]
     return args
