@@ -166,3 +166,15 @@ def contains_module(value, seen: set | None = None) -> bool:
         return any(contains_module(v, seen) for v in value)
     attributes = getattr(value, "__dict__", None)
     return isinstance(attributes, dict) and type(value).__module__.startswith("sb3_tempo") and contains_module(attributes, seen)
+
+
+def episode_frame(env, reset_info: dict) -> tuple[float, float]:
+    """A CMUHumanoidEnv's reset clip time and heading turn, from the public API (ref_time, reference_state),
+    so that a batched env's ``reset_worlds`` can start the same episode."""
+    import numpy as np
+
+    from sb3_tempo.rotations import quat_conjugate, quat_multiply
+
+    start = float(reset_info["ref_time"])
+    frame = quat_multiply(env.reference_state(0.0)[0][3:7], quat_conjugate(env.motion_clip.qpos_at(start)[3:7]))
+    return start, float(2.0 * np.arctan2(frame[3], frame[0]))

@@ -12,7 +12,8 @@ id                                    motion
 on to :class:`CMUHumanoidEnv`. The environment ends its own episodes at ``time_limit``
 (10 s), so the ids register no extra ``TimeLimit`` wrapper.
 
-With the ``gpu`` extra (``pip install -e ".[gpu]"``, MuJoCo Warp), :class:`CMUHumanoidWarpVecEnv`
+:class:`CMUHumanoidVecEnv` runs many humanoids in one process as an SB3 VecEnv (C MuJoCo
+stepped by a pool of threads, everything else computed for all envs at once). With the ``gpu`` extra (``pip install -e ".[gpu]"``, MuJoCo Warp), :class:`CMUHumanoidWarpVecEnv`
 runs many humanoids in one batch as an SB3 VecEnv and :class:`TempoWarpRecorder` records them for
 Tempo-Match; both load lazily, so importing this package never imports warp.
 """
@@ -43,6 +44,7 @@ _register()
 # Loaded on first use, so that registering the ids (``import sb3_tempo``) does not import MuJoCo.
 _LAZY = {
     "CMUHumanoidEnv": "sb3_tempo.envs.cmu_humanoid",
+    "CMUHumanoidVecEnv": "sb3_tempo.envs.cmu_humanoid_vec",
     "CMUHumanoidWarpVecEnv": "sb3_tempo.envs.warp_humanoid",
     "TempoWarpRecorder": "sb3_tempo.envs.warp_tempo",
 }
@@ -59,4 +61,4 @@ def __getattr__(name: str) -> object:
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
-__all__ = ["CMUHumanoidEnv", "CMUHumanoidWarpVecEnv", "ENV_IDS", "TempoWarpRecorder"]
+__all__ = ["CMUHumanoidEnv", "CMUHumanoidVecEnv", "CMUHumanoidWarpVecEnv", "ENV_IDS", "TempoWarpRecorder"]

@@ -33,7 +33,7 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvO
 
 from sb3_tempo.configs import TempoConfig, get_config
 from sb3_tempo.discriminators.builder import clip_windows
-from sb3_tempo.envs.warp_humanoid import CMUHumanoidWarpVecEnv
+from sb3_tempo.envs.batched_core import BatchedHumanoidVecEnv
 from sb3_tempo.rewards import combine_rewards
 from sb3_tempo.wrapper import PLACEHOLDER_REWARD, check_window_fits
 
@@ -92,9 +92,12 @@ class TempoWarpRecorder(VecEnvWrapper):
     ) -> None:
         super().__init__(venv)
         base = venv.unwrapped
-        if not isinstance(base, CMUHumanoidWarpVecEnv):
-            raise TypeError(f"venv: expected a CMUHumanoidWarpVecEnv, got {type(base).__name__}; wrap gymnasium envs with TempoRewardWrapper instead")
-        self.base: CMUHumanoidWarpVecEnv = base
+        if not isinstance(base, BatchedHumanoidVecEnv):
+            raise TypeError(
+                f"venv: expected a CMUHumanoidVecEnv or CMUHumanoidWarpVecEnv, got {type(base).__name__}; "
+                "wrap gymnasium envs with TempoRewardWrapper instead"
+            )
+        self.base: BatchedHumanoidVecEnv = base
         overrides = {
             key: value
             for key, value in (("task_weight", task_weight), ("style_weight", style_weight), ("reward_transform", reward_transform))

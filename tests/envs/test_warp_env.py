@@ -23,8 +23,8 @@ import torch  # noqa: E402
 
 from sb3_tempo.envs import CMUHumanoidEnv, CMUHumanoidWarpVecEnv, TempoWarpRecorder  # noqa: E402
 from sb3_tempo.motion import MotionLibrary, load_motion  # noqa: E402
-from sb3_tempo.rotations import quat_conjugate, quat_multiply  # noqa: E402
 from sb3_tempo.wrapper import TempoRewardWrapper  # noqa: E402
+from helpers import episode_frame as _episode_frame  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[2]
 TIME_LIMIT = 1.0  # s: 30 control steps, so that the comparison sees a truncation too
@@ -37,13 +37,6 @@ def venv() -> CMUHumanoidWarpVecEnv:
     env = CMUHumanoidWarpVecEnv("walk", n_envs=2, device="cpu", seed=0, time_limit=TIME_LIMIT)
     yield env
     env.close()
-
-
-def _episode_frame(env: CMUHumanoidEnv, reset_info: dict) -> tuple[float, float]:
-    """The reset's clip time and heading turn, from the public API (ref_time, reference_state)."""
-    start = float(reset_info["ref_time"])
-    frame = quat_multiply(env.reference_state(0.0)[0][3:7], quat_conjugate(env.motion_clip.qpos_at(start)[3:7]))
-    return start, float(2.0 * np.arctan2(frame[3], frame[0]))
 
 
 def test_same_trajectories_and_episode_ends_as_cmu_humanoid_env(venv):
