@@ -25,8 +25,17 @@ class WorldEpisodes:
     :param seed: seed of the reset draws (``None``: from the OS).
     """
 
-    def __init__(self, clips: DeviceClips, n_worlds: int, control_dt: float, device: torch.device, seed: int | None = None) -> None:
+    def __init__(
+        self, clips: DeviceClips, n_worlds: int, control_dt: float, device: torch.device, seed: int | None = None, chunk_steps: int = 32
+    ) -> None:
         self.clips, self.control_dt, self.device = clips, control_dt, device
+        #: Control steps of reference each world has computed ahead (:meth:`current_reference` reads them).
+        self.chunk_steps = int(chunk_steps)
+        self._chunk_qpos = torch.zeros((n_worlds, self.chunk_steps, clips.qpos.shape[-1]), dtype=torch.float64, device=device)
+        self._chunk_qvel = torch.zeros((n_worlds, self.chunk_steps, clips.qvel.shape[-1]), dtype=torch.float64, device=device)
+        #: The step count of each world's first chunk row (-chunk_steps: none computed for this episode).
+        self._chunk_first = torch.full((n_worlds,), -self.chunk_steps, dtype=torch.int64, device=device)
+        self._all_worlds = torch.arange(n_worlds, device=device)
         self.generator = torch.Generator(device=device)
         self.seed(seed)
         self.clip_indices = torch.zeros(n_worlds, dtype=torch.int64, device=device)
@@ -110,6 +119,7 @@ class WorldEpisodes:
         offset[:, 1] = -(s * x + c * y) + noise[:, 1]
         self.clip_indices[worlds], self.start_times[worlds], self.yaws[worlds], self.offsets[worlds] = clip, start, yaw, offset
         self.step_counts[worlds] = 0
+        self._chunk_first[worlds] = -self.chunk_steps  # the next current_reference computes their chunk
         self.anchor_steps[worlds] = int(anchor_steps or 0)
         self.anchored[worlds] = False
 
@@ -125,11 +135,23 @@ class WorldEpisodes:
         return to_episode_frame(qpos, qvel, self.yaws[worlds].unsqueeze(1), self.offsets[worlds].unsqueeze(1))
 
     def current_reference(self) -> tuple[torch.Tensor, torch.Tensor]:
-        """Every world's reference ``(qpos, qvel)`` now, each ``(n_worlds, nq / nv)``."""
-        worlds = torch.arange(len(self.step_counts), device=self.device)
-        times = (self.step_counts.to(torch.float64) * self.control_dt).unsqueeze(1)
-        qpos, qvel = self.reference(worlds, times)
-        return qpos[:, 0], qvel[:, 0]
+        """Every world's reference ``(qpos, qvel)`` now, each ``(n_worlds, nq / nv)``.
+
+        Read from each world's chunk of :attr:`chunk_steps` steps computed ahead (the same values as
+        :meth:`reference` at ``step_counts * control_dt``); when a world's chunk runs out, the
+        chunks of all worlds past half of theirs are computed anew in one batch, so that worlds
+        share their recomputations.
+        """
+        row = self.step_counts - self._chunk_first
+        if bool((row >= self.chunk_steps).any()):
+            due = (row >= self.chunk_steps // 2).nonzero().squeeze(1)
+            ahead = torch.arange(self.chunk_steps, device=self.device)
+            first = self.step_counts[due]
+            times = (first.unsqueeze(1) + ahead).to(torch.float64) * self.control_dt
+            self._chunk_qpos[due], self._chunk_qvel[due] = self.reference(due, times)
+            self._chunk_first[due] = first
+            row = self.step_counts - self._chunk_first
+        return self._chunk_qpos[self._all_worlds, row], self._chunk_qvel[self._all_worlds, row]
 
     def anchored_reference(self, ref_qpos: torch.Tensor) -> torch.Tensor:
         """Return a copy of every world's reference qpos ``(n_worlds, nq)`` whose root ``x, y`` follow
@@ -148,6 +170,8 @@ class WorldEpisodes:
         :param forward_axis: the root body's facing axis (the heading's).
         """
         due = (self.anchor_steps > 0) & (torch.remainder(self.step_counts, self.anchor_steps.clamp(min=1)) == 0)
+        if not bool(due.any()):
+            return
         root, ref = qpos[:, :7].to(torch.float64), ref_qpos[:, :7].to(torch.float64)
         turn = forward_yaw_torch(root[:, 3:7], forward_axis) - forward_yaw_torch(ref[:, 3:7], forward_axis)
         new = torch.stack([root[:, 0], root[:, 1], ref[:, 0], ref[:, 1], torch.cos(turn), torch.sin(turn)], dim=1)
