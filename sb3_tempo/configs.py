@@ -136,12 +136,18 @@ class TempoConfig:
     :param task_weight: weight of the environment's own reward.
     :param style_weight: weight (scale) of the style reward.
     :param grad_penalty: gradient penalty on reference samples (0 = off, as in the paper).
+    :param grad_penalty_every: compute the gradient penalty on every k-th update only, weighted
+        by k (lazy regularisation: the same penalty on average at about 1/k of its cost).
     :param logit_reg: logit regularisation of the output layers (0 = off).
     :param weight_decay: discriminator weight decay (0 = off).
     :param score_dtype: precision of the batched rollout scoring (:data:`SCORE_DTYPES`):
         ``"auto"`` (bfloat16 where the scoring device multiplies it in hardware, else
-        float32), ``"float32"`` (bit-reproducible) or ``"bfloat16"``. Training and per-step
-        scoring always run in float32.
+        float32), ``"float32"`` (bit-reproducible) or ``"bfloat16"``. Per-step scoring always
+        runs in float32.
+    :param disc_train_dtype: precision of the discriminator's updates (:data:`SCORE_DTYPES`):
+        ``"float32"``, ``"bfloat16"`` (``torch.autocast``: matrix products in bfloat16, weights,
+        optimiser and normalisers in float32) or ``"auto"`` (bfloat16 where the device
+        multiplies it in hardware).
     """
 
     name: str = "custom"
@@ -157,9 +163,11 @@ class TempoConfig:
     task_weight: float = 0.0
     style_weight: float = 1.0
     grad_penalty: float = 0.0
+    grad_penalty_every: int = 1
     logit_reg: float = 0.0
     weight_decay: float = 0.0
     score_dtype: str = "auto"
+    disc_train_dtype: str = "float32"
     weighting: str = "fixed"
     weight_temperature: float = 0.25
     weight_floor: float = 0.05
@@ -177,6 +185,7 @@ class TempoConfig:
             ("objective", OBJECTIVES),
             ("reward_transform", REWARD_TRANSFORMS),
             ("score_dtype", SCORE_DTYPES),
+            ("disc_train_dtype", SCORE_DTYPES),
             ("weighting", LEVEL_WEIGHTINGS),
         ):
             if getattr(self, field) not in allowed:
@@ -198,7 +207,7 @@ class TempoConfig:
                 raise ValueError(f"{self.name}: {field}: expected a finite number >= 0, got {value!r}")
         if not 0 <= self.weight_momentum < 1:
             raise ValueError(f"{self.name}: weight_momentum: expected a value in [0, 1), got {self.weight_momentum!r}")
-        for field in ("disc_batch_size", "replay_capacity"):
+        for field in ("disc_batch_size", "replay_capacity", "grad_penalty_every"):
             if int(getattr(self, field)) != getattr(self, field) or getattr(self, field) < 1:
                 raise ValueError(f"{self.name}: {field}: expected a positive int, got {getattr(self, field)!r}")
         for field in ("disc_updates", "warm_start"):

@@ -203,6 +203,10 @@ PRACTICAL = Recipe(
         ("weight_decay", 1e-4),
         ("reward_transform", "neg_log"),
         ("task_weight", 1.0),
+        # a cheaper update with the same samples: matrix products in bfloat16 where the CPU has
+        # them, the penalty on every 4th update weighted by 4 (benchmarks/results/speed/disc_update.json)
+        ("disc_train_dtype", "auto"),
+        ("grad_penalty_every", 4),
     ),
     # the env's own reward as the task term: 0.2 per step standing, no velocity term; action 0
     # holds the clips' mean pose instead of the servos' mid-range crouch (FINDINGS.md section 10)

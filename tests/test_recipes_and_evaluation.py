@@ -41,6 +41,7 @@ def test_practical_recipe_sets_the_discriminator_fields_on_any_config():
     assert set(RECIPES) == {"paper", "practical"}
     assert practical.to_dict()["tempo"] == {
         "grad_penalty": 5.0, "logit_reg": 0.05, "weight_decay": 1e-4, "reward_transform": "neg_log", "task_weight": 1.0,
+        "disc_train_dtype": "auto", "grad_penalty_every": 4,
     }  # fmt: skip
     # the task term: the env's own reward with the velocity term off, 0.2 per step standing
     env = CMUHumanoidEnv(motion="walk", **practical.env_kwargs)

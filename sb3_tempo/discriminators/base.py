@@ -74,8 +74,10 @@ class Discriminator(nn.Module, abc.ABC):
         policy_states: np.ndarray | torch.Tensor,
         ref_clips: ClipIndices = None,
         policy_clips: ClipIndices = None,
+        penalty_scale: float = 1.0,
     ) -> tuple[torch.Tensor, dict[str, float]]:
-        """The training loss (reference -> real, policy -> fake) and its statistics as floats."""
+        """The training loss (reference -> real, policy -> fake) and its statistics as floats;
+        ``penalty_scale`` multiplies the gradient penalty's weight (0: leave it out)."""
 
     @abc.abstractmethod
     def update_normalizers(self, states: np.ndarray | torch.Tensor, clip_indices: ClipIndices = None) -> None:

@@ -6,6 +6,8 @@ A mixin: it reads the host's heads, nets, normalisers, level weights and objecti
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import torch
 
@@ -37,6 +39,7 @@ class AdversarialTraining:
         ref_clips: ClipIndices = None,
         policy_clips: ClipIndices = None,
         update_weights: bool | None = None,
+        penalty_scale: float = 1.0,
     ) -> tuple[torch.Tensor, dict[str, float]]:
         """Return the discriminator loss and statistics for one batch of each kind.
 
@@ -48,6 +51,8 @@ class AdversarialTraining:
         :param ref_clips: clip of each reference window; :param policy_clips: of each policy window.
         :param update_weights: feed the batch's separations to ``"separation"`` weights; default:
             when training (train mode and gradients enabled).
+        :param penalty_scale: multiplies the gradient penalty's weight; 0 leaves the penalty out
+            (lazy regularisation passes ``k`` on every k-th update and 0 between).
         :return: the scalar loss and floats: ``disc_loss``, ``bce`` (or ``lsq``), ``d_ref``,
             ``d_policy``, ``d_<name>_ref``, ``d_<name>_policy``, ``weight_<name>``, ``accuracy``,
             ``grad_penalty`` / ``logit_reg`` / ``weight_decay`` when enabled, and
@@ -64,10 +69,13 @@ class AdversarialTraining:
         # One pass over reference and policy together: half the matrix calls of two passes.
         inputs = head_inputs(self.heads, self.normalizers, self._window_source(torch.cat([ref, pol])), clips)
         # The penalty needs gradients; under torch.no_grad (statistics only) it is left out.
-        penalise = self.grad_penalty > 0 and torch.is_grad_enabled()
+        if not (math.isfinite(penalty_scale) and penalty_scale >= 0):
+            raise ValueError(f"penalty_scale: expected a finite number >= 0, got {penalty_scale!r}")
+        penalise = self.grad_penalty > 0 and penalty_scale > 0 and torch.is_grad_enabled()
         if penalise:
             inputs = [(head, rows, value.detach().requires_grad_(True)) for head, rows, value in inputs]
-        head_logits = [(head, rows, self.nets[head.name](value)) for head, rows, value in inputs]
+        # float32 logits: under bfloat16 autocast the nets' products run in bfloat16, the loss not
+        head_logits = [(head, rows, self.nets[head.name](value).float()) for head, rows, value in inputs]
         logits = assemble_levels(self.level_names, batch, head_logits)
         ref_logits = {name: value[:n_ref] for name, value in logits.items()}
         pol_logits = {name: value[n_ref:] for name, value in logits.items()}
@@ -77,7 +85,7 @@ class AdversarialTraining:
         stats: dict[str, float] = {}
         if penalise:
             penalty = self._gradient_penalty(inputs, head_logits, n_ref)
-            total = total + self.grad_penalty * penalty
+            total = total + self.grad_penalty * penalty_scale * penalty
             stats["grad_penalty"] = float(penalty.detach())
         total = total + regularisation(self.nets.values(), self.logit_reg, self.weight_decay, stats)
         with torch.no_grad():

@@ -9,6 +9,7 @@ episode, so discriminators routed by clip and unrouted ones are trained alike.
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import threading
 from typing import Any
@@ -17,7 +18,7 @@ import numpy as np
 import torch
 
 from sb3_tempo.configs import TempoConfig
-from sb3_tempo.discriminators import Discriminator
+from sb3_tempo.discriminators import Discriminator, resolve_score_dtype
 from sb3_tempo.motion import MotionLibrary
 from sb3_tempo.training.recorder import StepRecord
 from sb3_tempo.training.replay_buffer import PolicyReplayBuffer
@@ -119,22 +120,48 @@ class DiscriminatorTrainer:
         return [self.sample_batch(self.config.disc_batch_size) for _ in range(updates)]
 
     # ------------------------------------------------------------------ updates
-    def batch_loss(self, batch: Batch, update_normalizers: bool) -> tuple[torch.Tensor, dict[str, float]]:
-        """The discriminator's loss on one batch (after fitting its normalisers on it, if asked)."""
+    def batch_loss(
+        self, batch: Batch, update_normalizers: bool, penalty_scale: float = 1.0, train_dtype: str = "float32"
+    ) -> tuple[torch.Tensor, dict[str, float]]:
+        """The discriminator's loss on one batch (after fitting its normalisers on it, if asked).
+
+        :param penalty_scale: multiplies the gradient penalty's weight (0: left out).
+        :param train_dtype: ``"float32"`` or ``"bfloat16"`` (the loss under ``torch.autocast``;
+            the normalisers are fitted in float32 either way).
+        """
         ref, policy, ref_clips, policy_clips = batch
         if update_normalizers:
             self.discriminator.update_normalizers(torch.cat([ref, policy]), np.concatenate([ref_clips, policy_clips]))
-        return self.discriminator.loss(ref, policy, ref_clips, policy_clips)
+        precision = (
+            torch.autocast(self.device.type, dtype=torch.bfloat16) if train_dtype == "bfloat16" else contextlib.nullcontext()
+        )
+        with precision:
+            return self.discriminator.loss(ref, policy, ref_clips, policy_clips, penalty_scale=penalty_scale)
+
+    @property
+    def train_dtype(self) -> str:
+        """The precision the updates run in here: ``"float32"`` or ``"bfloat16"`` (the config's
+        ``disc_train_dtype`` resolved on this device)."""
+        return resolve_score_dtype(self.config.disc_train_dtype, self.device)
+
+    def penalty_scale(self, update_index: int) -> float:
+        """Weight multiplier of the gradient penalty on update ``update_index`` (counted over the
+        whole run): ``k`` on every k-th update (``config.grad_penalty_every``), else 0."""
+        every = self.config.grad_penalty_every
+        return float(every) if update_index % every == 0 else 0.0
 
     def run_updates(self, batches: list[Batch]) -> dict[str, float]:
         """Normaliser update + one Adam step per batch; return the mean of each statistic over
-        the batches that report it (a clip's ``clip_<i>_d_*`` only where the batch holds that clip)."""
+        the batches that report it (a clip's ``clip_<i>_d_*`` only where the batch holds that
+        clip, ``grad_penalty`` only where it was computed)."""
         totals: dict[str, float] = {}
         counts: dict[str, int] = {}
+        train_dtype, first = self.train_dtype, self.updates_done
         self.discriminator.train()
         try:
-            for batch in batches:
-                loss, stats = self.batch_loss(batch, update_normalizers=True)
+            for index, batch in enumerate(batches):
+                scale = self.penalty_scale(first + index)
+                loss, stats = self.batch_loss(batch, update_normalizers=True, penalty_scale=scale, train_dtype=train_dtype)
                 self.optimizer.zero_grad(set_to_none=True)
                 loss.backward()
                 self.optimizer.step()

@@ -13,8 +13,8 @@ from sb3_tempo.motion import MotionLibrary
 from sb3_tempo.training import DiscriminatorTrainer, StepRecord
 
 
-def make_trainer(seed: int = 0, updates: int = 3, n_envs: int = 2) -> DiscriminatorTrainer:
-    config = small("run1", warm_start=30)
+def make_trainer(seed: int = 0, updates: int = 3, n_envs: int = 2, **config_changes) -> DiscriminatorTrainer:
+    config = small("run1", warm_start=30, **config_changes)
     clip = reference_clip("run")
     torch.manual_seed(seed)
     discriminator = build_discriminator(config, [clip], 30.0)
@@ -85,3 +85,59 @@ def test_state_dict_round_trip_continues_the_same_draws():
     assert twin.updates_done == 3 and len(twin.replay) == len(trainer.replay)
     assert twin.train()["disc_loss"] == pytest.approx(trainer.train()["disc_loss"], rel=1e-6)
     assert "replay_buffer" not in trainer.state_dict()
+
+
+def test_lazy_gradient_penalty_weighs_every_kth_update_by_k():
+    trainer = make_trainer(updates=3, grad_penalty=5.0, grad_penalty_every=2)
+    fill([trainer], 30)
+    scales = []
+    loss = trainer.discriminator.loss
+
+    def spy(*args, penalty_scale=1.0, **kwargs):
+        scales.append(penalty_scale)
+        return loss(*args, penalty_scale=penalty_scale, **kwargs)
+
+    trainer.discriminator.loss = spy
+    trainer.train()
+    stats = trainer.train()  # counted over the run: update 3 of 0..5 is the second of its pair
+    assert scales == [2.0, 0.0, 2.0, 0.0, 2.0, 0.0] and "grad_penalty" in stats
+
+
+def test_penalty_scale_multiplies_the_penalty_and_zero_leaves_it_out():
+    trainer = make_trainer(grad_penalty=5.0)
+    fill([trainer], 30)
+    ref, pol, _, _ = trainer.sample_batch(16)
+    losses, stats = {}, {}
+    for scale in (0.0, 1.0, 3.0):
+        total, stats[scale] = trainer.discriminator.loss(ref, pol, penalty_scale=scale)
+        losses[scale] = float(total.detach())
+    assert "grad_penalty" not in stats[0.0] and stats[1.0]["grad_penalty"] > 0
+    assert losses[3.0] - losses[0.0] == pytest.approx(3 * (losses[1.0] - losses[0.0]), rel=1e-4)
+    assert losses[1.0] - losses[0.0] == pytest.approx(5.0 * stats[1.0]["grad_penalty"], rel=1e-4)
+    with pytest.raises(ValueError, match="penalty_scale"):
+        trainer.discriminator.loss(ref, pol, penalty_scale=-1.0)
+    with pytest.raises(ValueError, match="grad_penalty_every"):
+        small("run1", grad_penalty_every=0)
+
+
+def test_bfloat16_updates_keep_float32_weights_and_learn_alike():
+    results = {}
+    for dtype in ("float32", "bfloat16"):
+        trainer = make_trainer(updates=20, disc_train_dtype=dtype, grad_penalty=1.0)
+        fill([trainer], 30)
+        stats = trainer.train()
+        assert trainer.train_dtype == dtype and np.isfinite(stats["disc_loss"])
+        assert all(p.dtype == torch.float32 for p in trainer.discriminator.parameters())
+        results[dtype] = (stats, [p.detach().clone() for p in trainer.discriminator.parameters()])
+    (stats32, weights32), (stats16, weights16) = results["float32"], results["bfloat16"]
+    assert any(not torch.equal(a, b) for a, b in zip(weights32, weights16))  # autocast did run in bfloat16
+    assert stats16["d_ref"] - stats16["d_policy"] == pytest.approx(stats32["d_ref"] - stats32["d_policy"], abs=0.1)
+    with pytest.raises(ValueError, match="disc_train_dtype"):
+        small("run1", disc_train_dtype="float16")
+
+
+def test_auto_train_dtype_follows_the_hardware():
+    from sb3_tempo.discriminators import has_native_bfloat16
+
+    trainer = make_trainer(disc_train_dtype="auto")
+    assert trainer.train_dtype == ("bfloat16" if has_native_bfloat16("cpu") else "float32")
