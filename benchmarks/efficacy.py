@@ -139,9 +139,10 @@ def run_one(config_name: str, seed: int, args: argparse.Namespace, out: Path, li
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
-    from sb3_tempo import TempoCallback, TempoPPO, TempoRewardWrapper
+    from sb3_tempo import TempoCallback, TempoPPO
     from sb3_tempo.envs import CMUHumanoidEnv
     from sb3_tempo.evaluation import evaluate_policy
+    from sb3_tempo.recipe_env import make_recipe_vec_env
     from sb3_tempo.recipes import get_recipe
     from sb3_tempo.training.checkpoint import TempoCheckpointCallback, latest_checkpoint, resume_training
 
@@ -157,24 +158,25 @@ def run_one(config_name: str, seed: int, args: argparse.Namespace, out: Path, li
     sac = args.algo == "sac"
     n_envs = args.n_envs or (1 if sac else recipe.ppo.n_envs)
     device = "cpu"
-    if args.env_backend == "warp":  # n_envs worlds in one MuJoCo Warp batch; policy and discriminator on its device
+    # the batched CPU env where the recipe names it (PPO; SAC and --quick step wrapped envs)
+    backend = args.env_backend or ("batched" if recipe.ppo.batched_env and not (sac or args.quick) else "cpu")
+    if backend == "warp":  # n_envs worlds in one MuJoCo Warp batch; policy and discriminator on its device
         from sb3_tempo.envs import CMUHumanoidWarpVecEnv, TempoWarpRecorder
 
         worlds = CMUHumanoidWarpVecEnv(n_envs=n_envs, device=args.device, seed=seed, infos="full" if tracking else "minimal", **env_kwargs)
         venv = tracking_vec_env(worlds) if tracking else TempoWarpRecorder(worlds, config)
         device = str(worlds.torch_device)
-    else:
-        wrapper = TrackingReward if tracking else TempoRewardWrapper
-        venv = make_vec_env(
-            CMUHumanoidEnv,
-            n_envs=n_envs,
-            seed=seed,
-            env_kwargs=env_kwargs,
-            wrapper_class=wrapper,
-            wrapper_kwargs=None if tracking else {"config": config},
-            vec_env_cls=DummyVecEnv if args.quick or sac else recipe.ppo.vec_env_class(n_envs),
-        )
-    if recipe.ppo.normalize_observations or tracking:
+    elif backend == "batched" and tracking:
+        from stable_baselines3.common.vec_env import VecMonitor
+
+        from sb3_tempo.envs import CMUHumanoidVecEnv
+
+        venv = tracking_vec_env(VecMonitor(CMUHumanoidVecEnv(n_envs=n_envs, seed=seed, infos="full", **env_kwargs)))
+    elif tracking:
+        venv = make_vec_env(CMUHumanoidEnv, n_envs=n_envs, seed=seed, env_kwargs=env_kwargs, wrapper_class=TrackingReward, vec_env_cls=DummyVecEnv)
+    else:  # the recipe's training env, as sb3-tempo train builds it (VecNormalize included)
+        venv = make_recipe_vec_env(recipe, args.motion, config, n_envs=n_envs, seed=seed, batched=backend == "batched")
+    if tracking or (backend == "warp" and recipe.ppo.normalize_observations):
         venv = VecNormalize(venv, norm_obs=True, norm_reward=tracking)
     if sac:
         from stable_baselines3 import SAC
@@ -212,7 +214,7 @@ def run_one(config_name: str, seed: int, args: argparse.Namespace, out: Path, li
         "n_envs": n_envs,
         "algo": args.algo,
         "sac": sac_settings,
-        "env_backend": args.env_backend,
+        "env_backend": backend,
         "device": device,
         "eval_seeds": seeds,
         "machine": machine_info(),
@@ -510,9 +512,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--eval-episodes", type=int, default=10, help="evaluation episodes, fixed seeds (default: %(default)s)")
     parser.add_argument("--motion", default="walk", help="walk, jog, run or a clip path (default: %(default)s)")
     parser.add_argument("--n-envs", type=int, default=None, help="parallel envs (default: the recipe's)")
-    parser.add_argument("--env-backend", choices=("cpu", "warp"), default="cpu",
-                        help="cpu: CMUHumanoidEnv in SB3 VecEnvs; warp: CMUHumanoidWarpVecEnv, --n-envs worlds in one MuJoCo "
-                             "Warp batch (the gpu extra), PPO and the discriminator on its device (default: %(default)s)")  # fmt: skip
+    parser.add_argument("--env-backend", choices=("cpu", "batched", "warp"), default=None,
+                        help="cpu: CMUHumanoidEnv in SB3 VecEnvs; batched: one CMUHumanoidVecEnv (physics in threads); warp: "
+                             "CMUHumanoidWarpVecEnv, --n-envs worlds in one MuJoCo Warp batch (the gpu extra), PPO and the "
+                             "discriminator on its device (default: the recipe's, batched for practical PPO, else cpu)")  # fmt: skip
     parser.add_argument("--device", default=None, help="warp device for --env-backend warp: cuda:0, cpu (default: the GPU if there is one)")
     parser.add_argument("--n-steps", type=int, default=None, help="PPO rollout length per env (default: the recipe's)")
     parser.add_argument("--hidden", type=int, nargs="+", default=None, help="discriminator hidden sizes (default: the config's)")

@@ -3,7 +3,8 @@
 The CMU humanoid env (``gym.make``), wrapped with ``TempoRewardWrapper`` (the style reward
 replaces the env's reward), trained by ``TempoPPO`` with a recipe's PPO settings (``--recipe
 paper``, the default: ``sb3_tempo.recipes.PAPER``, actor lr 2e-4, critic lr 1e-3, batch 32,
-clip 0.2, n_steps 2048; ``--recipe practical``: batch 512, 8 envs, VecNormalize, ...) while
+clip 0.2, n_steps 2048; ``--recipe practical``: batch 512, 16 envs batched in one
+``CMUHumanoidVecEnv``, VecNormalize, ...) while
 ``TempoCallback`` trains the discriminator; then ``sb3_tempo.save_run`` writes the run folder
 (``model.zip``, ``tempo.pt``, ``vecnormalize.pkl`` when normalising, ``run.json``).
 
@@ -23,13 +24,13 @@ from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
-from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.monitor import Monitor
-from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNormalize
+from stable_baselines3.common.vec_env import SubprocVecEnv
 
 from sb3_tempo import PAPER_PPO, TempoCallback, TempoPPO, TempoRewardWrapper, save_run
 from sb3_tempo.configs import ALL_CONFIGS
 from sb3_tempo.envs import ENV_IDS
+from sb3_tempo.recipe_env import make_recipe_vec_env
 from sb3_tempo.recipes import RECIPES, get_recipe
 
 
@@ -47,9 +48,9 @@ def parse_args(argv: list[str] | None = None, config: str | None = None, descrip
     parser.add_argument("--recipe", choices=sorted(RECIPES), default="paper", help="PPO/discriminator preset (default: paper)")
     parser.add_argument("--steps", type=int, default=PAPER_PPO.total_timesteps, help="environment steps (the paper: 10,000)")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--n-envs", type=int, default=None, help="parallel envs, make_vec_env when > 1 (default: the recipe's, 1 paper / 8 practical)")
-    parser.add_argument("--subproc", action="store_true", help="one process per env (with --n-envs > 1; default: the recipe's choice)")
-    parser.add_argument("--n-steps", type=int, default=None, help="PPO rollout length per env (default: the recipe's, 2048 paper / 256 practical)")
+    parser.add_argument("--n-envs", type=int, default=None, help="parallel envs (default: the recipe's, 1 paper / 16 practical)")
+    parser.add_argument("--subproc", action="store_true", help="one process per wrapped env (with --n-envs > 1) instead of the recipe's VecEnv")
+    parser.add_argument("--n-steps", type=int, default=None, help="PPO rollout length per env (default: the recipe's, 2048 paper / 128 practical)")
     parser.add_argument("--logdir", default=None, help="TensorBoard folder (default: none)")
     parser.add_argument("--out", default=None, help="output folder (default: runs/CONFIG-MOTION-seedSEED)")
     parser.add_argument("--disc-hidden", type=int, nargs="+", default=None, help="discriminator hidden sizes (default: 1024 1024)")
@@ -87,13 +88,11 @@ def train(args: argparse.Namespace) -> Path:
         # Monitor inside the wrapper: rollout/ep_rew_mean shows the env's own reward, as with make_vec_env.
         env = TempoRewardWrapper(Monitor(gym.make(ENV_IDS[args.motion])), config)
     else:
-        vec_env_cls = SubprocVecEnv if args.subproc else DummyVecEnv
-        env = make_vec_env(
-            ENV_IDS[args.motion], n_envs=args.n_envs, seed=args.seed, vec_env_cls=vec_env_cls, env_kwargs=dict(recipe.env_kwargs),
-            wrapper_class=TempoRewardWrapper, wrapper_kwargs=dict(config=config),
-        )  # fmt: skip
-    if recipe.ppo.normalize_observations:
-        env = VecNormalize(env, norm_obs=True, norm_reward=False)  # the callback reads raw states from info
+        if args.subproc:  # one process per wrapped env instead of the recipe's choice
+            recipe = recipe.replace(name=recipe.name, ppo={"batched_env": False, "subprocess_envs": True})
+        # the recipe's VecEnv: the practical recipe's batched CMUHumanoidVecEnv (Tempo-Match recorded
+        # in batch), else make_vec_env of TempoRewardWrapper-wrapped envs; VecNormalize if it normalises
+        env = make_recipe_vec_env(recipe, args.motion, config, n_envs=args.n_envs, seed=args.seed)
     ppo_kwargs = recipe.ppo_kwargs()
     ppo_kwargs["n_steps"] = args.n_steps
     # verbose=1: SB3's table after each rollout, with tempo/ep_style_reward_mean beside rollout/ep_rew_mean

@@ -98,7 +98,7 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument(
         "--recipe", default="paper", type=str.lower, choices=("paper", "practical"),
         help="paper: the paper's PPO settings (batch 32, n-steps 2048, 1 env); practical: what teaches the humanoid "
-        "to move (batch 512, n-steps 256, 8 envs in one process, VecNormalize, reward -log(1 - D), gradient penalty 5, "
+        "to move (batch 512, n-steps 128, 16 envs batched in one process, VecNormalize, reward -log(1 - D), gradient penalty 5, "
         "actions centred on the clip's mean pose)",
     )  # fmt: skip
     train.add_argument("--steps", type=int, default=10_000, help="environment steps (the paper's 10,000); rounded up to whole rollouts")

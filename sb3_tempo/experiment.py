@@ -91,8 +91,8 @@ class TrainingJob:
     :param recipe: ``None`` (the paper's settings, as the study runs them) or a recipe name of
         :data:`sb3_tempo.recipes.RECIPES`: its PPO, discriminator, env and normalisation
         settings, with ``n_steps``/``n_epochs``/``batch_size`` from this job (see :meth:`for_recipe`).
-    :param n_envs: parallel envs, vectorised as the recipe says (:meth:`PPOSettings.vec_env_class
-        <sb3_tempo.recipes.PPOSettings.vec_env_class>`); ``None``: the recipe's, else 1.
+    :param n_envs: parallel envs, vectorised as the recipe says
+        (:func:`~sb3_tempo.recipe_env.make_recipe_vec_env`); ``None``: the recipe's, else 1.
     """
 
     config: str
@@ -299,9 +299,10 @@ def build_job(
 
     Without a recipe (and one env) the env is ``gym.make(ENV_IDS[motion])`` wrapped with
     :class:`TempoRewardWrapper`; PPO has the paper's settings (clip 0.2, actor lr 2e-4, critic
-    lr 1e-3, batch 32) and SB3's default policy network. With a recipe or several envs:
-    ``make_vec_env`` of wrapped envs with the recipe's env options, ``VecNormalize`` if the
-    recipe normalises observations, and the recipe's PPO settings.
+    lr 1e-3, batch 32) and SB3's default policy network. With a recipe or several envs: the
+    recipe's vectorised env (:func:`~sb3_tempo.recipe_env.make_recipe_vec_env`: the batched
+    env for the practical recipe, wrapped envs in SB3's VecEnv for the paper's) and the
+    recipe's PPO settings.
 
     :param job: the job.
     :param tensorboard_log: TensorBoard folder, or ``None``.
@@ -349,26 +350,16 @@ def _devices(device: str | None) -> tuple[dict[str, str], dict[str, str]]:
 
 
 def _build_recipe_job(job: TrainingJob, tensorboard_log: str | None, device: str | None, verbose: int) -> tuple[Any, RecordingTempoCallback]:
-    """:func:`build_job` with a recipe: vectorised envs, the recipe's settings."""
-    from stable_baselines3.common.env_util import make_vec_env
-    from stable_baselines3.common.vec_env import VecNormalize
-
+    """:func:`build_job` with a recipe: its vectorised env (:func:`~sb3_tempo.recipe_env.make_recipe_vec_env`), its settings."""
     from sb3_tempo.ppo import TempoPPO
+    from sb3_tempo.recipe_env import make_recipe_vec_env
     from sb3_tempo.recipes import get_recipe
-    from sb3_tempo.wrapper import TempoRewardWrapper
 
     recipe = get_recipe(job.recipe or "paper")
     config = recipe.tempo_config(job.config)
     changes = {key: value for key, value in (("hidden_sizes", job.disc_hidden), ("warm_start", job.warm_start), ("score_dtype", job.score_dtype)) if value is not None}
     config = config.replace(**changes) if changes else config
-    n_envs = job.n_envs or recipe.ppo.n_envs
-    env = make_vec_env(
-        ENV_IDS[job.motion], n_envs=n_envs, seed=job.seed, env_kwargs=dict(recipe.env_kwargs),
-        vec_env_cls=recipe.ppo.vec_env_class(n_envs),
-        wrapper_class=TempoRewardWrapper, wrapper_kwargs=dict(config=config),
-    )  # fmt: skip
-    if recipe.ppo.normalize_observations:
-        env = VecNormalize(env, norm_obs=True, norm_reward=False)
+    env = make_recipe_vec_env(recipe, job.motion, config, n_envs=job.n_envs or recipe.ppo.n_envs, seed=job.seed)
     ppo_kwargs = recipe.ppo_kwargs()
     ppo_kwargs.update(n_steps=job.n_steps, n_epochs=job.n_epochs, batch_size=job.batch_size)
     model = TempoPPO("MlpPolicy", env, seed=job.seed, tensorboard_log=tensorboard_log, verbose=verbose, **_devices(device)[0], **ppo_kwargs)

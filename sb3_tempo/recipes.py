@@ -40,6 +40,9 @@ class PPOSettings:
         ``SubprocVecEnv``); ``False`` steps them all in the training process (``DummyVecEnv``),
         which is faster where the cores are few and the policy's forward pass is shared by many envs.
     :param normalize_observations: wrap the envs in ``VecNormalize(norm_obs=True, norm_reward=False)``.
+    :param batched_env: train on one :class:`~sb3_tempo.envs.CMUHumanoidVecEnv` (all envs' physics
+        in threads, Tempo-Match recorded and scored in batch) instead of SB3's VecEnv of
+        :class:`~sb3_tempo.envs.CMUHumanoidEnv` (see :func:`sb3_tempo.recipe_env.make_recipe_vec_env`).
     """
 
     n_steps: int = 2048
@@ -56,6 +59,7 @@ class PPOSettings:
     n_envs: int = 1
     subprocess_envs: bool = True
     normalize_observations: bool = False
+    batched_env: bool = False
 
     def __post_init__(self) -> None:
         for field in ("n_steps", "batch_size", "n_epochs", "n_envs"):
@@ -67,8 +71,9 @@ class PPOSettings:
         for field in ("gamma", "gae_lambda"):
             if not 0 < getattr(self, field) <= 1:
                 raise ValueError(f"PPOSettings: {field}: expected a value in (0, 1], got {getattr(self, field)!r}")
-        if not isinstance(self.subprocess_envs, bool):
-            raise ValueError(f"PPOSettings: subprocess_envs: expected True or False, got {self.subprocess_envs!r}")
+        for field in ("subprocess_envs", "normalize_observations", "batched_env"):
+            if not isinstance(getattr(self, field), bool):
+                raise ValueError(f"PPOSettings: {field}: expected True or False, got {getattr(self, field)!r}")
         object.__setattr__(self, "net_arch", tuple(int(h) for h in self.net_arch))
 
     def vec_env_class(self, n_envs: int | None = None) -> type:
@@ -178,13 +183,13 @@ PAPER = Recipe(
 PRACTICAL = Recipe(
     name="practical",
     description=(
-        "ordinary PPO settings (8 envs in one process, rollouts of 8 x 256 steps, batch 512, 5 epochs, lr 3e-4, gamma 0.99, action std 0.37, "
+        "ordinary PPO settings (16 envs batched in one process, rollouts of 16 x 128 steps, batch 512, 5 epochs, lr 3e-4, gamma 0.99, action std 0.37, "
         "observation normalisation) with AMP's discriminator regularisation (gradient penalty 5, logit "
         "regularisation 0.05, weight decay 1e-4), the reward -log(max(1 - D, 1e-4)), a task reward "
         "of 0.2 per step for staying up, and actions centred on the clip's mean pose"
     ),
     ppo=PPOSettings(
-        n_steps=256,
+        n_steps=128,
         batch_size=512,
         n_epochs=5,
         actor_lr=3e-4,
@@ -193,9 +198,10 @@ PRACTICAL = Recipe(
         gae_lambda=0.95,
         net_arch=(512, 256),
         log_std_init=-1.0,
-        n_envs=8,
-        subprocess_envs=False,  # on 2 cores 8 envs in-process train 2x faster than 2 SubprocVecEnv workers
+        n_envs=16,  # 16 x 128 = the 8 x 256 rollout it had; the batched env's per-step cost shared by twice the envs
+        subprocess_envs=False,  # on 2 cores envs in-process train 2x faster than 2 SubprocVecEnv workers
         normalize_observations=True,
+        batched_env=True,  # the envs' physics in threads, Tempo-Match in batch (benchmarks/recipe_speed.py)
     ),
     tempo=(
         ("grad_penalty", 5.0),

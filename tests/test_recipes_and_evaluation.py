@@ -57,7 +57,7 @@ def test_recipe_names_how_its_envs_are_vectorised():
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
     practical = get_recipe("practical")
-    assert (practical.ppo.n_envs, practical.ppo.n_steps, practical.ppo.subprocess_envs) == (8, 256, False)
+    assert (practical.ppo.n_envs, practical.ppo.n_steps, practical.ppo.subprocess_envs, practical.ppo.batched_env) == (16, 128, False, True)
     assert practical.ppo.vec_env_class() is DummyVecEnv  # all 8 in the training process
     assert practical.replace(ppo={"subprocess_envs": True}).ppo.vec_env_class() is SubprocVecEnv
     assert PPOSettings().vec_env_class(4) is SubprocVecEnv and PPOSettings().vec_env_class(1) is DummyVecEnv

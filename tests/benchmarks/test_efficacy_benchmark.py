@@ -121,3 +121,25 @@ def test_the_tracking_yardstick_on_the_warp_env_pays_the_pose_terms_and_nothing_
                 assert 0.0 < reward <= 1.0 and reward == pytest.approx(efficacy.tracking_reward(info), rel=1e-6)
     venv.close()
     assert falls >= 2
+
+
+def test_the_batched_backend_trains_tempo_match_and_the_yardstick(tmp_path, one_torch_thread):
+    efficacy = load_benchmark("efficacy")
+    assert efficacy.main(["--quick", "--configs", "tracking", "run4", "--env-backend", "batched", "--out", str(tmp_path)]) == 0
+    for name in ("tracking", "run4"):
+        run = json.loads((tmp_path / "runs" / f"{name}-seed0.json").read_text())
+        assert run["env_backend"] == "batched" and [row["step"] for row in run["curve"]] == [0, 1024, 2048]
+        assert 0 < run["curve"][-1]["train_episode_seconds"] < 10
+    assert json.loads((tmp_path / "runs" / "run4-seed0.json").read_text())["curve"][-1]["style_reward"] is not None
+
+
+def test_a_run_resumes_from_its_checkpoint_in_a_later_session(tmp_path, one_torch_thread):
+    efficacy = load_benchmark("efficacy")
+    common = ["--quick", "--configs", "run4", "--out", str(tmp_path / "out"), "--checkpoint-dir", str(tmp_path / "ck"), "--checkpoint-every", "512"]
+    assert efficacy.main([*common, "--steps", "1024"]) == 0
+    first = json.loads((tmp_path / "out" / "runs" / "run4-seed0.json").read_text())
+    assert [row["step"] for row in first["curve"]] == [0, 1024] and any((tmp_path / "ck" / "run4-seed0").iterdir())
+    assert efficacy.main([*common, "--steps", "2048"]) == 0
+    second = json.loads((tmp_path / "out" / "runs" / "run4-seed0.json").read_text())
+    assert [row["step"] for row in second["curve"]] == [0, 1024, 2048]  # the first session's rows kept, not retrained
+    assert second["curve"][1] == first["curve"][1]

@@ -89,5 +89,5 @@ def test_progress_bar_needs_tqdm_and_rich(train_script, capsys, monkeypatch):
 
 def test_recipe_flag_takes_the_recipes_settings(train_script):
     args = train_script.parse_args(["--recipe", "practical"])
-    assert (args.n_envs, args.n_steps, args.subproc) == (8, 256, False)  # 8 envs in the training process
+    assert (args.n_envs, args.n_steps, args.subproc) == (16, 128, False)  # 16 envs batched in the training process
     assert train_script.parse_args(["--recipe", "practical", "--n-steps", "64", "--n-envs", "1"]).n_steps == 64
