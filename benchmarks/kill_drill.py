@@ -47,7 +47,7 @@ def _log(folder: Path, **event: Any) -> None:
 def state_digest(model: Any, callback: Any) -> str:
     """Digest of everything a resume must restore: the policy and its optimiser, the step count,
     and the Tempo-Match state as its ``tempo.pt`` holds it."""
-    from sb3_tempo.training.checkpoint import CHECKPOINT_FORMAT, payload_checksum
+    from sb3_tempo.training.state_file import CHECKPOINT_FORMAT, payload_checksum
 
     tempo = {
         "format": CHECKPOINT_FORMAT,
@@ -132,7 +132,8 @@ def read_events(folder: Path) -> list[dict[str, Any]]:
 def inspect_folder(folder: Path) -> dict[str, Any]:
     """Empty files under final names, checkpoints that fail to load, the newest complete one."""
     from sb3_tempo.training import latest_checkpoint
-    from sb3_tempo.training.checkpoint import list_checkpoints, load_tempo_file
+    from sb3_tempo.training.checkpoint import list_checkpoints
+    from sb3_tempo.training.state_file import load_tempo_file
 
     empty = [p.name for p in folder.iterdir() if p.is_file() and not p.name.startswith(".") and p.stat().st_size == 0]
     damaged = []

@@ -39,7 +39,7 @@ def motion_from_tempo_file(model_path: str | os.PathLike) -> tuple[str, float] |
     tempo = Path(model_path).with_name("tempo.pt")
     if not tempo.is_file():
         return None
-    from sb3_tempo.callback import load_tempo_file
+    from sb3_tempo.training import load_tempo_file
 
     payload = load_tempo_file(tempo)
     return str(payload["motion_type"]), float(payload["control_dt"])

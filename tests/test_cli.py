@@ -9,7 +9,7 @@ import sys
 import pytest
 import torch
 
-from sb3_tempo.callback import load_tempo_file
+from sb3_tempo.training import load_tempo_file
 from sb3_tempo.cli import build_parser, main
 from sb3_tempo.configs import ALL_CONFIGS
 

@@ -1,4 +1,4 @@
-"""Import structure: every sb3_tempo module imports, none depends on the command line, old paths still work."""
+"""Import structure: every sb3_tempo module imports, none depends on the command line, no import cycles."""
 
 from __future__ import annotations
 
@@ -9,6 +9,7 @@ import pkgutil
 import subprocess
 import sys
 from pathlib import Path
+from typing import Callable
 
 import sb3_tempo
 
@@ -63,18 +64,53 @@ def test_importing_the_library_leaves_the_command_line_unloaded() -> None:
     assert result.returncode == 0, result.stderr[-2000:] or "sb3_tempo.cli was imported by a library module"
 
 
-def test_old_module_paths_re_export_the_moved_code() -> None:
-    from sb3_tempo import deepmimic, periodicity, retarget
-    from sb3_tempo.motion import deepmimic as moved_deepmimic
-    from sb3_tempo.motion import periodicity as moved_periodicity
-    from sb3_tempo.motion import retarget as moved_retarget
+def _import_graph(imported_by: Callable[[Path, str], set[str]]) -> dict[str, set[str]]:
+    """sb3_tempo module -> the sb3_tempo modules it imports (a lazy public name of the package as its module)."""
+    names = set(_module_names()) | {"sb3_tempo"}
+    lazy = {f"sb3_tempo.{name}": module for name, module in sb3_tempo._LAZY.items()}
+    graph = {}
+    for name in names:
+        imported = {lazy.get(target, target) for target in imported_by(Path(importlib.util.find_spec(name).origin), name)}
+        graph[name] = (imported & names) - {name}
+    return graph
 
-    assert deepmimic.load_motion_file is moved_deepmimic.load_motion_file
-    assert deepmimic.DeepMimicMotion is moved_deepmimic.DeepMimicMotion
-    assert periodicity.estimate_cycle is moved_periodicity.estimate_cycle
-    assert periodicity.auto_window is moved_periodicity.auto_window
-    for name in moved_retarget.__all__:
-        assert getattr(retarget, name) is getattr(moved_retarget, name), name
+
+def find_import_cycle(graph: dict[str, set[str]]) -> list[str] | None:
+    """One cycle of ``graph`` (``[a, b, ..., a]``), or ``None``."""
+    visiting: list[str] = []
+    done: set[str] = set()
+
+    def walk(name: str) -> list[str] | None:
+        if name in done:
+            return None
+        if name in visiting:
+            return visiting[visiting.index(name) :] + [name]
+        visiting.append(name)
+        for imported in sorted(graph[name]):
+            cycle = walk(imported)
+            if cycle:
+                return cycle
+        visiting.pop()
+        done.add(name)
+        return None
+
+    for name in sorted(graph):
+        cycle = walk(name)
+        if cycle:
+            return cycle
+    return None
+
+
+def test_the_cycle_finder_finds_a_cycle() -> None:
+    assert find_import_cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": set()}) == ["a", "b", "c", "a"]
+    assert find_import_cycle({"a": {"b", "c"}, "b": {"c"}, "c": set()}) is None
+
+
+def test_no_import_cycle_function_level_imports_included() -> None:
+    """No two sb3_tempo modules depend on each other, however indirectly, through any import
+    statement: top-level, inside functions, or of a lazy public name (``from sb3_tempo import save_run``)."""
+    cycle = find_import_cycle(_import_graph(_imported_modules))
+    assert cycle is None, f"import cycle: {' -> '.join(cycle)}"
 
 
 def _top_level_imports(path: Path, module: str, known: set[str]) -> set[str]:

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from sb3_tempo.callback import TempoCallback
+from sb3_tempo.training import TempoCallback
 from sb3_tempo.cli import main
 from sb3_tempo.envs import CMUHumanoidEnv
 from sb3_tempo.ppo import TempoPPO

@@ -6,26 +6,19 @@
 * :class:`RolloutRecorder`, :class:`StepRecord` (:mod:`.recorder`): what each step leaves;
 * :class:`RolloutRelabeler`, :class:`StepRelabeler` (:mod:`.relabel`): the two reward paths;
 * :class:`TempoMetrics` (:mod:`.metrics`): the logged rows and the ``add_metric`` hook;
-* :mod:`.checkpoint`: ``tempo.pt`` files (checksummed, atomic), :class:`TempoCheckpointCallback`,
-  :func:`latest_checkpoint`, :func:`resume_training`;
+* :mod:`.state_file`: ``tempo.pt`` files (checksummed, atomic), :func:`load_tempo_file`,
+  :func:`load_discriminator`, :func:`export_inference_file`;
+* :mod:`.checkpoint`: :class:`TempoCheckpointCallback`, :func:`latest_checkpoint`, :func:`resume_training`;
 * :class:`PolicyReplayBuffer` (:mod:`.replay_buffer`).
 """
 
 from sb3_tempo.training.callback import TempoCallback
-from sb3_tempo.training.checkpoint import (
-    CHECKPOINT_FORMAT,
-    Checkpoint,
-    TempoCheckpointCallback,
-    export_inference_file,
-    latest_checkpoint,
-    load_discriminator,
-    load_tempo_file,
-    resume_training,
-)
+from sb3_tempo.training.checkpoint import Checkpoint, TempoCheckpointCallback, latest_checkpoint, resume_training
 from sb3_tempo.training.metrics import LOG_KEYS, TempoMetrics, level_log_keys
 from sb3_tempo.training.recorder import RolloutRecorder, StepRecord
 from sb3_tempo.training.relabel import RolloutRelabeler, StepRelabeler
 from sb3_tempo.training.replay_buffer import PolicyReplayBuffer
+from sb3_tempo.training.state_file import CHECKPOINT_FORMAT, export_inference_file, load_discriminator, load_tempo_file
 from sb3_tempo.training.trainer import DiscriminatorTrainer
 
 __all__ = [

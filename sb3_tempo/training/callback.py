@@ -26,8 +26,9 @@ from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_tempo.configs import TempoConfig
 from sb3_tempo.discriminators import resolve_score_dtype
+from sb3_tempo.model_io import record_training_setup
 from sb3_tempo.motion import MotionClip
-from sb3_tempo.training.checkpoint import load_training_state, save_inference_state, save_training_state
+from sb3_tempo.training.state_file import load_training_state, save_inference_state, save_training_state
 from sb3_tempo.training.device_rollout import DeviceRolloutRecorder, choose_rollout_recorder
 from sb3_tempo.training.metrics import MetricFn, TempoMetrics
 from sb3_tempo.training.recorder import RolloutRecorder, StepRecord
@@ -151,8 +152,6 @@ class TempoCallback(BaseCallback):
             self.model, self.recorder, self.discriminator, self.config, self.score_dtype, self.batched_requested
         )
         self.batched = self.relabeler.background_safe  # the rollout is relabelled at its end
-        from sb3_tempo.runs import record_training_setup
-
         record_training_setup(self.model, self.config, self.motion_type)  # model.save() keeps it (render/evaluate read it)
         if self.batched and self.verbose >= 1:
             print(f"TempoCallback: batched rollout scoring in {self.score_dtype} (score_dtype={self.config.score_dtype!r})")

@@ -14,7 +14,7 @@ from sb3_tempo.configs import TempoConfig
 from sb3_tempo.envs import CMUHumanoidEnv
 from sb3_tempo.ppo import TempoPPO
 from sb3_tempo.training import CHECKPOINT_FORMAT, TempoCallback, TempoCheckpointCallback, load_discriminator, load_tempo_file
-from sb3_tempo.training.checkpoint import UncheckedStateFileWarning
+from sb3_tempo.training.state_file import UncheckedStateFileWarning
 from sb3_tempo.wrapper import TempoRewardWrapper
 
 DATA = Path(__file__).resolve().parent / "data"

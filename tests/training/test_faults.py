@@ -20,7 +20,8 @@ from sb3_tempo.envs import CMUHumanoidEnv
 from sb3_tempo.io import atomic_write
 from sb3_tempo.motion import MotionClip
 from sb3_tempo.training import CHECKPOINT_FORMAT, TempoCallback, TempoCheckpointCallback, latest_checkpoint, load_discriminator, load_tempo_file, resume_training
-from sb3_tempo.training.checkpoint import UncheckedStateFileWarning, list_checkpoints, payload_checksum
+from sb3_tempo.training.checkpoint import list_checkpoints
+from sb3_tempo.training.state_file import UncheckedStateFileWarning, payload_checksum
 from sb3_tempo.wrapper import TempoRewardWrapper
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")

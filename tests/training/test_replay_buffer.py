@@ -220,11 +220,9 @@ def test_state_dict_round_trip():
         other.load_state_dict(state)
 
 
-def test_the_old_import_path_and_the_characters_state_size():
+def test_the_characters_state_size():
     from sb3_tempo.character import CMU_HUMANOID
-    from sb3_tempo.replay_buffer import PolicyReplayBuffer as old_path
 
-    assert old_path is PolicyReplayBuffer
     buffer = PolicyReplayBuffer(capacity=10, max_window=2, state_size=CMU_HUMANOID.state_size)
     with pytest.raises(ValueError, match=f"\\(k >= 1, {CMU_HUMANOID.state_size}\\)"):
         buffer.start_episode(0, np.zeros((2, 8)))

@@ -1,0 +1,108 @@
+"""The SB3 model of a run folder: the folder's file names, its manifest, the note a model carries
+on how it was trained, and the loader for TempoPPO, PPO and the other SB3 algorithms.
+
+The lowest layer of run folders: :mod:`sb3_tempo.training` (which writes the note) and
+:mod:`sb3_tempo.runs` (which saves and loads whole folders) both build on it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+MODEL_FILE = "model.zip"
+TEMPO_FILE = "tempo.pt"
+VECNORMALIZE_FILE = "vecnormalize.pkl"
+MANIFEST_FILE = "run.json"
+RUN_FORMAT = "sb3_tempo.run/1"
+#: The model attribute (saved in ``model.zip``) that :func:`record_training_setup` writes.
+TRAINING_SETUP_ATTRIBUTE = "sb3_tempo_training"
+
+
+def record_training_setup(model: Any, config: Any = None, motion_type: str | None = None) -> dict[str, Any]:
+    """Note on ``model`` (an attribute ``model.save`` keeps) whether its env normalises observations.
+
+    :class:`~sb3_tempo.training.TempoCallback` calls it when learning starts, so every model
+    trained with it (quick start, examples, rl-zoo3, ``sb3-tempo train``) carries the note.
+
+    :param model: the SB3 algorithm.
+    :param config: the run's :class:`~sb3_tempo.configs.TempoConfig` (its name is noted).
+    :param motion_type: the reference motion.
+    :return: the note.
+    """
+    normalizer = model.get_vec_normalize_env()
+    setup = {
+        "vecnormalize": bool(normalizer is not None and normalizer.norm_obs),
+        "config": getattr(config, "name", None),
+        "motion_type": motion_type,
+    }
+    setattr(model, TRAINING_SETUP_ATTRIBUTE, setup)
+    return setup
+
+
+def read_manifest(folder: str | os.PathLike) -> dict[str, Any]:
+    """The ``run.json`` of a run folder, or ``{}`` when there is none (a model saved by hand)."""
+    path = Path(folder) / MANIFEST_FILE
+    if not path.is_file():
+        return {}
+    try:
+        manifest = json.loads(path.read_text())
+    except ValueError as exc:
+        raise ValueError(f"{path}: not a run manifest ({exc})") from exc
+    if not isinstance(manifest, dict):
+        raise ValueError(f"{path}: not a run manifest (expected a JSON object)")
+    return manifest
+
+
+def model_path_of(path: str | os.PathLike) -> Path:
+    """``path`` if it is a model file, else ``path/model.zip`` (a run folder); the file must exist."""
+    path = Path(path)
+    model_path = path / MODEL_FILE if path.is_dir() else path
+    if not model_path.is_file():
+        raise FileNotFoundError(f"--model: {model_path}: no such model file")
+    return model_path
+
+
+def load_model(model_path: str | os.PathLike, env: Any = None, device: str = "auto") -> Any:
+    """Load a ``TempoPPO`` zip, or a plain SB3 ``PPO`` zip (e.g. from rl-zoo3), or the SB3
+    algorithm (``SAC``, ...) that the ``run.json`` beside it names.
+
+    :param model_path: the ``.zip``.
+    :param env: the env to attach (for further training), or ``None``.
+    :param device: torch device.
+    """
+    import stable_baselines3
+    from stable_baselines3 import PPO
+
+    from sb3_tempo.ppo import TempoPPO
+
+    path = model_path_of(model_path)
+    algorithm = read_manifest(path.parent).get("algorithm")
+    if algorithm not in (None, "TempoPPO", "PPO"):
+        algorithm_class = getattr(stable_baselines3, str(algorithm), None)
+        if not (isinstance(algorithm_class, type) and hasattr(algorithm_class, "load")):
+            raise ValueError(f"--model: {path.parent / MANIFEST_FILE}: algorithm {algorithm!r} is not one of stable_baselines3's")
+        return algorithm_class.load(path, env=env, device=device)
+    try:
+        return TempoPPO.load(path, env=env, device=device)
+    except Exception as tempo_error:  # a plain PPO zip has one optimizer param group
+        try:
+            return PPO.load(path, env=env, device=device)
+        except Exception:
+            raise ValueError(f"--model: {path}: not a TempoPPO/PPO model ({tempo_error})") from tempo_error
+
+
+__all__ = [
+    "MANIFEST_FILE",
+    "MODEL_FILE",
+    "RUN_FORMAT",
+    "TEMPO_FILE",
+    "TRAINING_SETUP_ATTRIBUTE",
+    "VECNORMALIZE_FILE",
+    "load_model",
+    "model_path_of",
+    "read_manifest",
+    "record_training_setup",
+]
