@@ -17,17 +17,17 @@ or down has no heading; ``atan2(0, 0) = 0`` then picks yaw 0, so the features st
 Layout of one frame's ``character.frame_feature_size`` features (127 for the CMU humanoid,
 ``character.frame_feature_slices``; :data:`FRAME_FEATURE_SLICES` is the CMU humanoid's):
 
-==================  =====  ======================================================================
-name                size   meaning (all vectors in the first frame's heading frame)
-==================  =====  ======================================================================
-``root_pos``        3      root ``x, y`` minus the first frame's root ``x, y``, then absolute ``z``
-``root_rot``        6      root orientation as AMP's tangent/normal: rotation-matrix columns 0, 2
-                           (``character.rotation_columns``)
-``joint_pos``       hinges hinge angles (rad), ``character.hinge_names`` order
-``root_lin_vel``    3      root linear velocity (m/s)
-``root_ang_vel``    3      root angular velocity (rad/s), converted body -> world -> heading frame
-``joint_vel``       hinges hinge velocities (rad/s)
-==================  =====  ======================================================================
+==================  ======  ======================================================================
+name                size    meaning (all vectors in the first frame's heading frame)
+==================  ======  ======================================================================
+``root_pos``        3       root ``x, y`` minus the first frame's root ``x, y``, then absolute ``z``
+``root_rot``        6       root orientation as AMP's tangent/normal: rotation-matrix columns 0, 2
+                            (``character.rotation_columns``)
+``joint_pos``       hinges  hinge angles (rad), ``character.hinge_names`` order
+``root_lin_vel``    3       root linear velocity (m/s)
+``root_ang_vel``    3       root angular velocity (rad/s), converted body -> world -> heading frame
+``joint_vel``       hinges  hinge velocities (rad/s)
+==================  ======  ======================================================================
 
 A window of ``w`` frames gives ``w * frame_feature_size`` features, frame after frame (frame 0 first). For
 ``w = 1`` this is the local frame feature ``m_t`` in its own heading frame (``x = y = 0``).
