@@ -66,12 +66,13 @@ def load_runs(folders: list[Path | str]) -> list[dict[str, Any]]:
     return sorted(runs.values(), key=lambda run: (not run["config"].startswith(YARDSTICK), run["config"], run["seed"]))
 
 
-#: ``benchmarks/efficacy_runs.py``'s curve fields and their ``efficacy.py`` names.
+#: The curve fields of issue 16's first runs (``benchmarks/efficacy_runs.py``, removed; its ``runs/`` folder is in
+#: the git history at commit 9409584) and their ``efficacy.py`` names.
 PROBE_FIELDS = {"ep_len_mean_s": "episode_seconds_mean", "ep_len_max_s": "episode_seconds_max", "reward_mean": "train_style_reward"}
 
 
 def from_probe_format(run: dict[str, Any]) -> dict[str, Any]:
-    """A run of ``benchmarks/efficacy_runs.py`` (``name``, ``setting``) in ``efficacy.py``'s form; others unchanged."""
+    """A run of the removed ``efficacy_runs.py`` (``name``, ``setting``) in ``efficacy.py``'s form; others unchanged."""
     if "config" in run or "setting" not in run:
         return run
     curve = [{PROBE_FIELDS.get(k, k): v for k, v in row.items()} for row in run["curve"]]

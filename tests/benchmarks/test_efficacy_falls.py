@@ -54,3 +54,23 @@ def test_a_folder_without_a_run_is_refused_in_one_line(tmp_path, capsys):
     assert falls.main([str(tmp_path / "nothing")]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("efficacy_falls.py: ") and "\n" not in err
+
+
+def test_probes_measure_how_long_the_untrained_humanoid_stays_up_under_each_servo_setting(tmp_path):
+    falls = load_benchmark("efficacy_falls")
+    out = tmp_path / "probes.json"
+    assert falls.main(["--probes", "--episodes", "1", "--motions", "walk", "--no-extra", "--out", str(out)]) == 0
+    result = json.loads(out.read_text())
+    assert [row["name"] for row in result["rows"]][:2] == ["kp x1", "kp x1, kd=kp*0.1"] and len(result["rows"]) == 8
+    for row in result["rows"]:
+        for policy in ("zero", "reference"):
+            assert 0.0 < row[policy]["mean_s"] < 10.0 and row[policy]["finite"] is not None
+    default = next(row for row in result["rows"] if row["name"] == "kp x1")
+    assert default["reference"]["joint_error_0.3s"] < 0.2  # replaying the clip's targets tracks its joints
+
+
+def test_probes_and_run_folders_are_exclusive(capsys):
+    falls = load_benchmark("efficacy_falls")
+    with pytest.raises(SystemExit) as exit_info:
+        falls.main([])
+    assert exit_info.value.code == 2 and "--probes" in capsys.readouterr().err
