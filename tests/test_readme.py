@@ -1,6 +1,8 @@
-"""The README's code runs as written: every ```python block, and the sb3-tempo / examples command
-lines of its bash blocks, each in a subprocess in one scratch folder, in README order, with the
-step counts and sizes made small; and its configuration reference lists every field."""
+"""The README's and the documentation's code runs as written: every ```python block, and the
+sb3-tempo / examples command lines of their bash blocks, each in a subprocess in one scratch
+folder, the README first and then the site's pages in their table-of-contents order (a reader
+who followed the README), with the step counts and sizes made small; and the configuration
+reference lists every field with the code's defaults."""
 
 from __future__ import annotations
 
@@ -17,8 +19,30 @@ import pytest
 
 from helpers import REPO_ROOT
 
+DOCS = REPO_ROOT / "docs"
 README = (REPO_ROOT / "README.md").read_text()
-BLOCKS = re.findall(r"^```(\w+)\n(.*?)^```", README, flags=re.S | re.M)
+
+
+def toctree_pages() -> list[Path]:
+    """The site's pages in the order of ``docs/index.md``'s toctrees (generated API pages left out)."""
+    index = (DOCS / "index.md").read_text()
+    pages = []
+    for tree in re.findall(r"^```\{toctree\}\n(.*?)^```", index, flags=re.S | re.M):
+        for line in tree.splitlines():
+            entry = line.strip()
+            if entry and not entry.startswith(":") and not entry.startswith("api/"):
+                pages.append(DOCS / f"{entry}.md")
+    return pages
+
+
+def code_blocks(text: str) -> list[tuple[str, str]]:
+    """The ```python / ```bash (any plain language) blocks of a Markdown text, in order."""
+    return re.findall(r"^```(\w+)\n(.*?)^```", text, flags=re.S | re.M)
+
+
+#: (where, language, code) of every block the tests run: the README's, then each page's.
+SOURCES = [("README.md", README)] + [(str(page.relative_to(REPO_ROOT)), page.read_text()) for page in toctree_pages()]
+BLOCKS = [(where, language, code) for where, text in SOURCES for language, code in code_blocks(text)]
 #: Command lines of the bash blocks that the test runs (the rest install, test, retarget a
 #: user's own file, run the study or need rl-zoo3).
 RUNNABLE = re.compile(r"^(?:MUJOCO_GL=\w+ )?(?:sb3-tempo (?:train|evaluate|render --model)|python examples/)")
@@ -28,6 +52,7 @@ def shrink_python(code: str) -> str:
     """The block with small step counts: short learn() calls, short rollouts, fewer envs and episodes."""
     code = re.sub(r"\.learn\(\d[\d_]*", ".learn(64", code)
     code = re.sub(r"n_steps=\d+", "n_steps=32", code)
+    code = re.sub(r"save_freq=\d+", "save_freq=32", code)
     code = re.sub(r'TempoPPO\("MlpPolicy", (\w+)(?![^)]*n_steps)', r'TempoPPO("MlpPolicy", \1, n_steps=64', code)
     code = code.replace("n_envs=4", "n_envs=2").replace("seeds=range(5)", "seeds=range(2)")
     return code
@@ -60,30 +85,32 @@ def run(argv: list[str], cwd: Path) -> subprocess.CompletedProcess:
 
 
 @pytest.mark.slow
-def test_every_readme_block_runs_as_written(tmp_path):
+def test_every_readme_and_guide_block_runs_as_written(tmp_path):
     ran = []
-    for index, (language, code) in enumerate(BLOCKS):
+    for index, (where, language, code) in enumerate(BLOCKS):
         if language == "python":
             script = tmp_path / f"block{index}.py"
             script.write_text(shrink_python(code))
             result = run([sys.executable, str(script)], tmp_path)
-            assert result.returncode == 0, f"README python block {index}:\n{code}\n--- stderr:\n{result.stderr[-3000:]}"
-            ran.append(f"python block {index}")
+            assert result.returncode == 0, f"{where} python block {index}:\n{code}\n--- stderr:\n{result.stderr[-3000:]}"
+            ran.append(f"python block {index} of {where}")
         elif language == "bash":
             for line in code.splitlines():
                 if not RUNNABLE.match(line.strip()) or "logs/" in line or "tensorboard" in line:
                     continue
                 argv = shrink_command(line)
                 result = run(argv, tmp_path)
-                assert result.returncode == 0, f"README line {line!r} as {argv}:\n{result.stdout[-2000:]}\n{result.stderr[-3000:]}"
+                assert result.returncode == 0, f"{where} line {line!r} as {argv}:\n{result.stdout[-2000:]}\n{result.stderr[-3000:]}"
                 ran.append(line)
-    assert sum(r.startswith("python") for r in ran) >= 5 and any("sb3-tempo evaluate" in r for r in ran), ran
+    assert sum(r.startswith("python") for r in ran) >= 8 and any("sb3-tempo evaluate" in r for r in ran), ran
+    assert {where for where, _, _ in BLOCKS} >= {"README.md", "docs/guides/drop-in.md", "docs/guides/checkpoints.md"}
     assert (tmp_path / "runs" / "quickstart" / "tempo.pt").is_file() and (tmp_path / "runs" / "walk4" / "vecnormalize.pkl").is_file()
     assert (tmp_path / "run4.gif").is_file() and (tmp_path / "runs" / "run4-run-seed0" / "run.json").is_file()
+    assert (tmp_path / "runs" / "walk-resumed" / "run.json").is_file() and (tmp_path / "runs" / "walk-batched" / "model.zip").is_file()
 
 
-def test_readme_blocks_are_complete_programs():
-    python_blocks = [code for language, code in BLOCKS if language == "python"]
+def test_readme_and_guide_blocks_are_complete_programs():
+    python_blocks = [code for _, language, code in BLOCKS if language == "python"]
     for code in python_blocks:
         assert "import" in code, code  # each block brings its own imports
         if "SubprocVecEnv(" in code or "vec_env_cls=SubprocVecEnv" in code:
@@ -92,9 +119,21 @@ def test_readme_blocks_are_complete_programs():
             assert "save_run(" in code, code  # a training snippet saves what evaluate/render need
 
 
+def test_every_page_with_code_is_in_the_table_of_contents():
+    listed = set(toctree_pages())
+    for page in DOCS.rglob("*.md"):
+        if "_build" not in page.parts and code_blocks(page.read_text()):
+            assert page in listed, f"{page.relative_to(REPO_ROOT)} has code blocks but is not in docs/index.md's toctree"
+
+
+def test_the_readme_is_a_front_page():
+    assert len(README.splitlines()) <= 200
+    for link in re.findall(r"\]\((docs/[^)#]+)", README):
+        assert (REPO_ROOT / link).is_file(), f"README links to a missing page: {link}"
+
+
 def reference_section() -> str:
-    start = README.index("## Configuration reference")
-    return README[start : README.index("\n## ", start + 10)]
+    return (DOCS / "reference" / "configuration.md").read_text()
 
 
 def test_configuration_reference_lists_every_field():

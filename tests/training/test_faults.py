@@ -321,6 +321,6 @@ def test_the_pose_errors_root_term_stays_meaningful_on_long_episodes():
 
 
 # ---------------------------------------------------------------------- 10: reproducibility notes
-def test_the_readme_says_results_depend_on_the_torch_thread_count():
-    readme = (REPO_ROOT / "README.md").read_text()
-    assert "torch.set_num_threads" in readme and "thread count" in readme
+def test_the_docs_say_results_depend_on_the_torch_thread_count():
+    performance = (REPO_ROOT / "docs" / "performance.md").read_text()
+    assert "torch.set_num_threads" in performance and "thread count" in performance
