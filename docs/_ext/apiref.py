@@ -146,6 +146,7 @@ def render_page(page: Page) -> str:
     """
     module = importlib.import_module(page.module)
     lines = [page.module, "=" * len(page.module), "", f".. automodule:: {page.module}", "   :no-members:", ""]
+    lines += [".. py:currentmodule:: None", ""]  # the directives below name their objects in full
     links = [e for e in page.entries if e.kind == "link"]
     if links:
         lines += ["Also exported here:", ""]
