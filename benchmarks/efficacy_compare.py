@@ -1,6 +1,6 @@
 """Compare learning curves at equal steps across ``benchmarks/efficacy.py`` result folders.
 
-    python benchmarks/efficacy_compare.py benchmarks/results/efficacy/v7-center-* --out /tmp/centred-compare
+    python benchmarks/efficacy_compare.py benchmarks/results/efficacy/v7-center-{run4,tracking}* --out /tmp/centred-compare
     python benchmarks/efficacy_compare.py FOLDER ... --every 50000 --key pose_error_1s
     python benchmarks/efficacy_compare.py base/ tracking/ "variant/=alive"   # variant's runs as "run4 (alive)"
 
