@@ -20,7 +20,8 @@ from sb3_tempo.envs import CMUHumanoidEnv
 from sb3_tempo.io import atomic_write
 from sb3_tempo.motion import MotionClip
 from sb3_tempo.training import CHECKPOINT_FORMAT, TempoCallback, TempoCheckpointCallback, latest_checkpoint, load_discriminator, load_tempo_file, resume_training
-from sb3_tempo.training.checkpoint import UncheckedStateFileWarning, list_checkpoints, payload_checksum
+from sb3_tempo.training.checkpoint import list_checkpoints
+from sb3_tempo.training.state_file import UncheckedStateFileWarning, payload_checksum
 from sb3_tempo.wrapper import TempoRewardWrapper
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
@@ -320,6 +321,6 @@ def test_the_pose_errors_root_term_stays_meaningful_on_long_episodes():
 
 
 # ---------------------------------------------------------------------- 10: reproducibility notes
-def test_the_readme_says_results_depend_on_the_torch_thread_count():
-    readme = (REPO_ROOT / "README.md").read_text()
-    assert "torch.set_num_threads" in readme and "thread count" in readme
+def test_the_docs_say_results_depend_on_the_torch_thread_count():
+    performance = (REPO_ROOT / "docs" / "performance.md").read_text()
+    assert "torch.set_num_threads" in performance and "thread count" in performance
