@@ -9,9 +9,9 @@ recipe's settings, on one env path, with one discriminator configuration (``bare
 env's own reward). The paths:
 
 - ``today``: the recipe as it was before the batched env and the cheaper discriminator update: a
-  user's ``DummyVecEnv`` of wrapped :class:`~sb3_tempo.envs.CMUHumanoidEnv`, the updates in
-  float32 with the gradient penalty on every update;
-- ``dummy``: the same VecEnv with the recipe's discriminator settings;
+  user's ``DummyVecEnv`` of 8 wrapped :class:`~sb3_tempo.envs.CMUHumanoidEnv` (rollouts of
+  8 x 256), the updates in float32 with the gradient penalty on every update;
+- ``dummy``: wrapped envs in a ``DummyVecEnv`` with the recipe's envs and discriminator settings;
 - ``batched``: :class:`~sb3_tempo.envs.CMUHumanoidVecEnv` (physics in threads, Tempo-Match in batch);
 - ``recipe``: whatever the recipe names.
 
@@ -31,6 +31,8 @@ import time
 from typing import Any
 
 PATHS = ("today", "dummy", "batched", "recipe")
+#: The practical recipe's vectorisation before the batched env: 8 wrapped envs in a DummyVecEnv, rollouts of 8 x 256.
+TODAY_PPO = {"batched_env": False, "n_envs": 8, "n_steps": 256}
 
 
 def path_recipe(recipe_name: str, path: str) -> Any:
@@ -39,7 +41,7 @@ def path_recipe(recipe_name: str, path: str) -> Any:
 
     recipe = get_recipe(recipe_name)
     changes: dict[str, dict[str, Any]] = {
-        "today": {"ppo": {"batched_env": False}, "tempo": {"disc_train_dtype": "float32", "grad_penalty_every": 1}},
+        "today": {"ppo": TODAY_PPO, "tempo": {"disc_train_dtype": "float32", "grad_penalty_every": 1}},
         "dummy": {"ppo": {"batched_env": False}},
         "batched": {"ppo": {"batched_env": True}},
         "recipe": {},

@@ -20,7 +20,7 @@ def test_recipe_speed_reports_each_path_and_the_ratios(capsys, one_torch_thread)
 def test_each_path_trains_on_what_it_names():
     speed = load_benchmark("recipe_speed")
     today, batched = speed.path_recipe("practical", "today"), speed.path_recipe("practical", "batched")
-    assert not today.ppo.batched_env and batched.ppo.batched_env
+    assert not today.ppo.batched_env and batched.ppo.batched_env and (today.ppo.n_envs, today.ppo.n_steps) == (8, 256)
     assert today.tempo_config("run4").disc_train_dtype == "float32" and today.tempo_config("run4").grad_penalty_every == 1
     assert batched.tempo_config("run4").grad_penalty_every == 4
 
