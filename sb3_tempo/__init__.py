@@ -10,7 +10,7 @@ import importlib
 from typing import Any
 
 import sb3_tempo.envs  # noqa: F401  (registers the gymnasium ids)
-from sb3_tempo.character import CMU_HUMANOID, CharacterSpec, get_character
+from sb3_tempo.character import CMU_HUMANOID, HUMANOID3D, CharacterSpec, get_character
 from sb3_tempo.configs import CONFIGS, PAPER_PPO, LevelSpec, TempoConfig, get_config
 
 __version__ = "0.2.0.dev0"
@@ -20,6 +20,8 @@ _LAZY: dict[str, str] = {
     "MotionClip": "sb3_tempo.motion",
     "MotionLibrary": "sb3_tempo.motion",
     "load_motion": "sb3_tempo.motion",
+    "map_deepmimic_motion": "sb3_tempo.characters.deepmimic_clips",
+    "mapping_fidelity": "sb3_tempo.characters.deepmimic_clips",
     "CMUHumanoidEnv": "sb3_tempo.envs",
     "window_features": "sb3_tempo.features",
     "Discriminator": "sb3_tempo.discriminators",
@@ -52,6 +54,7 @@ _LAZY: dict[str, str] = {
 
 __all__ = [
     "CMU_HUMANOID",
+    "HUMANOID3D",
     "CONFIGS",
     "CharacterSpec",
     "LevelSpec",

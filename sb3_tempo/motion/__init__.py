@@ -1,4 +1,4 @@
-"""Reference motions: clips on the CMU humanoid, libraries of clips, and where clips come from.
+"""Reference motions: clips of a character (default the CMU humanoid), libraries of clips, and where clips come from.
 
 =====================  ===================================================================
 module                 what it holds

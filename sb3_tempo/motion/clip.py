@@ -1,12 +1,13 @@
-"""Reference motion clips for the CMU humanoid: :class:`MotionClip` and the packaged clips.
+"""Reference motion clips of a character: :class:`MotionClip` and the packaged clips.
 
 A clip is stored as an ``.npz`` file written by ``sb3-tempo retarget``:
 
 =================  =========  ==============================================================
 array              shape      meaning
 =================  =========  ==============================================================
-``qpos``           (T, 63)    CMU humanoid ``qpos`` per frame (see :mod:`sb3_tempo.humanoid`)
-``qvel``           (T, 62)    matching ``qvel`` (finite differences of ``qpos``)
+``qpos``           (T, nq)    the character's ``qpos`` per frame (the CMU humanoid's: 63, see
+                              :mod:`sb3_tempo.humanoid`)
+``qvel``           (T, nv)    matching ``qvel`` (finite differences of ``qpos``)
 ``fps``            ()         frames per second
 ``loop``           ()         bool; a looping clip is one cycle of ``T`` frames
 ``cycle_offset``   (3,)       root translation added per cycle (world frame, z = 0)
@@ -14,6 +15,7 @@ array              shape      meaning
 ``motion_type``    ()         str, e.g. ``"walk"``, ``"jog"``, ``"run"``
 ``source``         ()         str, the source file's name
 ``source_sha256``  ()         str, the source file's sha256
+``character``      ()         str, the character's name (optional: ``"cmu_humanoid"``)
 =================  =========  ==============================================================
 
 A looping clip covers one cycle of ``T / fps`` seconds: the frame after the last is the
@@ -34,7 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sb3_tempo.humanoid import NQ, NV
+from sb3_tempo.character import CMU_HUMANOID, CharacterSpec, get_character
 from sb3_tempo.rotations import quat_from_yaw, quat_multiply, quat_normalize, quat_slerp
 
 _STRING_FIELDS = ("motion_type", "source", "source_sha256")
@@ -44,10 +46,10 @@ PACKAGED_MOTIONS: tuple[str, ...] = ("walk", "jog", "run")
 
 @dataclasses.dataclass(frozen=True)
 class MotionClip:
-    """One reference motion on the CMU humanoid, with time-based access.
+    """One reference motion of a character (default the CMU humanoid), with time-based access.
 
-    :param qpos: (T, 63) generalized positions per frame.
-    :param qvel: (T, 62) generalized velocities per frame.
+    :param qpos: (T, nq) generalized positions per frame (the CMU humanoid: 63).
+    :param qvel: (T, nv) generalized velocities per frame (the CMU humanoid: 62).
     :param fps: frame rate in frames per second.
     :param loop: whether the clip is one cycle of a periodic motion.
     :param cycle_offset: (3,) root translation per cycle, applied for cyclic time.
@@ -56,6 +58,8 @@ class MotionClip:
     :param motion_type: a label such as ``"walk"``; selects adaptive windows.
     :param source: where the clip came from (source file name).
     :param source_sha256: sha256 of the source file.
+    :param character: the character the clip is for (a spec or a name of
+        :data:`~sb3_tempo.character.CHARACTERS`); its ``nq`` and ``nv`` are the clip's widths.
     """
 
     qpos: np.ndarray
@@ -67,13 +71,16 @@ class MotionClip:
     source: str = ""
     source_sha256: str = ""
     cycle_yaw: float = 0.0
+    character: CharacterSpec = CMU_HUMANOID
 
     def __post_init__(self) -> None:
+        character = get_character(self.character)
+        nq, nv = character.nq, character.nv
         qpos = np.asarray(self.qpos, dtype=np.float64)
         qvel = np.asarray(self.qvel, dtype=np.float64)
         offset = np.asarray(self.cycle_offset, dtype=np.float64).reshape(-1)
-        _require(qpos.ndim == 2 and qpos.shape[1] == NQ, "qpos", f"shape (T, {NQ})", qpos.shape)
-        _require(qvel.shape == (qpos.shape[0], NV), "qvel", f"shape ({qpos.shape[0]}, {NV})", qvel.shape)
+        _require(qpos.ndim == 2 and qpos.shape[1] == nq, "qpos", f"shape (T, {nq}) ({character.name})", qpos.shape)
+        _require(qvel.shape == (qpos.shape[0], nv), "qvel", f"shape ({qpos.shape[0]}, {nv}) ({character.name})", qvel.shape)
         _require(qpos.shape[0] >= 2, "qpos", "at least 2 frames", qpos.shape[0])
         _require(offset.shape == (3,), "cycle_offset", "shape (3,)", offset.shape)
         _require(math.isfinite(float(self.fps)) and float(self.fps) > 0, "fps", "a positive frame rate", self.fps)
@@ -88,6 +95,7 @@ class MotionClip:
         qvel = qvel.copy()
         qvel.setflags(write=False)
         offset.setflags(write=False)
+        object.__setattr__(self, "character", character)
         object.__setattr__(self, "qpos", qpos)
         object.__setattr__(self, "qvel", qvel)
         object.__setattr__(self, "cycle_offset", offset)
@@ -167,11 +175,11 @@ class MotionClip:
         return advance_cycles(qpos, cycles, self.cycle_offset, self.cycle_yaw, self.qpos[0, :2])
 
     def state_at(self, t: float | np.ndarray) -> np.ndarray:
-        """Return state rows ``qpos ++ qvel`` of shape ``t.shape + (125,)`` at time(s) ``t`` (s)."""
+        """Return state rows ``qpos ++ qvel`` of shape ``t.shape + (state_size,)`` at time(s) ``t`` (s)."""
         return np.concatenate([self.qpos_at(t), self.qvel_at(t)], axis=-1)
 
     def window_states(self, end_times: np.ndarray, window: int, dt: float) -> np.ndarray:
-        """Return ``(len(end_times), window, 125)`` states sampled every ``dt`` s, ending at ``end_times``.
+        """Return ``(len(end_times), window, state_size)`` states sampled every ``dt`` s, ending at ``end_times``.
 
         Frame ``k`` of a window is at ``end - (window - 1 - k) * dt``; cyclic time makes
         windows that reach before ``t = 0`` well defined.
@@ -223,6 +231,7 @@ class MotionClip:
                     motion_type=np.str_(self.motion_type),
                     source=np.str_(self.source),
                     source_sha256=np.str_(self.source_sha256),
+                    character=np.str_(self.character.name),
                 )
             os.replace(tmp, path)
         except BaseException:
@@ -255,6 +264,10 @@ class MotionClip:
             if key in arrays:
                 kwargs[key] = str(arrays[key])
         try:
+            kwargs["character"] = get_character(str(arrays["character"])) if "character" in arrays else CMU_HUMANOID
+        except ValueError as exc:
+            raise ValueError(f"{path}: {exc}") from exc
+        try:
             return cls(**kwargs)
         except ValueError as exc:
             raise ValueError(f"{path}: {exc}") from exc
@@ -281,19 +294,39 @@ def reference_motions_dir() -> Path:
     )
 
 
-def load_motion(motion: str | os.PathLike | MotionClip) -> MotionClip:
-    """Return a clip from a packaged name (``"walk"``, ``"jog"``, ``"run"``), a path, or a clip."""
+def load_motion(motion: str | os.PathLike | MotionClip, character: str | CharacterSpec | None = None) -> MotionClip:
+    """Return a clip from a packaged name (``"walk"``, ``"jog"``, ``"run"``), a path, or a clip.
+
+    :param motion: a name of the character's ``packaged_motions``, a ``.npz`` path or a clip.
+    :param character: whose packaged clip a name means, and the character a path or a clip must
+        be for; ``None``: names are the CMU humanoid's, paths and clips are taken as they are.
+    """
+    spec = None if character is None else get_character(character)
     if isinstance(motion, MotionClip):
-        return motion
-    text = os.fspath(motion)
-    if text in PACKAGED_MOTIONS:
-        return MotionClip.load(reference_motions_dir() / f"{text}.npz")
-    if text.endswith(".npz") or os.sep in text:
-        return MotionClip.load(text)
-    raise ValueError(
-        f"motion: unknown motion {text!r}; expected one of {', '.join(PACKAGED_MOTIONS)} "
-        "or a path to a .npz clip written by `sb3-tempo retarget`"
-    )
+        clip = motion
+    else:
+        text = os.fspath(motion)
+        names = (spec or CMU_HUMANOID).packaged_motions
+        if text in names:
+            clip = (spec or CMU_HUMANOID).load_packaged_motion(text)
+        elif text.endswith(".npz") or os.sep in text:
+            clip = MotionClip.load(text)
+        else:
+            raise ValueError(
+                f"motion: unknown motion {text!r}; expected one of {', '.join(names)} "
+                "or a path to a .npz clip written by `sb3-tempo retarget`"
+            )
+    if spec is not None and clip.character != spec:
+        raise ValueError(f"motion: the clip {clip.source or clip.motion_type!r} is for {clip.character.name}, expected {spec.name}")
+    return clip
+
+
+def load_reference_motion(name: str) -> MotionClip:
+    """Return the CMU humanoid's packaged clip ``name`` from ``reference_motions/`` (its ``motion_loader``).
+
+    :param name: one of :data:`PACKAGED_MOTIONS`.
+    """
+    return MotionClip.load(reference_motions_dir() / f"{name}.npz")
 
 
 def advance_cycles(
@@ -311,7 +344,7 @@ def advance_cycles(
     cycles are ``T`` applied ``k`` times, in closed form:
     ``o + R(k psi) (p - o) + d * sum_{j<k} R(j psi)``.
 
-    :param qpos: ``(..., 63)`` frames.
+    :param qpos: ``(..., nq)`` frames.
     :param cycles: number of cycles, broadcast against ``qpos.shape[:-1]``.
     :param cycle_offset: (3,) root translation per cycle.
     :param cycle_yaw: heading change per cycle (rad).

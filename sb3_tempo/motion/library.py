@@ -6,14 +6,14 @@ from typing import Sequence
 
 import numpy as np
 
-from sb3_tempo.humanoid import STATE_SIZE
+from sb3_tempo.character import CharacterSpec
 from sb3_tempo.motion.clip import MotionClip, load_motion
 
 
 class MotionLibrary:
-    """Several clips with sampling weights.
+    """Several clips of one character with sampling weights.
 
-    :param clips: the clips.
+    :param clips: the clips (all for the same character).
     :param weights: non-negative sampling weights, one per clip (default: uniform).
     """
 
@@ -25,6 +25,9 @@ class MotionLibrary:
             raise ValueError(f"weights: expected {len(clips)} weights, got shape {w.shape}")
         if np.any(~np.isfinite(w)) or np.any(w < 0) or w.sum() <= 0:
             raise ValueError(f"weights: expected non-negative weights with a positive sum, got {w}")
+        characters = sorted({clip.character.name for clip in clips})
+        if len(characters) > 1:
+            raise ValueError(f"clips: expected clips of one character, got clips of {', '.join(characters)}")
         self.clips: tuple[MotionClip, ...] = tuple(clips)
         self.weights: np.ndarray = w / w.sum()
 
@@ -33,6 +36,11 @@ class MotionLibrary:
 
     def __getitem__(self, index: int) -> MotionClip:
         return self.clips[index]
+
+    @property
+    def character(self) -> CharacterSpec:
+        """The clips' character."""
+        return self.clips[0].character
 
     def sample(self, count: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
         """Draw ``count`` (clip index, time) pairs: clips by weight, times uniform in each clip.
@@ -49,10 +57,10 @@ class MotionLibrary:
     ) -> tuple[np.ndarray, np.ndarray]:
         """Draw ``count`` reference windows of ``window`` frames ``dt`` s apart.
 
-        :return: clip indices ``(count,)`` and states ``(count, window, 125)`` (float32).
+        :return: clip indices ``(count,)`` and states ``(count, window, state_size)`` (float32).
         """
         indices, times = self.sample(count, rng)
-        states = np.empty((count, window, STATE_SIZE), dtype=np.float32)
+        states = np.empty((count, window, self.character.state_size), dtype=np.float32)
         for clip_index in np.unique(indices):
             rows = np.flatnonzero(indices == clip_index)
             states[rows] = self.clips[clip_index].window_states(times[rows], window, dt)

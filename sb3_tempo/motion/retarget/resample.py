@@ -5,7 +5,6 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from sb3_tempo.humanoid import NV
 from sb3_tempo.motion.clip import advance_cycles
 from sb3_tempo.rotations import quat_slerp
 
@@ -99,7 +98,7 @@ def finite_difference_velocities(
         padded = np.concatenate([before[None], qpos, after[None]], axis=0)
     else:
         padded = np.concatenate([qpos[:1], qpos, qpos[-1:]], axis=0)
-    qvel = np.empty((count, NV))
+    qvel = np.empty((count, model.nv))
     for frame in range(count):
         span = 2.0 * dt
         if not loop and frame in (0, count - 1):
