@@ -56,6 +56,9 @@ class CharacterSpec:
     :param contact_presets: ``(name, bodies)`` pairs: the env's ``allowed_contacts`` presets, the
         bodies that may touch the floor (``None``: every body).
     :param control_freq: the character's control rate (Hz), the env's default.
+    :param env_name: the middle of the character's gymnasium ids, ``sb3_tempo/<env_name>-<Motion>-v0``
+        for each of :attr:`packaged_motions` (see :attr:`env_ids`).
+    :param env_class: ``"module:Class"`` the ids make (with ``motion`` and ``character`` keywords).
     """
 
     name: str
@@ -72,6 +75,8 @@ class CharacterSpec:
     head_body: str = "head"
     contact_presets: tuple[tuple[str, tuple[str, ...] | None], ...] = CMU_CONTACT_PRESETS
     control_freq: float = 30.0
+    env_name: str = "CMUHumanoid"
+    env_class: str = "sb3_tempo.envs.cmu_humanoid:HumanoidEnv"
 
     def __post_init__(self) -> None:
         if not self.hinge_names or len(set(self.hinge_names)) != len(self.hinge_names):
@@ -83,7 +88,7 @@ class CharacterSpec:
             raise ValueError(f"{self.name}: rotation_columns: expected two different axes of 0, 1, 2, got {self.rotation_columns!r}")
         if self.up_axis != 2:
             raise ValueError(f"{self.name}: up_axis: only z-up worlds (2) are supported, got {self.up_axis!r}")
-        for field in ("model_factory", "motion_loader"):
+        for field in ("model_factory", "motion_loader", "env_class"):
             module, _, attribute = getattr(self, field).partition(":")
             if not module or not attribute:
                 raise ValueError(f"{self.name}: {field}: expected 'module:function', got {getattr(self, field)!r}")
@@ -93,6 +98,8 @@ class CharacterSpec:
             raise ValueError(f"{self.name}: contact_presets: expected (name, bodies) pairs with distinct names")
         if not self.control_freq > 0:
             raise ValueError(f"{self.name}: control_freq: expected a positive rate in Hz, got {self.control_freq!r}")
+        if not self.env_name or not self.env_name.replace("_", "").isalnum():
+            raise ValueError(f"{self.name}: env_name: expected letters, digits or '_' (an id part), got {self.env_name!r}")
 
     # The free root joint's layout is fixed by MuJoCo.
     root_qpos: int = dataclasses.field(default=7, init=False)
@@ -151,6 +158,11 @@ class CharacterSpec:
     def mj_name(self, name: str) -> str:
         """Return the full MuJoCo name of one of the character's elements (with :attr:`body_prefix`)."""
         return name if name.startswith(self.body_prefix) else self.body_prefix + name
+
+    @property
+    def env_ids(self) -> dict[str, str]:
+        """Packaged motion -> its gymnasium id, e.g. ``{"walk": "sb3_tempo/CMUHumanoid-Walk-v0", ...}``."""
+        return {motion: f"sb3_tempo/{self.env_name}-{motion.capitalize()}-v0" for motion in self.packaged_motions}
 
     @property
     def contact_preset_map(self) -> dict[str, tuple[str, ...] | None]:
@@ -220,6 +232,7 @@ CMU_HUMANOID = CharacterSpec(
     body_prefix="walker/",
     forward_axis=2,  # the CMU root body faces its local +z
     rotation_columns=(0, 2),
+    env_class="sb3_tempo.envs.cmu_humanoid:CMUHumanoidEnv",
 )
 """dm_control's CMU humanoid (the 2020 position-controlled walker): 56 hinges, state rows of 125."""
 
@@ -246,6 +259,7 @@ HUMANOID3D = CharacterSpec(
         ("all", None),
     ),
     control_freq=30.0,  # the controller file's UpdateRate
+    env_name="Humanoid3D",
 )
 """DeepMimic's humanoid3d (the AMP paper's humanoid), built at run time from its character and
 controller files (:mod:`sb3_tempo.characters.deepmimic_builder`): 28 hinges (each spherical joint

@@ -1,6 +1,6 @@
-"""Offscreen pictures of the CMU humanoid: the one home of the camera and renderer setup.
+"""Offscreen pictures of a character (default the CMU humanoid): the one home of the camera and renderer setup.
 
-:class:`HumanoidRenderer` draws an ``MjData`` of the humanoid with a tracking camera and,
+:class:`HumanoidRenderer` draws an ``MjData`` of the character with a tracking camera and,
 optionally, a translucent "ghost" of a second pose (a reference) beside it. The
 environment's ``render()`` and :func:`render_clip` (``sb3-tempo render``) both use it.
 
@@ -18,7 +18,7 @@ from types import ModuleType
 import mujoco
 import numpy as np
 
-from sb3_tempo.humanoid import make_model, mj_name
+from sb3_tempo.character import CMU_HUMANOID, CharacterSpec, get_character
 from sb3_tempo.motion import MotionClip, load_motion
 from sb3_tempo.rotations import heading_angle
 
@@ -29,13 +29,14 @@ OFFSCREEN_SIZE = (640, 480)  # the CMU humanoid model's offscreen buffer (width,
 
 
 class HumanoidRenderer:
-    """Offscreen renderer of the CMU humanoid with a tracking side camera.
+    """Offscreen renderer of a character with a tracking side camera.
 
-    :param model: the humanoid model (from :func:`sb3_tempo.humanoid.make_model`).
+    :param model: the character's model (:meth:`~sb3_tempo.character.CharacterSpec.make_model`).
     :param width: image width in pixels (at most the model's offscreen width, 640).
     :param height: image height in pixels (at most the model's offscreen height, 480).
     :param distance: camera distance from the tracked point in metres.
     :param elevation: camera elevation in degrees (negative looks down).
+    :param character: the character ``model`` is of (its root body); default the CMU humanoid.
     """
 
     def __init__(
@@ -45,6 +46,7 @@ class HumanoidRenderer:
         height: int = 240,
         distance: float = 4.0,
         elevation: float = -12.0,
+        character: CharacterSpec = CMU_HUMANOID,
     ) -> None:
         check_image_size(width, height, model)
         self.model = model
@@ -64,7 +66,7 @@ class HumanoidRenderer:
         self._option = mujoco.MjvOption()
         self._perturb = mujoco.MjvPerturb()
         self._ghost_data = mujoco.MjData(model)
-        self._root_body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, mj_name("root"))
+        self._root_body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, character.mj_name(character.root_body))
 
     def render(
         self,
@@ -77,7 +79,7 @@ class HumanoidRenderer:
 
         :param data: the simulator state to draw (its kinematics must be current).
         :param azimuth: camera azimuth in degrees (the direction it looks, about world z).
-        :param ghost_qpos: optional (63,) pose drawn as a translucent second humanoid.
+        :param ghost_qpos: optional ``(nq,)`` pose drawn as a translucent second character.
         :param lookat: point the camera tracks; default the root at a fixed height.
         """
         if lookat is None:
@@ -109,12 +111,13 @@ class HumanoidRenderer:
             self._renderer = None
 
 
-def side_azimuth(root_quat: np.ndarray) -> float:
+def side_azimuth(root_quat: np.ndarray, root_forward: np.ndarray = ROOT_FORWARD) -> float:
     """Return the azimuth (degrees) of a camera looking at the character's right side.
 
     :param root_quat: (4,) root quaternion (wxyz) whose heading the camera follows.
+    :param root_forward: the root body's local forward axis (default the CMU root's +z).
     """
-    return math.degrees(float(heading_angle(root_quat, ROOT_FORWARD))) + 90.0
+    return math.degrees(float(heading_angle(root_quat, root_forward))) + 90.0
 
 
 def render_clip(
@@ -125,13 +128,15 @@ def render_clip(
     width: int = 320,
     height: int = 240,
     fps: float | None = None,
+    character: str | CharacterSpec | None = None,
 ) -> Path:
-    """Draw a clip on the CMU humanoid offscreen and write it to ``out_path``.
+    """Draw a clip on its character offscreen and write it to ``out_path``.
 
     ``.png`` writes a filmstrip of ``frames`` poses side by side, evenly spread over
     ``seconds``; ``.gif`` writes an animation of ``seconds`` at ``fps`` frames per second.
 
     :param clip: a :class:`MotionClip`, a packaged name (``"walk"``) or a ``.npz`` path.
+    :param character: whose packaged clip a name means (default the CMU humanoid); a clip is drawn on its own character.
     :param out_path: output file, ``.png`` or ``.gif``.
     :param frames: number of poses in a PNG filmstrip.
     :param seconds: time span drawn; default one cycle (the clip's duration).
@@ -144,7 +149,7 @@ def render_clip(
     suffix = out_path.suffix.lower()
     if suffix not in (".png", ".gif"):
         raise ValueError(f"output: expected a .png (filmstrip) or .gif (animation) path, got {str(out_path)!r}")
-    clip = load_motion(clip)
+    clip = load_motion(clip, character)
     if seconds is None:
         seconds = clip.duration
     if not (isinstance(seconds, (int, float)) and math.isfinite(seconds) and seconds > 0):
@@ -159,7 +164,7 @@ def render_clip(
             raise ValueError(f"fps: expected a positive GIF frame rate, got {fps!r}")
         times = np.arange(max(1, int(round(seconds * rate)))) / rate
     imageio = import_imageio()
-    pictures = _render_poses(clip.qpos_at(times), width, height)
+    pictures = _render_poses(clip.qpos_at(times), width, height, clip.character)
     out_path.parent.mkdir(parents=True, exist_ok=True)
     if suffix == ".png":
         imageio.imwrite(out_path, np.concatenate(pictures, axis=1))
@@ -168,12 +173,13 @@ def render_clip(
     return out_path
 
 
-def _render_poses(qpos: np.ndarray, width: int, height: int) -> list[np.ndarray]:
-    """Render each (63,) pose of ``qpos`` with a camera on the side of the first pose's heading."""
-    model = make_model()
+def _render_poses(qpos: np.ndarray, width: int, height: int, character: CharacterSpec = CMU_HUMANOID) -> list[np.ndarray]:
+    """Render each ``(nq,)`` pose of ``qpos`` with a camera on the side of the first pose's heading."""
+    character = get_character(character)
+    model = character.make_model()
     data = mujoco.MjData(model)
-    renderer = HumanoidRenderer(model, width, height)
-    azimuth = side_azimuth(qpos[0, 3:7])
+    renderer = HumanoidRenderer(model, width, height, character=character)
+    azimuth = side_azimuth(qpos[0, 3:7], np.eye(3)[character.forward_axis])
     pictures = []
     try:
         for pose in qpos:

@@ -10,7 +10,9 @@ The model (:func:`build_deepmimic_mjcf`) follows the files and nothing else:
   axes, composed in that order (intrinsic: ``rotation = Rx(a) Ry(b) Rz(c)``, as IsaacGym's AMP
   humanoid composes its x, y, z hinges), with ranges ``LimLow0/LimHigh0`` (x), ``1`` (y), ``2``
   (z); each revolute joint as one hinge ``<joint>`` about local z with ``LimLow0/LimHigh0``;
-  fixed joints (the wrists) as bodies welded to their parent;
+  fixed joints (the wrists) as bodies welded to their parent; every hinge has an armature of
+  :data:`HINGE_ARMATURE` (three hinges share one body, so the twist hinge along a thin limb sees
+  a tiny inertia: a 400 N m/rad servo on it diverges at 1/240 s without one);
 * **bodies**: ``BodyDefs``' spheres (``Param0`` diameter), capsules (``Param0`` diameter,
   ``Param1`` cylinder length, along the joint's local y) and boxes (``Param0..2`` extents) at
   their ``Attach`` offsets, with their ``Mass`` (inertia from the shape); they touch the floor,
@@ -46,6 +48,8 @@ AXES_IN_MODEL = {"x": (1.0, 0.0, 0.0), "y": (0.0, 0.0, 1.0), "z": (0.0, -1.0, 0.
 HINGE_AXES = {"spherical": ("x", "y", "z"), "revolute": ("z",), "fixed": (), "none": ()}
 #: The packaged humanoid3d character and controller files.
 HUMANOID3D_FILES = ("characters/humanoid3d.txt", "controllers/humanoid3d_ctrl.txt")
+#: Rotor inertia (kg m^2) added to every hinge: keeps the stiff servos stable at a 1/240 s step.
+HINGE_ARMATURE = 0.01
 #: Height (m) of the root in the model's default pose: the legs straight, the feet just above the floor.
 DEFAULT_ROOT_HEIGHT = 0.95
 _SHAPES = ("sphere", "capsule", "box")
@@ -172,7 +176,7 @@ def build_deepmimic_mjcf(model: DeepMimicModel, name: str = "deepmimic") -> str:
         for hinge in by_joint.get(index, []):
             lines.append(
                 f"{pad}  <joint name={quoteattr(hinge.name)} type=\"hinge\" axis=\"{_vec(AXES_IN_MODEL[hinge.axis])}\" "
-                f"range=\"{hinge.low:.9g} {hinge.high:.9g}\"/>"
+                f"range=\"{hinge.low:.9g} {hinge.high:.9g}\" armature=\"{HINGE_ARMATURE:g}\"/>"
             )
         lines.append(f"{pad}  {_geom(character, index, model.masses[index])}")
         for child in children[index]:
@@ -345,6 +349,7 @@ def _read_gains(controller: dict, path: Path, character: DeepMimicCharacter) -> 
 
 __all__ = [
     "AXES_IN_MODEL",
+    "HINGE_ARMATURE",
     "DeepMimicHinge",
     "DeepMimicModel",
     "build_deepmimic_mjcf",

@@ -1,15 +1,21 @@
 """Gymnasium environments of sb3-tempo; importing this module registers their ids.
 
-====================================  =============================
-id                                    motion
-====================================  =============================
-``sb3_tempo/CMUHumanoid-Walk-v0``     ``reference_motions/walk.npz``
-``sb3_tempo/CMUHumanoid-Jog-v0``      ``reference_motions/jog.npz``
-``sb3_tempo/CMUHumanoid-Run-v0``      ``reference_motions/run.npz``
-====================================  =============================
+====================================  =============================  ==============================
+id                                    character                      motion
+====================================  =============================  ==============================
+``sb3_tempo/CMUHumanoid-Walk-v0``     ``cmu_humanoid``               ``reference_motions/walk.npz``
+``sb3_tempo/CMUHumanoid-Jog-v0``      ``cmu_humanoid``               ``reference_motions/jog.npz``
+``sb3_tempo/CMUHumanoid-Run-v0``      ``cmu_humanoid``               ``reference_motions/run.npz``
+``sb3_tempo/Humanoid3D-Walk-v0``      ``humanoid3d``                 ``humanoid3d_walk.txt``
+``sb3_tempo/Humanoid3D-Jog-v0``       ``humanoid3d``                 ``humanoid3d_jog.txt``
+``sb3_tempo/Humanoid3D-Run-v0``       ``humanoid3d``                 ``humanoid3d_run.txt``
+====================================  =============================  ==============================
 
-``gym.make("sb3_tempo/CMUHumanoid-Run-v0", control_freq=60)`` passes keyword arguments
-on to :class:`CMUHumanoidEnv`. The environment ends its own episodes at ``time_limit``
+Every character of :data:`~sb3_tempo.character.CHARACTERS` registers one id per packaged
+motion (:attr:`~sb3_tempo.character.CharacterSpec.env_ids`): its ``env_class``
+(:class:`CMUHumanoidEnv`, :class:`HumanoidEnv`) with that ``character`` and ``motion``; :data:`ENV_IDS` are the CMU humanoid's, :data:`CHARACTER_ENV_IDS`
+all of them by character name. ``gym.make("sb3_tempo/CMUHumanoid-Run-v0", control_freq=60)``
+passes keyword arguments on to the env. The environment ends its own episodes at ``time_limit``
 (10 s), so the ids register no extra ``TimeLimit`` wrapper.
 
 :class:`CMUHumanoidVecEnv` runs many humanoids in one process as an SB3 VecEnv (C MuJoCo
@@ -22,21 +28,19 @@ from __future__ import annotations
 
 import gymnasium as gym
 
-ENV_IDS: dict[str, str] = {
-    "walk": "sb3_tempo/CMUHumanoid-Walk-v0",
-    "jog": "sb3_tempo/CMUHumanoid-Jog-v0",
-    "run": "sb3_tempo/CMUHumanoid-Run-v0",
-}
+from sb3_tempo.character import CHARACTERS, CMU_HUMANOID
+
+#: Character name -> (packaged motion -> gymnasium id).
+CHARACTER_ENV_IDS: dict[str, dict[str, str]] = {name: spec.env_ids for name, spec in CHARACTERS.items()}
+#: The CMU humanoid's ids by motion (``"walk"`` -> ``"sb3_tempo/CMUHumanoid-Walk-v0"``).
+ENV_IDS: dict[str, str] = CHARACTER_ENV_IDS[CMU_HUMANOID.name]
 
 
 def _register() -> None:
-    for motion, env_id in ENV_IDS.items():
-        if env_id not in gym.registry:
-            gym.register(
-                id=env_id,
-                entry_point="sb3_tempo.envs.cmu_humanoid:CMUHumanoidEnv",
-                kwargs={"motion": motion},
-            )
+    for name, spec in CHARACTERS.items():
+        for motion, env_id in spec.env_ids.items():
+            if env_id not in gym.registry:
+                gym.register(id=env_id, entry_point=spec.env_class, kwargs={"motion": motion, "character": name})
 
 
 _register()
@@ -44,6 +48,7 @@ _register()
 # Loaded on first use, so that registering the ids (``import sb3_tempo``) does not import MuJoCo.
 _LAZY = {
     "CMUHumanoidEnv": "sb3_tempo.envs.cmu_humanoid",
+    "HumanoidEnv": "sb3_tempo.envs.cmu_humanoid",
     "CMUHumanoidVecEnv": "sb3_tempo.envs.cmu_humanoid_vec",
     "CMUHumanoidWarpVecEnv": "sb3_tempo.envs.warp_humanoid",
     "TempoWarpRecorder": "sb3_tempo.envs.warp_tempo",
@@ -55,10 +60,18 @@ def __getattr__(name: str) -> object:
         import importlib
 
         value = getattr(importlib.import_module(_LAZY[name]), name)
-        if name == "CMUHumanoidEnv":
+        if name in ("CMUHumanoidEnv", "HumanoidEnv"):
             globals()[name] = value
         return value
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
-__all__ = ["CMUHumanoidEnv", "CMUHumanoidVecEnv", "CMUHumanoidWarpVecEnv", "ENV_IDS", "TempoWarpRecorder"]
+__all__ = [
+    "CHARACTER_ENV_IDS",
+    "CMUHumanoidEnv",
+    "CMUHumanoidVecEnv",
+    "CMUHumanoidWarpVecEnv",
+    "ENV_IDS",
+    "HumanoidEnv",
+    "TempoWarpRecorder",
+]

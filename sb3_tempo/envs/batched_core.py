@@ -1,4 +1,4 @@
-"""The one batched core of the CMU humanoid's vector envs: :class:`BatchedHumanoidVecEnv`.
+"""The one batched core of the vector envs (any character: :class:`~sb3_tempo.envs.HumanoidEnv`'s template): :class:`BatchedHumanoidVecEnv`.
 
 Episode bookkeeping (:class:`~sb3_tempo.envs.warp_episodes.WorldEpisodes`), the reference
 clips as tensors (:class:`~sb3_tempo.envs.warp_reference.DeviceClips`), the per-step quantities
@@ -21,7 +21,7 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvO
 
 from sb3_tempo.character import CharacterSpec
 from sb3_tempo.envs import warp_quantities as quantities
-from sb3_tempo.envs.cmu_humanoid import CMUHumanoidEnv
+from sb3_tempo.envs.cmu_humanoid import HumanoidEnv
 from sb3_tempo.envs.reference import anchor_steps
 from sb3_tempo.envs.warp_episodes import WorldEpisodes
 from sb3_tempo.envs.warp_host import checked_actions, info_dicts, pack
@@ -69,7 +69,7 @@ class BatchedHumanoidVecEnv(VecEnv):
     ``CMUHumanoidEnv``'s ``np_random``). :meth:`reset_worlds` starts chosen envs at given
     clips, times and headings.
 
-    :param template: one :class:`CMUHumanoidEnv` with the options; it holds the model (servos
+    :param template: one :class:`HumanoidEnv` with the options; it holds the model (servos
         scaled), servo map and layout, and checks the options.
     :param simulation: a function ``(template, n_envs) -> simulator`` with the interface of
         :class:`~sb3_tempo.envs.cpu_simulation.ThreadedSimulation`.
@@ -81,8 +81,8 @@ class BatchedHumanoidVecEnv(VecEnv):
 
     def __init__(
         self,
-        template: CMUHumanoidEnv,
-        simulation: Callable[[CMUHumanoidEnv, int], Any],
+        template: HumanoidEnv,
+        simulation: Callable[[HumanoidEnv, int], Any],
         torch_device: torch.device,
         n_envs: int = 16,
         seed: int | None = None,
@@ -306,7 +306,8 @@ class BatchedHumanoidVecEnv(VecEnv):
         phase = self.episodes.clip_phase(sel) if self.template.observe_phase else None
         sim = self.sim
         return quantities.observations(
-            sim.qpos[sel], sim.qvel[sel], sim.xpos[sel], sim.xmat[sel], self.template.layout.root_body, self._end_effectors, phase
+            sim.qpos[sel], sim.qvel[sel], sim.xpos[sel], sim.xmat[sel], self.template.layout.root_body, self._end_effectors, phase,
+            self.character.forward_axis,
         )
 
     def _pose_error(self, ref_qpos: torch.Tensor | None = None) -> tuple[torch.Tensor, ...]:

@@ -1,15 +1,21 @@
-"""A fast gymnasium environment of the CMU humanoid imitating a reference clip (or a library of clips).
+"""A fast gymnasium environment of a character imitating a reference clip (or a library of clips):
+:class:`HumanoidEnv` runs any :class:`~sb3_tempo.character.CharacterSpec`, and
+:class:`CMUHumanoidEnv` is its CMU humanoid.
 
-The simulator is the plain ``mujoco`` bindings on :func:`sb3_tempo.humanoid.make_model`;
-dm_control is only used once per process to build the model XML. :class:`CMUHumanoidEnv` is
-the gymnasium API over one-job components: :mod:`~sb3_tempo.envs.options` (argument checks),
+The simulator is the plain ``mujoco`` bindings on the character's model
+(:meth:`~sb3_tempo.character.CharacterSpec.make_model`: for the CMU humanoid
+:func:`sb3_tempo.humanoid.make_model`, dm_control only used once per process to build the model
+XML; for DeepMimic's ``humanoid3d`` a model built from its character file). :class:`HumanoidEnv`
+is the gymnasium API over one-job components: :mod:`~sb3_tempo.envs.options` (argument checks),
 :mod:`~sb3_tempo.envs.servos` (the servo map), :mod:`~sb3_tempo.envs.layout` (model and
 observation indices), :mod:`~sb3_tempo.envs.reference` (the episode's reference and pose error),
 :mod:`~sb3_tempo.envs.observation` (observations and falls) and :mod:`~sb3_tempo.envs.rendering`.
+Everything that differs between characters is a field of the spec: the model factory, the
+packaged clips, the root body and its forward axis, the end effectors, the head body, the
+contact presets and the control rate. The figures below are the CMU humanoid's
+(dm_control's position-controlled 2020 walker: 56 hinges); ``humanoid3d`` has 28.
 
-The humanoid is dm_control's position-controlled 2020 walker.
-
-**Actions** (56,), in actuator order (alphabetical, see :attr:`CMUHumanoidEnv.actuator_names`):
+**Actions** (one per actuator: 56 for the CMU humanoid), in actuator order (see :attr:`HumanoidEnv.actuator_names`):
 the actuators' ``ctrl`` relative to a centre, ``ctrl = action + center`` (clamped to [-1, 1]).
 With ``action_center="range"`` (default) the centre is 0, actions lie in [-1, 1] and are the
 controls themselves: action 0 targets the middle of each servo's range, a crouch that falls in
@@ -17,25 +23,26 @@ controls themselves: action 0 targets the middle of each servo's range, a crouch
 space is then ``[-1 - center, 1 - center]`` per actuator, the same reach in the same units
 (algorithms that squash actions into the box, as SAC does, rescale it: their action 0 is the
 box's middle, control 0, whatever the centre).
-Each actuator is a position servo whose target angle is ``(gain * ctrl + bias0) / kp``; :meth:`CMUHumanoidEnv.hinge_pose_to_action` converts 56 target angles
-(:data:`~sb3_tempo.humanoid.HINGE_NAMES` order) to an action and
-:meth:`CMUHumanoidEnv.action_to_hinge_pose` goes back. Each control step runs ``physics_substeps``
+Each actuator is a position servo whose target angle is ``(gain * ctrl + bias0) / kp``; :meth:`HumanoidEnv.hinge_pose_to_action` converts 56 target angles
+(the character's ``hinge_names`` order) to an action and
+:meth:`HumanoidEnv.action_to_hinge_pose` goes back. Each control step runs ``physics_substeps``
 MuJoCo steps of ``physics_timestep`` (default 1/240 s: 8 substeps at 30 Hz, 4 at 60 Hz).
 
 **Observations** (flat float32): root height (1, m); gravity direction in the root frame
 (3); root linear (3, m/s) and angular (3, rad/s) velocity in the heading frame; hinge
-angles (56, rad) and velocities (56, rad/s); end-effector positions (lhand, rhand,
-lfoot, rfoot, head) relative to the root in the heading frame (15, m); with
-``observe_phase=True`` also sin and cos of the clip's cycle phase (2). The heading frame
-is the yaw of the root body's forward axis (its local +z): x forward, y left, z up.
+angles (56, rad) and velocities (56, rad/s); the character's ``end_effectors`` positions
+(the CMU humanoid's lhand, rhand, lfoot, rfoot, head) relative to the root in the heading frame
+(15, m); with ``observe_phase=True`` also sin and cos of the clip's cycle phase (2). The heading
+frame is the yaw of the root body's forward axis (the character's ``forward_axis``: the CMU
+root's local +z, humanoid3d's +x): x forward, y left, z up.
 Nothing global (no absolute x/y or yaw) is observed.
 
 **Many clips**: ``motion`` may also be a :class:`~sb3_tempo.motion.MotionLibrary` or a
 list of motions (names, paths, clips) with ``motion_weights``. Each reset then first draws
 the episode's clip by weight (from the env's ``np_random``, so seeded resets repeat) and
-the rest of the reset follows that clip; :attr:`CMUHumanoidEnv.motion_clip`, :attr:`CMUHumanoidEnv.motion_type`,
-:meth:`CMUHumanoidEnv.reference_state` and ``info["clip_index"]`` (the clip's index in
-:attr:`CMUHumanoidEnv.motion_library`) follow it for the whole episode. A single motion is a library of
+the rest of the reset follows that clip; :attr:`HumanoidEnv.motion_clip`, :attr:`HumanoidEnv.motion_type`,
+:meth:`HumanoidEnv.reference_state` and ``info["clip_index"]`` (the clip's index in
+:attr:`HumanoidEnv.motion_library`) follow it for the whole episode. A single motion is a library of
 one (``clip_index`` 0) and draws nothing, so its resets are as before.
 
 **Reset** (reference state initialisation): a clip time uniform in ``[0, duration)``
@@ -44,9 +51,9 @@ uniform random yaw (``randomize_heading``) about the root and moved so the root 
 x = y = 0 plus a uniform offset in ``[-position_noise, position_noise]`` per axis; the
 servos start holding the reset pose.
 
-**Episode end**: ``terminated`` when the humanoid falls: a body other than the feet/toes (or
+**Episode end**: ``terminated`` when the character falls: a body other than the feet (or
 the ``allowed_contacts``) touches the floor (``terminate_on_contact=True``) or the head is below
-``min_head_height`` (0.8 m), or the state is no longer finite. ``truncated`` when
+``min_head_height`` (0.8 m; the character's ``head_body``), or the state is no longer finite. ``truncated`` when
 ``time_limit`` seconds (10) have passed since reset (``None``: never); a fall on the
 last step reports both, as gymnasium's ``TimeLimit`` does.
 
@@ -60,32 +67,32 @@ staying up alone (the practical recipe's task reward).
 
 **Interface other code builds on** (reset info has the same keys):
 
-* ``info["qpos"]`` (63,), ``info["qvel"]`` (62,): float64 copies of the raw simulator
+* ``info["qpos"]`` (nq: 63), ``info["qvel"]`` (nv: 62): float64 copies of the raw simulator
   state after the step, unaffected by observation normalisation;
 * ``info["pose_error"]`` = 0.1 * root_pos + 0.2 * root_rot + 0.7 * joints against the
   reference at the same time since reset (the clip played from the reset time, cyclic
   with its cycle offset, in the episode's randomised frame), with
   ``info["pose_error/root_pos"]`` (m, Euclidean distance of the root positions; after the
-  first :attr:`CMUHumanoidEnv.pose_anchor_period` seconds, to a re-anchored reference: see below),
+  first :attr:`HumanoidEnv.pose_anchor_period` seconds, to a re-anchored reference: see below),
   ``info["pose_error/root_rot"]`` (rad, geodesic angle between the root orientations)
   and ``info["pose_error/joints"]`` (rad, mean absolute hinge angle error);
 * root position on long episodes: a reference that keeps travelling while the agent
   drifts would make ``root_pos`` a runaway distance (281 after 20,000 steps). Every
-  :attr:`CMUHumanoidEnv.pose_anchor_period` seconds (10: a whole default episode) the reference's root
+  :attr:`HumanoidEnv.pose_anchor_period` seconds (10: a whole default episode) the reference's root
   path is re-anchored: translated onto the agent's root and turned into the agent's heading
   at that moment, so ``root_pos`` measures the drift since the last anchor, in the heading
   frame of the agent there (height stays absolute). The first period is as before;
   ``pose_anchor_period = None`` never re-anchors;
-* ``info["clip_index"]``: the index in :attr:`CMUHumanoidEnv.motion_library` of the episode's clip;
+* ``info["clip_index"]``: the index in :attr:`HumanoidEnv.motion_library` of the episode's clip;
 * ``info["ref_time"]``: the clip time (s) the episode's reference is at now, i.e. the
-  reset's clip time plus :attr:`CMUHumanoidEnv.time_since_reset` (not wrapped: a looping clip repeats);
-* :attr:`CMUHumanoidEnv.motion_clip`, :attr:`CMUHumanoidEnv.motion_type` (the episode's clip), :attr:`CMUHumanoidEnv.motion_library`,
-  :attr:`CMUHumanoidEnv.clip_index`, :attr:`CMUHumanoidEnv.control_freq` (Hz),
-  :attr:`CMUHumanoidEnv.control_dt` (s), :attr:`CMUHumanoidEnv.time_since_reset` (s);
-* :meth:`CMUHumanoidEnv.reference_state` ``(time_since_reset) -> (qpos, qvel)``: the reference in the
+  reset's clip time plus :attr:`HumanoidEnv.time_since_reset` (not wrapped: a looping clip repeats);
+* :attr:`HumanoidEnv.motion_clip`, :attr:`HumanoidEnv.motion_type` (the episode's clip), :attr:`HumanoidEnv.motion_library`,
+  :attr:`HumanoidEnv.clip_index`, :attr:`HumanoidEnv.control_freq` (Hz),
+  :attr:`HumanoidEnv.control_dt` (s), :attr:`HumanoidEnv.time_since_reset` (s);
+* :meth:`HumanoidEnv.reference_state` ``(time_since_reset) -> (qpos, qvel)``: the reference in the
   episode's frame at any time relative to the reset (vectorised, negative times too).
 
-The class attribute :attr:`CMUHumanoidEnv.pose_anchor_period` (seconds between re-anchorings,
+The class attribute :attr:`HumanoidEnv.pose_anchor_period` (seconds between re-anchorings,
 read at each reset) sets the re-anchoring period.
 """
 
@@ -100,7 +107,7 @@ import mujoco
 import numpy as np
 from gymnasium import spaces
 
-from sb3_tempo.character import CMU_HUMANOID, CharacterSpec
+from sb3_tempo.character import CMU_HUMANOID, CharacterSpec, get_character
 from sb3_tempo.envs.layout import CONTACT_PRESETS, END_EFFECTORS, FLOOR_GEOM, FOOT_BODIES, BodyLayout, observation_size
 from sb3_tempo.envs.observation import StateObserver
 from sb3_tempo.envs.options import (
@@ -110,6 +117,7 @@ from sb3_tempo.envs.options import (
     checked_action,
     contact_bodies,
     control_schedule,
+    env_character,
     forced_clip_index,
     load_library,
     max_steps,
@@ -119,21 +127,21 @@ from sb3_tempo.envs.options import (
 from sb3_tempo.envs.reference import POSE_ERROR_WEIGHTS, EpisodeReference, anchor_steps, draw_start
 from sb3_tempo.envs.rendering import GHOST_VIEW_TURN, EpisodeView
 from sb3_tempo.envs.servos import ServoMap, scale_servos
-from sb3_tempo.humanoid import make_model
 from sb3_tempo.motion import MotionClip, MotionLibrary
 from sb3_tempo.render import check_image_size
 
 
-class CMUHumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
-    """The CMU humanoid (dm_control's position-controlled 2020 walker) following a reference clip.
+class HumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
+    """A character (a :class:`~sb3_tempo.character.CharacterSpec`) following a reference clip.
 
     Actions, observations, many clips, reset, episode end, reward and the ``info`` interface
     are described in the module docstring (:mod:`sb3_tempo.envs.cmu_humanoid`).
 
-    :param motion: ``"walk"``, ``"jog"``, ``"run"``, a path to a clip ``.npz`` or a :class:`MotionClip`;
-        or several: a :class:`MotionLibrary` or a list of those (see "Many clips" in the module docstring).
+    :param motion: a name of the character's packaged clips (``"walk"``, ``"jog"``, ``"run"``), a
+        path to a clip ``.npz`` or a :class:`MotionClip`; or several: a :class:`MotionLibrary` or a
+        list of those (see "Many clips" in the module docstring).
     :param control_freq: control steps per second (Hz); ``1 / control_freq`` must be an
-        integer number of ``physics_timestep``.
+        integer number of ``physics_timestep``; ``None``: the character's ``control_freq`` (30).
     :param physics_timestep: MuJoCo timestep in seconds (at most 5 ms).
     :param time_limit: episode length in seconds before ``truncated``; ``None`` for no limit.
     :param random_start: start at a uniform random clip time (else at t = 0).
@@ -166,8 +174,12 @@ class CMUHumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
         ``"feet+hands"``, ``"limbs"`` (+ shins, knees, forearms) or ``"all"``, or a tuple of
         body names such as ``("lfoot", "rfoot", "ltibia")``; for crawls, get-ups and rolls.
     :param action_center: the pose action 0 targets: ``"range"`` (default: the middle of each
-        servo's range, actions in [-1, 1]), ``"clip_mean"`` (the clips' mean hinge pose) or 56
-        hinge angles (rad, :data:`HINGE_NAMES` order); see "Actions" in the module docstring.
+        servo's range, actions in [-1, 1]), ``"clip_mean"`` (the clips' mean hinge pose) or one
+        angle per hinge (rad, the character's ``hinge_names`` order); see "Actions" in the module docstring.
+    :param character: the character: a name of :data:`~sb3_tempo.character.CHARACTERS`
+        (``"cmu_humanoid"``, ``"humanoid3d"``) or a spec; ``None``: the character of the clips
+        ``motion`` holds, else the CMU humanoid. Motion names are the character's packaged clips,
+        and every clip must be for it.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 30}
@@ -178,7 +190,7 @@ class CMUHumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
     def __init__(
         self,
         motion: str | os.PathLike | MotionClip = "walk",
-        control_freq: float = 30.0,
+        control_freq: float | None = None,
         physics_timestep: float = 1.0 / 240.0,
         time_limit: float | None = 10.0,
         random_start: bool = True,
@@ -201,12 +213,17 @@ class CMUHumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
         force_limit_scale: float | None = None,
         allowed_contacts: str | Sequence[str] = "feet",
         action_center: str | Sequence[float] = "range",
+        character: str | CharacterSpec | None = None,
     ) -> None:
         super().__init__()
-        self.allowed_contacts = contact_bodies(allowed_contacts)
-        self._library = load_library(motion, motion_weights)
+        #: The character's facts (:class:`~sb3_tempo.character.CharacterSpec`), read by features,
+        #: discriminators and wrappers.
+        self.character: CharacterSpec = env_character(character, motion)
+        self.allowed_contacts = contact_bodies(allowed_contacts, self.character)
+        self._library = load_library(motion, motion_weights, self.character)
         self._clip_index = 0
-        self._control_freq, self._substeps = control_schedule(control_freq, physics_timestep)
+        rate = self.character.control_freq if control_freq is None else control_freq
+        self._control_freq, self._substeps = control_schedule(rate, physics_timestep)
         self._control_dt = 1.0 / self._control_freq
         self._max_steps = max_steps(time_limit, self._control_freq)
         self.time_limit = time_limit
@@ -229,10 +246,7 @@ class CMUHumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
         self.reference_offset = float(reference_offset)
         self.metadata = {**self.metadata, "render_fps": self._control_freq}
 
-        #: The character's facts (:class:`~sb3_tempo.character.CharacterSpec`), read by features,
-        #: discriminators and wrappers.
-        self.character: CharacterSpec = CMU_HUMANOID
-        self.model = make_model(timestep=physics_timestep)
+        self.model = self.character.make_model(timestep=physics_timestep)
         self.servo_stiffness_scale = positive(servo_stiffness_scale, "servo_stiffness_scale")
         self.servo_damping_ratio = None if servo_damping_ratio is None else non_negative(servo_damping_ratio, "servo_damping_ratio")
         self.force_limit_scale = self.servo_stiffness_scale if force_limit_scale is None else positive(force_limit_scale, "force_limit_scale")
@@ -254,7 +268,7 @@ class CMUHumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
         # Episode state.
         self._step_count = 0
         self._reference = EpisodeReference(self.character, self._control_dt, self._library[0])
-        self._view = EpisodeView(self.model)
+        self._view = EpisodeView(self.model, self.character)
 
     # ------------------------------------------------------------------ properties
     @property
@@ -306,14 +320,14 @@ class CMUHumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
     def hinge_pose_to_action(self, hinge_angles: np.ndarray) -> np.ndarray:
         """Return the action (float32, inside the action space) whose servo targets are ``hinge_angles``.
 
-        :param hinge_angles: ``(..., 56)`` target angles in rad, :data:`HINGE_NAMES` order.
+        :param hinge_angles: ``(..., num_hinges)`` target angles in rad, the character's ``hinge_names`` order.
         """
         return self.servos.hinge_pose_to_action(hinge_angles)
 
     def action_to_hinge_pose(self, action: np.ndarray) -> np.ndarray:
-        """Return the ``(..., 56)`` servo target angles (rad, :data:`HINGE_NAMES` order) of ``action``.
+        """Return the ``(..., num_hinges)`` servo target angles (rad, ``hinge_names`` order) of ``action``.
 
-        :param action: ``(..., 56)`` actions; values outside the action space are clipped first.
+        :param action: ``(..., nu)`` actions; values outside the action space are clipped first.
         """
         return self.servos.action_to_hinge_pose(action)
 
@@ -330,7 +344,7 @@ class CMUHumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
         """Return the reference ``(qpos, qvel)`` in this episode's frame at times relative to the reset.
 
         :param time_since_reset: scalar or array of seconds since reset (negative allowed).
-        :return: ``qpos`` of shape ``t.shape + (63,)`` and ``qvel`` of shape ``t.shape + (62,)``.
+        :return: ``qpos`` of shape ``t.shape + (nq,)`` and ``qvel`` of shape ``t.shape + (nv,)``.
         """
         return self._reference.state(time_since_reset)
 
@@ -374,10 +388,10 @@ class CMUHumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
     def step(self, action: np.ndarray):
         """Apply ``action`` for one control step; see the module docstring for the outputs.
 
-        :param action: exactly shape ``(56,)`` (no batch axis, no broadcasting) and finite;
+        :param action: exactly shape ``(nu,)`` (no batch axis, no broadcasting) and finite;
             values outside the action space are clipped to it (the actuators' ctrlrange), as a
             policy's unbounded Gaussian actions are.
-        :raises ValueError: any other shape (a scalar, ``(1, 56)``, ``None``...) or a NaN/inf entry.
+        :raises ValueError: any other shape (a scalar, ``(1, nu)``, ``None``...) or a NaN/inf entry.
         """
         model, data = self.model, self.data
         data.ctrl[:] = checked_action(action, model.nu) + self.servos.ctrl_center  # MuJoCo clamps ctrl to the ctrlrange [-1, 1]
@@ -452,8 +466,22 @@ class CMUHumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
         self._view.close()
 
 
+class CMUHumanoidEnv(HumanoidEnv):
+    """:class:`HumanoidEnv` of the CMU humanoid (dm_control's position-controlled 2020 walker).
+
+    Takes :class:`HumanoidEnv`'s arguments; ``character``, if given, must be the CMU humanoid.
+    """
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        character = get_character(kwargs.pop("character", None))
+        if character != CMU_HUMANOID:
+            raise ValueError(f"character: CMUHumanoidEnv is the CMU humanoid, got {character.name!r}; use HumanoidEnv(character=...)")
+        super().__init__(*args, character=CMU_HUMANOID, **kwargs)
+
+
 __all__ = [
     "CMUHumanoidEnv",
+    "HumanoidEnv",
     "CONTACT_PRESETS",
     "END_EFFECTORS",
     "FLOOR_GEOM",

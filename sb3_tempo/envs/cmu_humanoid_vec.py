@@ -20,15 +20,16 @@ from typing import Any, Sequence
 import torch
 
 from sb3_tempo.envs.batched_core import BatchedHumanoidVecEnv, check_no_rendering
-from sb3_tempo.envs.cmu_humanoid import CMUHumanoidEnv
+from sb3_tempo.envs.cmu_humanoid import HumanoidEnv
 from sb3_tempo.envs.cpu_simulation import ThreadedSimulation, available_cores
 from sb3_tempo.motion import MotionClip, MotionLibrary
 
 
 class CMUHumanoidVecEnv(BatchedHumanoidVecEnv):
-    """``n_envs`` CMU humanoids following reference clips in one process, stepped by threads.
+    """``n_envs`` characters (the CMU humanoid unless ``character=`` says otherwise) following
+    reference clips in one process, stepped by threads.
 
-    Each env behaves as one :class:`~sb3_tempo.envs.CMUHumanoidEnv` with the same options and
+    Each env behaves as one :class:`~sb3_tempo.envs.HumanoidEnv` with the same options and
     simulator: from the same state and actions it follows the same trajectory, falls and is
     truncated at the same steps. The VecEnv auto-resets as SB3's ``DummyVecEnv`` does; infos,
     batched views and seeding are :class:`~sb3_tempo.envs.batched_core.BatchedHumanoidVecEnv`'s
@@ -41,7 +42,8 @@ class CMUHumanoidVecEnv(BatchedHumanoidVecEnv):
     :param n_threads: threads stepping the physics (default: the cores this process may use, at most ``n_envs``).
     :param infos: ``"full"`` (``qpos``, ``qvel``, pose errors, ``ref_time``, ``clip_index``) or
         ``"minimal"`` (``pose_error``, ``clip_index``).
-    :param env_kwargs: the :class:`CMUHumanoidEnv` options (rendering is not supported).
+    :param env_kwargs: the :class:`HumanoidEnv` options (rendering is not supported), ``character``
+        included (e.g. ``character="humanoid3d"``).
     """
 
     def __init__(
@@ -53,10 +55,10 @@ class CMUHumanoidVecEnv(BatchedHumanoidVecEnv):
         infos: str = "full",
         **env_kwargs: Any,
     ) -> None:
-        template = CMUHumanoidEnv(motion=motion, **check_no_rendering(env_kwargs, type(self).__name__))
+        template = HumanoidEnv(motion=motion, **check_no_rendering(env_kwargs, type(self).__name__))
         threads = available_cores() if n_threads is None else n_threads
 
-        def simulation(env: CMUHumanoidEnv, n: int) -> ThreadedSimulation:
+        def simulation(env: HumanoidEnv, n: int) -> ThreadedSimulation:
             return ThreadedSimulation(env.model, n, env.physics_substeps, threads)
 
         super().__init__(template, simulation, torch.device("cpu"), n_envs, seed, infos)

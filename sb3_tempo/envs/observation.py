@@ -1,4 +1,4 @@
-"""What :class:`~sb3_tempo.envs.CMUHumanoidEnv` reads off the simulator after each step: the
+"""What :class:`~sb3_tempo.envs.HumanoidEnv` reads off the simulator after each step: the
 observation vector and whether the humanoid has fallen.
 
 The hot path reads small vectors as Python floats (``tolist``) and does the 3-D maths in plain
@@ -13,7 +13,7 @@ import mujoco
 import numpy as np
 
 from sb3_tempo.character import CharacterSpec
-from sb3_tempo.envs.layout import END_EFFECTORS, ROOT_OBSERVATION_SIZE, BodyLayout, observation_size
+from sb3_tempo.envs.layout import ROOT_OBSERVATION_SIZE, BodyLayout, observation_size
 
 
 class StateObserver:
@@ -21,7 +21,7 @@ class StateObserver:
 
     :param data: the simulator state.
     :param layout: the model's indices.
-    :param character: the character (state layout).
+    :param character: the character (state layout, forward axis, end effectors).
     :param observe_phase: whether the observation ends with sin/cos of the clip phase.
     """
 
@@ -29,6 +29,8 @@ class StateObserver:
         self.data = data
         self.layout = layout
         self.num_hinges = character.num_hinges
+        self._forward = character.forward_axis
+        self._num_end_effectors = len(character.end_effectors)
         #: The last observation (float64); :meth:`fallen` and the env's reward read it.
         self.obs = np.zeros(observation_size(character, observe_phase), dtype=np.float64)
         self._root_body = layout.root_body
@@ -47,10 +49,12 @@ class StateObserver:
         :param phase: the clip's cycle phase in [0, 1) (``None`` when the phase is not observed).
         """
         obs, n = self.obs, self.num_hinges
-        r00, r01, r02, r10, r11, r12, r20, r21, r22 = self._root_xmat.tolist()
+        rot = self._root_xmat.tolist()
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = rot
         vx, vy, vz, wx, wy, wz = self._root_qvel.tolist()
-        norm = math.hypot(r02, r12)  # the root's forward axis (local +z) in world x, y
-        c, s = (r02 / norm, r12 / norm) if norm > 1e-9 else (1.0, 0.0)
+        fx, fy = rot[self._forward], rot[3 + self._forward]  # the root's forward axis in world x, y
+        norm = math.hypot(fx, fy)
+        c, s = (fx / norm, fy / norm) if norm > 1e-9 else (1.0, 0.0)
         # body-frame angular velocity to world
         ax, ay, az = r00 * wx + r01 * wy + r02 * wz, r10 * wx + r11 * wy + r12 * wz, r20 * wx + r21 * wy + r22 * wz
         obs[:ROOT_OBSERVATION_SIZE] = (
@@ -63,7 +67,7 @@ class StateObserver:
         obs[10 + n : 10 + 2 * n] = self._hinge_qvel
         xpos = self._xpos
         rx, ry, rz = xpos[self._root_body].tolist()
-        end = 10 + 2 * n + 3 * len(END_EFFECTORS)
+        end = 10 + 2 * n + 3 * self._num_end_effectors
         obs[10 + 2 * n : end] = [
             value
             for x, y, z in xpos[self._end_effector_bodies].tolist()

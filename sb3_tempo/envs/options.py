@@ -1,4 +1,4 @@
-"""The argument checks of :class:`~sb3_tempo.envs.CMUHumanoidEnv`: each turns one option into
+"""The argument checks of :class:`~sb3_tempo.envs.HumanoidEnv`: each turns one option into
 the value the env uses, or raises a ``ValueError`` (``TypeError``, ``FileNotFoundError``) that
 names the option."""
 
@@ -11,24 +11,51 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from sb3_tempo.character import CharacterSpec, get_character
 from sb3_tempo.envs.layout import CONTACT_PRESETS
 from sb3_tempo.motion import MotionClip, MotionLibrary, load_motion
 
 MAX_PHYSICS_TIMESTEP = 0.005  # s
 
 
+def env_character(character: str | CharacterSpec | None, motion: Any) -> CharacterSpec:
+    """Return the env's character: ``character`` itself, else the character of the clips ``motion``
+    holds (a clip, a library, or a list with a clip), else the CMU humanoid (names are its clips).
+
+    :param character: the env's ``character`` argument (a name, a spec or ``None``).
+    :param motion: the env's ``motion`` argument.
+    """
+    if character is not None:
+        try:
+            return get_character(character)
+        except ValueError as exc:
+            raise ValueError(str(exc)) from None
+    if isinstance(motion, (MotionClip, MotionLibrary)):
+        return motion.character
+    if isinstance(motion, (list, tuple)):
+        for item in motion:
+            if isinstance(item, MotionClip):
+                return item.character
+    return get_character(None)
+
+
 def load_library(
     motion: str | os.PathLike | MotionClip | MotionLibrary | Sequence[str | os.PathLike | MotionClip],
     weights: Sequence[float] | None,
+    character: CharacterSpec | None = None,
 ) -> MotionLibrary:
     """Return the env's clips as a library: one motion, a list of motions, or a library.
 
     :param motion: the env's ``motion`` argument.
     :param weights: its ``motion_weights`` (only with a list or a single motion).
+    :param character: the env's character: names are its packaged clips, and every clip must be
+        for it (``None``: names are the CMU humanoid's, clips are taken as they are).
     """
     if isinstance(motion, MotionLibrary):
         if weights is not None:
             raise ValueError("motion_weights: a MotionLibrary brings its own weights; pass motion_weights only with a list")
+        if character is not None and motion.character != character:
+            raise ValueError(f"motion: the library's clips are for {motion.character.name}, expected {character.name}")
         return motion
     if isinstance(motion, (list, tuple)):
         if len(motion) == 0:
@@ -36,7 +63,7 @@ def load_library(
         clips = []
         for index, item in enumerate(motion):
             try:
-                clips.append(load_clip(item))
+                clips.append(load_clip(item, character))
             except (TypeError, ValueError, FileNotFoundError) as exc:
                 raise type(exc)(f"motion[{index}]: {exc}") from exc
         try:
@@ -45,20 +72,19 @@ def load_library(
             raise ValueError(f"motion_weights: {exc}") from exc
     if weights is not None and len(weights) != 1:
         raise ValueError(f"motion_weights: expected one weight for a single motion, got {len(weights)}")
-    return MotionLibrary([load_clip(motion)])
+    return MotionLibrary([load_clip(motion, character)])
 
 
-def load_clip(motion: str | os.PathLike | MotionClip) -> MotionClip:
+def load_clip(motion: str | os.PathLike | MotionClip, character: CharacterSpec | None = None) -> MotionClip:
     """Return one clip: ``motion`` itself, or the packaged clip or ``.npz`` file it names.
 
     :param motion: a clip, a packaged motion name or a path.
+    :param character: the character names refer to and clips must be for (``None``: as :func:`load_motion`).
     """
-    if isinstance(motion, MotionClip):
-        return motion
-    if not isinstance(motion, (str, os.PathLike)):
+    if not isinstance(motion, (str, os.PathLike, MotionClip)):
         raise TypeError(f"motion: expected 'walk', 'jog', 'run', a .npz path or a MotionClip, got {type(motion).__name__}")
     try:
-        return load_motion(motion)
+        return load_motion(motion, character)
     except (ValueError, FileNotFoundError) as exc:
         message = str(exc)
         if not message.startswith("motion"):
@@ -186,15 +212,17 @@ def max_steps(time_limit: float | None, control_freq: float) -> int | None:
     return max(1, int(round(float(time_limit) * control_freq)))
 
 
-def contact_bodies(allowed: str | Sequence[str]) -> tuple[str, ...] | None:
+def contact_bodies(allowed: str | Sequence[str], character: CharacterSpec | None = None) -> tuple[str, ...] | None:
     """The body names of ``allowed_contacts`` (``None``: every body), or a ValueError naming it.
 
-    :param allowed: a preset of :data:`~sb3_tempo.envs.layout.CONTACT_PRESETS` or body names.
+    :param allowed: a preset of the character's ``contact_presets`` or body names.
+    :param character: whose presets (``None``: the CMU humanoid's, :data:`~sb3_tempo.envs.layout.CONTACT_PRESETS`).
     """
+    presets = CONTACT_PRESETS if character is None else character.contact_preset_map
     if isinstance(allowed, str):
-        if allowed not in CONTACT_PRESETS:
-            raise ValueError(f"allowed_contacts: expected one of {sorted(CONTACT_PRESETS)} or body names, got {allowed!r}")
-        return CONTACT_PRESETS[allowed]
+        if allowed not in presets:
+            raise ValueError(f"allowed_contacts: expected one of {sorted(presets)} or body names, got {allowed!r}")
+        return presets[allowed]
     names = tuple(allowed)
     if not names or not all(isinstance(name, str) for name in names):
         raise ValueError(f"allowed_contacts: expected a preset or a non-empty tuple of body names, got {allowed!r}")
@@ -222,6 +250,7 @@ __all__ = [
     "checked_action",
     "contact_bodies",
     "control_schedule",
+    "env_character",
     "forced_clip_index",
     "load_clip",
     "load_library",

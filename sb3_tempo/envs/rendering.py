@@ -1,4 +1,4 @@
-"""Images of a :class:`~sb3_tempo.envs.CMUHumanoidEnv` episode: a side view of the episode's
+"""Images of a :class:`~sb3_tempo.envs.HumanoidEnv` episode: a side view of the episode's
 walking direction that follows the agent, optionally with the reference pose drawn as a
 translucent ghost beside it (a quarter view then, so that the ghost is not hidden)."""
 
@@ -10,6 +10,7 @@ from typing import Any
 import mujoco
 import numpy as np
 
+from sb3_tempo.character import CMU_HUMANOID, CharacterSpec
 from sb3_tempo.envs.reference import EpisodeReference
 from sb3_tempo.rotations import heading_angle
 
@@ -20,10 +21,12 @@ class EpisodeView:
     """Renders an env's simulator state; the renderer is made on the first image.
 
     :param model: the env's model.
+    :param character: the env's character (root body, forward axis).
     """
 
-    def __init__(self, model: mujoco.MjModel) -> None:
+    def __init__(self, model: mujoco.MjModel, character: CharacterSpec = CMU_HUMANOID) -> None:
         self.model = model
+        self.character = character
         self._renderer: Any = None
         self._camera_azimuth: float | None = None
 
@@ -53,10 +56,10 @@ class EpisodeView:
         from sb3_tempo.render import HumanoidRenderer, side_azimuth
 
         if self._renderer is None:
-            self._renderer = HumanoidRenderer(self.model, width, height)
+            self._renderer = HumanoidRenderer(self.model, width, height, character=self.character)
         ref_qpos, _ = reference.state(time_since_reset)
         if self._camera_azimuth is None:  # side view of the episode's walking direction
-            self._camera_azimuth = side_azimuth(reference.state(0.0)[0][3:7])
+            self._camera_azimuth = side_azimuth(reference.state(0.0)[0][3:7], reference.root_forward)
             if ghost_offset is not None:  # a quarter view, so the ghost on the left is not hidden
                 self._camera_azimuth += GHOST_VIEW_TURN
         lookat = np.array([root_position[0], root_position[1], 0.9])

@@ -1,4 +1,4 @@
-"""The CMU humanoid's position servos: which hinge each actuator drives, the affine map between
+"""A character's position servos: which hinge each actuator drives, the affine map between
 hinge target angles and actuator controls (:class:`ServoMap`), and the servo options
 (stiffness, damping, force limit) applied to a model (:func:`scale_servos`).
 
@@ -55,12 +55,12 @@ class ServoMap:
         """
         joint_ids = model.actuator_trnid[:, 0]
         if np.any(model.jnt_type[joint_ids] != mujoco.mjtJoint.mjJNT_HINGE):
-            raise RuntimeError("every CMU humanoid actuator should drive one hinge")
+            raise RuntimeError(f"{character.name}: every actuator should drive one hinge")
         gain = model.actuator_gainprm[:, 0].copy()
         kp = -model.actuator_biasprm[:, 1].copy()
         bias0 = model.actuator_biasprm[:, 0].copy()
         if np.any(gain <= 0) or np.any(kp <= 0):
-            raise RuntimeError("the CMU humanoid actuators are not position servos with positive gains")
+            raise RuntimeError(f"{character.name}: the actuators are not position servos with positive gains")
         names = tuple(mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_ACTUATOR, i)[len(character.body_prefix) :] for i in range(model.nu))
         return cls(model.jnt_qposadr[joint_ids] - character.root_qpos, kp / gain, -bias0 / gain, names, character.num_hinges)
 

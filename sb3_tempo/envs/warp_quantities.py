@@ -19,6 +19,7 @@ def observations(
     root_body: int,
     end_effectors: torch.Tensor,
     phase: torch.Tensor | None = None,
+    forward_axis: int = 2,
 ) -> torch.Tensor:
     """Return ``(w, obs_size)`` observations: root height, gravity in the root frame, root
     linear and angular velocity and end effectors in the heading frame, hinge angles and velocities.
@@ -28,13 +29,15 @@ def observations(
     :param root_body: the root body's index.
     :param end_effectors: int64 body indices of the end effectors, in observation order.
     :param phase: ``(w,)`` cycle phases in [0, 1) to append as sin, cos (``None``: not observed).
+    :param forward_axis: the root body's local axis the character faces (the CMU humanoid's +z: 2).
     """
     rot = xmat[:, root_body]
-    norm = torch.hypot(rot[:, 0, 2], rot[:, 1, 2])  # the root's forward axis (local +z) in world x, y
+    fx, fy = rot[:, 0, forward_axis], rot[:, 1, forward_axis]  # the root's forward axis in world x, y
+    norm = torch.hypot(fx, fy)
     ok = norm > 1e-9
     safe = torch.where(ok, norm, torch.ones_like(norm))
-    c = torch.where(ok, rot[:, 0, 2] / safe, torch.ones_like(norm))
-    s = torch.where(ok, rot[:, 1, 2] / safe, torch.zeros_like(norm))
+    c = torch.where(ok, fx / safe, torch.ones_like(norm))
+    s = torch.where(ok, fy / safe, torch.zeros_like(norm))
 
     def heading(v: torch.Tensor) -> torch.Tensor:  # (..., 3) world vectors -> heading frame
         cc, ss = c.reshape(c.shape + (1,) * (v.dim() - 2)), s.reshape(s.shape + (1,) * (v.dim() - 2))
