@@ -140,7 +140,7 @@ def run_one(config_name: str, seed: int, args: argparse.Namespace, out: Path, li
     from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
     from sb3_tempo import TempoCallback, TempoPPO, TempoRewardWrapper
-    from sb3_tempo.envs import CMUHumanoidEnv
+    from sb3_tempo.envs import HumanoidEnv
     from sb3_tempo.evaluation import evaluate_policy
     from sb3_tempo.recipes import get_recipe
     from sb3_tempo.training.checkpoint import TempoCheckpointCallback, latest_checkpoint, resume_training
@@ -153,7 +153,8 @@ def run_one(config_name: str, seed: int, args: argparse.Namespace, out: Path, li
     config = None if tracking else recipe.tempo_config(config_name)
     if config is not None and args.hidden:
         config = config.replace(hidden_sizes=tuple(args.hidden))
-    env_kwargs = {"motion": args.motion, **recipe.env_kwargs}
+    character = getattr(args, "character", None) or "cmu_humanoid"  # task dicts written before --character: the CMU humanoid
+    env_kwargs = {"motion": args.motion, "character": character, **recipe.env_kwargs}
     sac = args.algo == "sac"
     n_envs = args.n_envs or (1 if sac else recipe.ppo.n_envs)
     device = "cpu"
@@ -166,7 +167,7 @@ def run_one(config_name: str, seed: int, args: argparse.Namespace, out: Path, li
     else:
         wrapper = TrackingReward if tracking else TempoRewardWrapper
         venv = make_vec_env(
-            CMUHumanoidEnv,
+            HumanoidEnv,
             n_envs=n_envs,
             seed=seed,
             env_kwargs=env_kwargs,
@@ -200,7 +201,7 @@ def run_one(config_name: str, seed: int, args: argparse.Namespace, out: Path, li
         print(f"{name}: resumed from {resumed.checkpoint.model.name} ({resumed.steps} steps)", flush=True)
     else:
         tempo = None if tracking else TempoCallback(venv, seed=seed, device=device)
-    eval_env = CMUHumanoidEnv(**env_kwargs)
+    eval_env = HumanoidEnv(**env_kwargs)
     seeds = [EVAL_SEED_BASE + i for i in range(args.eval_episodes)]
     result: dict[str, Any] = {
         "name": name,
@@ -209,6 +210,7 @@ def run_one(config_name: str, seed: int, args: argparse.Namespace, out: Path, li
         "recipe": recipe.to_dict(),
         "tempo_config": None if config is None else config.to_dict(),
         "motion": args.motion,
+        "character": character,
         "n_envs": n_envs,
         "algo": args.algo,
         "sac": sac_settings,
@@ -283,7 +285,7 @@ def run_one(config_name: str, seed: int, args: argparse.Namespace, out: Path, li
     result["train_steps_per_s"] = (model.num_timesteps - steps_before) / train_wall
     # a run folder as every other (model, VecNormalize statistics, a light tempo.pt: enough to evaluate
     # and watch; run.json with the env options it trained under, which render and evaluate rebuild)
-    save_run(out / "models" / name, model, tempo, inference_only=True, metadata={"env_kwargs": dict(recipe.env_kwargs), "seed": seed})
+    save_run(out / "models" / name, model, tempo, inference_only=True, metadata={"env_kwargs": {**recipe.env_kwargs, "character": character}, "seed": seed})
     write_json(out / "runs" / f"{name}.json", result)
     venv.close()
     return result
@@ -498,7 +500,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--tempo", type=json_object, default=None, metavar="JSON",
                         help='discriminator settings to change, e.g. \'{"style_weight": 2}\'')  # fmt: skip
     parser.add_argument("--env", type=json_object, default=None, metavar="JSON",
-                        help="CMUHumanoidEnv keyword arguments to add")
+                        help="HumanoidEnv keyword arguments to add")
     parser.add_argument("--algo", choices=("ppo", "sac"), default="ppo",
                         help="ppo: TempoPPO under the recipe's PPO settings; sac: SB3's SAC (SAC_SETTINGS), 1 env unless --n-envs "
                              "(default: %(default)s)")  # fmt: skip
@@ -509,9 +511,11 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--eval-every", type=int, default=50_000, help="steps between evaluations (default: %(default)s)")
     parser.add_argument("--eval-episodes", type=int, default=10, help="evaluation episodes, fixed seeds (default: %(default)s)")
     parser.add_argument("--motion", default="walk", help="walk, jog, run or a clip path (default: %(default)s)")
+    parser.add_argument("--character", default="cmu_humanoid",
+                        help="the character, a name of sb3_tempo.character.CHARACTERS: cmu_humanoid or humanoid3d (default: %(default)s)")
     parser.add_argument("--n-envs", type=int, default=None, help="parallel envs (default: the recipe's)")
     parser.add_argument("--env-backend", choices=("cpu", "warp"), default="cpu",
-                        help="cpu: CMUHumanoidEnv in SB3 VecEnvs; warp: CMUHumanoidWarpVecEnv, --n-envs worlds in one MuJoCo "
+                        help="cpu: HumanoidEnv in SB3 VecEnvs; warp: CMUHumanoidWarpVecEnv, --n-envs worlds in one MuJoCo "
                              "Warp batch (the gpu extra), PPO and the discriminator on its device (default: %(default)s)")  # fmt: skip
     parser.add_argument("--device", default=None, help="warp device for --env-backend warp: cuda:0, cpu (default: the GPU if there is one)")
     parser.add_argument("--n-steps", type=int, default=None, help="PPO rollout length per env (default: the recipe's)")
@@ -567,6 +571,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.env_backend == "warp" and importlib.util.find_spec("mujoco_warp") is None:
         print('efficacy.py: --env-backend warp: mujoco-warp is not installed (pip install -e ".[gpu]")', file=sys.stderr)
         return 2
+    from sb3_tempo.character import CHARACTERS
+
+    if args.character not in CHARACTERS:
+        print(f"efficacy.py: --character: expected one of {', '.join(CHARACTERS)}, got {args.character!r}", file=sys.stderr)
+        return 2
     if not args.cpus_per_run > 0:
         print(f"efficacy.py: --cpus-per-run: expected a positive number, got {args.cpus_per_run}", file=sys.stderr)
         return 2
@@ -581,7 +590,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"efficacy.py: every run failed ({len(failed)})", file=sys.stderr)
         return 1
     summary = summarize(results)
-    write_json(args.out / "summary.json", {"command": command, "motion": args.motion, "recipe": args.recipe, "configs": summary})
+    write_json(args.out / "summary.json", {"command": command, "motion": args.motion, "character": args.character, "recipe": args.recipe, "configs": summary})
     write_table(summary, args.out / "table.md", command)
     plot_curves(results, args.out / "curves.png", f"{command} ({args.motion})")
     keep_best(results, args.out)

@@ -96,6 +96,10 @@ def build_parser() -> argparse.ArgumentParser:
     )  # fmt: skip
     train.add_argument("--motion", default="run", type=str.lower, choices=("walk", "jog", "run"), help="reference motion")
     train.add_argument(
+        "--character", default=None, type=str.lower,
+        help="the character: cmu_humanoid (default) or humanoid3d (DeepMimic's, its own packaged clips without retargeting)",
+    )  # fmt: skip
+    train.add_argument(
         "--recipe", default="paper", type=str.lower, choices=("paper", "practical"),
         help="paper: the paper's PPO settings (batch 32, n-steps 2048, 1 env); practical: what teaches the humanoid "
         "to move (batch 512, n-steps 256, 8 envs in one process, VecNormalize, reward -log(1 - D), gradient penalty 5, "
@@ -224,6 +228,13 @@ def _train(args: argparse.Namespace) -> int:
     fields: dict[str, Any] = dict(seed=args.seed, total_timesteps=args.steps, n_steps=args.n_steps, n_envs=args.n_envs)
     if args.disc_hidden:
         fields["disc_hidden"] = tuple(args.disc_hidden)
+    if args.character is not None:
+        from sb3_tempo.character import get_character
+
+        try:
+            fields["character"] = get_character(args.character).name
+        except ValueError as exc:
+            raise ValueError(f"--{exc}") from None
     job = TrainingJob.for_recipe(args.config, args.motion, args.recipe, **fields)
     out = Path(args.out or f"runs/{job.name}")
     _check_output_folder(out, args.force)

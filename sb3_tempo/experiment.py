@@ -30,9 +30,10 @@ from typing import Any, Callable, Sequence
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
+from sb3_tempo.character import get_character
 from sb3_tempo.configs import ALL_CONFIGS, PAPER_PPO, TempoConfig, get_config
 from sb3_tempo.discriminators import SCORE_DTYPES
-from sb3_tempo.envs import ENV_IDS
+import sb3_tempo.envs  # noqa: F401  (registers the gymnasium ids)
 from sb3_tempo.training import TempoCallback
 
 #: Columns of a metrics row, in order (``d_local``/``d_global`` are NaN for baseline AMP, ``d_amp``
@@ -93,6 +94,8 @@ class TrainingJob:
         settings, with ``n_steps``/``n_epochs``/``batch_size`` from this job (see :meth:`for_recipe`).
     :param n_envs: parallel envs, vectorised as the recipe says (:meth:`PPOSettings.vec_env_class
         <sb3_tempo.recipes.PPOSettings.vec_env_class>`); ``None``: the recipe's, else 1.
+    :param character: the character, a name of :data:`~sb3_tempo.character.CHARACTERS`
+        (``None``: the CMU humanoid); its packaged ``motion`` is the env's (its gymnasium id).
     """
 
     config: str
@@ -109,14 +112,17 @@ class TrainingJob:
     torch_threads: int = 1
     recipe: str | None = None
     n_envs: int | None = None
+    character: str | None = None
 
     def __post_init__(self) -> None:
         if isinstance(self.config, str) and self.config.lower() in ALL_CONFIGS:
             object.__setattr__(self, "config", self.config.lower())  # names are case-insensitive, as in get_config
         if self.config not in ALL_CONFIGS:
             raise ValueError(f"config: expected one of {', '.join(ALL_CONFIGS)}, got {self.config!r}")
-        if self.motion not in ENV_IDS:
-            raise ValueError(f"motion: expected one of {', '.join(ENV_IDS)}, got {self.motion!r}")
+        if self.character is not None:
+            object.__setattr__(self, "character", get_character(self.character).name)
+        if self.motion not in self.env_ids:
+            raise ValueError(f"motion: expected one of {', '.join(self.env_ids)}, got {self.motion!r}")
         for name in ("total_timesteps", "n_steps", "n_epochs", "batch_size", "log_interval", "torch_threads"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
@@ -146,9 +152,20 @@ class TrainingJob:
         return cls(config, motion, recipe=get_recipe(recipe).name, **fields)
 
     @property
+    def env_ids(self) -> dict[str, str]:
+        """The character's gymnasium ids by motion (:attr:`~sb3_tempo.character.CharacterSpec.env_ids`)."""
+        return get_character(self.character).env_ids
+
+    @property
+    def env_id(self) -> str:
+        """The gymnasium id of the job's env (its character and motion)."""
+        return self.env_ids[self.motion]
+
+    @property
     def name(self) -> str:
-        """The run's folder name, e.g. ``run4-run-seed0``."""
-        return f"{self.config}-{self.motion}-seed{self.seed}"
+        """The run's folder name, e.g. ``run4-run-seed0`` (``humanoid3d-run4-walk-seed0`` with a character)."""
+        prefix = "" if self.character is None else f"{self.character}-"
+        return f"{prefix}{self.config}-{self.motion}-seed{self.seed}"
 
     def to_dict(self) -> dict[str, Any]:
         """The fields as plain Python values (what travels to a worker); ``score_dtype`` only
@@ -156,7 +173,7 @@ class TrainingJob:
         data = dataclasses.asdict(self)
         if data["disc_hidden"] is not None:
             data["disc_hidden"] = list(data["disc_hidden"])
-        for key in ("score_dtype", "recipe", "n_envs"):  # unset: as in done.json files made before they existed
+        for key in ("score_dtype", "recipe", "n_envs", "character"):  # unset: as in done.json files made before they existed
             if data[key] is None:
                 del data[key]
         return data
@@ -297,7 +314,7 @@ def build_job(
 ) -> tuple[Any, RecordingTempoCallback]:
     """Return the ``(TempoPPO model, callback)`` of ``job``, ready for ``model.learn``.
 
-    Without a recipe (and one env) the env is ``gym.make(ENV_IDS[motion])`` wrapped with
+    Without a recipe (and one env) the env is ``gym.make(job.env_id)`` wrapped with
     :class:`TempoRewardWrapper`; PPO has the paper's settings (clip 0.2, actor lr 2e-4, critic
     lr 1e-3, batch 32) and SB3's default policy network. With a recipe or several envs:
     ``make_vec_env`` of wrapped envs with the recipe's env options, ``VecNormalize`` if the
@@ -325,7 +342,7 @@ def build_job(
     if job.score_dtype is not None:
         changes["score_dtype"] = job.score_dtype
     config = get_config(job.config).replace(**changes) if changes else get_config(job.config)
-    env = TempoRewardWrapper(gym.make(ENV_IDS[job.motion]), config)
+    env = TempoRewardWrapper(gym.make(job.env_id), config)
     ppo_kwargs = PAPER_PPO.ppo_kwargs()
     ppo_kwargs["batch_size"] = job.batch_size
     model = TempoPPO(
@@ -363,7 +380,7 @@ def _build_recipe_job(job: TrainingJob, tensorboard_log: str | None, device: str
     config = config.replace(**changes) if changes else config
     n_envs = job.n_envs or recipe.ppo.n_envs
     env = make_vec_env(
-        ENV_IDS[job.motion], n_envs=n_envs, seed=job.seed, env_kwargs=dict(recipe.env_kwargs),
+        job.env_id, n_envs=n_envs, seed=job.seed, env_kwargs=dict(recipe.env_kwargs),
         vec_env_cls=recipe.ppo.vec_env_class(n_envs),
         wrapper_class=TempoRewardWrapper, wrapper_kwargs=dict(config=config),
     )  # fmt: skip
@@ -430,6 +447,8 @@ def run_training_job(
             if job.recipe is not None:
                 metadata["recipe"] = get_recipe(job.recipe).to_dict()
                 metadata["env_kwargs"] = dict(get_recipe(job.recipe).env_kwargs)
+            if job.character is not None:  # evaluate and render rebuild the env on this character
+                metadata["env_kwargs"] = {**metadata.get("env_kwargs", {}), "character": job.character}
             save_run(save_dir, model, callback, metadata=metadata)
         model.get_env().close()
         result["steps"] = int(model.num_timesteps)

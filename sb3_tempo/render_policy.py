@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from sb3_tempo.envs import ENV_IDS, CMUHumanoidEnv
+from sb3_tempo.envs import ENV_IDS, HumanoidEnv
 
 MAX_GIF_FPS = 30.0
 #: Frames per second of a policy GIF unless asked otherwise.
@@ -43,6 +43,18 @@ def motion_from_tempo_file(model_path: str | os.PathLike) -> tuple[str, float] |
 
     payload = load_tempo_file(tempo)
     return str(payload["motion_type"]), float(payload["control_dt"])
+
+
+def character_from_tempo_file(model_path: str | os.PathLike) -> str | None:
+    """Return the character name of the discriminator in the ``tempo.pt`` beside ``model_path``
+    (``None``: no file, or a file from before characters, i.e. the CMU humanoid)."""
+    tempo = Path(model_path).with_name("tempo.pt")
+    if not tempo.is_file():
+        return None
+    from sb3_tempo.callback import load_tempo_file
+
+    config = load_tempo_file(tempo).get("discriminator_config") or {}
+    return config.get("character")
 
 
 def load_policy_model(model_path: str | os.PathLike, device: str = "cpu") -> Any:
@@ -76,7 +88,7 @@ def write_gif(path: str | os.PathLike, frames: list[np.ndarray], frame_seconds: 
     return path
 
 
-def _simplify_scene(env: CMUHumanoidEnv) -> None:
+def _simplify_scene(env: HumanoidEnv) -> None:
     """Turn off shadows and reflections in ``env``'s renderer (the costly passes of software OpenGL)."""
     import mujoco
 
@@ -156,11 +168,13 @@ def render_policy(
         model = load_policy_model(model_path)
     normalizer = find_normalizer(model_path, model, vecnormalize)  # before any work: refuses missing statistics
     env_kwargs = dict(read_manifest(model_path.parent).get("env_kwargs") or {})  # the env the run trained on
+    if "character" not in env_kwargs:  # runs whose run.json does not name it: the discriminator's
+        env_kwargs["character"] = character_from_tempo_file(model_path)
     env_kwargs.update(
         control_freq=control_freq, time_limit=None, random_start=random_starts, randomize_heading=False,
         render_mode="rgb_array", render_width=width, render_height=height, render_reference=True,
     )  # fmt: skip
-    env = CMUHumanoidEnv(motion, **env_kwargs)
+    env = HumanoidEnv(motion, **env_kwargs)
     expected = model.observation_space.shape
     if expected != env.observation_space.shape:
         env.close()

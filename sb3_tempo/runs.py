@@ -346,8 +346,17 @@ class Run:
 
     @property
     def env_kwargs(self) -> dict[str, Any]:
-        """The :class:`~sb3_tempo.envs.CMUHumanoidEnv` options the run was trained with (``run.json``)."""
+        """The :class:`~sb3_tempo.envs.HumanoidEnv` options the run was trained with (``run.json``)."""
         return dict(self.manifest.get("env_kwargs") or {})
+
+    @property
+    def character(self) -> str:
+        """The character the run was trained on: ``run.json``'s ``env_kwargs``, else its
+        discriminator's, else the CMU humanoid (runs written before characters existed)."""
+        saved = self.env_kwargs.get("character")
+        if saved is None and self.discriminator is not None:
+            saved = self.discriminator.character.name
+        return str(saved or "cmu_humanoid")
 
 
 def load_run(
@@ -423,17 +432,17 @@ def evaluate_run(
     :return: ``{"model", "motion", "deterministic", "random_starts", "seeds", "vecnormalize",
         "style_reward_from", "summary", "episodes"}`` (plain values; NaN where nothing was measured).
     """
-    from sb3_tempo.envs import CMUHumanoidEnv
+    from sb3_tempo.envs import HumanoidEnv
     from sb3_tempo.evaluation import evaluate_policy
 
     run = load_run(path, vecnormalize=vecnormalize)
     motion = motion or run.motion_type
     if motion is None:
         raise ValueError(f"--motion: no tempo.pt beside {model_path_of(path)} to read the motion from; pass --motion walk|jog|run")
-    env_kwargs = {**run.env_kwargs, "control_freq": run.control_freq, "random_start": bool(random_starts)}
+    env_kwargs = {**run.env_kwargs, "character": run.character, "control_freq": run.control_freq, "random_start": bool(random_starts)}
     if not random_starts:
         env_kwargs["randomize_heading"] = False
-    env = CMUHumanoidEnv(motion, **env_kwargs)
+    env = HumanoidEnv(motion, **env_kwargs)
     try:
         if run.model.observation_space.shape != env.observation_space.shape:
             raise ValueError(
@@ -450,6 +459,7 @@ def evaluate_run(
     return {
         "model": str(model_path_of(path)),
         "motion": str(motion),
+        "character": run.character,
         "config": run.config.name if run.config is not None else None,
         "deterministic": bool(deterministic),
         "random_starts": bool(random_starts),
