@@ -6,6 +6,13 @@ Usage::
     python benchmarks/retarget_quality.py --all --json      # + stealthy/zombie walk, synthetic clips, bad inputs
     python benchmarks/retarget_quality.py --quick --json    # walk only (what the test runs)
     python benchmarks/retarget_quality.py --write-reference # regenerate reference_motions/
+    python benchmarks/retarget_quality.py --character humanoid3d --json   # the clips on DeepMimic's own character
+
+``--character humanoid3d`` measures the clips mapped without retargeting onto the character
+built from the same character file (:func:`sb3_tempo.map_deepmimic_motion`): every joint's
+position against the source's forward kinematics (:func:`sb3_tempo.mapping_fidelity`), mean and
+max per clip, per joint, and the share of hinge values the joint limits clipped, against
+:data:`CHARACTER_TARGETS`.
 
 Each clip is also measured against the SOURCE's own kinematics
 (:func:`sb3_tempo.motion.retarget.measure_fidelity`: bone directions, heading, feet on the
@@ -58,6 +65,38 @@ TARGETS = {
     "stance_float_mean_cm": 2.0,
     "frames_per_second": 50.0,
 }
+
+#: Targets of the clips mapped onto a DeepMimic-built character (``--character humanoid3d``), cm.
+CHARACTER_TARGETS = {"keypoint_error_mean_cm": 1.0}
+
+
+def measure_character_clip(deepmimic_dir: Path, name: str, character: str) -> dict:
+    """Map one clip onto a DeepMimic-built character and return its keypoint error against the
+    source's forward kinematics (cm) and the time the mapping took.
+
+    :param deepmimic_dir: the DeepMimic folder (its ``motions/humanoid3d_<name>.txt``).
+    :param name: ``walk``, ``jog``, ``run`` ...
+    :param character: the character's name, e.g. ``humanoid3d``.
+    """
+    from sb3_tempo import map_deepmimic_motion, mapping_fidelity
+
+    source = deepmimic_dir / "motions" / f"humanoid3d_{name}.txt"
+    started = time.perf_counter()
+    clip = map_deepmimic_motion(source, character, motion_type=name)
+    seconds = time.perf_counter() - started
+    fidelity = mapping_fidelity(clip, source)
+    result = {
+        "clip": name,
+        "character": character,
+        "frames": fidelity.frames,
+        "keypoint_error_mean_cm": _cm(fidelity.mean_error),
+        "keypoint_error_max_cm": _cm(fidelity.max_error),
+        "keypoints_cm": {joint: _cm(error) for joint, error in fidelity.joint_mean_error.items()},
+        "clipped_percent": round(100.0 * fidelity.clipped_share, 3),
+        "map_seconds": round(seconds, 4),
+    }
+    result["targets_met"] = {key: result[key] <= bound for key, bound in CHARACTER_TARGETS.items()}
+    return result
 
 
 def _fidelity_limits() -> dict:
@@ -414,10 +453,40 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--write-reference", action="store_true", help="regenerate reference_motions/ (clips + MANIFEST.json)"
     )
+    parser.add_argument(
+        "--character", default="cmu_humanoid",
+        help="cmu_humanoid: retarget onto the CMU humanoid; humanoid3d: map onto DeepMimic's own character, no retargeting",
+    )  # fmt: skip
     args = parser.parse_args(argv)
     if not (args.deepmimic_dir / "motions").is_dir():
         print(f"retarget_quality: DeepMimic data not found at {args.deepmimic_dir}", file=sys.stderr)
         return 2
+    from sb3_tempo.character import CHARACTERS, CMU_HUMANOID
+
+    if args.character not in CHARACTERS:
+        print(f"retarget_quality: --character: expected one of {', '.join(CHARACTERS)}, got {args.character!r}", file=sys.stderr)
+        return 2
+    if args.character != CMU_HUMANOID.name:  # a DeepMimic-built character: the clips map onto it as they are
+        if args.write_reference:
+            print("retarget_quality: --write-reference: only for the CMU humanoid's reference_motions/", file=sys.stderr)
+            return 2
+        clips = CLIPS[:1] if args.quick else CLIPS + (MORE_CLIPS if args.all else ())
+        results = [measure_character_clip(args.deepmimic_dir, name, args.character) for name in clips]
+        summary = {
+            "character": args.character,
+            "targets": CHARACTER_TARGETS,
+            "all_targets_met": all(all(r["targets_met"].values()) for r in results),
+            "clips": {r["clip"]: r for r in results},
+        }
+        if args.json:
+            print(json.dumps(summary, indent=2))
+        else:
+            for r in results:
+                print(
+                    f"{r['clip']:>13} on {args.character}: keypoints {r['keypoint_error_mean_cm']:.3f}/"
+                    f"{r['keypoint_error_max_cm']:.3f} cm (mean/max), {r['clipped_percent']:.2f} % of hinge values clipped"
+                )
+        return 0
 
     if args.write_reference:
         os.chdir(REPO_ROOT)  # the manifest records repository-relative commands

@@ -6,8 +6,8 @@ DeepMimic-built character (:mod:`sb3_tempo.characters.deepmimic_builder`):
 * the root as is, seen in the model's z-up world (DeepMimic ``(x, y, z)`` -> ``(x, -z, y)``);
 * each spherical joint's local quaternion decomposed into its three hinge angles, exactly:
   ``rotation = Rx(a) Ry(b) Rz(c)`` about DeepMimic's local axes (``b`` in [-pi/2, pi/2]), each
-  angle unwrapped over time and then clipped into the hinge's limits; a revolute joint's angle
-  as is, clipped likewise;
+  angle unwrapped over time; where a frame's angles leave the hinges' limits, the angles within
+  the limits whose rotation is closest to the source's (a revolute joint's angle: clipped);
 * a loop (``Loop: "wrap"``) keeps DeepMimic's own wrap rule: one cycle of the first ``N - 1``
   frames, the frame after the last being the first moved by the root's horizontal travel
   (``cycle_offset``, no turn); velocities are central differences.
@@ -174,10 +174,52 @@ def _mapped_qpos(motion: DeepMimicMotion, model: DeepMimicModel) -> tuple[np.nda
     low = np.array([hinge.low for hinge in model.hinges])
     high = np.array([hinge.high for hinge in model.hinges])
     clipped = np.clip(angles, low, high)
+    outside = clipped != angles
+    # a spherical joint beyond its limits: the reachable rotation closest to the source's, not
+    # each angle clipped on its own (that leaves the other two where the unreachable one put them)
+    columns: dict[int, list[int]] = {}
+    for column, hinge in enumerate(model.hinges):
+        columns.setdefault(hinge.joint, []).append(column)
+    for joint, cols in columns.items():
+        if len(cols) != 3:
+            continue
+        target = quat_to_matrix(motion.joint_rotations[model.character.joints[joint].name])
+        for frame in np.flatnonzero(outside[:, cols].any(axis=1)):
+            clipped[frame, cols] = _closest_rotation_angles(target[frame], clipped[frame, cols], low[cols], high[cols])
     qpos = np.concatenate(
         [deepmimic_to_cmu_vectors(motion.root_position), deepmimic_to_cmu_rotations(motion.root_rotation), clipped], axis=1
     )
-    return qpos, clipped != angles
+    return qpos, outside
+
+
+def _xyz_matrix(angles: np.ndarray) -> np.ndarray:
+    """``Rx(a) Ry(b) Rz(c)`` of ``angles = (a, b, c)``."""
+    (ca, cb, cc), (sa, sb, sc) = np.cos(angles), np.sin(angles)
+    rx = np.array([[1.0, 0.0, 0.0], [0.0, ca, -sa], [0.0, sa, ca]])
+    ry = np.array([[cb, 0.0, sb], [0.0, 1.0, 0.0], [-sb, 0.0, cb]])
+    rz = np.array([[cc, -sc, 0.0], [sc, cc, 0.0], [0.0, 0.0, 1.0]])
+    return rx @ ry @ rz
+
+
+def _closest_rotation_angles(target: np.ndarray, start: np.ndarray, low: np.ndarray, high: np.ndarray, iterations: int = 60) -> np.ndarray:
+    """The angles within ``[low, high]`` whose ``Rx Ry Rz`` is closest to ``target`` (Frobenius
+    norm), by projected damped Gauss-Newton from ``start`` (already within the limits)."""
+    x = np.clip(np.asarray(start, dtype=np.float64), low, high)
+    residual = (_xyz_matrix(x) - target).ravel()
+    cost, damping, eps = residual @ residual, 1e-3, 1e-7
+    for _ in range(iterations):
+        jacobian = np.stack([((_xyz_matrix(x + eps * np.eye(3)[k]) - target).ravel() - residual) / eps for k in range(3)], axis=1)
+        step = np.linalg.solve(jacobian.T @ jacobian + damping * np.eye(3), -jacobian.T @ residual)
+        trial = np.clip(x + step, low, high)
+        trial_residual = (_xyz_matrix(trial) - target).ravel()
+        trial_cost = trial_residual @ trial_residual
+        if trial_cost < cost:
+            x, residual, cost, damping = trial, trial_residual, trial_cost, max(damping * 0.3, 1e-9)
+        else:
+            damping *= 10.0
+        if np.abs(step).max() < 1e-10:
+            break
+    return x
 
 
 def _intrinsic_xyz(q: np.ndarray) -> np.ndarray:
