@@ -10,7 +10,7 @@ import importlib
 from typing import Any
 
 import sb3_tempo.envs  # noqa: F401  (registers the gymnasium ids)
-from sb3_tempo.character import CMU_HUMANOID, HUMANOID3D, CharacterSpec, get_character
+from sb3_tempo.character import CMU_HUMANOID, HUMANOID3D, CharacterSpec, get_character, register_character
 from sb3_tempo.configs import CONFIGS, PAPER_PPO, LevelSpec, TempoConfig, get_config
 
 __version__ = "0.2.0.dev0"
@@ -23,6 +23,7 @@ _LAZY: dict[str, str] = {
     "map_deepmimic_motion": "sb3_tempo.characters.deepmimic_clips",
     "mapping_fidelity": "sb3_tempo.characters.deepmimic_clips",
     "CMUHumanoidEnv": "sb3_tempo.envs",
+    "HumanoidEnv": "sb3_tempo.envs",
     "window_features": "sb3_tempo.features",
     "Discriminator": "sb3_tempo.discriminators",
     "TempoDiscriminator": "sb3_tempo.discriminators",
@@ -62,6 +63,7 @@ __all__ = [
     "TempoConfig",
     "get_character",
     "get_config",
+    "register_character",
     *_LAZY,
     "__version__",
 ]

@@ -269,6 +269,23 @@ as x, y, z hinges), 45 kg, PD servos Kp 100-1000 with Kd = Kp / 10; state rows o
 CHARACTERS: dict[str, CharacterSpec] = {CMU_HUMANOID.name: CMU_HUMANOID, HUMANOID3D.name: HUMANOID3D}
 
 
+def register_character(spec: CharacterSpec) -> CharacterSpec:
+    """Make ``spec`` known by its name (:data:`CHARACTERS`), so that files naming it (clips,
+    ``tempo.pt``, ``run.json``) load; registering the same spec again does nothing. Its gymnasium
+    ids are :func:`sb3_tempo.envs.register_envs`'s.
+
+    :param spec: the character.
+    :raises ValueError: another spec already has that name.
+    """
+    if not isinstance(spec, CharacterSpec):
+        raise ValueError(f"spec: expected a CharacterSpec, got {type(spec).__name__}")
+    known = CHARACTERS.get(spec.name)
+    if known is not None and known != spec:
+        raise ValueError(f"spec: a different character is already named {spec.name!r}; choose another name")
+    CHARACTERS[spec.name] = spec
+    return spec
+
+
 def get_character(character: str | CharacterSpec | None = None) -> CharacterSpec:
     """Return the spec named ``character`` (:data:`CHARACTERS`); a spec passes through, ``None`` is the CMU humanoid.
 

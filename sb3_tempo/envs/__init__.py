@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import gymnasium as gym
 
-from sb3_tempo.character import CHARACTERS, CMU_HUMANOID
+from sb3_tempo.character import CHARACTERS, CMU_HUMANOID, CharacterSpec, get_character
 
 #: Character name -> (packaged motion -> gymnasium id).
 CHARACTER_ENV_IDS: dict[str, dict[str, str]] = {name: spec.env_ids for name, spec in CHARACTERS.items()}
@@ -36,14 +36,25 @@ CHARACTER_ENV_IDS: dict[str, dict[str, str]] = {name: spec.env_ids for name, spe
 ENV_IDS: dict[str, str] = CHARACTER_ENV_IDS[CMU_HUMANOID.name]
 
 
-def _register() -> None:
-    for name, spec in CHARACTERS.items():
-        for motion, env_id in spec.env_ids.items():
-            if env_id not in gym.registry:
-                gym.register(id=env_id, entry_point=spec.env_class, kwargs={"motion": motion, "character": name})
+def register_envs(character: str | CharacterSpec) -> dict[str, str]:
+    """Register the gymnasium ids of ``character``'s packaged motions (ids already there stay) and
+    return them by motion: ``sb3_tempo/<env_name>-<Motion>-v0``, its ``env_class`` with that
+    ``motion`` and ``character``. A spec passed here should also be
+    :func:`~sb3_tempo.character.register_character`'ed so that the ids can name it.
+
+    :param character: a name of :data:`~sb3_tempo.character.CHARACTERS` or a spec.
+    """
+    spec = get_character(character)
+    for motion, env_id in spec.env_ids.items():
+        if env_id not in gym.registry:
+            gym.register(id=env_id, entry_point=spec.env_class, kwargs={"motion": motion, "character": spec.name})
+    CHARACTER_ENV_IDS[spec.name] = spec.env_ids
+    return spec.env_ids
 
 
-_register()
+for _name in list(CHARACTERS):
+    register_envs(_name)
+del _name
 
 # Loaded on first use, so that registering the ids (``import sb3_tempo``) does not import MuJoCo.
 _LAZY = {
@@ -74,4 +85,5 @@ __all__ = [
     "ENV_IDS",
     "HumanoidEnv",
     "TempoWarpRecorder",
+    "register_envs",
 ]

@@ -200,3 +200,32 @@ def test_the_command_line_trains_evaluates_and_renders_humanoid3d(tmp_path, caps
     assert (tmp_path / "policy.gif").stat().st_size > 0
     assert main(["train", "--character", "robot9", "--steps", "10"]) == 2
     assert "--character: unknown character 'robot9'" in capsys.readouterr().err
+
+
+def test_a_third_character_is_a_spec_and_two_registrations() -> None:
+    import dataclasses
+
+    from sb3_tempo import map_deepmimic_motion, register_character
+    from sb3_tempo.character import CHARACTERS, HUMANOID3D
+    from sb3_tempo.envs import register_envs
+    from sb3_tempo.motion.deepmimic import packaged_deepmimic_dir
+
+    third = dataclasses.replace(HUMANOID3D, name="humanoid3d_copy", env_name="Humanoid3DCopy")
+    try:
+        assert register_character(third) is third and register_character(third) is third  # again: nothing new
+        ids = register_envs(third)
+        assert ids["walk"] == "sb3_tempo/Humanoid3DCopy-Walk-v0"
+        clip = map_deepmimic_motion(packaged_deepmimic_dir() / "motions" / "humanoid3d_walk.txt", character="humanoid3d_copy")
+        env = HumanoidEnv(clip)
+        assert env.character is third and env.action_space.shape == (28,)
+        env.reset(seed=0)
+        assert np.isfinite(env.step(env.reference_action())[4]["pose_error"])
+        with pytest.raises(ValueError, match="a different character is already named 'humanoid3d_copy'"):
+            register_character(dataclasses.replace(third, forward_axis=2))
+        with pytest.raises(ValueError, match="is for humanoid3d_copy, expected humanoid3d"):
+            HumanoidEnv(clip, character="humanoid3d")
+    finally:
+        CHARACTERS.pop(third.name, None)
+        CHARACTER_ENV_IDS.pop(third.name, None)
+        for env_id in third.env_ids.values():
+            gym.registry.pop(env_id, None)
