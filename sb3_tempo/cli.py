@@ -65,6 +65,10 @@ def build_parser() -> argparse.ArgumentParser:
     )  # fmt: skip
     render.add_argument("clip", nargs="?", help="clip name (walk, jog, run) or .npz path")
     render.add_argument(
+        "--character", default=None, type=str.lower,
+        help="whose packaged clip a clip name means: cmu_humanoid (default) or humanoid3d; a .npz clip names its own",
+    )  # fmt: skip
+    render.add_argument(
         "--model", default=None, help="a trained run folder or model.zip: draw the policy beside the reference ghost (GIF)"
     )
     render.add_argument(
@@ -188,6 +192,8 @@ def _render(args: argparse.Namespace) -> int:
     if args.model is not None:
         if args.clip:
             raise ValueError("clip: give either a clip or --model, not both (use --motion to pick the policy's clip)")
+        if args.character is not None:
+            raise ValueError("--character: a trained run renders on its own character; give --character with a clip only")
         from sb3_tempo.render_policy import render_policy
 
         path = render_policy(
@@ -209,8 +215,16 @@ def _render(args: argparse.Namespace) -> int:
             raise ValueError("clip: give a clip name (walk, jog, run) or a .npz path")
         from sb3_tempo.render import render_clip
 
+        if args.character is not None:
+            from sb3_tempo.character import get_character
+
+            try:
+                get_character(args.character)
+            except ValueError as exc:
+                raise ValueError(f"--{exc}") from None
         path = render_clip(
-            args.clip, args.output, frames=args.frames, seconds=args.seconds, width=args.width, height=args.height
+            args.clip, args.output, frames=args.frames, seconds=args.seconds, width=args.width, height=args.height,
+            character=args.character,
         )
     print(f"wrote {path}")
     return 0

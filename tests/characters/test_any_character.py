@@ -200,6 +200,9 @@ def test_the_command_line_trains_evaluates_and_renders_humanoid3d(tmp_path, caps
     assert (tmp_path / "policy.gif").stat().st_size > 0
     assert main(["train", "--character", "robot9", "--steps", "10"]) == 2
     assert "--character: unknown character 'robot9'" in capsys.readouterr().err
+    strip = tmp_path / "walk.png"
+    assert main(["render", "walk", "--character", "humanoid3d", "-o", str(strip), "--frames", "2", "--width", "32", "--height", "24"]) == 0
+    assert strip.stat().st_size > 0
 
 
 def test_a_third_character_is_a_spec_and_two_registrations() -> None:
