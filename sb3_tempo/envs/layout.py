@@ -83,7 +83,7 @@ def _fall_pairs(model: mujoco.MjModel, body: Callable[[str], int], names: tuple[
     on_walker = model.geom_bodyid > 0
     ids = list(range(model.nbody)) if names is None else [body(name) for name in names]
     if -1 in ids:
-        raise ValueError(f"allowed_contacts: the character has no body {names[ids.index(-1)]!r}")
+        raise ValueError(f"allowed_contacts: the humanoid has no body {names[ids.index(-1)]!r}")
     allowed = np.isin(model.geom_bodyid, ids)
     may_not_touch = on_walker & ~allowed
     ngeom = model.ngeom
