@@ -8,7 +8,7 @@
   :class:`~sb3_tempo.envs.TempoWarpRecorder` that records the states the discriminator judges in
   batch; :class:`~sb3_tempo.training.TempoCallback` then scores each rollout in one batch.
 - per env (the paper recipe, and what a user's script does): SB3's ``make_vec_env`` of
-  :class:`~sb3_tempo.wrapper.TempoRewardWrapper`-wrapped :class:`~sb3_tempo.envs.CMUHumanoidEnv`
+  :class:`~sb3_tempo.wrapper.TempoRewardWrapper`-wrapped :class:`~sb3_tempo.envs.HumanoidEnv`
   (in subprocesses or in line, as :attr:`~sb3_tempo.recipes.PPOSettings.subprocess_envs` says).
 
 Then ``VecNormalize`` on the observations where the recipe normalises them.
@@ -46,7 +46,7 @@ def make_recipe_vec_env(
     :param batched: one batched env instead of SB3's VecEnv of envs (default: the recipe's
         :attr:`~sb3_tempo.recipes.PPOSettings.batched_env`).
     :param n_threads: threads stepping the batched env's physics (default: the cores this process may use).
-    :param env_kwargs: env options on top of the recipe's.
+    :param env_kwargs: env options on top of the recipe's (``character`` among them: the CMU humanoid by default).
     """
     from stable_baselines3.common.vec_env import VecNormalize
 
@@ -76,11 +76,11 @@ def _batched_env(recipe: Recipe, motion: Any, config: TempoConfig | None, n_envs
 def _per_env_vec_env(recipe: Recipe, motion: Any, config: TempoConfig | None, n_envs: int, seed: int | None, n_threads: int | None, options: dict) -> Any:
     from stable_baselines3.common.env_util import make_vec_env
 
-    from sb3_tempo.envs import CMUHumanoidEnv
+    from sb3_tempo.envs import HumanoidEnv
     from sb3_tempo.wrapper import TempoRewardWrapper
 
     return make_vec_env(
-        CMUHumanoidEnv,
+        HumanoidEnv,
         n_envs=n_envs,
         seed=seed,
         env_kwargs={"motion": motion, **options},
