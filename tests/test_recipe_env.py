@@ -55,3 +55,12 @@ def test_a_short_training_on_the_recipe_env_scores_in_batch_and_counts_episodes(
     assert len(model.ep_info_buffer) > 0 and all(info["l"] > 0 for info in model.ep_info_buffer)  # VecMonitor's episodes
     assert np.any(model.rollout_buffer.rewards != 0.0)
     venv.close()
+
+
+@pytest.mark.parametrize("batched", [True, False])
+def test_the_recipe_env_takes_the_character(batched):
+    venv = make_recipe_vec_env("practical", "walk", small("run1"), n_envs=2, seed=0, batched=batched, n_threads=1, env_kwargs={"character": "humanoid3d"})
+    characters = [venv.unwrapped.character.name] if batched else [env.unwrapped.character.name for env in venv.venv.envs]
+    assert characters and set(characters) == {"humanoid3d"}
+    assert venv.reset().shape[0] == 2
+    venv.close()
