@@ -35,6 +35,7 @@ _LAZY: dict[str, str] = {
     "StepScorer": "sb3_tempo.wrapper",
     "TempoCallback": "sb3_tempo.training",
     "TempoCheckpointCallback": "sb3_tempo.training",
+    "TempoReplayBuffer": "sb3_tempo.training",
     "DiscriminatorTrainer": "sb3_tempo.training",
     "TempoMetrics": "sb3_tempo.training",
     "load_discriminator": "sb3_tempo.training",

@@ -4,21 +4,24 @@
 * :class:`DiscriminatorTrainer` (:mod:`.trainer`): the only discriminator, its optimiser,
   replay buffer, reference library, updates (in line or in a thread) and checkpoint state;
 * :class:`RolloutRecorder`, :class:`StepRecord` (:mod:`.recorder`): what each step leaves;
-* :class:`RolloutRelabeler`, :class:`StepRelabeler` (:mod:`.relabel`): the two reward paths;
+* :class:`RolloutRelabeler`, :class:`StepRelabeler` (:mod:`.relabel`): the two reward paths, and
+  :class:`ReplayRescorer`, which gives an off-policy replay buffer fresh rewards;
 * :class:`TempoMetrics` (:mod:`.metrics`): the logged rows and the ``add_metric`` hook;
 * :mod:`.state_file`: ``tempo.pt`` files (checksummed, atomic), :func:`load_tempo_file`,
   :func:`load_discriminator`, :func:`export_inference_file`;
 * :mod:`.checkpoint`: :class:`TempoCheckpointCallback`, :func:`latest_checkpoint`, :func:`resume_training`;
-* :class:`PolicyReplayBuffer` (:mod:`.replay_buffer`).
+* :class:`PolicyReplayBuffer` (:mod:`.replay_buffer`);
+* :class:`TempoReplayBuffer` (:mod:`.tempo_replay`): SB3's replay buffer with each transition's sources.
 """
 
 from sb3_tempo.training.callback import TempoCallback
 from sb3_tempo.training.checkpoint import Checkpoint, TempoCheckpointCallback, latest_checkpoint, resume_training
 from sb3_tempo.training.metrics import LOG_KEYS, TempoMetrics, level_log_keys
 from sb3_tempo.training.recorder import RolloutRecorder, StepRecord
-from sb3_tempo.training.relabel import RolloutRelabeler, StepRelabeler
+from sb3_tempo.training.relabel import ReplayRescorer, RolloutRelabeler, StepRelabeler
 from sb3_tempo.training.replay_buffer import PolicyReplayBuffer
 from sb3_tempo.training.state_file import CHECKPOINT_FORMAT, export_inference_file, load_discriminator, load_tempo_file
+from sb3_tempo.training.tempo_replay import TempoReplayBuffer
 from sb3_tempo.training.trainer import DiscriminatorTrainer
 
 __all__ = [
@@ -27,6 +30,7 @@ __all__ = [
     "LOG_KEYS",
     "DiscriminatorTrainer",
     "PolicyReplayBuffer",
+    "ReplayRescorer",
     "RolloutRecorder",
     "RolloutRelabeler",
     "StepRecord",
@@ -34,6 +38,7 @@ __all__ = [
     "TempoCallback",
     "TempoCheckpointCallback",
     "TempoMetrics",
+    "TempoReplayBuffer",
     "export_inference_file",
     "latest_checkpoint",
     "level_log_keys",

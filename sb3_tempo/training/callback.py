@@ -14,6 +14,7 @@ On the batched path SB3's episode monitor sums placeholders: watch ``tempo/ep_st
 from __future__ import annotations
 
 import os
+import time
 from pathlib import Path
 from typing import Sequence
 
@@ -32,7 +33,7 @@ from sb3_tempo.training.state_file import load_training_state, save_inference_st
 from sb3_tempo.training.device_rollout import DeviceRolloutRecorder, choose_rollout_recorder
 from sb3_tempo.training.metrics import MetricFn, TempoMetrics
 from sb3_tempo.training.recorder import RolloutRecorder, StepRecord
-from sb3_tempo.training.relabel import Relabeler, choose_relabeler
+from sb3_tempo.training.relabel import Relabeler, ReplayRescorer, choose_relabeler
 from sb3_tempo.training.setup import build_for_setup, resolve_setup
 from sb3_tempo.training.trainer import DiscriminatorTrainer
 from sb3_tempo.wrapper import require_tempo_envs
@@ -56,6 +57,12 @@ class TempoCallback(BaseCallback):
     :param log_interval: record metrics every this many env steps (the paper: 100).
     :param background_training: on the batched path, run the updates in a thread while SB3
         trains the policy and collects the next rollout (same result as in line).
+    :param rescore: off-policy algorithms: after each discriminator training, give the newest
+        this many transitions of SB3's replay buffer the current discriminator's rewards
+        (``"all"``: every one whose window is still in this callback's replay buffer, about
+        ``config.replay_capacity``); ``None`` (default): each keeps the reward it was given when
+        collected. Needs a :class:`~sb3_tempo.training.TempoReplayBuffer` (the off-policy recipes
+        use one; :class:`~sb3_tempo.training.relabel.ReplayRescorer`). :attr:`rescore_stats` counts the work.
     :param verbose: 1 prints the scoring precision and when the discriminator starts training.
     """
 
@@ -72,9 +79,17 @@ class TempoCallback(BaseCallback):
         save_buffer: bool = True,
         log_interval: int = 100,
         background_training: bool = True,
+        rescore: int | str | None = None,
         verbose: int = 0,
     ) -> None:
         super().__init__(verbose)
+        if rescore is not None and rescore != "all" and (isinstance(rescore, bool) or not isinstance(rescore, int) or rescore < 1):
+            raise ValueError(f"rescore: expected a positive number of transitions, 'all' or None, got {rescore!r}")
+        self.rescore = rescore
+        #: The rescorer of an off-policy replay buffer (``rescore``), made when learning starts.
+        self.rescorer: ReplayRescorer | None = None
+        #: ``{"calls", "transitions", "seconds"}`` of the rescoring so far.
+        self.rescore_stats: dict[str, float] = {"calls": 0, "transitions": 0, "seconds": 0.0}
         if disc_train_freq is not None and disc_train_freq < 1:
             raise ValueError(f"disc_train_freq: expected a positive number of steps or None, got {disc_train_freq!r}")
         self.options = dict(config=config, motions=motions)  # what the trainer is built from
@@ -152,6 +167,9 @@ class TempoCallback(BaseCallback):
             self.model, self.recorder, self.discriminator, self.config, self.score_dtype, self.batched_requested
         )
         self.batched = self.relabeler.background_safe  # the rollout is relabelled at its end
+        if self.rescore is not None:
+            ReplayRescorer.check_buffer(self.model)
+            self.rescorer = ReplayRescorer(self.trainer, self.config, None if self.rescore == "all" else int(self.rescore))
         record_training_setup(self.model, self.config, self.motion_type)  # model.save() keeps it (render/evaluate read it)
         if self.batched and self.verbose >= 1:
             print(f"TempoCallback: batched rollout scoring in {self.score_dtype} (score_dtype={self.config.score_dtype!r})")
@@ -180,6 +198,8 @@ class TempoCallback(BaseCallback):
             if relabelled is not None:
                 step.rewards = relabelled
             self.trainer.record(step)
+            if self.rescorer is not None:  # where SB3's replay buffer will find this step's window
+                self.rescorer.note(self.model.replay_buffer, step.env_rewards)
             self.recorder.add(step, rewards)  # the placeholders, before SB3 adds the timeout bootstrap
         self.metrics.record(
             self.num_timesteps, step.rewards, step.pose_errors, step.clip_indices, lambda: len(self.replay),
@@ -198,7 +218,10 @@ class TempoCallback(BaseCallback):
             self._last_train_step = self.num_timesteps
             if self.batched and self.background_training and self.trainer.start_background(self.num_timesteps):
                 return  # this rollout's rows are logged once its updates finish
+            updates_before = self.trainer.updates_done
             self.trainer.train(step=self.num_timesteps)
+            if self.rescorer is not None and self.trainer.updates_done > updates_before:
+                self.rescore_replay()
         self._flush_logs()
 
     def _on_training_end(self) -> None:
@@ -213,6 +236,23 @@ class TempoCallback(BaseCallback):
         """Run ``updates`` discriminator updates now if the replay buffer is warm; return the mean stats."""
         self.finish_training()
         return self._trainer("train_discriminator").train(updates, step=self.num_timesteps)
+
+    def rescore_replay(self) -> int:
+        """Give the newest stored transitions of the off-policy replay buffer the current
+        discriminator's rewards now (see ``rescore``); return how many were rescored."""
+        if self.rescorer is None:
+            raise RuntimeError("TempoCallback.rescore_replay: built without rescore=..., or learning has not started")
+        started = time.perf_counter()
+        count = self.rescorer.rescore(self.model.replay_buffer)
+        seconds = time.perf_counter() - started
+        self.rescore_stats = {
+            "calls": self.rescore_stats["calls"] + 1,
+            "transitions": self.rescore_stats["transitions"] + count,
+            "seconds": self.rescore_stats["seconds"] + seconds,
+        }
+        self.logger.record("tempo/rescored", count)
+        self.logger.record("tempo/rescore_s", seconds)
+        return count
 
     def finish_training(self) -> None:
         """Wait for background discriminator updates (if any), take their stats and log their rows."""

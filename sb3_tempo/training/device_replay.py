@@ -154,24 +154,10 @@ class DeviceReplayBuffer(PolicyReplayBuffer):
         self._states[torch.as_tensor(envs, device=self.device), torch.as_tensor(slots, device=self.device)] = rows
 
     # ------------------------------------------------------------------ reading
-    def sample_windows(
-        self, batch_size: int, rng: np.random.Generator, return_clip_indices: bool = False
-    ) -> torch.Tensor | tuple[torch.Tensor, np.ndarray]:
-        """Return ``(batch_size, max_window, state_size)`` float32 windows on the device, drawn as
-        :meth:`PolicyReplayBuffer.sample_windows` draws them (clip indices, if asked, in numpy)."""
-        if int(batch_size) != batch_size or batch_size < 1:
-            raise ValueError(f"batch_size: expected a positive integer, got {batch_size!r}")
-        envs, positions, starts = self._sampleable_frames()
-        if positions.size == 0:
-            raise RuntimeError("sample_windows: the buffer holds no sampleable policy frames yet (see `ready`)")
-        picks = rng.integers(0, positions.size, size=int(batch_size))
-        offsets = np.arange(self.max_window) - (self.max_window - 1)
-        rows = np.maximum(positions[picks, None] + offsets[None, :], starts[picks, None])
-        flat_rows = envs[picks, None] * self._rows + rows % self._rows
-        windows = self._states.reshape(-1, self.state_size)[torch.as_tensor(flat_rows, device=self.device)]
-        if return_clip_indices:
-            return windows, self._clip_index.reshape(-1)[flat_rows[:, -1]].astype(np.int64)
-        return windows
+    def _take_rows(self, flat_rows: np.ndarray) -> torch.Tensor:
+        """The state rows at ``flat_rows``, gathered on the device: :meth:`sample_windows` and
+        :meth:`windows_at` return tensors on the device (clip indices in numpy)."""
+        return self._states.reshape(-1, self.state_size)[torch.as_tensor(flat_rows, device=self.device)]
 
     @property
     def nbytes(self) -> int:

@@ -9,6 +9,12 @@
   envs at once (:class:`~sb3_tempo.wrapper.StepScorer`) and written in place into the array
   SB3 stores (``locals["rewards"]``; for on-policy algorithms the bootstrap is added to it
   afterwards, so it is kept).
+* :class:`ReplayRescorer` (off-policy algorithms, ``TempoCallback(rescore=...)``): after each
+  discriminator training, the newest transitions of SB3's replay buffer (a
+  :class:`~sb3_tempo.training.tempo_replay.TempoReplayBuffer`) get the current discriminator's
+  rewards, their windows rebuilt from the callback's policy-frame buffer.
+
+Every path computes a reward with the same formula (:func:`~sb3_tempo.wrapper.score_windows`).
 """
 
 from __future__ import annotations
@@ -26,7 +32,9 @@ from sb3_tempo.configs import TempoConfig
 from sb3_tempo.discriminators import Discriminator
 from sb3_tempo.rewards import combine_rewards
 from sb3_tempo.training.recorder import RolloutRecorder
-from sb3_tempo.wrapper import StepScorer, find_vec_reward_wrapper
+from sb3_tempo.training.tempo_replay import TempoReplayBuffer
+from sb3_tempo.training.trainer import DiscriminatorTrainer
+from sb3_tempo.wrapper import StepScorer, find_vec_reward_wrapper, score_windows
 
 
 class Relabeler:
@@ -123,6 +131,73 @@ class StepRelabeler(Relabeler):
         if isinstance(original, np.ndarray) and original is not rewards and original.shape == style.shape:
             original[...] = style
         return style
+
+
+class ReplayRescorer:
+    """Give the stored transitions of an off-policy algorithm the current discriminator's rewards.
+
+    :meth:`note` records each step's frame positions and env rewards in the
+    :class:`~sb3_tempo.training.tempo_replay.TempoReplayBuffer` (before SB3 stores the step);
+    :meth:`rescore` rebuilds the windows of the newest transitions from ``trainer.replay``,
+    scores them in batches and writes the rewards into the buffer. Transitions whose windows the
+    trainer's buffer no longer stores (older than about its ``replay_capacity`` frames) keep the
+    reward they were given.
+
+    :param trainer: the callback's trainer (its replay buffer and discriminator, read at each call).
+    :param config: supplies the reward weights and transform.
+    :param last: rescore the newest ``last`` transitions (rounded up to whole steps of all envs);
+        ``None``: all that can be.
+    :param batch_size: windows per discriminator call (each ``max_window x state_size`` floats).
+    :param dtype: scoring precision (float32, as each step is scored).
+    """
+
+    def __init__(
+        self, trainer: DiscriminatorTrainer, config: TempoConfig, last: int | None = None, batch_size: int = 1024, dtype: str = "float32"
+    ) -> None:
+        if last is not None and (isinstance(last, bool) or int(last) != last or last < 1):
+            raise ValueError(f"rescore: expected a positive number of transitions, 'all' or None, got {last!r}")
+        if isinstance(batch_size, bool) or int(batch_size) != batch_size or batch_size < 1:
+            raise ValueError(f"batch_size: expected a positive int, got {batch_size!r}")
+        self.trainer = trainer
+        self.config = config
+        self.last = None if last is None else int(last)
+        self.batch_size = int(batch_size)
+        self.dtype = dtype
+
+    @staticmethod
+    def check_buffer(model: BaseAlgorithm) -> TempoReplayBuffer:
+        """``model.replay_buffer`` if it is a :class:`TempoReplayBuffer`, else a one-line ``ValueError``."""
+        buffer = getattr(model, "replay_buffer", None)
+        if not isinstance(buffer, TempoReplayBuffer):
+            what = "has no replay buffer (an on-policy algorithm?)" if buffer is None else f"stores transitions in a {type(buffer).__name__}"
+            raise ValueError(
+                f"rescore: {type(model).__name__} {what}; rescoring needs an off-policy algorithm built with "
+                "replay_buffer_class=sb3_tempo.training.TempoReplayBuffer (the off-policy recipes do)"
+            )
+        return buffer
+
+    def note(self, buffer: TempoReplayBuffer, env_rewards: np.ndarray) -> None:
+        """Record the step just added to the trainer's buffer as the sources of the transitions SB3 stores next."""
+        env_rewards = np.asarray(env_rewards, dtype=np.float32)
+        buffer.note_sources(self.trainer.replay.newest_positions(), np.where(np.isfinite(env_rewards), env_rewards, 0.0))
+
+    def rescore(self, buffer: TempoReplayBuffer) -> int:
+        """Score the newest transitions again and write their rewards; return how many were rescored."""
+        n_envs = buffer.n_envs
+        slots = buffer.newest_slots(None if self.last is None else -(-self.last // n_envs))
+        positions = buffer.frame_positions[slots]
+        envs = np.broadcast_to(np.arange(n_envs), positions.shape)
+        rows = np.broadcast_to(slots[:, None], positions.shape)
+        frames = self.trainer.replay
+        ok = (positions >= 0) & frames.holds_windows(envs, positions)
+        rows, envs, positions = rows[ok], envs[ok], positions[ok]
+        discriminator = self.trainer.discriminator
+        for start in range(0, len(positions), self.batch_size):
+            part = slice(start, start + self.batch_size)
+            windows, clips = frames.windows_at(envs[part], positions[part], return_clip_indices=True)
+            rewards, _ = score_windows(discriminator, self.config, windows, clips, buffer.env_rewards[rows[part], envs[part]], self.dtype)
+            buffer.rewards[rows[part], envs[part]] = rewards
+        return int(len(positions))
 
 
 def choose_relabeler(

@@ -274,13 +274,60 @@ class PolicyReplayBuffer(ReplayBufferState):
         if positions.size == 0:
             raise RuntimeError("sample_windows: the buffer holds no sampleable policy frames yet (see `ready`)")
         picks = rng.integers(0, positions.size, size=int(batch_size))
+        return self._gather(envs[picks], positions[picks], starts[picks], return_clip_indices)
+
+    def newest_positions(self) -> np.ndarray:
+        """The absolute position of each env's newest row ``(n_envs,)`` (``-1`` where none): right
+        after :meth:`add`, the frames just added, which :meth:`windows_at` serves while they are stored."""
+        return self._n_written - 1
+
+    def holds_windows(self, env_indices: np.ndarray, positions: np.ndarray) -> np.ndarray:
+        """Whether each ``(env, absolute position)`` is a policy frame whose whole window is still stored.
+
+        :param env_indices: the envs, any shape.
+        :param positions: absolute positions (e.g. from :meth:`newest_positions`), the same shape.
+        """
+        envs, positions = np.asarray(env_indices, dtype=np.int64), np.asarray(positions, dtype=np.int64)
+        written = self._n_written[envs]
+        oldest_stored = np.maximum(written - self._rows, 0)
+        inside = (positions >= oldest_stored) & (positions < written)
+        slots = np.where(inside, positions, 0) % self._rows
+        first_needed = np.maximum(positions - self.max_window + 1, self._episode_start[envs, slots])
+        return inside & self._is_policy[envs, slots] & (first_needed >= oldest_stored)
+
+    def windows_at(
+        self, env_indices: np.ndarray, positions: np.ndarray, return_clip_indices: bool = False
+    ) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
+        """Return the ``(k, max_window, state_size)`` windows ending at given policy frames, as
+        :meth:`sample_windows` builds them (e.g. to score stored frames again).
+
+        :param env_indices: ``(k,)`` the envs.
+        :param positions: ``(k,)`` absolute positions; every one must pass :meth:`holds_windows`.
+        :param return_clip_indices: also return the ``(k,)`` clip index of each window's episode.
+        """
+        envs, positions = np.asarray(env_indices, dtype=np.int64).reshape(-1), np.asarray(positions, dtype=np.int64).reshape(-1)
+        if envs.shape != positions.shape:
+            raise ValueError(f"positions: expected one per env index ({envs.shape}), got {positions.shape}")
+        if not np.all(self.holds_windows(envs, positions)):
+            raise ValueError("positions: some windows are no longer stored whole (or are not policy frames); see holds_windows")
+        starts = self._episode_start[envs, positions % self._rows]
+        return self._gather(envs, positions, starts, return_clip_indices)
+
+    def _gather(
+        self, envs: np.ndarray, positions: np.ndarray, starts: np.ndarray, return_clip_indices: bool
+    ) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
+        """The windows ending at ``(envs, positions)`` (episode starts ``starts``), clamped to their episodes."""
         offsets = np.arange(self.max_window) - (self.max_window - 1)
-        rows = np.maximum(positions[picks, None] + offsets[None, :], starts[picks, None])
-        flat_rows = envs[picks, None] * self._rows + rows % self._rows
-        windows = np.take(self._states.reshape(-1, self.state_size), flat_rows, axis=0)
+        rows = np.maximum(positions[:, None] + offsets[None, :], starts[:, None])
+        flat_rows = envs[:, None] * self._rows + rows % self._rows
+        windows = self._take_rows(flat_rows)
         if return_clip_indices:
             return windows, self._clip_index.reshape(-1)[flat_rows[:, -1]].astype(np.int64)
         return windows
+
+    def _take_rows(self, flat_rows: np.ndarray) -> np.ndarray:
+        """The state rows at ``flat_rows`` (indices into all envs' rings laid end to end)."""
+        return np.take(self._states.reshape(-1, self.state_size), flat_rows, axis=0)
 
     def __len__(self) -> int:
         """Number of sampleable policy frames held."""
