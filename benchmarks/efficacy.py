@@ -40,6 +40,7 @@ has to grow with the rollout, e.g. ``--n-envs 4096 --n-steps 32 --ppo '{"batch_s
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import importlib.util
 import json
 import math
@@ -60,16 +61,17 @@ import numpy as np
 if not os.environ.get("DISPLAY"):
     os.environ.setdefault("MUJOCO_GL", "egl")
 
-from sb3_tempo.runs import machine_info, read_manifest, save_run, strict_json, write_json  # noqa: E402  (after the MUJOCO_GL default)
+from sb3_tempo.recipes import get_recipe  # noqa: E402  (after the MUJOCO_GL default)
+from sb3_tempo.runs import machine_info, read_manifest, save_run, strict_json, write_json  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results" / "efficacy"
-#: ``--algo sac``: SB3's SAC with rl-zoo3's Humanoid settings (one gradient step per env step);
-#: ``--sac`` changes them. Of the recipe's PPO settings only observation normalisation applies; its env
-#: and discriminator settings do.
-SAC_SETTINGS: dict[str, Any] = {
-    "learning_rate": 3e-4, "buffer_size": 1_000_000, "batch_size": 256, "learning_starts": 10_000, "tau": 0.005,
-    "gamma": 0.99, "train_freq": 1, "gradient_steps": 1, "net_arch": [256, 256],
-}  # fmt: skip
+#: ``--algo sac``: the ``sac`` recipe's settings (:class:`sb3_tempo.recipes.OffPolicySettings`, SB3's
+#: SAC with rl-zoo3's Humanoid settings, one gradient step per env step), which ``sb3-tempo train
+#: --recipe sac`` and ``examples/train.py --recipe sac`` train with too; ``--sac`` changes them. With
+#: a PPO recipe (the default, practical) its env and discriminator settings apply and of its PPO
+#: settings only observation normalisation.
+SAC_SETTINGS: dict[str, Any] = get_recipe("sac").algorithm.sb3_settings()
+#: The reset seeds of the evaluation episodes: EVAL_SEED_BASE, EVAL_SEED_BASE + 1, ...
 EVAL_SEED_BASE = 10_000
 
 
@@ -143,7 +145,6 @@ def run_one(config_name: str, seed: int, args: argparse.Namespace, out: Path, li
     from sb3_tempo.envs import CMUHumanoidEnv
     from sb3_tempo.evaluation import evaluate_policy
     from sb3_tempo.recipe_env import make_recipe_vec_env
-    from sb3_tempo.recipes import get_recipe
     from sb3_tempo.training.checkpoint import TempoCheckpointCallback, latest_checkpoint, resume_training
 
     torch.set_num_threads(args.threads)
@@ -156,10 +157,15 @@ def run_one(config_name: str, seed: int, args: argparse.Namespace, out: Path, li
         config = config.replace(hidden_sizes=tuple(args.hidden))
     env_kwargs = {"motion": args.motion, **recipe.env_kwargs}
     sac = args.algo == "sac"
-    n_envs = args.n_envs or (1 if sac else recipe.ppo.n_envs)
+    if sac:  # the off-policy recipe's settings (or the sac recipe's under a PPO recipe), --quick's and --sac's changes
+        quick = {"learning_starts": 256, "buffer_size": 10_000, "batch_size": 64, "net_arch": [32, 32]} if args.quick else {}
+        settings = dataclasses.replace(recipe.off_policy or get_recipe("sac").off_policy, **quick, **(args.sac or {}))
+    else:
+        settings = recipe.ppo
+    n_envs = args.n_envs or settings.n_envs
     device = "cpu"
     # the batched CPU env where the recipe names it (PPO; SAC and --quick step wrapped envs)
-    backend = args.env_backend or ("batched" if recipe.ppo.batched_env and not (sac or args.quick) else "cpu")
+    backend = args.env_backend or ("batched" if settings.batched_env and not (sac or args.quick) else "cpu")
     if backend == "warp":  # n_envs worlds in one MuJoCo Warp batch; policy and discriminator on its device
         from sb3_tempo.envs import CMUHumanoidWarpVecEnv, TempoWarpRecorder
 
@@ -176,15 +182,11 @@ def run_one(config_name: str, seed: int, args: argparse.Namespace, out: Path, li
         venv = make_vec_env(CMUHumanoidEnv, n_envs=n_envs, seed=seed, env_kwargs=env_kwargs, wrapper_class=TrackingReward, vec_env_cls=DummyVecEnv)
     else:  # the recipe's training env, as sb3-tempo train builds it (VecNormalize included)
         venv = make_recipe_vec_env(recipe, args.motion, config, n_envs=n_envs, seed=seed, batched=backend == "batched")
-    if tracking or (backend == "warp" and recipe.ppo.normalize_observations):
+    if tracking or (backend == "warp" and settings.normalize_observations):
         venv = VecNormalize(venv, norm_obs=True, norm_reward=tracking)
     if sac:
-        from stable_baselines3 import SAC
-
-        quick = {"learning_starts": 256, "buffer_size": 10_000, "batch_size": 64, "net_arch": [32, 32]} if args.quick else {}
-        sac_settings = {**SAC_SETTINGS, **quick, **(args.sac or {})}  # what --sac asks for wins over --quick
-        sac_kwargs = {key: value for key, value in sac_settings.items() if key != "net_arch"}
-        model = SAC("MlpPolicy", venv, seed=seed, device=device, policy_kwargs={"net_arch": list(sac_settings["net_arch"])}, **sac_kwargs)
+        sac_settings = settings.sb3_settings()
+        model = settings.algorithm_class()("MlpPolicy", venv, seed=seed, device=device, **settings.model_kwargs())
     else:
         sac_settings = None
         ppo_kwargs = recipe.ppo_kwargs()
@@ -197,11 +199,11 @@ def run_one(config_name: str, seed: int, args: argparse.Namespace, out: Path, li
     resumed = None
     if checkpoints is not None and latest_checkpoint(checkpoints) is not None:  # go on where the last session stopped
         base = venv.venv if isinstance(venv, VecNormalize) else venv
-        resumed = resume_training(checkpoints, base, device=device, seed=seed)
+        resumed = resume_training(checkpoints, base, device=device, seed=seed, rescore=args.rescore)
         model, tempo, venv = resumed.model, resumed.callback, resumed.env
         print(f"{name}: resumed from {resumed.checkpoint.model.name} ({resumed.steps} steps)", flush=True)
     else:
-        tempo = None if tracking else TempoCallback(venv, seed=seed, device=device)
+        tempo = None if tracking else TempoCallback(venv, seed=seed, device=device, rescore=args.rescore)
     eval_env = CMUHumanoidEnv(**env_kwargs)
     seeds = [EVAL_SEED_BASE + i for i in range(args.eval_episodes)]
     result: dict[str, Any] = {
@@ -214,6 +216,7 @@ def run_one(config_name: str, seed: int, args: argparse.Namespace, out: Path, li
         "n_envs": n_envs,
         "algo": args.algo,
         "sac": sac_settings,
+        "rescore": args.rescore,
         "env_backend": backend,
         "device": device,
         "eval_seeds": seeds,
@@ -283,6 +286,8 @@ def run_one(config_name: str, seed: int, args: argparse.Namespace, out: Path, li
     # the callback's path: DeviceRolloutRecorder (batches on the env's device) or RolloutRecorder (info dicts)
     result["rollout_recorder"] = None if tempo is None else type(tempo.recorder).__name__
     result["train_steps_per_s"] = (model.num_timesteps - steps_before) / train_wall
+    if tempo is not None and args.rescore is not None:  # this session's rescoring and its share of the training time
+        result["rescore_stats"] = {**tempo.rescore_stats, "share_of_training_time": tempo.rescore_stats["seconds"] / train_wall}
     # a run folder as every other (model, VecNormalize statistics, a light tempo.pt: enough to evaluate
     # and watch; run.json with the env options it trained under, which render and evaluate rebuild)
     save_run(out / "models" / name, model, tempo, inference_only=True, metadata={"env_kwargs": dict(recipe.env_kwargs), "seed": seed})
@@ -491,6 +496,15 @@ def json_object(text: str) -> dict[str, Any]:
     return value
 
 
+def rescore_option(text: str) -> int | str:
+    """``--rescore``: a positive number of transitions, or ``all``."""
+    if text.lower() == "all":
+        return "all"
+    if not text.isdigit() or int(text) < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive number of transitions or 'all', got {text!r}")
+    return int(text)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--configs", nargs="+", default=["tracking", "run4", "run0"], help="tracking and/or run0 ... run7 (default: %(default)s)")
@@ -501,11 +515,14 @@ def build_parser() -> argparse.ArgumentParser:
                         help='discriminator settings to change, e.g. \'{"style_weight": 2}\'')  # fmt: skip
     parser.add_argument("--env", type=json_object, default=None, metavar="JSON",
                         help="CMUHumanoidEnv keyword arguments to add")
-    parser.add_argument("--algo", choices=("ppo", "sac"), default="ppo",
-                        help="ppo: TempoPPO under the recipe's PPO settings; sac: SB3's SAC (SAC_SETTINGS), 1 env unless --n-envs "
-                             "(default: %(default)s)")  # fmt: skip
+    parser.add_argument("--algo", choices=("ppo", "sac"), default=None,
+                        help="ppo: TempoPPO under the recipe's PPO settings; sac: SB3's SAC (the sac recipe's settings, SAC_SETTINGS), "
+                             "1 env unless --n-envs (default: the recipe's: sac for --recipe sac, else ppo)")  # fmt: skip
     parser.add_argument("--sac", type=json_object, default=None, metavar="JSON",
                         help='SAC settings to change (with --algo sac), e.g. \'{"gradient_steps": 2}\'')  # fmt: skip
+    parser.add_argument("--rescore", type=rescore_option, default=None, metavar="N|all",
+                        help="with --algo sac: after each discriminator training give the newest N stored transitions (or all "
+                             "whose windows the callback still holds) the current discriminator's rewards (default: off)")  # fmt: skip
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2], help="training seeds (default: %(default)s)")
     parser.add_argument("--steps", type=int, default=2_000_000, help="environment steps per run (default: %(default)s)")
     parser.add_argument("--eval-every", type=int, default=50_000, help="steps between evaluations (default: %(default)s)")
@@ -538,6 +555,11 @@ def parse_arguments(argv: list[str] | None = None) -> argparse.Namespace:
     """The command line, with ``--quick``'s small settings applied."""
     parser = build_parser()
     args = parser.parse_args(argv)
+    if args.algo is None:
+        try:
+            args.algo = "sac" if get_recipe(args.recipe).off_policy is not None else "ppo"
+        except ValueError as exc:
+            parser.error(f"--recipe: {exc}")
     if args.quick:
         if args.steps == parser.get_default("steps"):  # --quick's length unless --steps says otherwise
             args.steps = 2048
@@ -560,6 +582,12 @@ def main(argv: list[str] | None = None) -> int:
     unknown = sorted(set(args.sac or {}) - set(SAC_SETTINGS))
     if unknown:
         print(f"efficacy.py: --sac: unknown setting(s) {', '.join(unknown)}; expected some of {', '.join(SAC_SETTINGS)}", file=sys.stderr)
+        return 2
+    if args.rescore is not None and args.algo != "sac":
+        print("efficacy.py: --rescore: only with --algo sac (on-policy rollouts are scored with the current discriminator already)", file=sys.stderr)
+        return 2
+    if args.algo == "ppo" and get_recipe(args.recipe).ppo is None:
+        print(f"efficacy.py: --algo ppo: recipe {args.recipe} is off-policy; pick a PPO recipe (practical, paper)", file=sys.stderr)
         return 2
     if args.algo == "sac" and args.env_backend == "warp":
         print("efficacy.py: --algo sac: the CPU env only (the warp env's device path is on-policy)", file=sys.stderr)

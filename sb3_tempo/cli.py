@@ -17,6 +17,13 @@ DESCRIPTION = (
 )
 #: Environment steps between ``sb3-tempo train`` progress lines unless ``--progress-every`` says otherwise.
 PROGRESS_EVERY = 2048
+#: ``sb3-tempo train --recipe`` choices: the names of :data:`sb3_tempo.recipes.RECIPES` (kept here
+#: so that ``--help`` imports nothing; a test checks they agree).
+RECIPE_NAMES = ("paper", "practical", "sac")
+#: The sub-folder of an off-policy run folder that holds its newest complete checkpoint.
+CHECKPOINT_FOLDER = "checkpoints"
+#: The file in :data:`CHECKPOINT_FOLDER` naming the job, which ``--resume`` trains on.
+JOB_FILE = "job.json"
 
 
 class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
@@ -82,12 +89,14 @@ def build_parser() -> argparse.ArgumentParser:
 
     train = commands.add_parser(
         "train", formatter_class=HelpFormatter,
-        help="train one configuration on a packaged motion (the paper's settings, or --recipe practical)",
+        help="train one configuration on a packaged motion (the paper's settings, or --recipe practical / sac)",
         description=(
-            "Train PPO under Tempo-Match on a packaged clip and write a run folder (model.zip, tempo.pt, "
-            "vecnormalize.pkl with a normalising recipe, run.json, metrics.json) that sb3-tempo evaluate and "
+            "Train PPO (or SAC, --recipe sac) under Tempo-Match on a packaged clip and write a run folder (model.zip, "
+            "tempo.pt, vecnormalize.pkl with a normalising recipe, run.json, metrics.json) that sb3-tempo evaluate and "
             "sb3-tempo render read. PPO collects whole rollouts, so the steps trained round up to a multiple "
-            "of n-steps x n-envs (10,000 with 2048 x 1 trains 10,240)."
+            "of n-steps x n-envs (10,000 with 2048 x 1 trains 10,240). An off-policy run also keeps its newest "
+            "complete checkpoint (model, discriminator, VecNormalize statistics, replay buffer) in RUN/checkpoints/, "
+            "and --resume goes on from it to --steps in a later session."
         ),
     )  # fmt: skip
     train.add_argument(
@@ -96,10 +105,11 @@ def build_parser() -> argparse.ArgumentParser:
     )  # fmt: skip
     train.add_argument("--motion", default="run", type=str.lower, choices=("walk", "jog", "run"), help="reference motion")
     train.add_argument(
-        "--recipe", default="paper", type=str.lower, choices=("paper", "practical"),
+        "--recipe", default="paper", type=str.lower, choices=RECIPE_NAMES,
         help="paper: the paper's PPO settings (batch 32, n-steps 2048, 1 env); practical: what teaches the humanoid "
         "to move (batch 512, n-steps 128, 16 envs batched in one process, VecNormalize, reward -log(1 - D), gradient penalty 5, "
-        "actions centred on the clip's mean pose)",
+        "actions centred on the clip's mean pose); sac: SB3's SAC with rl-zoo3's Humanoid settings (1 env, buffer 1e6, "
+        "10,000 steps before learning) on the practical recipe's env and discriminator settings",
     )  # fmt: skip
     train.add_argument("--steps", type=int, default=10_000, help="environment steps (the paper's 10,000); rounded up to whole rollouts")
     train.add_argument("--seed", type=int, default=0, help="seed of PPO, the envs and the discriminator")
@@ -109,8 +119,23 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--logdir", default=None, help="TensorBoard folder (the run logs as CONFIG-MOTION-seedSEED; default: none)")
     train.add_argument("--progress-every", type=int, default=PROGRESS_EVERY, help="print a progress line every this many steps (0: none)")
     train.add_argument("--disc-hidden", type=int, nargs="+", default=None, help="discriminator hidden sizes for quick trials (default: the configuration's 1024 1024)")
+    train.add_argument(
+        "--set", dest="settings", action="append", default=None, metavar="KEY=VALUE",
+        help="change an off-policy recipe's setting (a JSON value), e.g. --set learning_starts=1000 --set 'net_arch=[64, 64]'",
+    )  # fmt: skip
+    train.add_argument(
+        "--rescore", default=None,
+        help="off-policy: after each discriminator training give the newest N stored transitions (or 'all' the callback "
+        "still holds windows of) the current discriminator's rewards (default: off, the rewards paid when collected)",
+    )  # fmt: skip
+    train.add_argument("--threads", type=int, default=None, help="torch threads (default: 1 for PPO; the cores free now for an off-policy recipe)")
+    train.add_argument("--checkpoint-every", type=int, default=25_000, help="off-policy: steps between checkpoints in RUN/checkpoints/ (one is also written at the end)")
+    train.add_argument(
+        "--resume", action="store_true",
+        help="off-policy: go on from the checkpoint in RUN/checkpoints/ (the job it names; --steps is the new total)",
+    )  # fmt: skip
     train.add_argument("-o", "--out", default=None, help="run folder (default: runs/CONFIG-MOTION-seedSEED)")
-    train.add_argument("--force", action="store_true", help="overwrite a finished run in the output folder")
+    train.add_argument("--force", action="store_true", help="overwrite a finished run (and its checkpoints) in the output folder")
     train.set_defaults(handler=_train)
 
     evaluate = commands.add_parser(
@@ -213,59 +238,152 @@ def _render(args: argparse.Namespace) -> int:
 
 
 def _train(args: argparse.Namespace) -> int:
-    """``sb3-tempo train [--config] [--motion] [--recipe] [--steps] ... [-o RUN]``: train and write a run folder."""
+    """``sb3-tempo train [--config] [--motion] [--recipe] [--steps] ... [-o RUN] [--resume]``: train and write a run folder."""
     import math
     from pathlib import Path
 
     if args.progress_every < 0:
         raise ValueError(f"--progress-every: expected a number of steps >= 0, got {args.progress_every}")
+    if args.checkpoint_every < 1:
+        raise ValueError(f"--checkpoint-every: expected a positive number of steps, got {args.checkpoint_every}")
     from sb3_tempo.experiment import FINAL_WINDOW_STEPS, TrainingJob, run_training_job
 
-    fields: dict[str, Any] = dict(seed=args.seed, total_timesteps=args.steps, n_steps=args.n_steps, n_envs=args.n_envs)
-    if args.disc_hidden:
-        fields["disc_hidden"] = tuple(args.disc_hidden)
-    job = TrainingJob.for_recipe(args.config, args.motion, args.recipe, **fields)
-    out = Path(args.out or f"runs/{job.name}")
-    _check_output_folder(out, args.force)
+    if args.resume:
+        job, out = _resumed_job(args)
+    else:
+        fields: dict[str, Any] = dict(seed=args.seed, total_timesteps=args.steps, n_steps=args.n_steps, n_envs=args.n_envs)
+        if args.disc_hidden:
+            fields["disc_hidden"] = tuple(args.disc_hidden)
+        if args.threads is not None:
+            fields["torch_threads"] = args.threads
+        if args.settings:
+            fields["algorithm"] = _parse_settings(args.settings)
+        if args.rescore is not None:
+            fields["rescore"] = _parse_rescore(args.rescore)
+        job = TrainingJob.for_recipe(args.config, args.motion, args.recipe, **fields)
+        out = Path(args.out or f"runs/{job.name}")
+        _check_output_folder(out, args.force)
+    checkpoints = out / CHECKPOINT_FOLDER if job.off_policy else None
+    if checkpoints is not None and not args.resume:
+        from sb3_tempo.runs import write_json
+
+        checkpoints.mkdir(parents=True, exist_ok=True)
+        write_json(checkpoints / JOB_FILE, job.to_dict())
     device = _resolve_device(args.device)
-    rollout = job.n_steps * (job.n_envs or 1)
-    trained = -(-job.total_timesteps // rollout) * rollout
-    rounding = f" (PPO collects whole rollouts of {job.n_steps} x {job.n_envs} env: trains {trained:,})" if trained != job.total_timesteps else ""
+    if job.off_policy:
+        rounding = ""
+    else:
+        rollout = job.n_steps * (job.n_envs or 1)
+        trained = -(-job.total_timesteps // rollout) * rollout
+        rounding = f" (PPO collects whole rollouts of {job.n_steps} x {job.n_envs} env: trains {trained:,})" if trained != job.total_timesteps else ""
+    how = "going on with" if args.resume else "training"
     print(
-        f"training {job.name} with the {job.recipe} recipe for {job.total_timesteps:,} steps{rounding} on {device} -> {out}/",
+        f"{how} {job.name} with the {job.recipe} recipe to {job.total_timesteps:,} steps{rounding} on {device}, "
+        f"{job.torch_threads} torch thread{'s' if job.torch_threads > 1 else ''} -> {out}/",
         flush=True,
     )
     result = run_training_job(
-        job, save_dir=out, tensorboard_log=args.logdir, device=device, progress_every=args.progress_every or None
-    )
+        job, save_dir=out, tensorboard_log=args.logdir, device=device, progress_every=args.progress_every or None,
+        checkpoint_dir=checkpoints, checkpoint_every=args.checkpoint_every, resume=args.resume,
+    )  # fmt: skip
     if result["status"] != "ok":
+        if args.resume and result["error"] and result["error"].split(":")[0] in ("ValueError", "FileNotFoundError"):
+            raise ValueError(f"--resume: {result['error'].partition(': ')[2]} (the checkpoint is left as it was)")
         print(result["traceback"], file=sys.stderr)
         raise ValueError(f"training {job.name} failed: {result['error']}")
     from sb3_tempo.runs import write_json
 
     write_json(out / "metrics.json", result)
     final, rows = result["final"], result["rows"]
-    span = min(FINAL_WINDOW_STEPS, rows[-1]["step"]) if rows else 0
+    span = min(FINAL_WINDOW_STEPS, rows[-1]["step"] - (result.get("resumed_from") or 0)) if rows else 0
 
     def number(value: float) -> str:
         return f"{value:.3f}" if math.isfinite(value) else "n/a"
 
+    resumed = f", resumed from {result['resumed_from']:,}" if result.get("resumed_from") is not None else ""
     print(
-        f"done in {result['wall_time_s']:.1f} s ({result['steps_per_s']:.0f} steps/s, {result['steps']:,} steps): "
+        f"done in {result['wall_time_s']:.1f} s ({result['steps_per_s']:.0f} steps/s, {result['steps']:,} steps{resumed}): "
         f"style reward {number(final.get('reward', math.nan))}/step, pose error {number(final.get('pose_error', math.nan))}, "
         f"discriminator loss {number(final.get('disc_loss', math.nan))} (means over the last {span:,} steps)"
     )
-    print(f"wrote {out}/: model.zip, tempo.pt, run.json, metrics.json; next: sb3-tempo evaluate --model {out}")
+    if result.get("rescore"):
+        stats = result["rescore"]
+        print(f"rescored {int(stats['transitions']):,} transitions in {int(stats['calls'])} calls, {100 * stats['share_of_training_time']:.1f} % of the training time")
+    kept = f"; {CHECKPOINT_FOLDER}/ holds the checkpoint to go on from (--resume)" if checkpoints is not None else ""
+    print(f"wrote {out}/: model.zip, tempo.pt, run.json, metrics.json{kept}; next: sb3-tempo evaluate --model {out}")
     return 0
 
 
+def _resumed_job(args: argparse.Namespace) -> tuple[Any, Any]:
+    """``--resume``: the job ``RUN/checkpoints/job.json`` names, to ``--steps`` in all, and the run folder."""
+    import dataclasses
+    import json
+    from pathlib import Path
+
+    from sb3_tempo.experiment import TrainingJob
+
+    if args.out is None:
+        raise ValueError("--resume: name the run folder to go on with: -o RUN")
+    out = Path(args.out)
+    path = out / CHECKPOINT_FOLDER / JOB_FILE
+    try:
+        job = TrainingJob.from_dict(json.loads(path.read_text()))
+    except FileNotFoundError:
+        raise ValueError(f"--resume: {path}: no such file; {out} holds no off-policy checkpoints to go on from") from None
+    except (ValueError, TypeError) as exc:
+        raise ValueError(f"--resume: {path}: not a training job ({exc})") from None
+    from sb3_tempo.experiment import free_cores
+
+    changes: dict[str, Any] = {"total_timesteps": args.steps, "torch_threads": args.threads or free_cores()}  # this session's cores
+    if args.rescore is not None:
+        changes["rescore"] = _parse_rescore(args.rescore)
+    return dataclasses.replace(job, **changes), out
+
+
+def _parse_settings(settings: Sequence[str]) -> dict[str, Any]:
+    """``--set KEY=VALUE`` pairs as a dict (values read as JSON, else kept as text)."""
+    import json
+
+    parsed: dict[str, Any] = {}
+    for item in settings:
+        key, sep, text = item.partition("=")
+        if not sep or not key.strip():
+            raise ValueError(f"--set: expected KEY=VALUE, got {item!r}")
+        try:
+            parsed[key.strip()] = json.loads(text)
+        except ValueError:
+            parsed[key.strip()] = text
+    return parsed
+
+
+def _parse_rescore(text: str) -> int | str:
+    """``--rescore N|all``."""
+    if text.lower() == "all":
+        return "all"
+    try:
+        value = int(text)
+    except ValueError:
+        raise ValueError(f"--rescore: expected a positive number of transitions or 'all', got {text!r}") from None
+    if value < 1:
+        raise ValueError(f"--rescore: expected a positive number of transitions or 'all', got {text!r}")
+    return value
+
+
 def _check_output_folder(out: Any, force: bool) -> None:
-    """Refuse to write over a finished run unless ``force``."""
+    """Refuse to write over a finished run, or the checkpoints of an unfinished one, unless ``force``
+    (which deletes the old checkpoints so that the new run's are the only ones)."""
+    import shutil
+
     from sb3_tempo.runs import MANIFEST_FILE, MODEL_FILE
 
     finished = [name for name in (MODEL_FILE, MANIFEST_FILE) if (out / name).exists()]
     if finished and not force:
-        raise ValueError(f"-o: {out} holds a finished run ({', '.join(finished)}); pass --force to overwrite it or choose another -o")
+        raise ValueError(f"-o: {out} holds a finished run ({', '.join(finished)}); pass --force to overwrite it, --resume to go on, or choose another -o")
+    checkpoints = out / CHECKPOINT_FOLDER
+    if checkpoints.is_dir() and any(checkpoints.iterdir()):
+        if not force:
+            raise ValueError(f"-o: {checkpoints} holds the checkpoints of a run; pass --resume to go on with it, --force to start over, or choose another -o")
+        shutil.rmtree(checkpoints)
 
 
 def _resolve_device(device: str) -> str:

@@ -33,6 +33,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from sb3_tempo.configs import ALL_CONFIGS, PAPER_PPO, TempoConfig, get_config
 from sb3_tempo.discriminators import SCORE_DTYPES
 from sb3_tempo.envs import ENV_IDS
+from sb3_tempo.recipes import free_cores
 from sb3_tempo.training import TempoCallback
 
 #: Columns of a metrics row, in order (``d_local``/``d_global`` are NaN for baseline AMP, ``d_amp``
@@ -81,7 +82,8 @@ class TrainingJob:
     :param total_timesteps: environment steps (the paper: 10,000).
     :param n_steps: PPO rollout length (SB3's default 2048).
     :param n_epochs: PPO epochs per rollout (SB3's default 10).
-    :param batch_size: PPO minibatch size (the paper: 32).
+    :param batch_size: PPO minibatch size (the paper: 32); an off-policy recipe's comes from the
+        recipe and ``algorithm`` (:meth:`for_recipe` records it here).
     :param disc_hidden: discriminator hidden sizes; ``None`` keeps the configuration's (1024, 1024).
     :param warm_start: policy frames before the discriminator trains; ``None`` keeps the configuration's.
     :param score_dtype: precision of the batched rollout scoring (``"auto"``, ``"float32"``,
@@ -93,6 +95,10 @@ class TrainingJob:
         settings, with ``n_steps``/``n_epochs``/``batch_size`` from this job (see :meth:`for_recipe`).
     :param n_envs: parallel envs, vectorised as the recipe says
         (:func:`~sb3_tempo.recipe_env.make_recipe_vec_env`); ``None``: the recipe's, else 1.
+    :param algorithm: an off-policy recipe's settings to change (:class:`~sb3_tempo.recipes.OffPolicySettings`
+        fields, e.g. ``{"learning_starts": 1000}``); ``None``: the recipe's.
+    :param rescore: an off-policy recipe: the stored transitions rescored after each
+        discriminator training (``TempoCallback(rescore=...)``: a count or ``"all"``); ``None``: off.
     """
 
     config: str
@@ -109,6 +115,8 @@ class TrainingJob:
     torch_threads: int = 1
     recipe: str | None = None
     n_envs: int | None = None
+    algorithm: dict[str, Any] | None = None
+    rescore: int | str | None = None
 
     def __post_init__(self) -> None:
         if isinstance(self.config, str) and self.config.lower() in ALL_CONFIGS:
@@ -131,18 +139,53 @@ class TrainingJob:
             object.__setattr__(self, "recipe", get_recipe(self.recipe).name)
         if self.n_envs is not None and (isinstance(self.n_envs, bool) or not isinstance(self.n_envs, int) or self.n_envs < 1):
             raise ValueError(f"n_envs: expected a positive int or None, got {self.n_envs!r}")
+        if self.algorithm is not None or self.rescore is not None:
+            if not self.off_policy:
+                raise ValueError(f"algorithm, rescore: only with an off-policy recipe (sac), not {self.recipe or 'paper'}")
+            if self.algorithm is not None:
+                object.__setattr__(self, "algorithm", dict(self.algorithm))
+                self.resolved_recipe()  # unknown fields and bad values fail here, naming the field
+            if self.rescore is not None and self.rescore != "all" and (isinstance(self.rescore, bool) or not isinstance(self.rescore, int) or self.rescore < 1):
+                raise ValueError(f"rescore: expected a positive number of transitions, 'all' or None, got {self.rescore!r}")
+
+    @property
+    def off_policy(self) -> bool:
+        """Whether the job's recipe trains an off-policy algorithm (SAC)."""
+        from sb3_tempo.recipes import get_recipe
+
+        return self.recipe is not None and get_recipe(self.recipe).off_policy is not None
+
+    def resolved_recipe(self) -> Any:
+        """The job's :class:`~sb3_tempo.recipes.Recipe` with :attr:`algorithm`'s changes (``None`` without a recipe)."""
+        from sb3_tempo.recipes import get_recipe
+
+        if self.recipe is None:
+            return None
+        recipe = get_recipe(self.recipe)
+        return recipe.replace(name=recipe.name, algorithm=self.algorithm) if self.algorithm else recipe
 
     @classmethod
     def for_recipe(cls, config: str, motion: str, recipe: str = "paper", **fields: Any) -> "TrainingJob":
         """A job whose rollout length, epochs, minibatch and env count come from ``recipe``
-        unless given in ``fields`` (any other :class:`TrainingJob` field)."""
+        unless given in ``fields`` (any other :class:`TrainingJob` field). An off-policy recipe
+        gives its minibatch and env count, and torch threads as many as the cores free now
+        (:func:`free_cores`) unless ``torch_threads`` is given."""
         from sb3_tempo.recipes import get_recipe
 
-        settings = get_recipe(recipe).ppo
-        defaults = dict(n_steps=settings.n_steps, n_epochs=settings.n_epochs, batch_size=settings.batch_size, n_envs=settings.n_envs)
+        settings = get_recipe(recipe).algorithm
+        if get_recipe(recipe).off_policy is not None:
+            if fields.get("algorithm"):
+                settings = get_recipe(recipe).replace(algorithm=fields["algorithm"]).algorithm
+            # batch_size only records the minibatch: an off-policy model takes its recipe's (with ``algorithm``)
+            defaults = dict(batch_size=settings.batch_size, n_envs=settings.n_envs, torch_threads=free_cores())
+        else:
+            defaults = dict(n_steps=settings.n_steps, n_epochs=settings.n_epochs, batch_size=settings.batch_size, n_envs=settings.n_envs)
         for key, value in defaults.items():
             if fields.get(key) is None:
                 fields[key] = value
+        for key in ("n_steps", "n_epochs"):  # PPO's: an off-policy job keeps the field's default
+            if key in fields and fields[key] is None:
+                del fields[key]
         return cls(config, motion, recipe=get_recipe(recipe).name, **fields)
 
     @property
@@ -156,7 +199,7 @@ class TrainingJob:
         data = dataclasses.asdict(self)
         if data["disc_hidden"] is not None:
             data["disc_hidden"] = list(data["disc_hidden"])
-        for key in ("score_dtype", "recipe", "n_envs"):  # unset: as in done.json files made before they existed
+        for key in ("score_dtype", "recipe", "n_envs", "algorithm", "rescore"):  # unset: as in done.json files made before they existed
             if data[key] is None:
                 del data[key]
         return data
@@ -295,7 +338,7 @@ def final_values(rows: Sequence[dict[str, float]], window_steps: int = FINAL_WIN
 def build_job(
     job: TrainingJob, tensorboard_log: str | None = None, device: str | None = None, verbose: int = 0
 ) -> tuple[Any, RecordingTempoCallback]:
-    """Return the ``(TempoPPO model, callback)`` of ``job``, ready for ``model.learn``.
+    """Return the ``(model, callback)`` of ``job`` (``TempoPPO``, or an off-policy recipe's algorithm), ready for ``model.learn``.
 
     Without a recipe (and one env) the env is ``gym.make(ENV_IDS[motion])`` wrapped with
     :class:`TempoRewardWrapper`; PPO has the paper's settings (clip 0.2, actor lr 2e-4, critic
@@ -350,21 +393,59 @@ def _devices(device: str | None) -> tuple[dict[str, str], dict[str, str]]:
 
 
 def _build_recipe_job(job: TrainingJob, tensorboard_log: str | None, device: str | None, verbose: int) -> tuple[Any, RecordingTempoCallback]:
-    """:func:`build_job` with a recipe: its vectorised env (:func:`~sb3_tempo.recipe_env.make_recipe_vec_env`), its settings."""
+    """:func:`build_job` with a recipe: vectorised envs, the recipe's algorithm and settings."""
     from sb3_tempo.ppo import TempoPPO
+    from sb3_tempo.recipes import get_recipe
+
+    recipe = job.resolved_recipe() if job.recipe is not None else get_recipe("paper")
+    env = build_recipe_env(job)
+    if recipe.off_policy is not None:
+        kwargs = recipe.model_kwargs()
+        model = recipe.algorithm.algorithm_class()(
+            "MlpPolicy", env, seed=job.seed, tensorboard_log=tensorboard_log, verbose=verbose, **_devices(device)[0], **kwargs
+        )
+    else:
+        ppo_kwargs = recipe.ppo_kwargs()
+        ppo_kwargs.update(n_steps=job.n_steps, n_epochs=job.n_epochs, batch_size=job.batch_size)
+        model = TempoPPO("MlpPolicy", env, seed=job.seed, tensorboard_log=tensorboard_log, verbose=verbose, **_devices(device)[0], **ppo_kwargs)
+    return model, build_job_callback(job, env, device)
+
+
+def job_tempo_config(job: TrainingJob) -> TempoConfig:
+    """The job's configuration: its recipe's discriminator settings and the job's own changes applied."""
+    from sb3_tempo.recipes import get_recipe
+
+    config = get_recipe(job.recipe or "paper").tempo_config(job.config)
+    changes = {key: value for key, value in (("hidden_sizes", job.disc_hidden), ("warm_start", job.warm_start), ("score_dtype", job.score_dtype)) if value is not None}
+    return config.replace(**changes) if changes else config
+
+
+def build_recipe_env(job: TrainingJob, normalize: bool = True) -> Any:
+    """The job's vectorised envs under its recipe (``VecNormalize`` when the recipe normalises and ``normalize``).
+
+    :param job: a job with a recipe (or several envs).
+    :param normalize: wrap in a fresh ``VecNormalize`` as the recipe says (``False``: the bare envs,
+        e.g. to resume from a checkpoint whose statistics wrap them).
+    """
     from sb3_tempo.recipe_env import make_recipe_vec_env
     from sb3_tempo.recipes import get_recipe
 
-    recipe = get_recipe(job.recipe or "paper")
-    config = recipe.tempo_config(job.config)
-    changes = {key: value for key, value in (("hidden_sizes", job.disc_hidden), ("warm_start", job.warm_start), ("score_dtype", job.score_dtype)) if value is not None}
-    config = config.replace(**changes) if changes else config
-    env = make_recipe_vec_env(recipe, job.motion, config, n_envs=job.n_envs or recipe.ppo.n_envs, seed=job.seed)
-    ppo_kwargs = recipe.ppo_kwargs()
-    ppo_kwargs.update(n_steps=job.n_steps, n_epochs=job.n_epochs, batch_size=job.batch_size)
-    model = TempoPPO("MlpPolicy", env, seed=job.seed, tensorboard_log=tensorboard_log, verbose=verbose, **_devices(device)[0], **ppo_kwargs)
-    callback = RecordingTempoCallback(env, log_interval=job.log_interval, seed=job.seed, **_devices(device)[1])
-    return model, callback
+    recipe = job.resolved_recipe() if job.recipe is not None else get_recipe("paper")
+    n_envs = job.n_envs or recipe.algorithm.n_envs
+    return make_recipe_vec_env(recipe, job.motion, job_tempo_config(job), n_envs=n_envs, seed=job.seed, normalize=normalize)
+
+
+def callback_options(job: TrainingJob, device: str | None = None) -> dict[str, Any]:
+    """Keyword arguments of the job's :class:`RecordingTempoCallback` (beside its env)."""
+    options: dict[str, Any] = dict(log_interval=job.log_interval, seed=job.seed, **_devices(device)[1])
+    if job.rescore is not None:
+        options["rescore"] = job.rescore
+    return options
+
+
+def build_job_callback(job: TrainingJob, env: Any, device: str | None = None) -> RecordingTempoCallback:
+    """The job's :class:`RecordingTempoCallback` on ``env``."""
+    return RecordingTempoCallback(env, **callback_options(job, device))
 
 
 def run_training_job(
@@ -374,6 +455,9 @@ def run_training_job(
     device: str | None = None,
     progress_every: int | None = None,
     write: Callable[[str], None] | None = None,
+    checkpoint_dir: str | os.PathLike | None = None,
+    checkpoint_every: int | None = None,
+    resume: bool = False,
 ) -> dict[str, Any]:
     """Train one job and return its result as plain Python values; never raises for a failed run.
 
@@ -384,9 +468,17 @@ def run_training_job(
     :param device: torch device of the policy and the discriminator (``None``: as :func:`build_job`).
     :param progress_every: print a :class:`ProgressPrinter` line every this many steps (``None``: silent).
     :param write: where progress lines go (default ``print``).
+    :param checkpoint_dir: keep a complete checkpoint here (:class:`~sb3_tempo.training.TempoCheckpointCallback`:
+        model, full ``tempo.pt``, VecNormalize statistics and an off-policy replay buffer, each
+        written atomically; only the newest is kept), every ``checkpoint_every`` steps and at the end.
+    :param checkpoint_every: env steps between checkpoints (``None``: only at the end).
+    :param resume: go on from the newest checkpoint in ``checkpoint_dir`` up to ``job.total_timesteps``
+        (:func:`~sb3_tempo.training.resume_training`); a damaged or missing file fails the run
+        with a one-line ``error`` and leaves the checkpoint as it was.
     :return: ``{"job", "status": "ok"|"error", "rows", "final", "wall_time_s", "steps",
-        "steps_per_s", "error", "traceback", "host", "pid"}``; ``rows`` holds one dict per
-        ``log_interval`` steps with :data:`METRIC_COLUMNS`.
+        "steps_per_s", "error", "traceback", "host", "pid", "resumed_from"}``; ``rows`` holds one
+        dict per ``log_interval`` steps with :data:`METRIC_COLUMNS` (this session's, when resumed);
+        ``steps_per_s`` counts this session's steps; ``rescore`` the rescoring's work when on.
     """
     started = time.perf_counter()
     result: dict[str, Any] = {
@@ -401,6 +493,7 @@ def run_training_job(
         "traceback": None,
         "host": os.uname().nodename,
         "pid": os.getpid(),
+        "resumed_from": None,
     }
     callback: RecordingTempoCallback | None = None
     try:
@@ -408,11 +501,34 @@ def run_training_job(
         import torch
 
         torch.set_num_threads(job.torch_threads)
-        model, callback = build_job(job, tensorboard_log=tensorboard_log, device=device)
+        if resume:
+            if checkpoint_dir is None:
+                raise ValueError("resume: needs checkpoint_dir, the folder of the checkpoints to go on from")
+            model, callback = resume_job(job, checkpoint_dir, tensorboard_log=tensorboard_log, device=device)
+            result["resumed_from"] = int(model.num_timesteps)
+        else:
+            model, callback = build_job(job, tensorboard_log=tensorboard_log, device=device)
         callbacks: list[BaseCallback] = [callback]
+        checkpointer = None
+        if checkpoint_dir is not None:
+            from sb3_tempo.training.checkpoint import TempoCheckpointCallback
+
+            every = checkpoint_every or 2**62  # only the final one
+            checkpointer = TempoCheckpointCallback(
+                callback, max(1, every // model.n_envs), checkpoint_dir, name_prefix=CHECKPOINT_PREFIX,
+                save_replay_buffer=True, keep_last=1,
+            )  # fmt: skip
+            callbacks.append(checkpointer)
         if progress_every is not None:
             callbacks.append(ProgressPrinter(callback, progress_every, job.total_timesteps, write))
-        model.learn(job.total_timesteps, callback=callbacks, tb_log_name=job.name)
+        steps_before = int(model.num_timesteps)
+        learn_started = time.perf_counter()
+        model.learn(max(0, job.total_timesteps - steps_before), callback=callbacks, tb_log_name=job.name, reset_num_timesteps=not resume)
+        learn_wall = time.perf_counter() - learn_started
+        if checkpointer is not None:
+            checkpointer.save_checkpoint()  # where a next session goes on
+        if job.rescore is not None:
+            result["rescore"] = {**callback.rescore_stats, "share_of_training_time": callback.rescore_stats["seconds"] / max(learn_wall, 1e-9)}
         if save_dir is not None:
             from sb3_tempo.recipes import get_recipe
             from sb3_tempo.runs import save_run
@@ -424,6 +540,8 @@ def run_training_job(
             save_run(save_dir, model, callback, metadata=metadata)
         model.get_env().close()
         result["steps"] = int(model.num_timesteps)
+        result["session_steps"] = int(model.num_timesteps) - steps_before
+        result["learn_wall_s"] = learn_wall
         result["status"] = "ok"
     except Exception as exc:  # a failed run is reported, not raised: the study goes on
         result["error"] = f"{type(exc).__name__}: {exc}"
@@ -434,8 +552,45 @@ def run_training_job(
     result["final"] = final_values(rows)
     result["wall_time_s"] = wall
     if result["status"] == "ok" and wall > 0:
-        result["steps_per_s"] = result["steps"] / wall
+        result["steps_per_s"] = result["session_steps"] / wall
     return result
+
+
+#: File name prefix of the checkpoints :func:`run_training_job` keeps (``train_<steps>_steps.zip``...).
+CHECKPOINT_PREFIX = "train"
+
+
+def resume_job(
+    job: TrainingJob, checkpoint_dir: str | os.PathLike, tensorboard_log: str | None = None, device: str | None = None
+) -> tuple[Any, RecordingTempoCallback]:
+    """The ``(model, callback)`` of ``job`` loaded from the newest checkpoint in ``checkpoint_dir``
+    (model, discriminator state, VecNormalize statistics, replay buffer), ready for
+    ``model.learn(..., reset_num_timesteps=False)``.
+
+    :param job: the job (a recipe job: its envs are rebuilt as :func:`build_recipe_env` makes them).
+    :param checkpoint_dir: a :func:`run_training_job` checkpoint folder.
+    :param tensorboard_log: TensorBoard folder, or ``None``.
+    :param device: torch device of the policy and the discriminator.
+    :raises FileNotFoundError: no complete checkpoint there.
+    :raises ValueError: a file of the checkpoint does not load (it is left as it is).
+    """
+    from sb3_tempo.training.checkpoint import resume_training
+
+    if job.recipe is None:
+        raise ValueError("resume: only jobs with a recipe resume (sb3-tempo train --recipe ...)")
+    env = build_recipe_env(job, normalize=False)
+    options = callback_options(job)  # the discriminator on the CPU, as resume_training builds it
+    try:
+        resumed = resume_training(
+            checkpoint_dir, env, name_prefix=CHECKPOINT_PREFIX, device=device or "auto", fall_back=False,
+            callback_class=RecordingTempoCallback, **options,
+        )  # fmt: skip
+    except Exception:
+        env.close()
+        raise
+    if tensorboard_log is not None:
+        resumed.model.tensorboard_log = tensorboard_log
+    return resumed.model, resumed.callback
 
 
 def send_training_job_result(job: dict[str, Any], connection: Any) -> None:
@@ -456,6 +611,8 @@ __all__ = [
     "TrainingJob",
     "build_job",
     "final_values",
+    "free_cores",
+    "resume_job",
     "reward_neg_log",
     "run_training_job",
     "send_training_job_result",

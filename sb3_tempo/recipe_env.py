@@ -33,6 +33,7 @@ def make_recipe_vec_env(
     batched: bool | None = None,
     n_threads: int | None = None,
     env_kwargs: dict[str, Any] | None = None,
+    normalize: bool = True,
 ) -> Any:
     """Return the vectorised env ``recipe`` trains on, ready for ``TempoPPO`` and ``TempoCallback``.
 
@@ -47,19 +48,22 @@ def make_recipe_vec_env(
         :attr:`~sb3_tempo.recipes.PPOSettings.batched_env`).
     :param n_threads: threads stepping the batched env's physics (default: the cores this process may use).
     :param env_kwargs: env options on top of the recipe's.
+    :param normalize: wrap in ``VecNormalize`` where the recipe normalises (``False``: the bare env,
+        e.g. for :func:`~sb3_tempo.training.resume_training`, which wraps it in the saved statistics).
     """
     from stable_baselines3.common.vec_env import VecNormalize
 
     recipe = get_recipe(recipe)
     tempo_config = None if config is None else get_config(config)
-    n_envs = recipe.ppo.n_envs if n_envs is None else int(n_envs)
+    settings = recipe.algorithm  # PPO's or an off-policy algorithm's settings
+    n_envs = settings.n_envs if n_envs is None else int(n_envs)
     if n_envs < 1:
         raise ValueError(f"n_envs: expected a positive int, got {n_envs!r}")
     options = {**recipe.env_kwargs, **(env_kwargs or {})}
-    batched = recipe.ppo.batched_env if batched is None else bool(batched)
+    batched = settings.batched_env if batched is None else bool(batched)
     build = _batched_env if batched else _per_env_vec_env
     venv = build(recipe, motion, tempo_config, n_envs, seed, n_threads, options)
-    if recipe.ppo.normalize_observations:
+    if normalize and settings.normalize_observations:
         venv = VecNormalize(venv, norm_obs=True, norm_reward=False)
     return venv
 
@@ -86,7 +90,7 @@ def _per_env_vec_env(recipe: Recipe, motion: Any, config: TempoConfig | None, n_
         env_kwargs={"motion": motion, **options},
         wrapper_class=None if config is None else TempoRewardWrapper,
         wrapper_kwargs=None if config is None else {"config": config},
-        vec_env_cls=recipe.ppo.vec_env_class(n_envs),
+        vec_env_cls=recipe.algorithm.vec_env_class(n_envs),
     )
 
 

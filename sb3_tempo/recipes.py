@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
+import os
 from typing import Any, Union
 
 from sb3_tempo.configs import PAPER_PPO, TempoConfig, get_config
@@ -145,6 +146,8 @@ class OffPolicySettings:
     :param n_envs: parallel envs (the style reward is scored for all of them each step).
     :param subprocess_envs: with several envs, step each in its own process (``SubprocVecEnv``).
     :param normalize_observations: wrap the envs in ``VecNormalize(norm_obs=True, norm_reward=False)``.
+    :param batched_env: train on one batched env (:func:`~sb3_tempo.recipe_env.make_recipe_vec_env`);
+        off (the default): SB3's VecEnv of wrapped envs, each step scored before it is stored.
     :param algorithm_kwargs: further keyword arguments of the algorithm, as ``((name, value), ...)``.
     :param policy_kwargs: further ``policy_kwargs`` beside ``net_arch`` (e.g. TQC's ``n_critics``).
     """
@@ -162,6 +165,7 @@ class OffPolicySettings:
     n_envs: int = 1
     subprocess_envs: bool = False
     normalize_observations: bool = True
+    batched_env: bool = False
     algorithm_kwargs: tuple[tuple[str, Any], ...] = ()
     policy_kwargs: tuple[tuple[str, Any], ...] = ()
 
@@ -392,6 +396,18 @@ SAC = Recipe(
     tempo=PRACTICAL.tempo,
     env_kwargs=PRACTICAL.env_kwargs,
 )
+
+def free_cores() -> int:
+    """CPU cores this process may use that are not busy now: the cores it may run on less the
+    one-minute load average (rounded), at least 1 (the torch threads an off-policy recipe trains with:
+    its one env and the discriminator scoring are serial, its updates use the free cores)."""
+    usable = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    try:
+        busy = int(os.getloadavg()[0] + 0.5)
+    except OSError:  # no load average on this platform
+        busy = 0
+    return max(1, usable - busy)
+
 
 #: The recipes known by name.
 RECIPES: dict[str, Recipe] = {recipe.name: recipe for recipe in (PAPER, PRACTICAL, SAC)}

@@ -288,6 +288,7 @@ def resume_training(
     device: str = "auto",
     use_file_config: bool = False,
     fall_back: bool = True,
+    callback_class: type | None = None,
     **callback_kwargs: Any,
 ) -> ResumedTraining:
     """Load the newest complete checkpoint of a :class:`TempoCheckpointCallback` folder to train on.
@@ -304,6 +305,7 @@ def resume_training(
     :param device: torch device of the model.
     :param use_file_config: passed to :meth:`TempoCallback.load`.
     :param fall_back: if the newest checkpoint does not load (a damaged file), warn and try the next.
+    :param callback_class: the :class:`TempoCallback` subclass to rebuild (default: ``TempoCallback``).
     :param callback_kwargs: for the new :class:`TempoCallback` (``device``, ``discriminator_updates``...).
     :raises FileNotFoundError: no complete checkpoint in ``folder``.
     """
@@ -314,7 +316,7 @@ def resume_training(
     errors = []
     for checkpoint in checkpoints if fall_back else checkpoints[:1]:
         try:
-            return _resume_from(checkpoint, venv, algorithm, device, use_file_config, callback_kwargs)
+            return _resume_from(checkpoint, venv, algorithm, device, use_file_config, callback_kwargs, callback_class or TempoCallback)
         except ValueError as exc:
             errors.append(f"{checkpoint.steps} steps: {exc}")
             if fall_back and checkpoint is not checkpoints[-1]:
@@ -323,9 +325,9 @@ def resume_training(
 
 
 def _resume_from(
-    checkpoint: Checkpoint, venv: Any, algorithm: Any, device: str, use_file_config: bool, callback_kwargs: dict[str, Any]
+    checkpoint: Checkpoint, venv: Any, algorithm: Any, device: str, use_file_config: bool, callback_kwargs: dict[str, Any], callback_class: type
 ) -> ResumedTraining:
-    callback = TempoCallback(venv, **callback_kwargs)
+    callback = callback_class(venv, **callback_kwargs)
     callback.load(checkpoint.tempo, use_file_config=use_file_config)  # checks first: nothing else is loaded if it fails
     if checkpoint.vecnormalize is not None:
         base = venv.venv if isinstance(venv, VecNormalize) else venv  # the saved statistics replace these
@@ -339,5 +341,8 @@ def _resume_from(
     except Exception as exc:
         raise ValueError(f"{checkpoint.model}: the model does not load ({one_line(exc)})") from exc
     if checkpoint.replay_buffer is not None and hasattr(model, "load_replay_buffer"):
-        model.load_replay_buffer(checkpoint.replay_buffer)
+        try:
+            model.load_replay_buffer(checkpoint.replay_buffer)
+        except Exception as exc:  # a damaged pickle raises anything from EOFError to UnpicklingError
+            raise ValueError(f"{checkpoint.replay_buffer}: the replay buffer does not load ({one_line(exc)})") from exc
     return ResumedTraining(model, callback, venv, checkpoint)
