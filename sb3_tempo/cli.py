@@ -1,5 +1,5 @@
 """The ``sb3-tempo`` command line: ``retarget`` DeepMimic clips, ``train`` a configuration,
-``evaluate`` a trained policy, ``render`` clips and policies.
+``evaluate`` a trained policy, ``render`` clips and policies, ``export`` a policy folder to commit.
 
 This module imports only ``argparse`` at load time (each command imports what it needs), so
 ``sb3-tempo --help`` answers at once.
@@ -154,6 +154,26 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("-o", "--output", default=None, help="write the report as JSON here too (default: print only)")
     evaluate.add_argument("--json", action="store_true", help="print the whole report as JSON instead of a summary")
     evaluate.set_defaults(handler=_evaluate)
+
+    export = commands.add_parser(
+        "export", formatter_class=HelpFormatter,
+        help="turn a run or checkpoint folder into the small policy folder to commit (model, statistics, fp16 discriminator, GIF, evaluation)",
+        description=(
+            "Write the policy folder of a run folder, a checkpoint folder or a run folder with checkpoints/: model.zip, "
+            "vecnormalize.pkl, run.json, tempo.pt (inference only, float16 weights), evaluation.json (deterministic "
+            "episodes on fresh seeds, never a training or efficacy evaluation seed, with the gait period against the "
+            "clip's) and policy.gif. sb3-tempo evaluate --model and render --model take the folder as it is. Prints "
+            "a JSON report."
+        ),
+    )  # fmt: skip
+    export.add_argument("source", help="a run folder (model.zip, tempo.pt), a checkpoint folder, or a run folder with checkpoints/")
+    export.add_argument("-o", "--output", required=True, help="the policy folder to write")
+    export.add_argument("--episodes", type=int, default=30, help="evaluation episodes")
+    export.add_argument("--seed", type=int, default=None, help="first evaluation seed (default: 900000, far from training and efficacy seeds)")
+    export.add_argument("--gif-seconds", type=float, default=5.0, help="length of policy.gif (0: no GIF)")
+    export.add_argument("--recipe", default=None, type=str.lower, help="a checkpoint's recipe when no job.json beside it names it (its env options)")
+    export.add_argument("--force", action="store_true", help="overwrite a policy folder already at -o")
+    export.set_defaults(handler=_export)
     return parser
 
 
@@ -421,6 +441,23 @@ def _evaluate(args: argparse.Namespace) -> int:
         from sb3_tempo.runs import write_json
 
         print(f"wrote {write_json(args.output, report)}")
+    return 0
+
+
+def _export(args: argparse.Namespace) -> int:
+    """``sb3-tempo export SOURCE -o POLICY [--episodes 30] [--seed] [--gif-seconds] [--recipe] [--force]``."""
+    import json
+
+    from sb3_tempo.export import EXPORT_SEED_BASE, export_policy
+    from sb3_tempo.runs import strict_json
+
+    if args.gif_seconds < 0:
+        raise ValueError(f"--gif-seconds: expected seconds >= 0, got {args.gif_seconds}")
+    report = export_policy(
+        args.source, args.output, episodes=args.episodes, seed=EXPORT_SEED_BASE if args.seed is None else args.seed,
+        gif_seconds=args.gif_seconds or None, recipe=args.recipe, force=args.force,
+    )  # fmt: skip
+    print(json.dumps(strict_json(report), indent=2, allow_nan=False))
     return 0
 
 

@@ -1,0 +1,177 @@
+"""Turn a training run or checkpoint into the small policy folder that is committed and shared.
+
+``sb3-tempo export SOURCE -o FOLDER`` (:func:`export_policy`) writes, each file atomically:
+
+=====================  ========================================================================
+``model.zip``          the SB3 model, copied as it is
+``vecnormalize.pkl``   its ``VecNormalize`` statistics, if it trained under them
+``tempo.pt``           an inference-only discriminator, weights in half precision (float16):
+                       no optimiser, no replay buffer
+``run.json``           the manifest ``sb3-tempo evaluate`` / ``render`` read (motion, env options,
+                       algorithm, steps, where it came from)
+``evaluation.json``    :func:`sb3_tempo.runs.evaluate_run` on fresh seeds (:data:`EXPORT_SEED_BASE`
+                       on: never a training or efficacy evaluation seed), with the gait period
+                       against the clip's where episodes last two cycles
+``policy.gif``         the policy beside the reference ghost (``sb3-tempo render``)
+=====================  ========================================================================
+
+``SOURCE`` is a run folder (``model.zip`` with ``tempo.pt`` beside it), a folder of
+:class:`~sb3_tempo.training.TempoCheckpointCallback` checkpoints (its newest complete one), or
+a run folder whose ``checkpoints/`` holds them (``sb3-tempo train --recipe sac``). A checkpoint
+carries no env options: they come from the ``job.json`` beside it or from ``recipe``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+from pathlib import Path
+from typing import Any
+
+from sb3_tempo.io import atomic_write
+from sb3_tempo.runs import MANIFEST_FILE, MODEL_FILE, TEMPO_FILE, VECNORMALIZE_FILE, read_manifest, write_json
+
+#: The first reset seed of an exported policy's evaluation (seeds EXPORT_SEED_BASE ... + episodes - 1):
+#: far from training seeds (0, 1, ...: the envs take seed + rank), ``sb3-tempo evaluate``'s
+#: default (0 ...) and the efficacy benchmark's evaluations (10,000 ...).
+EXPORT_SEED_BASE = 900_000
+#: Episodes of the exported policy's evaluation.
+EXPORT_EPISODES = 30
+EVALUATION_FILE = "evaluation.json"
+GIF_FILE = "policy.gif"
+#: The discriminator's weights in the exported ``tempo.pt``.
+EXPORT_WEIGHTS_DTYPE = "float16"
+
+
+def _source_files(source: Path, recipe: str | None) -> dict[str, Any]:
+    """The model, tempo, statistics files and manifest entries of ``source`` (see the module docstring)."""
+    from sb3_tempo.training.checkpoint import latest_checkpoint, load_tempo_file
+
+    if (source / MODEL_FILE).is_file():
+        tempo = source / TEMPO_FILE
+        if not tempo.is_file():
+            raise ValueError(f"source: {source} has a model but no {TEMPO_FILE} (the discriminator and motion)")
+        stats = source / VECNORMALIZE_FILE
+        manifest = read_manifest(source)
+        return {"model": source / MODEL_FILE, "tempo": tempo, "vecnormalize": stats if stats.is_file() else None,
+                "manifest": manifest, "from": str(source)}  # fmt: skip
+    folder = source / "checkpoints" if (source / "checkpoints").is_dir() else source
+    checkpoint = latest_checkpoint(folder)
+    if checkpoint is None:
+        raise ValueError(f"source: {source} holds neither a run ({MODEL_FILE}, {TEMPO_FILE}) nor a complete checkpoint")
+    job_file = folder / "job.json"
+    job = json.loads(job_file.read_text()) if job_file.is_file() else {}
+    recipe = recipe or job.get("recipe")
+    if recipe is None:
+        raise ValueError(f"--recipe: {folder} is a checkpoint without the env options it trained under; name its recipe (e.g. sac, practical)")
+    from sb3_tempo.experiment import TrainingJob
+    from sb3_tempo.recipes import get_recipe
+
+    settings = TrainingJob.from_dict(job).resolved_recipe() if job and recipe == job.get("recipe") else get_recipe(recipe)
+    payload = load_tempo_file(checkpoint.tempo)
+    algorithm = (checkpoint.algorithm or "").rpartition(":")[2] or None
+    manifest = {
+        "algorithm": algorithm, "num_timesteps": checkpoint.steps, "config": payload["config"]["name"],
+        "motion_type": payload["motion_type"], "control_dt": float(payload["control_dt"]), "n_envs": job.get("n_envs") or 1,
+        "env_kwargs": dict(settings.env_kwargs), "recipe": settings.to_dict(), "seed": job.get("seed"),
+        "trained_under_vecnormalize": checkpoint.vecnormalize is not None, "job": job or None,
+    }  # fmt: skip
+    return {"model": checkpoint.model, "tempo": checkpoint.tempo, "vecnormalize": checkpoint.vecnormalize,
+            "manifest": manifest, "from": str(checkpoint.manifest or checkpoint.model)}  # fmt: skip
+
+
+def gait_against_clip(summary: dict[str, Any]) -> dict[str, Any]:
+    """The gait period of the evaluated episodes against the clip's, or why it is not measurable.
+
+    :param summary: an :func:`~sb3_tempo.runs.evaluate_run` report's ``summary``.
+    """
+    clip = summary.get("clip_period")
+    searched = int(summary.get("gait_searched_episodes") or 0)
+    if summary.get("gait_period") is not None:
+        period = float(summary["gait_period"])
+        return {"status": "measured", "period_s": period, "clip_period_s": clip, "episodes": int(summary["gait_episodes"]),
+                "error_percent": 100.0 * abs(period - clip) / clip if clip else None}  # fmt: skip
+    if searched:
+        why = f"not measurable: no clear cycle in the {searched} episodes that lasted two cycles (gait score {summary.get('gait_score')})"
+    else:
+        why = "not measurable: no episode lasted two cycles" + (f" of the {clip:.2f} s clip" if clip else "")
+    return {"status": why, "period_s": None, "clip_period_s": clip, "episodes": 0, "error_percent": None}
+
+
+def export_policy(
+    source: str | os.PathLike,
+    target: str | os.PathLike,
+    episodes: int = EXPORT_EPISODES,
+    seed: int = EXPORT_SEED_BASE,
+    gif_seconds: float | None = 5.0,
+    recipe: str | None = None,
+    force: bool = False,
+) -> dict[str, Any]:
+    """Write the committed policy folder of ``source`` to ``target``; return its report (plain values).
+
+    :param source: a run folder, a checkpoint folder, or a run folder with ``checkpoints/``.
+    :param target: the folder to write (created; refused if it holds a model unless ``force``).
+    :param episodes: evaluation episodes, deterministic actions, random clip starts as in training.
+    :param seed: the first evaluation seed (default :data:`EXPORT_SEED_BASE`).
+    :param gif_seconds: length of ``policy.gif`` (``None``: no GIF).
+    :param recipe: a checkpoint's recipe, when no ``job.json`` names it (its env options).
+    :param force: overwrite a policy folder already at ``target``.
+    :return: ``{"folder", "source", "files" (name: bytes), "total_bytes", "evaluation" (summary),
+        "gait", "seeds"}``.
+    """
+    from sb3_tempo import __version__
+    from sb3_tempo.runs import evaluate_run, machine_info
+    from sb3_tempo.training.checkpoint import export_inference_file
+
+    if isinstance(episodes, bool) or int(episodes) != episodes or episodes < 1:
+        raise ValueError(f"--episodes: expected a positive number of episodes, got {episodes!r}")
+    source, target = Path(source), Path(target)
+    if not source.is_dir():
+        raise ValueError(f"source: {source}: not a folder (a run folder or a checkpoint folder)")
+    if source.resolve() == target.resolve():
+        raise ValueError(f"-o: {target}: the policy folder must not be its source")
+    if (target / MODEL_FILE).exists() and not force:
+        raise ValueError(f"-o: {target} holds a policy already; pass --force to overwrite it")
+    files = _source_files(source, recipe)
+    target.mkdir(parents=True, exist_ok=True)
+    atomic_write(target / MODEL_FILE, lambda tmp: shutil.copyfile(files["model"], tmp))
+    if files["vecnormalize"] is not None:
+        atomic_write(target / VECNORMALIZE_FILE, lambda tmp: shutil.copyfile(files["vecnormalize"], tmp))
+    elif (target / VECNORMALIZE_FILE).exists():
+        (target / VECNORMALIZE_FILE).unlink()  # a stale one would be read as this policy's
+    export_inference_file(files["tempo"], target / TEMPO_FILE, weights_dtype=EXPORT_WEIGHTS_DTYPE)
+    manifest = {key: value for key, value in files["manifest"].items() if key not in ("files", "saved_at", "machine", "inference_only", "weights_dtype")}
+    manifest.update(
+        format=manifest.get("format", "sb3_tempo.run/1"),
+        files={"model": MODEL_FILE, "tempo": TEMPO_FILE, "vecnormalize": VECNORMALIZE_FILE if files["vecnormalize"] else None},
+        vecnormalize=files["vecnormalize"] is not None, inference_only=True, weights_dtype=EXPORT_WEIGHTS_DTYPE,
+        exported_from=files["from"], sb3_tempo_version=__version__, machine=machine_info(),
+    )  # fmt: skip
+    write_json(target / MANIFEST_FILE, manifest)
+    report = evaluate_run(target, episodes=int(episodes), seed=int(seed), deterministic=True, random_starts=True)
+    gait = gait_against_clip(report["summary"])
+    write_json(target / EVALUATION_FILE, {**report, "model": MODEL_FILE, "gait": gait, "seed_base": int(seed)})
+    if gif_seconds:
+        from sb3_tempo.render_policy import render_policy
+
+        render_policy(target, target / GIF_FILE, seconds=float(gif_seconds), seed=int(seed), fast=True)
+    elif (target / GIF_FILE).exists():
+        (target / GIF_FILE).unlink()
+    sizes = {p.name: p.stat().st_size for p in sorted(target.iterdir()) if p.is_file()}
+    summary = report["summary"]
+    return {
+        "folder": str(target),
+        "source": files["from"],
+        "num_timesteps": manifest.get("num_timesteps"),
+        "files": sizes,
+        "total_bytes": sum(sizes.values()),
+        "seeds": [report["seeds"][0], report["seeds"][-1]],
+        "evaluation": {key: summary.get(key) for key in ("episodes", "episode_seconds_mean", "episode_seconds_max", "falls",
+                                                          "pose_error_1s", "style_reward") if key in summary},  # fmt: skip
+        "gait": gait,
+    }
+
+
+__all__ = ["EXPORT_EPISODES", "EXPORT_SEED_BASE", "export_policy", "gait_against_clip"]
