@@ -69,13 +69,17 @@ def _source_files(source: Path, recipe: str | None) -> dict[str, Any]:
     from sb3_tempo.experiment import TrainingJob
     from sb3_tempo.recipes import get_recipe
 
-    settings = TrainingJob.from_dict(job).resolved_recipe() if job and recipe == job.get("recipe") else get_recipe(recipe)
+    from_job = bool(job) and recipe == job.get("recipe")
+    settings = TrainingJob.from_dict(job).resolved_recipe() if from_job else get_recipe(recipe)
     payload = load_tempo_file(checkpoint.tempo)
     algorithm = (checkpoint.algorithm or "").rpartition(":")[2] or None
     manifest = {
         "algorithm": algorithm, "num_timesteps": checkpoint.steps, "config": payload["config"]["name"],
         "motion_type": payload["motion_type"], "control_dt": float(payload["control_dt"]), "n_envs": job.get("n_envs") or 1,
-        "env_kwargs": dict(settings.env_kwargs), "recipe": settings.to_dict(), "seed": job.get("seed"),
+        "env_kwargs": dict(settings.env_kwargs), "seed": job.get("seed"),
+        # the job's recipe as it trained; a recipe named at export gives only the env options
+        # (the discriminator settings it trained with are tempo.pt's)
+        **({"recipe": settings.to_dict()} if from_job else {"env_kwargs_from_recipe": settings.name}),
         "trained_under_vecnormalize": checkpoint.vecnormalize is not None, "job": job or None,
     }  # fmt: skip
     return {"model": checkpoint.model, "tempo": checkpoint.tempo, "vecnormalize": checkpoint.vecnormalize,
