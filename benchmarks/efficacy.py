@@ -159,7 +159,7 @@ def run_one(config_name: str, seed: int, args: argparse.Namespace, out: Path, li
     sac = args.algo == "sac"
     if sac:  # the off-policy recipe's settings (or the sac recipe's under a PPO recipe), --quick's and --sac's changes
         quick = {"learning_starts": 256, "buffer_size": 10_000, "batch_size": 64, "net_arch": [32, 32]} if args.quick else {}
-        settings = dataclasses.replace(recipe.off_policy or get_recipe("sac").off_policy, **quick, **(args.sac or {}))
+        settings = dataclasses.replace(recipe.off_policy or get_recipe("sac").off_policy, **{**quick, **(args.sac or {})})  # --sac wins
     else:
         settings = recipe.ppo
     n_envs = args.n_envs or settings.n_envs
