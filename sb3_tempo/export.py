@@ -47,7 +47,8 @@ EXPORT_WEIGHTS_DTYPE = "float16"
 
 def _source_files(source: Path, recipe: str | None) -> dict[str, Any]:
     """The model, tempo, statistics files and manifest entries of ``source`` (see the module docstring)."""
-    from sb3_tempo.training.checkpoint import latest_checkpoint, load_tempo_file
+    from sb3_tempo.training.checkpoint import latest_checkpoint
+    from sb3_tempo.training.state_file import load_tempo_file
 
     if (source / MODEL_FILE).is_file():
         tempo = source / TEMPO_FILE
@@ -127,7 +128,7 @@ def export_policy(
     """
     from sb3_tempo import __version__
     from sb3_tempo.runs import evaluate_run, machine_info
-    from sb3_tempo.training.checkpoint import export_inference_file
+    from sb3_tempo.training.state_file import export_inference_file
 
     if isinstance(episodes, bool) or int(episodes) != episodes or episodes < 1:
         raise ValueError(f"--episodes: expected a positive number of episodes, got {episodes!r}")
