@@ -121,8 +121,8 @@ def build_parser() -> argparse.ArgumentParser:
     )  # fmt: skip
     train.add_argument("--steps", type=int, default=10_000, help="environment steps (the paper's 10,000); rounded up to whole rollouts")
     train.add_argument("--seed", type=int, default=0, help="seed of PPO, the envs and the discriminator")
-    train.add_argument("--n-steps", type=int, default=None, help="PPO rollout length per env (default: the recipe's, 2048 paper / 256 practical)")
-    train.add_argument("--n-envs", type=int, default=None, help="parallel envs, vectorised as the recipe says (default: the recipe's, 1 paper / 8 practical, in one process)")
+    train.add_argument("--n-steps", type=int, default=None, help="PPO rollout length per env (default: the recipe's, 2048 paper / 128 practical)")
+    train.add_argument("--n-envs", type=int, default=None, help="parallel envs, vectorised as the recipe says (default: the recipe's, 1 paper / 16 practical, in one process)")
     train.add_argument("--device", default="cpu", help="torch device of the policy and the discriminator: cpu, cuda, auto")
     train.add_argument("--logdir", default=None, help="TensorBoard folder (the run logs as CONFIG-MOTION-seedSEED; default: none)")
     train.add_argument("--progress-every", type=int, default=PROGRESS_EVERY, help="print a progress line every this many steps (0: none)")
