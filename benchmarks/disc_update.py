@@ -3,8 +3,8 @@
     python benchmarks/disc_update.py --json                # run4 under the practical recipe, walk
     python benchmarks/disc_update.py --quick --json        # tiny nets, for the tests
 
-Each variant changes the practical recipe's discriminator settings (batch, updates per rollout,
-``disc_train_dtype``, ``grad_penalty_every``) and trains a fresh run4 discriminator for
+Each variant sets the discriminator's batch, updates per rollout, ``disc_train_dtype`` and
+``grad_penalty_every`` on the practical recipe's other settings and trains a fresh run4 discriminator for
 ``--rollouts`` rollouts' worth of updates on reference windows of the clip against "policy"
 windows of the same clip played ``--tempo`` times as fast with noise (what Tempo-Match's global
 level is there to tell apart). It reports the updates' time per rollout and per env step (a
@@ -23,13 +23,16 @@ import time
 from typing import Any
 
 #: Each variant's changes to the recipe's discriminator settings.
+#: Each variant's discriminator settings; "today" is the update before the cheaper one (the
+#: practical recipe's own settings are "bf16+lazy_gp4" where the CPU has bfloat16).
+TODAY: dict[str, Any] = {"disc_train_dtype": "float32", "grad_penalty_every": 1, "disc_batch_size": 32, "disc_updates": 10}
 VARIANTS: dict[str, dict[str, Any]] = {
-    "today": {},
-    "64x5": {"disc_batch_size": 64, "disc_updates": 5},
-    "lazy_gp4": {"grad_penalty_every": 4},
-    "bf16": {"disc_train_dtype": "bfloat16"},
-    "bf16+lazy_gp4": {"disc_train_dtype": "bfloat16", "grad_penalty_every": 4},
-    "bf16+lazy_gp4+64x5": {"disc_train_dtype": "bfloat16", "grad_penalty_every": 4, "disc_batch_size": 64, "disc_updates": 5},
+    "today": TODAY,
+    "64x5": {**TODAY, "disc_batch_size": 64, "disc_updates": 5},
+    "lazy_gp4": {**TODAY, "grad_penalty_every": 4},
+    "bf16": {**TODAY, "disc_train_dtype": "bfloat16"},
+    "bf16+lazy_gp4": {**TODAY, "disc_train_dtype": "bfloat16", "grad_penalty_every": 4},
+    "bf16+lazy_gp4+64x5": {**TODAY, "disc_train_dtype": "bfloat16", "grad_penalty_every": 4, "disc_batch_size": 64, "disc_updates": 5},
 }
 
 

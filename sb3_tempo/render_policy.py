@@ -51,7 +51,7 @@ def character_from_tempo_file(model_path: str | os.PathLike) -> str | None:
     tempo = Path(model_path).with_name("tempo.pt")
     if not tempo.is_file():
         return None
-    from sb3_tempo.callback import load_tempo_file
+    from sb3_tempo.training.state_file import load_tempo_file
 
     config = load_tempo_file(tempo).get("discriminator_config") or {}
     return config.get("character")
