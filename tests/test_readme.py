@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import inspect
+import itertools
 import os
 import re
 import shlex
@@ -45,7 +46,7 @@ SOURCES = [("README.md", README)] + [(str(page.relative_to(REPO_ROOT)), page.rea
 BLOCKS = [(where, language, code) for where, text in SOURCES for language, code in code_blocks(text)]
 #: Command lines of the bash blocks that the test runs (the rest install, test, retarget a
 #: user's own file, run the study or need rl-zoo3).
-RUNNABLE = re.compile(r"^(?:MUJOCO_GL=\w+ )?(?:sb3-tempo (?:train|evaluate|render --model)|python examples/)")
+RUNNABLE = re.compile(r"^(?:MUJOCO_GL=\w+ )?(?:sb3-tempo (?:train|evaluate|export|render --model)|python examples/)")
 
 
 def shrink_python(code: str) -> str:
@@ -61,9 +62,11 @@ def shrink_python(code: str) -> str:
 
 def shrink_command(line: str) -> list[str]:
     """A README command line as argv, with small steps and sizes."""
-    line = re.sub(r"--steps \d+", "--steps 64", line.split("#")[0].strip())
+    # steps shrunk in proportion (a resumed run still goes on past the first), 64 to 256
+    line = re.sub(r"--steps (\d+)", lambda m: f"--steps {min(256, max(64, int(m.group(1)) // 31))}", line.split("#")[0].strip())
+    line = re.sub(r"--checkpoint-every \d+", "--checkpoint-every 32", line)
     argv = shlex.split(line)
-    env_vars = [a for a in argv if re.match(r"^\w+=", a)]
+    env_vars = list(itertools.takewhile(lambda a: re.match(r"^\w+=", a), argv))
     argv = argv[len(env_vars) :]
     if argv[0] == "sb3-tempo":
         argv = [sys.executable, "-m", "sb3_tempo.cli", *argv[1:]]
@@ -73,6 +76,8 @@ def shrink_command(line: str) -> list[str]:
         command = "train"
     if command == "train":
         argv += ["--n-steps", "64", "--disc-hidden", "16"] + (["--progress-every", "64"] if "sb3_tempo.cli" in argv else ["--no-progress-bar"])
+    elif command == "export":
+        argv = [("2" if prev == "--episodes" else a) for prev, a in zip([None, *argv], argv)]
     elif command == "evaluate":
         argv = [("2" if prev == "--episodes" else a) for prev, a in zip([None, *argv], argv)]
     elif command == "render":
@@ -96,7 +101,7 @@ def test_every_readme_and_guide_block_runs_as_written(tmp_path):
             assert result.returncode == 0, f"{where} python block {index}:\n{code}\n--- stderr:\n{result.stderr[-3000:]}"
             ran.append(f"python block {index} of {where}")
         elif language == "bash":
-            for line in code.splitlines():
+            for line in code.replace("\\\n", " ").splitlines():  # a line continued with a backslash is one command
                 if not RUNNABLE.match(line.strip()) or "logs/" in line or "tensorboard" in line:
                     continue
                 argv = shrink_command(line)
