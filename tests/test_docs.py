@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import importlib
 import importlib.util
+import os
 import pkgutil
 import re
 import sys
@@ -92,8 +93,12 @@ def test_every_public_name_is_in_the_built_objects_inventory(tmp_path):
     sphinx_build = pytest.importorskip("sphinx.cmd.build")
     from sphinx.util.inventory import InventoryFile
 
-    out = tmp_path / "html"
-    assert sphinx_build.build_main(["-W", "--keep-going", "-q", "-b", "html", "-d", str(tmp_path / "doctrees"), str(DOCS), str(out)]) == 0
+    prebuilt = os.environ.get("SB3_TEMPO_DOCS_HTML")  # .ci/run builds the site first (warnings as errors) and passes it here
+    if prebuilt and (Path(prebuilt) / "objects.inv").is_file():
+        out = Path(prebuilt)
+    else:
+        out = tmp_path / "html"
+        assert sphinx_build.build_main(["-W", "--keep-going", "-q", "-b", "html", "-d", str(tmp_path / "doctrees"), str(DOCS), str(out)]) == 0
     with open(out / "objects.inv", "rb") as stream:
         inventory = InventoryFile.load(stream, "", lambda base, uri: uri)
     documented = {name for kind, entries in inventory.items() if kind.startswith("py:") for name in entries}

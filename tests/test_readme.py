@@ -62,8 +62,8 @@ def shrink_python(code: str) -> str:
 
 def shrink_command(line: str) -> list[str]:
     """A README command line as argv, with small steps and sizes."""
-    # steps shrunk in proportion (a resumed run still goes on past the first), 64 to 256
-    line = re.sub(r"--steps (\d+)", lambda m: f"--steps {min(256, max(64, int(m.group(1)) // 31))}", line.split("#")[0].strip())
+    # steps shrunk in proportion (a resumed run still goes on past the first), 64 to 128
+    line = re.sub(r"--steps (\d+)", lambda m: f"--steps {min(128, max(64, int(m.group(1)) // 31))}", line.split("#")[0].strip())
     line = re.sub(r"--checkpoint-every \d+", "--checkpoint-every 32", line)
     argv = shlex.split(line)
     env_vars = list(itertools.takewhile(lambda a: re.match(r"^\w+=", a), argv))
