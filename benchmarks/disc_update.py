@@ -22,7 +22,6 @@ import sys
 import time
 from typing import Any
 
-#: Each variant's changes to the recipe's discriminator settings.
 #: Each variant's discriminator settings; "today" is the update before the cheaper one (the
 #: practical recipe's own settings are "bf16+lazy_gp4" where the CPU has bfloat16).
 TODAY: dict[str, Any] = {"disc_train_dtype": "float32", "grad_penalty_every": 1, "disc_batch_size": 32, "disc_updates": 10}
@@ -76,11 +75,10 @@ def measure(name: str, changes: dict[str, Any], args: argparse.Namespace) -> dic
     stats: dict[str, list[float]] = {}
     with torch.no_grad():
         for ref, pol, ref_c, pol_c in held_out:
-            _, s = trainer.discriminator.loss(ref, pol)
-            for key in ["accuracy", "d_ref", "d_policy"] + [k for k in s if k.startswith("d_") and k.endswith("_ref")]:
-                stats.setdefault(key, []).append(s[key])
-            for level in trainer.discriminator.level_names:
-                stats.setdefault(f"d_{level}_policy", []).append(s[f"d_{level}_policy"])
+            _, batch_stats = trainer.discriminator.loss(ref, pol)
+            for key, value in batch_stats.items():
+                if key == "accuracy" or key.startswith("d_"):  # D of each side, combined and per level
+                    stats.setdefault(key, []).append(value)
     mean = {key: float(np.mean(values)) for key, values in stats.items()}
     rollout_steps = recipe.ppo.n_steps * recipe.ppo.n_envs
     per_rollout = wall / args.rollouts
