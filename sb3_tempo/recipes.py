@@ -8,8 +8,9 @@ it); ``"practical"`` is the best PPO recipe measured so far for the CMU humanoid
 backed by a run in ``benchmarks/results/efficacy/`` (see ``FINDINGS.md`` there and the README's
 "Efficacy" section); ``"sac"`` trains SB3's SAC with rl-zoo3's Humanoid settings on the
 practical recipe's env and discriminator settings (its rewards scored each step before SAC
-stores them). Another SB3-compatible off-policy algorithm takes the same settings:
-``get_recipe("sac").replace(algorithm={"algorithm": "sb3_contrib:TQC"})``.
+stores them); ``"tqc"`` is the same with sb3-contrib's TQC (``pip install sb3-contrib``, or the
+``offpolicy`` extra). Another SB3-compatible off-policy algorithm takes the same settings:
+``get_recipe("sac").replace(algorithm={"algorithm": "sb3_contrib:CrossQ"})``.
 
 Use one from Python (``recipe = get_recipe("practical")``; ``recipe.tempo_config("run4")``,
 ``recipe.algorithm.algorithm_class()``, ``recipe.model_kwargs()``, ``recipe.env_kwargs``), from
@@ -397,6 +398,19 @@ SAC = Recipe(
     env_kwargs=PRACTICAL.env_kwargs,
 )
 
+TQC = Recipe(
+    name="tqc",
+    description=(
+        "sb3-contrib's TQC with rl-zoo3's Humanoid settings (those of the sac recipe; 2 critics of 25 quantiles, "
+        "the top 2 of each dropped), 1 env, observation normalisation, each step's style reward scored before TQC "
+        "stores it; the practical recipe's discriminator, reward and env settings (needs sb3-contrib)"
+    ),
+    off_policy=OffPolicySettings(algorithm="sb3_contrib:TQC"),
+    tempo=PRACTICAL.tempo,
+    env_kwargs=PRACTICAL.env_kwargs,
+)
+
+
 def free_cores() -> int:
     """CPU cores this process may use that are not busy now: the cores it may run on less the
     one-minute load average (rounded), at least 1 (the torch threads an off-policy recipe trains with:
@@ -410,7 +424,7 @@ def free_cores() -> int:
 
 
 #: The recipes known by name.
-RECIPES: dict[str, Recipe] = {recipe.name: recipe for recipe in (PAPER, PRACTICAL, SAC)}
+RECIPES: dict[str, Recipe] = {recipe.name: recipe for recipe in (PAPER, PRACTICAL, SAC, TQC)}
 
 
 def get_recipe(recipe: str | Recipe) -> Recipe:
