@@ -242,12 +242,10 @@ class BatchedHumanoidVecEnv(VecEnv):
         worlds = torch.as_tensor(worlds, dtype=torch.int64, device=dev).reshape(-1)
         if len(worlds) == 0:
             return torch.zeros((0, self._obs_size), dtype=torch.float32, device=dev)
-        self.episodes.start(
+        qpos, qvel = self.episodes.start(
             worlds, env.random_start, env.randomize_heading, env.position_noise, clip_indices, start_times, yaws, xy_noise,
             anchor_steps(env.pose_anchor_period, env.control_freq),
         )  # fmt: skip
-        qpos, qvel = self.episodes.reference(worlds, torch.zeros((1, 1), dtype=torch.float64, device=dev))
-        qpos, qvel = qpos[:, 0], qvel[:, 0]
         ctrl = quantities.servo_controls(qpos[:, self.character.root_qpos :], self._actuator_hinge, self._ctrl_scale, self._ctrl_shift)
         self.sim.reset_worlds(worlds, qpos, qvel, ctrl)
         self.episode_starts[worlds] = True

@@ -83,8 +83,13 @@ class WorldEpisodes:
         yaws: torch.Tensor | Sequence[float] | None = None,
         xy_noise: torch.Tensor | Sequence[Sequence[float]] | None = None,
         anchor_steps: int | None = None,
-    ) -> None:
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """Begin new episodes in ``worlds`` (non-empty); what is not given is drawn, in the order clip, time, yaw, noise.
+        Return their first reference states ``(k, nq)``, ``(k, nv)`` in the episode frame (where they start).
+
+        The clip is evaluated once per reset, for the first :attr:`chunk_steps` steps of each
+        new episode together (the start state, the offset that puts it at the origin and the
+        reference the next steps read), with the values :meth:`reference` gives.
 
         :param worlds: int64 world indices ``(k,)`` on the device.
         :param random_start: draw start times uniform in the clip (else 0).
@@ -111,17 +116,23 @@ class WorldEpisodes:
             noise = (2.0 * self._uniform(2 * k).reshape(k, 2) - 1.0) * position_noise if position_noise else torch.zeros((k, 2), **f64)
         else:
             noise = torch.as_tensor(xy_noise, **f64).reshape(k, 2)
-        start_qpos, _ = self.clips.qpos_qvel_at(clip, start)
+        times = torch.arange(self.chunk_steps, device=dev).to(torch.float64).unsqueeze(0) * self.control_dt
+        shape = (k, self.chunk_steps)
+        # the same sums as reference(): times since reset + start time, row 0 the start itself
+        qpos, qvel = self.clips.qpos_qvel_at(clip.unsqueeze(1).expand(shape), (times + start.unsqueeze(1)).expand(shape))
         c, s = torch.cos(yaw), torch.sin(yaw)
-        x, y = start_qpos[:, 0], start_qpos[:, 1]
+        x, y = qpos[:, 0, 0], qpos[:, 0, 1]
         offset = torch.zeros((k, 3), **f64)
         offset[:, 0] = -(c * x - s * y) + noise[:, 0]
         offset[:, 1] = -(s * x + c * y) + noise[:, 1]
+        qpos, qvel = to_episode_frame(qpos, qvel, yaw.unsqueeze(1), offset.unsqueeze(1))
         self.clip_indices[worlds], self.start_times[worlds], self.yaws[worlds], self.offsets[worlds] = clip, start, yaw, offset
         self.step_counts[worlds] = 0
-        self._chunk_first[worlds] = -self.chunk_steps  # the next current_reference computes their chunk
+        self._chunk_qpos[worlds], self._chunk_qvel[worlds] = qpos, qvel
+        self._chunk_first[worlds] = 0
         self.anchor_steps[worlds] = int(anchor_steps or 0)
         self.anchored[worlds] = False
+        return qpos[:, 0], qvel[:, 0]
 
     def reference(self, worlds: torch.Tensor, times: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``(w, k)`` times since reset -> reference qpos ``(w, k, nq)``, qvel ``(w, k, nv)`` in the episode frame.
