@@ -29,6 +29,8 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "today": TODAY,
     "64x5": {**TODAY, "disc_batch_size": 64, "disc_updates": 5},
     "lazy_gp4": {**TODAY, "grad_penalty_every": 4},
+    "lazy_gp4+64x5": {**TODAY, "grad_penalty_every": 4, "disc_batch_size": 64, "disc_updates": 5},
+    "lazy_gp4+32x5": {**TODAY, "grad_penalty_every": 4, "disc_updates": 5},  # half the samples per env step
     "bf16": {**TODAY, "disc_train_dtype": "bfloat16"},
     "bf16+lazy_gp4": {**TODAY, "disc_train_dtype": "bfloat16", "grad_penalty_every": 4},
     "bf16+lazy_gp4+64x5": {**TODAY, "disc_train_dtype": "bfloat16", "grad_penalty_every": 4, "disc_batch_size": 64, "disc_updates": 5},
@@ -65,11 +67,10 @@ def measure(name: str, changes: dict[str, Any], args: argparse.Namespace) -> dic
 
     held_out = [batch(256) for _ in range(4)]
     rollouts = [[batch(config.disc_batch_size) for _ in range(config.disc_updates)] for _ in range(args.rollouts + 1)]
-    trainer.run_updates(rollouts[0])  # warm-up: allocations, oneDNN kernels
+    trainer.train_batches(rollouts[0])  # warm-up: allocations, oneDNN kernels
     started = time.perf_counter()
     for updates in rollouts[1:]:
-        trainer.run_updates(updates)
-        trainer.updates_done += len(updates)  # as train() counts them: the penalty's k-th updates
+        trainer.train_batches(updates)
     wall = time.perf_counter() - started
     trainer.discriminator.eval()
     stats: dict[str, list[float]] = {}

@@ -432,7 +432,8 @@ def job_tempo_config(job: TrainingJob) -> TempoConfig:
     """The job's configuration: its recipe's discriminator settings and the job's own changes applied."""
     from sb3_tempo.recipes import get_recipe
 
-    config = get_recipe(job.recipe or "paper").tempo_config(job.config)
+    recipe = job.resolved_recipe() if job.recipe is not None else get_recipe("paper")
+    config = recipe.tempo_config(job.config)
     changes = {key: value for key, value in (("hidden_sizes", job.disc_hidden), ("warm_start", job.warm_start), ("score_dtype", job.score_dtype)) if value is not None}
     return config.replace(**changes) if changes else config
 

@@ -178,3 +178,49 @@ def episode_frame(env, reset_info: dict) -> tuple[float, float]:
     start = float(reset_info["ref_time"])
     frame = quat_multiply(env.reference_state(0.0)[0][3:7], quat_conjugate(env.motion_clip.qpos_at(start)[3:7]))
     return start, float(2.0 * np.arctan2(frame[3], frame[0]))
+
+
+# ---------------------------------------------------------------- batched envs against CMUHumanoidEnv (tests/envs/)
+def lockstep(venv, envs, steps: int = 40, noise: float = 0.1, seed: int = 0):
+    """Step a batched env and one single env per world with the same actions (each single env's
+    reference action plus Gaussian ``noise``) until each single env's first episode ends.
+
+    Yields ``(step, index, batched, single)`` for every world still in its first episode:
+    ``batched`` is the world's ``(obs, reward, done, info)`` row of the VecEnv step (``obs`` is
+    its ``terminal_observation`` where the step ended the episode), ``single`` the env's
+    ``(obs, reward, terminated, truncated, info)``. Returns (as the generator's value) each world's
+    ``(step, terminated, truncated)`` of its first episode end, or ``None``.
+    """
+    import numpy as np
+
+    rng = np.random.default_rng(seed)
+    ended = [None] * len(envs)
+    for step in range(1, steps + 1):
+        actions = np.stack([env.reference_action() for env in envs]) + rng.normal(0.0, noise, (len(envs), 56)).astype(np.float32)
+        obs, rewards, dones, infos = venv.step(actions)
+        for index, env in enumerate(envs):
+            if ended[index] is not None:
+                continue
+            single = env.step(actions[index])
+            batched_obs = infos[index].get("terminal_observation", obs[index])
+            yield step, index, (batched_obs, rewards[index], bool(dones[index]), infos[index]), single
+            if dones[index]:
+                ended[index] = (step, single[2], single[3])
+    return ended
+
+
+def run_lockstep(venv, envs, check, **kwargs) -> list:
+    """Run :func:`lockstep`, calling ``check(step, index, batched, single)`` on each row and
+    asserting SB3's done and ``TimeLimit.truncated`` against the single env's; return the episode ends."""
+    rows = lockstep(venv, envs, **kwargs)
+    while True:
+        try:
+            step, index, batched, single = next(rows)
+        except StopIteration as stop:
+            return stop.value
+        check(step, index, batched, single)
+        _, _, done, info = batched
+        terminated, truncated = single[2], single[3]
+        assert done == (terminated or truncated), f"step {step} env {index}: done={done}, {terminated=} {truncated=}"
+        if done:
+            assert info["TimeLimit.truncated"] == (truncated and not terminated)

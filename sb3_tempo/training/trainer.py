@@ -190,6 +190,13 @@ class DiscriminatorTrainer:
             self._done(self.run_updates(batches), len(batches))
         return self.last_stats
 
+    def train_batches(self, batches: list[Batch]) -> dict[str, float]:
+        """Run one update per given batch as :meth:`train` does with drawn ones (counted, so the
+        lazy penalty's k-th updates fall as in training); return their mean stats."""
+        self.finish()
+        self._done(self.run_updates(batches), len(batches))
+        return self.last_stats
+
     def start_background(self, step: int) -> bool:
         """Start the next updates in a thread (batches drawn now, so the result equals training in
         line); ``False`` when there is nothing to train yet.

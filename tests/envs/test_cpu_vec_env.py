@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from helpers import POLICY, episode_frame, small
+from helpers import POLICY, episode_frame, run_lockstep, small
 
 from sb3_tempo.envs import CMUHumanoidEnv, CMUHumanoidVecEnv, TempoWarpRecorder
 from sb3_tempo.motion import MotionLibrary, load_motion
@@ -57,21 +57,12 @@ def test_same_falls_and_truncations_as_cmu_humanoid_env():
     venv.reset()
     cpu = [CMUHumanoidEnv("walk", time_limit=1.0) for _ in range(2)]
     _same_starts(venv, cpu, [10, 11])
-    rng = np.random.default_rng(0)
-    ended = [None, None]
-    for step in range(1, 41):
-        actions = np.stack([env.reference_action() for env in cpu]) + rng.normal(0.0, 0.1, (2, 56)).astype(np.float32)
-        obs, rewards, dones, infos = venv.step(actions)
-        for i, env in enumerate(cpu):
-            if ended[i] is not None:
-                continue
-            cpu_obs, cpu_reward, terminated, truncated, info = env.step(actions[i])
-            np.testing.assert_allclose(infos[i]["qpos"], info["qpos"], atol=QPOS_TOL, err_msg=f"step {step} env {i}")
-            np.testing.assert_allclose(infos[i].get("terminal_observation", obs[i]), cpu_obs, atol=1e-5)
-            assert bool(dones[i]) == (terminated or truncated), f"step {step} env {i}: done={dones[i]}, {terminated=} {truncated=}"
-            if dones[i]:
-                assert infos[i]["TimeLimit.truncated"] == (truncated and not terminated)
-                ended[i] = (step, terminated, truncated)
+
+    def check(step, i, batched, single):
+        np.testing.assert_allclose(batched[3]["qpos"], single[4]["qpos"], atol=QPOS_TOL, err_msg=f"step {step} env {i}")
+        np.testing.assert_allclose(batched[0], single[0], atol=1e-5)
+
+    ended = run_lockstep(venv, cpu, check)
     # with these seeds one env falls (step 26) and the other reaches the time limit (step 30)
     assert sorted((e[1], e[2]) for e in ended) == [(False, True), (True, False)], ended
     assert [e for e in ended if e[2]][0][0] == 30

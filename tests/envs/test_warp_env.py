@@ -24,7 +24,7 @@ import torch  # noqa: E402
 from sb3_tempo.envs import CMUHumanoidEnv, CMUHumanoidWarpVecEnv, TempoWarpRecorder  # noqa: E402
 from sb3_tempo.motion import MotionLibrary, load_motion  # noqa: E402
 from sb3_tempo.wrapper import TempoRewardWrapper  # noqa: E402
-from helpers import episode_frame as _episode_frame  # noqa: E402
+from helpers import episode_frame as _episode_frame, run_lockstep  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[2]
 TIME_LIMIT = 1.0  # s: 30 control steps, so that the comparison sees a truncation too
@@ -47,26 +47,18 @@ def test_same_trajectories_and_episode_ends_as_cmu_humanoid_env(venv):
     for i, env in enumerate(cpu):
         np.testing.assert_allclose(venv.states()[i].numpy(), np.concatenate([env.data.qpos, env.data.qvel]), atol=1e-6)
         np.testing.assert_allclose(first[i], resets[i][0], atol=1e-5)
-    rng = np.random.default_rng(0)
-    ended = [None, None]  # (step, terminated, truncated) of each world's first episode end
-    for step in range(1, 41):
-        actions = np.stack([env.reference_action() for env in cpu]) + rng.normal(0.0, 0.1, (2, 56)).astype(np.float32)
-        obs, rewards, dones, infos = venv.step(actions)
-        for i, env in enumerate(cpu):
-            if ended[i] is not None:
-                continue
-            cpu_obs, cpu_reward, terminated, truncated, cpu_info = env.step(actions[i])
-            warp_obs = infos[i].get("terminal_observation", obs[i])
-            np.testing.assert_allclose(infos[i]["qpos"], cpu_info["qpos"], atol=QPOS_TOL, err_msg=f"step {step} world {i}")
-            np.testing.assert_allclose(warp_obs, cpu_obs, atol=OBS_TOL, err_msg=f"step {step} world {i}")
-            for key in ("pose_error", "pose_error/root_pos", "pose_error/root_rot", "pose_error/joints"):
-                assert infos[i][key] == pytest.approx(cpu_info[key], abs=SCALAR_TOL), (key, step, i)
-            assert infos[i]["ref_time"] == pytest.approx(cpu_info["ref_time"]) and infos[i]["clip_index"] == 0
-            assert rewards[i] == pytest.approx(cpu_reward, abs=SCALAR_TOL)
-            assert bool(dones[i]) == (terminated or truncated), f"step {step} world {i}: warp done={dones[i]}, cpu {terminated=} {truncated=}"
-            if dones[i]:
-                assert infos[i]["TimeLimit.truncated"] == (truncated and not terminated)
-                ended[i] = (step, terminated, truncated)
+
+    def check(step, i, batched, single):
+        obs, reward, _, info = batched
+        cpu_obs, cpu_reward, _, _, cpu_info = single
+        np.testing.assert_allclose(info["qpos"], cpu_info["qpos"], atol=QPOS_TOL, err_msg=f"step {step} world {i}")
+        np.testing.assert_allclose(obs, cpu_obs, atol=OBS_TOL, err_msg=f"step {step} world {i}")
+        for key in ("pose_error", "pose_error/root_pos", "pose_error/root_rot", "pose_error/joints"):
+            assert info[key] == pytest.approx(cpu_info[key], abs=SCALAR_TOL), (key, step, i)
+        assert info["ref_time"] == pytest.approx(cpu_info["ref_time"]) and info["clip_index"] == 0
+        assert reward == pytest.approx(cpu_reward, abs=SCALAR_TOL)
+
+    ended = run_lockstep(venv, cpu, check)
     # with these seeds one world falls and the other reaches the time limit
     assert sorted((e[1], e[2]) for e in ended) == [(False, True), (True, False)], ended
     assert [e for e in ended if e[2]][0][0] == 30

@@ -103,6 +103,24 @@ def test_lazy_gradient_penalty_weighs_every_kth_update_by_k():
     assert scales == [2.0, 0.0, 2.0, 0.0, 2.0, 0.0] and "grad_penalty" in stats
 
 
+def test_train_batches_counts_its_updates_as_train_does():
+    trainer = make_trainer(updates=3, grad_penalty=5.0, grad_penalty_every=2)
+    fill([trainer], 30)
+    scales = []
+    loss = trainer.discriminator.loss
+
+    def spy(*args, penalty_scale=1.0, **kwargs):
+        scales.append(penalty_scale)
+        return loss(*args, penalty_scale=penalty_scale, **kwargs)
+
+    trainer.discriminator.loss = spy
+    batches = [trainer.sample_batch(8) for _ in range(3)]
+    trainer.train_batches(batches)
+    stats = trainer.train_batches(batches)
+    assert trainer.updates_done == 6 and scales == [2.0, 0.0, 2.0, 0.0, 2.0, 0.0]
+    assert stats is trainer.last_stats and "grad_penalty" in stats
+
+
 def test_penalty_scale_multiplies_the_penalty_and_zero_leaves_it_out():
     trainer = make_trainer(grad_penalty=5.0)
     fill([trainer], 30)
