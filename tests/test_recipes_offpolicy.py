@@ -19,8 +19,8 @@ from sb3_tempo.recipes import PRACTICAL, RECIPES, OffPolicySettings, get_recipe
 TINY = ["--set", "learning_starts=50", "--set", "buffer_size=2000", "--set", "batch_size=16", "--set", "net_arch=[16]"]
 
 
-def tiny_train(out: Path, steps: int, *extra: str) -> int:
-    argv = ["train", "--recipe", "sac", "--config", "run4", "--motion", "walk", "--steps", str(steps), "--disc-hidden", "16",
+def tiny_train(out: Path, steps: int, *extra: str, recipe: str = "sac") -> int:
+    argv = ["train", "--recipe", recipe, "--config", "run4", "--motion", "walk", "--steps", str(steps), "--disc-hidden", "16",
             "--progress-every", "0", "--threads", "1", "-o", str(out), *TINY, *extra]  # fmt: skip
     return main(argv)
 
@@ -39,6 +39,15 @@ def test_sac_recipe_holds_rl_zoo3s_humanoid_settings_on_the_practical_env():
     assert sac.tempo == PRACTICAL.tempo and sac.env_kwargs == PRACTICAL.env_kwargs and sac.algorithm.normalize_observations
     assert set(RECIPE_NAMES) == set(RECIPES)  # the CLI's hand-written choices follow the recipes
     assert json.loads(json.dumps(sac.to_dict()))["off_policy"]["net_arch"] == [256, 256]
+
+
+def test_tqc_recipe_is_the_sac_recipe_with_sb3_contribs_tqc(tmp_path):
+    tqc, sac = get_recipe("tqc"), get_recipe("sac")
+    assert tqc.algorithm.algorithm == "sb3_contrib:TQC" and tqc.algorithm.sb3_settings() == sac.algorithm.sb3_settings()
+    assert tqc.tempo == sac.tempo and tqc.env_kwargs == sac.env_kwargs
+    assert tiny_train(tmp_path / "tqc", 120, recipe="tqc") == 0
+    manifest = json.loads((tmp_path / "tqc" / "run.json").read_text())
+    assert manifest["algorithm"] == "TQC" and manifest["num_timesteps"] == 120
 
 
 def test_the_efficacy_benchmark_takes_sacs_settings_from_the_recipe():
