@@ -182,6 +182,11 @@ def build_parser() -> argparse.ArgumentParser:
     export.add_argument("--gif-seconds", type=float, default=5.0, help="length of policy.gif (0: no GIF)")
     export.add_argument("--recipe", default=None, type=str.lower, help="a checkpoint's recipe when no job.json beside it names it (its env options)")
     export.add_argument("--force", action="store_true", help="overwrite a policy folder already at -o")
+    export.add_argument(
+        "--discriminator", default="float16", type=str.lower, choices=("float16", "bfloat16", "float32", "none"),
+        help="precision of tempo.pt's weights, or none to leave the discriminator out (a folder under a size cap: "
+        "evaluate and render do not need it)",
+    )  # fmt: skip
     export.set_defaults(handler=_export)
     return parser
 
@@ -471,7 +476,7 @@ def _evaluate(args: argparse.Namespace) -> int:
 
 
 def _export(args: argparse.Namespace) -> int:
-    """``sb3-tempo export SOURCE -o POLICY [--episodes 30] [--seed] [--gif-seconds] [--recipe] [--force]``."""
+    """``sb3-tempo export SOURCE -o POLICY [--episodes 30] [--seed] [--gif-seconds] [--recipe] [--force] [--discriminator]``."""
     import json
 
     from sb3_tempo.export import EXPORT_SEED_BASE, export_policy
@@ -481,7 +486,7 @@ def _export(args: argparse.Namespace) -> int:
         raise ValueError(f"--gif-seconds: expected seconds >= 0, got {args.gif_seconds}")
     report = export_policy(
         args.source, args.output, episodes=args.episodes, seed=EXPORT_SEED_BASE if args.seed is None else args.seed,
-        gif_seconds=args.gif_seconds or None, recipe=args.recipe, force=args.force,
+        gif_seconds=args.gif_seconds or None, recipe=args.recipe, force=args.force, discriminator=args.discriminator,
     )  # fmt: skip
     print(json.dumps(strict_json(report), indent=2, allow_nan=False))
     return 0

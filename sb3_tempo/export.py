@@ -6,7 +6,8 @@
 ``model.zip``          the SB3 model, copied as it is
 ``vecnormalize.pkl``   its ``VecNormalize`` statistics, if it trained under them
 ``tempo.pt``           an inference-only discriminator, weights in half precision (float16):
-                       no optimiser, no replay buffer
+                       no optimiser, no replay buffer (``discriminator="none"``: left out, for a
+                       folder under a size cap; evaluate and render do not need it)
 ``run.json``           the manifest ``sb3-tempo evaluate`` / ``render`` read (motion, env options,
                        algorithm, steps, where it came from)
 ``evaluation.json``    :func:`sb3_tempo.runs.evaluate_run` on fresh seeds (:data:`EXPORT_SEED_BASE`
@@ -43,6 +44,8 @@ EVALUATION_FILE = "evaluation.json"
 GIF_FILE = "policy.gif"
 #: The discriminator's weights in the exported ``tempo.pt``.
 EXPORT_WEIGHTS_DTYPE = "float16"
+#: ``export_policy(discriminator=...)`` choices: the exported weights' precision, or ``"none"`` (no ``tempo.pt``).
+DISCRIMINATOR_CHOICES = ("float16", "bfloat16", "float32", "none")
 
 
 def _source_files(source: Path, recipe: str | None) -> dict[str, Any]:
@@ -113,6 +116,7 @@ def export_policy(
     gif_seconds: float | None = 5.0,
     recipe: str | None = None,
     force: bool = False,
+    discriminator: str = EXPORT_WEIGHTS_DTYPE,
 ) -> dict[str, Any]:
     """Write the committed policy folder of ``source`` to ``target``; return its report (plain values).
 
@@ -123,6 +127,8 @@ def export_policy(
     :param gif_seconds: length of ``policy.gif`` (``None``: no GIF).
     :param recipe: a checkpoint's recipe, when no ``job.json`` names it (its env options).
     :param force: overwrite a policy folder already at ``target``.
+    :param discriminator: precision of the exported ``tempo.pt`` weights (:data:`DISCRIMINATOR_CHOICES`),
+        or ``"none"`` to leave it out (the evaluation then has no style reward).
     :return: ``{"folder", "source", "files" (name: bytes), "total_bytes", "evaluation" (summary),
         "gait", "seeds"}``.
     """
@@ -130,6 +136,8 @@ def export_policy(
     from sb3_tempo.runs import evaluate_run, machine_info
     from sb3_tempo.training.state_file import export_inference_file
 
+    if discriminator not in DISCRIMINATOR_CHOICES:
+        raise ValueError(f"--discriminator: expected one of {', '.join(DISCRIMINATOR_CHOICES)}, got {discriminator!r}")
     if isinstance(episodes, bool) or int(episodes) != episodes or episodes < 1:
         raise ValueError(f"--episodes: expected a positive number of episodes, got {episodes!r}")
     source, target = Path(source), Path(target)
@@ -146,12 +154,16 @@ def export_policy(
         atomic_write(target / VECNORMALIZE_FILE, lambda tmp: shutil.copyfile(files["vecnormalize"], tmp))
     elif (target / VECNORMALIZE_FILE).exists():
         (target / VECNORMALIZE_FILE).unlink()  # a stale one would be read as this policy's
-    export_inference_file(files["tempo"], target / TEMPO_FILE, weights_dtype=EXPORT_WEIGHTS_DTYPE)
+    with_tempo = discriminator != "none"
+    if with_tempo:
+        export_inference_file(files["tempo"], target / TEMPO_FILE, weights_dtype=discriminator)
+    elif (target / TEMPO_FILE).exists():
+        (target / TEMPO_FILE).unlink()  # a stale one would be read as this policy's
     manifest = {key: value for key, value in files["manifest"].items() if key not in ("files", "saved_at", "machine", "inference_only", "weights_dtype")}
     manifest.update(
         format=manifest.get("format", "sb3_tempo.run/1"),
-        files={"model": MODEL_FILE, "tempo": TEMPO_FILE, "vecnormalize": VECNORMALIZE_FILE if files["vecnormalize"] else None},
-        vecnormalize=files["vecnormalize"] is not None, inference_only=True, weights_dtype=EXPORT_WEIGHTS_DTYPE,
+        files={"model": MODEL_FILE, "tempo": TEMPO_FILE if with_tempo else None, "vecnormalize": VECNORMALIZE_FILE if files["vecnormalize"] else None},
+        vecnormalize=files["vecnormalize"] is not None, inference_only=True, weights_dtype=discriminator if with_tempo else None,
         exported_from=files["from"], sb3_tempo_version=__version__, machine=machine_info(),
     )  # fmt: skip
     write_json(target / MANIFEST_FILE, manifest)
@@ -179,4 +191,4 @@ def export_policy(
     }
 
 
-__all__ = ["EXPORT_EPISODES", "EXPORT_SEED_BASE", "export_policy", "gait_against_clip"]
+__all__ = ["DISCRIMINATOR_CHOICES", "EXPORT_EPISODES", "EXPORT_SEED_BASE", "export_policy", "gait_against_clip"]

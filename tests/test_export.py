@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from sb3_tempo.cli import main
-from sb3_tempo.export import EXPORT_SEED_BASE, gait_against_clip
+from sb3_tempo.export import EXPORT_SEED_BASE, export_policy, gait_against_clip
 from sb3_tempo.training import load_tempo_file
 
 TINY = ["--set", "learning_starts=50", "--set", "buffer_size=1000", "--set", "batch_size=16", "--set", "net_arch=[16]"]
@@ -68,6 +68,22 @@ def test_export_takes_a_checkpoint_folder(trained_sac_run, tmp_path, capsys):
     assert "--recipe:" in capsys.readouterr().err
     assert main(["export", str(bare), "-o", str(tmp_path / "p2"), "--episodes", "1", "--gif-seconds", "0", "--recipe", "sac"]) == 0
     assert main(["export", str(tmp_path / "nothing"), "-o", str(tmp_path / "p3")]) == 2
+
+
+def test_export_without_the_discriminator_still_evaluates(trained_sac_run, tmp_path, capsys):
+    policy = tmp_path / "small"
+    (policy).mkdir()
+    (policy / "tempo.pt").write_bytes(b"stale")  # a discriminator of an earlier export is not read as this policy's
+    argv = ["export", str(trained_sac_run), "-o", str(policy), "--episodes", "1", "--gif-seconds", "0", "--discriminator", "none"]
+    assert main(argv) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert "tempo.pt" not in report["files"] and not (policy / "tempo.pt").exists()
+    manifest = json.loads((policy / "run.json").read_text())
+    assert manifest["files"]["tempo"] is None and manifest["weights_dtype"] is None
+    assert main(["evaluate", "--model", str(policy), "--episodes", "1", "--seed", str(EXPORT_SEED_BASE), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["episodes"][0]["seconds"] == report["evaluation"]["episode_seconds_mean"]
+    with pytest.raises(ValueError, match="--discriminator: expected one of float16, bfloat16, float32, none, got 'int8'"):
+        export_policy(trained_sac_run, tmp_path / "x", discriminator="int8")
 
 
 def test_gait_is_measured_only_on_episodes_of_two_cycles():
