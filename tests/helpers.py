@@ -224,3 +224,93 @@ def run_lockstep(venv, envs, check, **kwargs) -> list:
         assert done == (terminated or truncated), f"step {step} env {index}: done={done}, {terminated=} {truncated=}"
         if done:
             assert info["TimeLimit.truncated"] == (truncated and not terminated)
+
+
+# ---------------------------------------------------------------- running documented programs (tests/test_readme.py)
+#: The process that forks each program: the heavy third-party imports done once (sb3_tempo itself
+#: is imported by each program, as in a fresh interpreter), then one fork per request read from stdin.
+_PRELOADED = r"""
+import atexit, json, os, runpy, sys, traceback
+import numpy, torch, gymnasium, mujoco, dm_control.mjcf, stable_baselines3, matplotlib.pyplot, imageio  # noqa: F401
+print(json.dumps({"ready": True}), flush=True)
+for line in sys.stdin:
+    request = json.loads(line)
+    pid = os.fork()
+    if pid == 0:
+        code = 1
+        try:
+            os.chdir(request["cwd"])
+            os.dup2(os.open(os.devnull, os.O_RDONLY), 0)
+            os.dup2(os.open(request["stdout"], os.O_WRONLY | os.O_CREAT | os.O_TRUNC), 1)
+            os.dup2(os.open(request["stderr"], os.O_WRONLY | os.O_CREAT | os.O_TRUNC), 2)
+            argv = request["argv"]
+            if argv[0] == "-m":  # python -m MODULE ARGS: the current folder first on the path
+                sys.argv, sys.path[0] = [argv[1], *argv[2:]], os.getcwd()
+                runpy.run_module(argv[1], run_name="__main__", alter_sys=True)
+            else:  # python SCRIPT ARGS: the script's folder first on the path
+                sys.argv, sys.path[0] = list(argv), os.path.dirname(os.path.abspath(argv[0]))
+                runpy.run_path(argv[0], run_name="__main__")
+            code = 0
+        except SystemExit as stop:
+            code = stop.code if isinstance(stop.code, int) else (0 if stop.code is None else 1)
+            if not isinstance(stop.code, (int, type(None))):
+                print(stop.code, file=sys.stderr)
+        except BaseException:
+            traceback.print_exc()
+        finally:
+            try:
+                atexit._run_exitfuncs()
+            finally:
+                sys.stdout.flush()
+                sys.stderr.flush()
+                os._exit(code)
+    _, status = os.waitpid(pid, 0)
+    print(json.dumps({"returncode": os.waitstatus_to_exitcode(status)}), flush=True)
+"""
+
+
+class PreloadedPython:
+    """Run Python programs (``python SCRIPT ...`` or ``python -m MODULE ...``) each in its own
+    process, forked from one interpreter that has imported torch, SB3, MuJoCo and dm_control
+    once: what each program does is as in a fresh interpreter (its own namespace, imports,
+    ``__main__``, exit code), minus those imports' seconds.
+
+    :param env: the environment of every program (set before the imports).
+    """
+
+    def __init__(self, env: dict[str, str]) -> None:
+        import json
+        import subprocess
+        import sys
+
+        self._json = json
+        self._process = subprocess.Popen([sys.executable, "-c", _PRELOADED], stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env, text=True)
+        assert json.loads(self._process.stdout.readline()) == {"ready": True}
+
+    def run(self, argv: list[str], cwd: Path, timeout: float = 600.0):
+        """Run ``argv`` (without the interpreter: ``[script, *args]`` or ``["-m", module, *args]``)
+        in ``cwd``; return a ``subprocess.CompletedProcess`` with its exit code and output."""
+        import select
+        import subprocess
+        import tempfile
+
+        with tempfile.TemporaryDirectory() as logs:
+            out, err = Path(logs) / "stdout", Path(logs) / "stderr"
+            request = {"argv": [str(a) for a in argv], "cwd": str(cwd), "stdout": str(out), "stderr": str(err)}
+            self._process.stdin.write(self._json.dumps(request) + "\n")
+            self._process.stdin.flush()
+            ready, _, _ = select.select([self._process.stdout], [], [], timeout)
+            if not ready:
+                self.close()
+                raise subprocess.TimeoutExpired(argv, timeout)
+            returncode = self._json.loads(self._process.stdout.readline())["returncode"]
+            return subprocess.CompletedProcess(argv, returncode, out.read_text(), err.read_text())
+
+    def close(self) -> None:
+        """End the forking interpreter."""
+        if self._process.poll() is None:
+            self._process.stdin.close()
+            try:
+                self._process.wait(timeout=30)
+            except Exception:
+                self._process.kill()

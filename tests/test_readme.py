@@ -18,7 +18,7 @@ from pathlib import Path
 
 import pytest
 
-from helpers import REPO_ROOT
+from helpers import REPO_ROOT, PreloadedPython
 
 DOCS = REPO_ROOT / "docs"
 README = (REPO_ROOT / "README.md").read_text()
@@ -85,13 +85,20 @@ def shrink_command(line: str) -> list[str]:
     return argv
 
 
-def run(argv: list[str], cwd: Path) -> subprocess.CompletedProcess:
-    env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"), OMP_NUM_THREADS="1", PYTHONWARNINGS="ignore")
-    return subprocess.run(argv, cwd=cwd, env=env, capture_output=True, text=True, timeout=600)
+@pytest.fixture(scope="module")
+def python():
+    """Each block's program in its own process, forked from an interpreter with the heavy imports done."""
+    runner = PreloadedPython(dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"), OMP_NUM_THREADS="1", PYTHONWARNINGS="ignore"))
+    yield runner
+    runner.close()
 
 
 @pytest.mark.slow
-def test_every_readme_and_guide_block_runs_as_written(tmp_path):
+def test_every_readme_and_guide_block_runs_as_written(tmp_path, python):
+    def run(argv: list[str], cwd: Path) -> subprocess.CompletedProcess:
+        assert argv[0] == sys.executable
+        return python.run(argv[1:], cwd)
+
     ran = []
     for index, (where, language, code) in enumerate(BLOCKS):
         if language == "python":
@@ -113,6 +120,17 @@ def test_every_readme_and_guide_block_runs_as_written(tmp_path):
     assert (tmp_path / "runs" / "quickstart" / "tempo.pt").is_file() and (tmp_path / "runs" / "walk4" / "vecnormalize.pkl").is_file()
     assert (tmp_path / "run4.gif").is_file() and (tmp_path / "runs" / "run4-run-seed0" / "run.json").is_file()
     assert (tmp_path / "runs" / "walk-resumed" / "run.json").is_file() and (tmp_path / "runs" / "walk-batched" / "model.zip").is_file()
+
+
+def test_the_forked_programs_run_as_in_a_fresh_interpreter(tmp_path, python):
+    (tmp_path / "ok.py").write_text("import sys\nprint('out', sys.argv[1:], __name__)\nprint('err', file=sys.stderr)\nsys.exit(3)\n")
+    (tmp_path / "unimported.py").write_text("torch.zeros(1)\n")  # preloaded in the parent, not imported here
+    result = python.run([tmp_path / "ok.py", "a"], tmp_path)
+    assert (result.returncode, result.stdout, result.stderr) == (3, "out ['a'] __main__\n", "err\n")
+    missing = python.run([tmp_path / "unimported.py"], tmp_path)
+    assert missing.returncode == 1 and "NameError: name 'torch' is not defined" in missing.stderr
+    module = python.run(["-m", "sb3_tempo.cli", "--help"], tmp_path)
+    assert module.returncode == 0 and "usage: sb3-tempo" in module.stdout
 
 
 def test_readme_and_guide_blocks_are_complete_programs():
