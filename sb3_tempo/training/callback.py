@@ -13,6 +13,7 @@ On the batched path SB3's episode monitor sums placeholders: watch ``tempo/ep_st
 
 from __future__ import annotations
 
+import copy
 import os
 import time
 from pathlib import Path
@@ -210,14 +211,24 @@ class TempoCallback(BaseCallback):
     def _on_rollout_end(self) -> None:
         self.finish_training()  # the updates started after the last rollout score this one
         self.recorder.end_rollout()
-        rewards = self.relabeler.on_rollout_end(self.model, self.locals.get("values"), self.locals.get("dones"))
+        freq = self.disc_train_freq or (1 if isinstance(self.model, OnPolicyAlgorithm) else 1000)
+        due = self.num_timesteps - self._last_train_step >= freq
+        if due:
+            self._last_train_step = self.num_timesteps
+        started, scorer = False, None
+        if due and self.batched and self.background_training:
+            # The rollout is scored by the weights before these updates: a frozen copy scores it
+            # while the updates run beside it (in line, scoring comes first; the rewards are the same).
+            scorer = copy.deepcopy(self.discriminator) if self.relabeler.scores_at_rollout_end else None
+            started = self.trainer.start_background(self.num_timesteps)
+        rewards = self.relabeler.on_rollout_end(
+            self.model, self.locals.get("values"), self.locals.get("dones"), discriminator=scorer if started else None
+        )
         if rewards is not None:
             self.metrics.set_rollout_rewards(rewards)
-        freq = self.disc_train_freq or (1 if isinstance(self.model, OnPolicyAlgorithm) else 1000)
-        if self.num_timesteps - self._last_train_step >= freq:
-            self._last_train_step = self.num_timesteps
-            if self.batched and self.background_training and self.trainer.start_background(self.num_timesteps):
-                return  # this rollout's rows are logged once its updates finish
+        if started:
+            return  # this rollout's rows are logged once its updates finish
+        if due:
             updates_before = self.trainer.updates_done
             self.trainer.train(step=self.num_timesteps)
             if self.rescorer is not None and self.trainer.updates_done > updates_before:
