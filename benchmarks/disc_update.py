@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import shlex
 import sys
 import time
@@ -118,6 +117,7 @@ def main(argv: list[str] | None = None) -> int:
     import torch
 
     from sb3_tempo.discriminators import has_native_bfloat16
+    from sb3_tempo.runs import machine_info
 
     torch.set_num_threads(args.threads)
     rows = [measure(name, VARIANTS[name], args) for name in args.variants]
@@ -126,7 +126,7 @@ def main(argv: list[str] | None = None) -> int:
         row["speedup_vs_" + baseline["variant"]] = baseline["s_per_rollout"] / row["s_per_rollout"]
     result = {
         "command": "python " + " ".join(shlex.quote(a) for a in [sys.argv[0], *(argv if argv is not None else sys.argv[1:])]),
-        "machine": {"processor": platform.processor() or platform.machine(), "native_bfloat16": has_native_bfloat16("cpu")},
+        "machine": {**machine_info(), "native_bfloat16": has_native_bfloat16("cpu")},
         "recipe": args.recipe,
         "config": args.config,
         "threads": args.threads,

@@ -24,7 +24,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import shlex
 import sys
 import time
@@ -118,6 +117,9 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     import torch
 
+    from sb3_tempo.discriminators import has_native_bfloat16
+    from sb3_tempo.runs import machine_info
+
     torch.set_num_threads(args.threads)
     hidden = (32, 32) if args.quick else None
     cases = [(recipe, path, config) for recipe in args.recipes for path in args.paths for config in args.configs]
@@ -137,7 +139,7 @@ def main(argv: list[str] | None = None) -> int:
         "steps_per_s": runs,
         "best_steps_per_s": best,
         "ratios": {key: value for recipe in args.recipes for key, value in ratios(best, recipe).items()},
-        "machine": {"cpus": os.cpu_count(), "processor": platform.processor() or platform.machine()},
+        "machine": {"cpus": os.cpu_count(), **machine_info(), "native_bfloat16": has_native_bfloat16("cpu")},
     }
     print(json.dumps(result, indent=1))
     return 0

@@ -14,6 +14,8 @@ def test_recipe_speed_reports_each_path_and_the_ratios(capsys, one_torch_thread)
     best = result["best_steps_per_s"]
     assert set(best) == {f"practical/{path}/{config}" for path in ("today", "batched") for config in ("bare", "run1")}
     assert all(rate > 0 for rate in best.values())
+    # figures of different CPUs differ (bfloat16 in hardware or not): the record names the CPU
+    assert result["machine"]["cpu"] and isinstance(result["machine"]["native_bfloat16"], bool)
     assert speed.main(["--steps", "8"]) == 2
 
 
