@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
+import inspect
 import os
 from typing import Any, Union
 
@@ -216,10 +217,20 @@ class OffPolicySettings:
     def model_kwargs(self) -> dict[str, Any]:
         """Keyword arguments for :meth:`algorithm_class` (``policy_kwargs`` included; the replay
         buffer is a :class:`~sb3_tempo.training.TempoReplayBuffer`, which the TempoCallback's
-        ``rescore`` option reads; otherwise it is SB3's own)."""
+        ``rescore`` option reads; otherwise it is SB3's own). A field the algorithm has no
+        argument for (CrossQ's ``tau``) is left out at its default and an error otherwise."""
         from sb3_tempo.training.tempo_replay import TempoReplayBuffer
 
-        kwargs: dict[str, Any] = {key: getattr(self, key) for key in SB3_OFF_POLICY_FIELDS}
+        algorithm = self.algorithm_class()
+        accepted = inspect.signature(algorithm.__init__).parameters
+        defaults = {field.name: field.default for field in dataclasses.fields(OffPolicySettings)}
+        kwargs: dict[str, Any] = {}
+        for key in SB3_OFF_POLICY_FIELDS:
+            value = getattr(self, key)
+            if key in accepted:
+                kwargs[key] = value
+            elif value != defaults[key]:  # e.g. tau for CrossQ, which has no target critics
+                raise ValueError(f"OffPolicySettings: {key}: {self.algorithm} takes no {key}; leave it at {defaults[key]!r}, got {value!r}")
         kwargs.update(dict(self.algorithm_kwargs))
         kwargs["policy_kwargs"] = {"net_arch": list(self.net_arch), **dict(self.policy_kwargs)}
         kwargs["replay_buffer_class"] = TempoReplayBuffer

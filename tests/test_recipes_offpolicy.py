@@ -181,3 +181,13 @@ def test_examples_train_takes_the_sac_recipe(tmp_path, monkeypatch):
         torch.set_num_threads(threads)
     manifest = json.loads((folder / "run.json").read_text())
     assert manifest["algorithm"] == "SAC" and manifest["num_timesteps"] == 120 and manifest["recipe"]["name"].startswith("sac")
+
+
+def test_crossq_trains_under_the_sac_recipe_without_sacs_target_critic_rate(tmp_path):
+    crossq = get_recipe("sac").replace(algorithm={"algorithm": "sb3_contrib:CrossQ"}).algorithm
+    assert "tau" not in crossq.model_kwargs()  # CrossQ has no target critics: SB3 would reject tau
+    with pytest.raises(ValueError, match="OffPolicySettings: tau: sb3_contrib:CrossQ takes no tau"):
+        dataclasses.replace(crossq, tau=0.01).model_kwargs()
+    assert tiny_train(tmp_path / "crossq", 120, "--set", "algorithm=sb3_contrib:CrossQ") == 0
+    manifest = json.loads((tmp_path / "crossq" / "run.json").read_text())
+    assert manifest["algorithm"] == "CrossQ" and manifest["num_timesteps"] == 120
