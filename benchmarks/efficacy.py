@@ -186,7 +186,7 @@ def run_one(config_name: str, seed: int, args: argparse.Namespace, out: Path, li
     if tracking or (backend == "warp" and settings.normalize_observations):
         venv = VecNormalize(venv, norm_obs=True, norm_reward=tracking)
     if sac:
-        sac_settings = settings.sb3_settings()
+        sac_settings = {**settings.sb3_settings(), "algorithm": settings.algorithm, "policy_kwargs": dict(settings.policy_kwargs)}
         model = settings.algorithm_class()("MlpPolicy", venv, seed=seed, device=device, **settings.model_kwargs())
     else:
         sac_settings = None

@@ -84,6 +84,7 @@ def test_a_sac_run_trains_off_policy_and_its_best_folder_loads_and_renders(tmp_p
     run = json.loads((tmp_path / "runs" / "run4-seed0.json").read_text())
     assert run["algo"] == "sac" and run["sac"]["tau"] == 0.01 and run["n_envs"] == 1
     assert run["sac"]["batch_size"] == 32 and run["sac"]["learning_starts"] == 256  # --sac wins over --quick's small settings
+    assert run["sac"]["algorithm"] == "stable_baselines3:SAC"  # the record names the algorithm (CrossQ, TQC runs through --sac)
     assert [row["step"] for row in run["curve"]] == [0, 1024, 2048] and run["curve"][-1]["style_reward"] is not None
     assert run["curve"][-1]["action_std"] is None and run["curve"][-1]["ent_coef"] > 0  # SAC's noise is its entropy coefficient
     assert json.loads((tmp_path / "best" / "run.json").read_text())["algorithm"] == "SAC"
