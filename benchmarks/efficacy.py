@@ -521,7 +521,7 @@ def build_parser() -> argparse.ArgumentParser:
                         help="ppo: TempoPPO under the recipe's PPO settings; sac: SB3's SAC (the sac recipe's settings, SAC_SETTINGS), "
                              "1 env unless --n-envs (default: the recipe's: sac for --recipe sac, else ppo)")  # fmt: skip
     parser.add_argument("--sac", type=json_object, default=None, metavar="JSON",
-                        help='SAC settings to change (with --algo sac), e.g. \'{"gradient_steps": 2}\'')  # fmt: skip
+                        help='off-policy settings to change (with --algo sac; fields of sb3_tempo.recipes.OffPolicySettings), e.g. \'{"gradient_steps": 2}\' or \'{"algorithm": "sb3_contrib:CrossQ"}\'')  # fmt: skip
     parser.add_argument("--rescore", type=rescore_option, default=None, metavar="N|all",
                         help="with --algo sac: after each discriminator training give the newest N stored transitions (or all "
                              "whose windows the callback still holds) the current discriminator's rewards (default: off)")  # fmt: skip
@@ -583,9 +583,12 @@ def main(argv: list[str] | None = None) -> int:
     if args.sac is not None and args.algo != "sac":
         print("efficacy.py: --sac: only with --algo sac", file=sys.stderr)
         return 2
-    unknown = sorted(set(args.sac or {}) - set(SAC_SETTINGS))
+    from sb3_tempo.recipes import OffPolicySettings
+
+    known = [field.name for field in dataclasses.fields(OffPolicySettings)]  # the algorithm itself and its policy_kwargs too
+    unknown = sorted(set(args.sac or {}) - set(known))
     if unknown:
-        print(f"efficacy.py: --sac: unknown setting(s) {', '.join(unknown)}; expected some of {', '.join(SAC_SETTINGS)}", file=sys.stderr)
+        print(f"efficacy.py: --sac: unknown setting(s) {', '.join(unknown)}; expected some of {', '.join(known)}", file=sys.stderr)
         return 2
     if args.rescore is not None and args.algo != "sac":
         print("efficacy.py: --rescore: only with --algo sac (on-policy rollouts are scored with the current discriminator already)", file=sys.stderr)
