@@ -66,14 +66,13 @@ def model_path_of(path: str | os.PathLike) -> Path:
 
 
 def load_model(model_path: str | os.PathLike, env: Any = None, device: str = "auto") -> Any:
-    """Load a ``TempoPPO`` zip, or a plain SB3 ``PPO`` zip (e.g. from rl-zoo3), or the SB3
-    algorithm (``SAC``, ...) that the ``run.json`` beside it names.
+    """Load a ``TempoPPO`` zip, or a plain SB3 ``PPO`` zip (e.g. from rl-zoo3), or the SB3 or
+    sb3-contrib algorithm (``SAC``, ``TQC``, ``CrossQ``, ...) that the ``run.json`` beside it names.
 
     :param model_path: the ``.zip``.
     :param env: the env to attach (for further training), or ``None``.
     :param device: torch device.
     """
-    import stable_baselines3
     from stable_baselines3 import PPO
 
     from sb3_tempo.ppo import TempoPPO
@@ -81,9 +80,9 @@ def load_model(model_path: str | os.PathLike, env: Any = None, device: str = "au
     path = model_path_of(model_path)
     algorithm = read_manifest(path.parent).get("algorithm")
     if algorithm not in (None, "TempoPPO", "PPO"):
-        algorithm_class = getattr(stable_baselines3, str(algorithm), None)
-        if not (isinstance(algorithm_class, type) and hasattr(algorithm_class, "load")):
-            raise ValueError(f"--model: {path.parent / MANIFEST_FILE}: algorithm {algorithm!r} is not one of stable_baselines3's")
+        algorithm_class = _algorithm_named(str(algorithm))
+        if algorithm_class is None:
+            raise ValueError(f"--model: {path.parent / MANIFEST_FILE}: algorithm {algorithm!r} is not one of stable_baselines3's or sb3_contrib's")
         return algorithm_class.load(path, env=env, device=device)
     try:
         return TempoPPO.load(path, env=env, device=device)
@@ -92,6 +91,21 @@ def load_model(model_path: str | os.PathLike, env: Any = None, device: str = "au
             return PPO.load(path, env=env, device=device)
         except Exception:
             raise ValueError(f"--model: {path}: not a TempoPPO/PPO model ({tempo_error})") from tempo_error
+
+
+def _algorithm_named(name: str) -> type | None:
+    """The SB3 algorithm class ``name`` ("SAC", "TQC" or "module:Class"): stable_baselines3's, then sb3_contrib's."""
+    import importlib
+
+    module_name, _, class_name = name.rpartition(":")
+    for module in [module_name] if module_name else ["stable_baselines3", "sb3_contrib"]:
+        try:
+            candidate = getattr(importlib.import_module(module), class_name, None)
+        except ImportError:
+            continue
+        if isinstance(candidate, type) and hasattr(candidate, "load"):
+            return candidate
+    return None
 
 
 __all__ = [

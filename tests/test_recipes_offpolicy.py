@@ -191,3 +191,6 @@ def test_crossq_trains_under_the_sac_recipe_without_sacs_target_critic_rate(tmp_
     assert tiny_train(tmp_path / "crossq", 120, "--set", "algorithm=sb3_contrib:CrossQ") == 0
     manifest = json.loads((tmp_path / "crossq" / "run.json").read_text())
     assert manifest["algorithm"] == "CrossQ" and manifest["num_timesteps"] == 120
+    # sb3-contrib's algorithms load where the run folder goes: evaluate, render, export
+    assert main(["evaluate", "--model", str(tmp_path / "crossq"), "--episodes", "1", "-o", str(tmp_path / "eval.json")]) == 0
+    assert json.loads((tmp_path / "eval.json").read_text())["summary"]["episodes"] == 1
