@@ -7,8 +7,8 @@
 Each case builds the ``sac`` recipe's env (one wrapped env, observation normalisation, the style
 reward scored each step where a configuration is given), collects ``--learning-starts`` steps
 and a short warm-up of gradient steps, then times ``--steps`` steps of one gradient step each.
-The algorithms (:data:`ALGORITHMS`) are the ``sac`` and ``tqc`` recipes and sb3-contrib's CrossQ
-at its own defaults (learning rate 1e-3, critics of 2 x 1024) and with 2 x 256 critics. Cases
+The algorithms (:data:`ALGORITHMS`) are the ``sac``, ``tqc`` and ``crossq`` recipes (CrossQ with
+2 x 256 critics, ``crossq-qf256``) and CrossQ with sb3-contrib's default critics of 2 x 1024. Cases
 alternate ``--repeats`` times; the best steps/s of each is reported. Per-sample learning is
 :mod:`efficacy`'s question (``--algo sac --sac '{"algorithm": ...}'``), not this benchmark's.
 """
@@ -26,8 +26,8 @@ from typing import Any
 ALGORITHMS: dict[str, tuple[str, dict[str, Any]]] = {
     "sac": ("sac", {}),
     "tqc": ("tqc", {}),
-    "crossq": ("sac", {"algorithm": "sb3_contrib:CrossQ", "learning_rate": 1e-3, "policy_kwargs": {"net_arch": {"pi": [256, 256], "qf": [1024, 1024]}}}),
-    "crossq-qf256": ("sac", {"algorithm": "sb3_contrib:CrossQ", "learning_rate": 1e-3, "policy_kwargs": {"net_arch": {"pi": [256, 256], "qf": [256, 256]}}}),
+    "crossq": ("crossq", {"policy_kwargs": {"net_arch": {"pi": [256, 256], "qf": [1024, 1024]}}}),  # sb3-contrib's default critics
+    "crossq-qf256": ("crossq", {}),
 }
 
 

@@ -19,7 +19,7 @@ DESCRIPTION = (
 PROGRESS_EVERY = 2048
 #: ``sb3-tempo train --recipe`` choices: the names of :data:`sb3_tempo.recipes.RECIPES` (kept here
 #: so that ``--help`` imports nothing; a test checks they agree).
-RECIPE_NAMES = ("paper", "practical", "sac", "tqc")
+RECIPE_NAMES = ("paper", "practical", "sac", "tqc", "crossq")
 #: The sub-folder of an off-policy run folder that holds its newest complete checkpoint.
 CHECKPOINT_FOLDER = "checkpoints"
 #: The file in :data:`CHECKPOINT_FOLDER` naming the job, which ``--resume`` trains on.
@@ -117,8 +117,8 @@ def build_parser() -> argparse.ArgumentParser:
         help="paper: the paper's PPO settings (batch 32, n-steps 2048, 1 env); practical: what teaches the humanoid "
         "to move (batch 512, n-steps 128, 16 envs batched in one process, VecNormalize, reward -log(1 - D), gradient penalty 5, "
         "actions centred on the clip's mean pose); sac: SB3's SAC with rl-zoo3's Humanoid settings (1 env, buffer 1e6, "
-        "10,000 steps before learning) on the practical recipe's env and discriminator settings; tqc: the same with "
-        "sb3-contrib's TQC (pip install sb3-contrib)",
+        "10,000 steps before learning) on the practical recipe's env and discriminator settings; tqc, crossq: the same with "
+        "sb3-contrib's TQC or CrossQ (pip install sb3-contrib; crossq at lr 1e-3)",
     )  # fmt: skip
     train.add_argument("--steps", type=int, default=10_000, help="environment steps (the paper's 10,000); rounded up to whole rollouts")
     train.add_argument("--seed", type=int, default=0, help="seed of PPO, the envs and the discriminator")

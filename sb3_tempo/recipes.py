@@ -8,9 +8,9 @@ it); ``"practical"`` is the best PPO recipe measured so far for the CMU humanoid
 backed by a run in ``benchmarks/results/efficacy/`` (see ``FINDINGS.md`` there and the README's
 "Efficacy" section); ``"sac"`` trains SB3's SAC with rl-zoo3's Humanoid settings on the
 practical recipe's env and discriminator settings (its rewards scored each step before SAC
-stores them); ``"tqc"`` is the same with sb3-contrib's TQC (``pip install sb3-contrib``, or the
-``offpolicy`` extra). Another SB3-compatible off-policy algorithm takes the same settings:
-``get_recipe("sac").replace(algorithm={"algorithm": "sb3_contrib:CrossQ"})``.
+stores them); ``"tqc"`` is the same with sb3-contrib's TQC and ``"crossq"`` with its CrossQ
+(``pip install sb3-contrib``, or the ``offpolicy`` extra). Another SB3-compatible off-policy
+algorithm takes the same settings: ``get_recipe("sac").replace(algorithm={"algorithm": "module:Class"})``.
 
 Use one from Python (``recipe = get_recipe("practical")``; ``recipe.tempo_config("run4")``,
 ``recipe.algorithm.algorithm_class()``, ``recipe.model_kwargs()``, ``recipe.env_kwargs``), from
@@ -421,6 +421,19 @@ TQC = Recipe(
     env_kwargs=PRACTICAL.env_kwargs,
 )
 
+CROSSQ = Recipe(
+    name="crossq",
+    description=(
+        "sb3-contrib's CrossQ (batch-normalised critics, no target critics, policy delay 3) at its learning rate of 1e-3 "
+        "with 256 x 256 actor and critics (its default critics are 1024 wide, 4.5x slower per step on a CPU), the sac "
+        "recipe's buffer, batch and 10,000 steps before learning, 1 env, observation normalisation, each step's style "
+        "reward scored before CrossQ stores it; the practical recipe's discriminator, reward and env settings (needs sb3-contrib)"
+    ),
+    off_policy=OffPolicySettings(algorithm="sb3_contrib:CrossQ", learning_rate=1e-3),
+    tempo=PRACTICAL.tempo,
+    env_kwargs=PRACTICAL.env_kwargs,
+)
+
 
 def free_cores() -> int:
     """CPU cores this process may use that are not busy now: the cores it may run on less the
@@ -435,7 +448,7 @@ def free_cores() -> int:
 
 
 #: The recipes known by name.
-RECIPES: dict[str, Recipe] = {recipe.name: recipe for recipe in (PAPER, PRACTICAL, SAC, TQC)}
+RECIPES: dict[str, Recipe] = {recipe.name: recipe for recipe in (PAPER, PRACTICAL, SAC, TQC, CROSSQ)}
 
 
 def get_recipe(recipe: str | Recipe) -> Recipe:

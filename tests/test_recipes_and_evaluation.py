@@ -38,7 +38,7 @@ def test_practical_recipe_sets_the_discriminator_fields_on_any_config():
         assert config.grad_penalty == 5.0 and config.reward_transform == "neg_log"
         assert config.levels == get_config(name).levels
     assert practical.ppo.normalize_observations and practical.ppo_kwargs()["policy_kwargs"]["log_std_init"] == -1.0
-    assert set(RECIPES) == {"paper", "practical", "sac", "tqc"}
+    assert set(RECIPES) == {"paper", "practical", "sac", "tqc", "crossq"}
     assert practical.to_dict()["tempo"] == {
         "grad_penalty": 5.0, "logit_reg": 0.05, "weight_decay": 1e-4, "reward_transform": "neg_log", "task_weight": 1.0,
         "disc_train_dtype": "auto", "grad_penalty_every": 4,

@@ -183,12 +183,16 @@ def test_examples_train_takes_the_sac_recipe(tmp_path, monkeypatch):
     assert manifest["algorithm"] == "SAC" and manifest["num_timesteps"] == 120 and manifest["recipe"]["name"].startswith("sac")
 
 
-def test_crossq_trains_under_the_sac_recipe_without_sacs_target_critic_rate(tmp_path):
-    crossq = get_recipe("sac").replace(algorithm={"algorithm": "sb3_contrib:CrossQ"}).algorithm
+def test_crossq_recipe_trains_without_sacs_target_critic_rate(tmp_path):
+    crossq, sac = get_recipe("crossq"), get_recipe("sac")
+    assert crossq.algorithm == dataclasses.replace(sac.algorithm, algorithm="sb3_contrib:CrossQ", learning_rate=1e-3)
+    assert crossq.tempo == sac.tempo and crossq.env_kwargs == sac.env_kwargs
     assert "tau" not in crossq.model_kwargs()  # CrossQ has no target critics: SB3 would reject tau
     with pytest.raises(ValueError, match="OffPolicySettings: tau: sb3_contrib:CrossQ takes no tau"):
-        dataclasses.replace(crossq, tau=0.01).model_kwargs()
-    assert tiny_train(tmp_path / "crossq", 120, "--set", "algorithm=sb3_contrib:CrossQ") == 0
+        dataclasses.replace(crossq.algorithm, tau=0.01).model_kwargs()
+    # another algorithm on the sac recipe, as the docs show it
+    assert sac.replace(algorithm={"algorithm": "sb3_contrib:CrossQ"}).model_kwargs()["learning_rate"] == 3e-4
+    assert tiny_train(tmp_path / "crossq", 120, recipe="crossq") == 0
     manifest = json.loads((tmp_path / "crossq" / "run.json").read_text())
     assert manifest["algorithm"] == "CrossQ" and manifest["num_timesteps"] == 120
     # sb3-contrib's algorithms load where the run folder goes: evaluate, render, export

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 from helpers import load_benchmark
+from sb3_tempo.recipes import get_recipe
 
 
 def test_offpolicy_speed_reports_each_algorithm_against_sac(capsys, one_torch_thread):
@@ -24,6 +25,6 @@ def test_each_probe_builds_the_algorithm_and_critics_it_names():
     speed = load_benchmark("offpolicy_speed")
     small, default = speed.algorithm_recipe("crossq-qf256").algorithm, speed.algorithm_recipe("crossq").algorithm
     assert small.algorithm == default.algorithm == "sb3_contrib:CrossQ" and "tau" not in small.model_kwargs()
-    assert small.model_kwargs()["policy_kwargs"]["net_arch"]["qf"] == [256, 256]
+    assert small == get_recipe("crossq").algorithm and small.model_kwargs()["policy_kwargs"]["net_arch"] == [256, 256]
     assert default.model_kwargs()["policy_kwargs"]["net_arch"]["qf"] == [1024, 1024]
     assert speed.algorithm_recipe("tqc").algorithm.algorithm == "sb3_contrib:TQC"
