@@ -49,7 +49,7 @@ def parse_args(argv: list[str] | None = None, config: str | None = None, descrip
     if config is None:
         parser.add_argument("--config", choices=list(ALL_CONFIGS), default="run4", help="configuration (default: run4)")
     parser.add_argument("--motion", choices=sorted(ENV_IDS), default="run", help="reference motion (default: run)")
-    parser.add_argument("--recipe", choices=sorted(RECIPES), default="paper", help="algorithm/discriminator preset: paper, practical (PPO), sac (default: paper)")
+    parser.add_argument("--recipe", choices=sorted(RECIPES), default="paper", help="algorithm/discriminator preset: paper, practical (PPO), sac, tqc, crossq (off-policy) (default: paper)")
     parser.add_argument("--steps", type=int, default=PAPER_PPO.total_timesteps, help="environment steps (the paper: 10,000)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--n-envs", type=int, default=None, help="parallel envs (default: the recipe's, 1 paper / 16 practical)")
