@@ -154,6 +154,10 @@ def render_policy(
     if not (isinstance(seconds, (int, float)) and math.isfinite(seconds) and seconds > 0):
         raise ValueError(f"seconds: expected a positive time span in seconds, got {seconds!r}")
     saved = motion_from_tempo_file(model_path)
+    if saved is None:  # a policy folder exported without tempo.pt: its run.json names motion and control rate
+        manifest = read_manifest(model_path.parent)
+        if manifest.get("motion_type"):
+            saved = (str(manifest["motion_type"]), float(manifest.get("control_dt") or 1.0 / 30.0))
     control_freq = 30.0
     if saved is not None:
         saved_motion, control_dt = saved

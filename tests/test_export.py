@@ -82,6 +82,9 @@ def test_export_without_the_discriminator_still_evaluates(trained_sac_run, tmp_p
     assert manifest["files"]["tempo"] is None and manifest["weights_dtype"] is None
     assert main(["evaluate", "--model", str(policy), "--episodes", "1", "--seed", str(EXPORT_SEED_BASE), "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["episodes"][0]["seconds"] == report["evaluation"]["episode_seconds_mean"]
+    # render reads the motion from run.json where no tempo.pt is (export draws policy.gif so too)
+    argv = ["render", "--model", str(policy), "-o", str(tmp_path / "small.gif"), "--seconds", "0.3", "--fps", "10", "--width", "64", "--height", "48", "--fast"]
+    assert main(argv) == 0 and (tmp_path / "small.gif").stat().st_size > 0
     with pytest.raises(ValueError, match="--discriminator: expected one of float16, bfloat16, float32, none, got 'int8'"):
         export_policy(trained_sac_run, tmp_path / "x", discriminator="int8")
 
