@@ -87,10 +87,9 @@ def test_state_dict_round_trip_continues_the_same_draws():
     assert "replay_buffer" not in trainer.state_dict()
 
 
-def test_lazy_gradient_penalty_weighs_every_kth_update_by_k():
-    trainer = make_trainer(updates=3, grad_penalty=5.0, grad_penalty_every=2)
-    fill([trainer], 30)
-    scales = []
+def record_penalty_scales(trainer: DiscriminatorTrainer) -> list[float]:
+    """Wrap the trainer's discriminator loss; the returned list collects each update's ``penalty_scale``."""
+    scales: list[float] = []
     loss = trainer.discriminator.loss
 
     def spy(*args, penalty_scale=1.0, **kwargs):
@@ -98,6 +97,13 @@ def test_lazy_gradient_penalty_weighs_every_kth_update_by_k():
         return loss(*args, penalty_scale=penalty_scale, **kwargs)
 
     trainer.discriminator.loss = spy
+    return scales
+
+
+def test_lazy_gradient_penalty_weighs_every_kth_update_by_k():
+    trainer = make_trainer(updates=3, grad_penalty=5.0, grad_penalty_every=2)
+    fill([trainer], 30)
+    scales = record_penalty_scales(trainer)
     trainer.train()
     stats = trainer.train()  # counted over the run: update 3 of 0..5 is the second of its pair
     assert scales == [2.0, 0.0, 2.0, 0.0, 2.0, 0.0] and "grad_penalty" in stats
@@ -106,14 +112,7 @@ def test_lazy_gradient_penalty_weighs_every_kth_update_by_k():
 def test_train_batches_counts_its_updates_as_train_does():
     trainer = make_trainer(updates=3, grad_penalty=5.0, grad_penalty_every=2)
     fill([trainer], 30)
-    scales = []
-    loss = trainer.discriminator.loss
-
-    def spy(*args, penalty_scale=1.0, **kwargs):
-        scales.append(penalty_scale)
-        return loss(*args, penalty_scale=penalty_scale, **kwargs)
-
-    trainer.discriminator.loss = spy
+    scales = record_penalty_scales(trainer)
     batches = [trainer.sample_batch(8) for _ in range(3)]
     trainer.train_batches(batches)
     stats = trainer.train_batches(batches)
