@@ -186,9 +186,8 @@ class DiscriminatorTrainer:
         batches = self.draw_batches(updates, step)
         if batches is None:
             self.last_stats = self.evaluate_stats()
-        else:
-            self._done(self.run_updates(batches), len(batches))
-        return self.last_stats
+            return self.last_stats
+        return self.train_batches(batches)
 
     def train_batches(self, batches: list[Batch]) -> dict[str, float]:
         """Run one update per given batch as :meth:`train` does with drawn ones (counted, so the
