@@ -80,9 +80,12 @@ def load_model(model_path: str | os.PathLike, env: Any = None, device: str = "au
     path = model_path_of(model_path)
     algorithm = read_manifest(path.parent).get("algorithm")
     if algorithm not in (None, "TempoPPO", "PPO"):
-        algorithm_class = _algorithm_named(str(algorithm))
-        if algorithm_class is None:
-            raise ValueError(f"--model: {path.parent / MANIFEST_FILE}: algorithm {algorithm!r} is not one of stable_baselines3's or sb3_contrib's")
+        from sb3_tempo.algorithms import import_algorithm
+
+        try:
+            algorithm_class = import_algorithm(str(algorithm))
+        except ValueError as error:
+            raise ValueError(f"--model: {path.parent / MANIFEST_FILE}: algorithm: {error}") from None
         return algorithm_class.load(path, env=env, device=device)
     try:
         return TempoPPO.load(path, env=env, device=device)
@@ -91,21 +94,6 @@ def load_model(model_path: str | os.PathLike, env: Any = None, device: str = "au
             return PPO.load(path, env=env, device=device)
         except Exception:
             raise ValueError(f"--model: {path}: not a TempoPPO/PPO model ({tempo_error})") from tempo_error
-
-
-def _algorithm_named(name: str) -> type | None:
-    """The SB3 algorithm class ``name`` ("SAC", "TQC" or "module:Class"): stable_baselines3's, then sb3_contrib's."""
-    import importlib
-
-    module_name, _, class_name = name.rpartition(":")
-    for module in [module_name] if module_name else ["stable_baselines3", "sb3_contrib"]:
-        try:
-            candidate = getattr(importlib.import_module(module), class_name, None)
-        except ImportError:
-            continue
-        if isinstance(candidate, type) and hasattr(candidate, "load"):
-            return candidate
-    return None
 
 
 __all__ = [

@@ -22,7 +22,6 @@ when asked for.
 from __future__ import annotations
 
 import dataclasses
-import importlib
 import inspect
 import os
 from typing import Any, Union
@@ -125,10 +124,6 @@ class PPOSettings:
         )
 
 
-#: What ``pip install`` brings each optional algorithm package (:meth:`OffPolicySettings.algorithm_class`).
-ALGORITHM_EXTRAS = {"sb3_contrib": "pip install sb3-contrib"}
-
-
 @dataclasses.dataclass(frozen=True)
 class OffPolicySettings:
     """An SB3 off-policy algorithm and its settings in a recipe (SB3 names; the defaults are
@@ -203,16 +198,12 @@ class OffPolicySettings:
 
     def algorithm_class(self) -> type:
         """Import :attr:`algorithm`; a missing optional package raises a one-line ``ValueError``."""
-        module_name, _, name = self.algorithm.partition(":")
+        from sb3_tempo.algorithms import import_algorithm
+
         try:
-            module = importlib.import_module(module_name)
-        except ImportError:
-            extra = ALGORITHM_EXTRAS.get(module_name.split(".")[0], f"pip install {module_name.split('.')[0]}")
-            raise ValueError(f"algorithm: {self.algorithm} needs the {module_name.split('.')[0]} package, which is not installed; {extra}") from None
-        algorithm = getattr(module, name, None)
-        if not isinstance(algorithm, type):
-            raise ValueError(f"algorithm: {module_name} has no class {name!r}")
-        return algorithm
+            return import_algorithm(self.algorithm)
+        except ValueError as error:
+            raise ValueError(f"algorithm: {error}") from None
 
     def model_kwargs(self) -> dict[str, Any]:
         """Keyword arguments for :meth:`algorithm_class` (``policy_kwargs`` included; the replay

@@ -136,5 +136,5 @@ def test_a_sac_run_loads_back_as_sac_and_an_unknown_algorithm_is_refused(tmp_pat
     np.testing.assert_allclose(run.model.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0], rtol=1e-6)
     manifest = json.loads((folder / "run.json").read_text())
     (folder / "run.json").write_text(json.dumps({**manifest, "algorithm": "NoSuchAlgorithm"}))
-    with pytest.raises(ValueError, match="algorithm 'NoSuchAlgorithm' is not one of stable_baselines3's"):
+    with pytest.raises(ValueError, match="algorithm: 'NoSuchAlgorithm' is not one of stable_baselines3's or sb3_contrib's"):
         load_run(folder)
