@@ -7,6 +7,7 @@ The lowest layer of run folders: :mod:`sb3_tempo.training` (which writes the not
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 from pathlib import Path
@@ -56,6 +57,48 @@ def read_manifest(folder: str | os.PathLike) -> dict[str, Any]:
     return manifest
 
 
+#: The control rate of a run that names none (the envs' default).
+DEFAULT_CONTROL_FREQ = 30.0
+#: The character of a run that names none (runs written before characters existed).
+DEFAULT_CHARACTER = "cmu_humanoid"
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainedMotion:
+    """What a saved run trained on: its motion, control rate, character and env options.
+
+    :param motion_type: the reference motion, or ``None`` when nothing saved names it.
+    :param control_freq: the control rate (Hz).
+    :param character: the character's name.
+    :param env_kwargs: the :class:`~sb3_tempo.envs.HumanoidEnv` options ``run.json`` saved.
+    """
+
+    motion_type: str | None
+    control_freq: float
+    character: str
+    env_kwargs: dict[str, Any]
+
+
+def trained_motion(tempo: dict[str, Any] | None, manifest: dict[str, Any]) -> TrainedMotion:
+    """What a run trained on, from its ``tempo.pt`` contents and else its ``run.json`` (a policy
+    folder exported without the discriminator keeps motion and control rate there).
+
+    :param tempo: the loaded ``tempo.pt`` (:func:`sb3_tempo.training.load_tempo_file`), or ``None``.
+    :param manifest: the run's ``run.json`` (:func:`read_manifest`).
+    """
+    tempo = tempo or {}
+    env_kwargs = dict(manifest.get("env_kwargs") or {})
+    motion_type = tempo.get("motion_type") or manifest.get("motion_type")
+    control_dt = tempo.get("control_dt") or manifest.get("control_dt")
+    character = env_kwargs.get("character") or (tempo.get("discriminator_config") or {}).get("character") or DEFAULT_CHARACTER
+    return TrainedMotion(
+        motion_type=str(motion_type) if motion_type else None,
+        control_freq=1.0 / float(control_dt) if control_dt else DEFAULT_CONTROL_FREQ,
+        character=str(character),
+        env_kwargs=env_kwargs,
+    )
+
+
 def model_path_of(path: str | os.PathLike) -> Path:
     """``path`` if it is a model file, else ``path/model.zip`` (a run folder); the file must exist."""
     path = Path(path)
@@ -97,14 +140,18 @@ def load_model(model_path: str | os.PathLike, env: Any = None, device: str = "au
 
 
 __all__ = [
+    "DEFAULT_CHARACTER",
+    "DEFAULT_CONTROL_FREQ",
     "MANIFEST_FILE",
     "MODEL_FILE",
     "RUN_FORMAT",
     "TEMPO_FILE",
     "TRAINING_SETUP_ATTRIBUTE",
+    "TrainedMotion",
     "VECNORMALIZE_FILE",
     "load_model",
     "model_path_of",
     "read_manifest",
     "record_training_setup",
+    "trained_motion",
 ]

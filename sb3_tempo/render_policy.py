@@ -1,7 +1,7 @@
 """GIFs of a trained policy beside its reference clip, to judge the motion by eye.
 
 ``sb3-tempo render --model runs/run4-run-seed0/model.zip -o run4.gif`` loads the model, reads
-the motion and control rate from the ``tempo.pt`` saved next to it (or takes ``--motion``)
+the motion and control rate from the ``tempo.pt`` saved next to it, else from its ``run.json`` (or takes ``--motion``)
 and the env options from the run's ``run.json``, looks its observations up through the run's
 ``VecNormalize`` statistics (refusing a policy trained under ``VecNormalize`` whose statistics
 are missing, :func:`sb3_tempo.runs.find_normalizer`), runs the policy deterministically in
@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from sb3_tempo.envs import ENV_IDS, HumanoidEnv
+from sb3_tempo.model_io import TEMPO_FILE, read_manifest, trained_motion
 
 MAX_GIF_FPS = 30.0
 #: Frames per second of a policy GIF unless asked otherwise.
@@ -36,25 +37,18 @@ DEFAULT_GIF_FPS = 15.0
 
 def motion_from_tempo_file(model_path: str | os.PathLike) -> tuple[str, float] | None:
     """Return ``(motion_type, control_dt)`` from the ``tempo.pt`` beside ``model_path``, or ``None`` if there is none."""
-    tempo = Path(model_path).with_name("tempo.pt")
-    if not tempo.is_file():
-        return None
-    from sb3_tempo.training import load_tempo_file
-
-    payload = load_tempo_file(tempo)
-    return str(payload["motion_type"]), float(payload["control_dt"])
+    tempo = _tempo_beside(model_path)
+    return (str(tempo["motion_type"]), float(tempo["control_dt"])) if tempo is not None else None
 
 
-def character_from_tempo_file(model_path: str | os.PathLike) -> str | None:
-    """Return the character name of the discriminator in the ``tempo.pt`` beside ``model_path``
-    (``None``: no file, or a file from before characters, i.e. the CMU humanoid)."""
-    tempo = Path(model_path).with_name("tempo.pt")
+def _tempo_beside(model_path: str | os.PathLike) -> dict[str, Any] | None:
+    """The loaded ``tempo.pt`` beside ``model_path``, or ``None`` if there is none."""
+    tempo = Path(model_path).with_name(TEMPO_FILE)
     if not tempo.is_file():
         return None
     from sb3_tempo.training.state_file import load_tempo_file
 
-    config = load_tempo_file(tempo).get("discriminator_config") or {}
-    return config.get("character")
+    return load_tempo_file(tempo)
 
 
 def load_policy_model(model_path: str | os.PathLike, device: str = "cpu") -> Any:
@@ -143,7 +137,7 @@ def render_policy(
     :param fast: draw without shadows and reflections (about 2.5x faster with software OpenGL).
     :return: the written path.
     """
-    from sb3_tempo.runs import find_normalizer, model_path_of, read_manifest
+    from sb3_tempo.runs import find_normalizer, model_path_of
 
     out_path = Path(out_path)
     if not (isinstance(fps, (int, float)) and math.isfinite(fps) and fps > 0):
@@ -153,27 +147,18 @@ def render_policy(
         raise ValueError(f"output: a policy renders to a .gif animation, got {str(out_path)!r}")
     if not (isinstance(seconds, (int, float)) and math.isfinite(seconds) and seconds > 0):
         raise ValueError(f"seconds: expected a positive time span in seconds, got {seconds!r}")
-    saved = motion_from_tempo_file(model_path)
-    if saved is None:  # a policy folder exported without tempo.pt: its run.json names motion and control rate
-        manifest = read_manifest(model_path.parent)
-        if manifest.get("motion_type"):
-            saved = (str(manifest["motion_type"]), float(manifest.get("control_dt") or 1.0 / 30.0))
-    control_freq = 30.0
-    if saved is not None:
-        saved_motion, control_dt = saved
-        control_freq = 1.0 / control_dt
-        if motion is None:
-            motion = saved_motion
-        elif motion in ENV_IDS and motion != saved_motion:
-            warnings.warn(f"--motion {motion!r} differs from the motion the model was trained on ({saved_motion!r})", stacklevel=2)
+    trained = trained_motion(_tempo_beside(model_path), read_manifest(model_path.parent))
+    control_freq = trained.control_freq
+    if motion is None:
+        motion = trained.motion_type
+    elif trained.motion_type is not None and motion in ENV_IDS and motion != trained.motion_type:
+        warnings.warn(f"--motion {motion!r} differs from the motion the model was trained on ({trained.motion_type!r})", stacklevel=2)
     if motion is None:
         raise ValueError(f"--motion: no tempo.pt beside {model_path} to read the motion from; pass --motion walk|jog|run")
     if model is None:
         model = load_policy_model(model_path)
     normalizer = find_normalizer(model_path, model, vecnormalize)  # before any work: refuses missing statistics
-    env_kwargs = dict(read_manifest(model_path.parent).get("env_kwargs") or {})  # the env the run trained on
-    if "character" not in env_kwargs:  # runs whose run.json does not name it: the discriminator's
-        env_kwargs["character"] = character_from_tempo_file(model_path)
+    env_kwargs = {**trained.env_kwargs, "character": trained.character}  # the env the run trained on
     env_kwargs.update(
         control_freq=control_freq, time_limit=None, random_start=random_starts, randomize_heading=False,
         render_mode="rgb_array", render_width=width, render_height=height, render_reference=True,

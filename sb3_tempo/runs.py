@@ -44,10 +44,12 @@ from sb3_tempo.model_io import (
     TEMPO_FILE,
     TRAINING_SETUP_ATTRIBUTE,
     VECNORMALIZE_FILE,
+    TrainedMotion,
     load_model,
     model_path_of,
     read_manifest,
     record_training_setup,
+    trained_motion,
 )
 
 def machine_info() -> dict[str, Any]:
@@ -264,29 +266,30 @@ class Run:
         return TempoConfig.from_dict(self.tempo["config"]) if self.tempo else None
 
     @property
+    def trained(self) -> TrainedMotion:
+        """What the run trained on (motion, control rate, character, env options): ``tempo.pt``, else ``run.json``."""
+        return trained_motion(self.tempo, self.manifest)
+
+    @property
     def motion_type(self) -> str | None:
         """The reference motion the run was trained on."""
-        return str(self.tempo["motion_type"]) if self.tempo else self.manifest.get("motion_type")
+        return self.trained.motion_type
 
     @property
     def control_freq(self) -> float:
         """The control rate the run was trained at (30 Hz when nothing says)."""
-        dt = self.tempo["control_dt"] if self.tempo else self.manifest.get("control_dt")
-        return 1.0 / float(dt) if dt else 30.0
+        return self.trained.control_freq
 
     @property
     def env_kwargs(self) -> dict[str, Any]:
         """The :class:`~sb3_tempo.envs.HumanoidEnv` options the run was trained with (``run.json``)."""
-        return dict(self.manifest.get("env_kwargs") or {})
+        return self.trained.env_kwargs
 
     @property
     def character(self) -> str:
         """The character the run was trained on: ``run.json``'s ``env_kwargs``, else its
         discriminator's, else the CMU humanoid (runs written before characters existed)."""
-        saved = self.env_kwargs.get("character")
-        if saved is None and self.discriminator is not None:
-            saved = self.discriminator.character.name
-        return str(saved or "cmu_humanoid")
+        return self.trained.character
 
 
 def load_run(

@@ -138,3 +138,18 @@ def test_a_sac_run_loads_back_as_sac_and_an_unknown_algorithm_is_refused(tmp_pat
     (folder / "run.json").write_text(json.dumps({**manifest, "algorithm": "NoSuchAlgorithm"}))
     with pytest.raises(ValueError, match="algorithm: 'NoSuchAlgorithm' is not one of stable_baselines3's or sb3_contrib's"):
         load_run(folder)
+
+
+def test_trained_motion_reads_tempo_file_then_run_json_then_defaults():
+    from sb3_tempo.model_io import trained_motion
+
+    tempo = {"motion_type": "jog", "control_dt": 1 / 60, "discriminator_config": {"character": "humanoid3d"}}
+    manifest = {"motion_type": "walk", "control_dt": 1 / 30, "env_kwargs": {"alive_bonus": 0.2}}
+    from_tempo = trained_motion(tempo, manifest)
+    assert (from_tempo.motion_type, from_tempo.character, from_tempo.env_kwargs) == ("jog", "humanoid3d", {"alive_bonus": 0.2})
+    assert from_tempo.control_freq == pytest.approx(60.0)
+    exported = trained_motion(None, {**manifest, "env_kwargs": {"character": "humanoid3d"}})  # exported without tempo.pt
+    assert (exported.motion_type, exported.character) == ("walk", "humanoid3d")
+    assert exported.control_freq == pytest.approx(30.0)
+    bare = trained_motion(None, {})  # a model saved by hand
+    assert (bare.motion_type, bare.control_freq, bare.character, bare.env_kwargs) == (None, 30.0, "cmu_humanoid", {})
