@@ -19,7 +19,6 @@ import argparse
 import json
 import shlex
 import sys
-import time
 from typing import Any
 
 #: Name -> (recipe, changes to its off-policy settings).
@@ -47,6 +46,7 @@ def train_speed(name: str, config: str, motion: str, steps: int, learning_starts
     """
     from sb3_tempo import TempoCallback
     from sb3_tempo.recipe_env import make_recipe_vec_env
+    from sb3_tempo.training.speed import learning_speed
 
     recipe = algorithm_recipe(name)
     changes: dict[str, Any] = {"learning_starts": learning_starts, "buffer_size": max(10 * (learning_starts + steps), 10_000)}
@@ -61,16 +61,9 @@ def train_speed(name: str, config: str, motion: str, steps: int, learning_starts
     venv = make_recipe_vec_env(recipe, motion, tempo_config, seed=seed)
     model = recipe.algorithm.algorithm_class()("MlpPolicy", venv, seed=seed, device="cpu", **recipe.model_kwargs())
     callbacks = [] if tempo_config is None else [TempoCallback(venv, seed=seed)]
-    warm_up = learning_starts + max(steps // 10, 16)
-    model.learn(warm_up, callback=callbacks)
-    started = time.perf_counter()
-    model.learn(steps, callback=callbacks, reset_num_timesteps=False)
-    wall = time.perf_counter() - started
-    timed = model.num_timesteps - warm_up
-    for callback in callbacks:
-        callback.trainer.finish()
+    speed = learning_speed(model, steps, warm_up=learning_starts + max(steps // 10, 16), callbacks=callbacks)
     venv.close()
-    return timed / wall
+    return speed
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -26,7 +26,6 @@ import json
 import os
 import shlex
 import sys
-import time
 from typing import Any
 
 PATHS = ("today", "dummy", "batched", "recipe")
@@ -55,6 +54,7 @@ def train_speed(recipe_name: str, path: str, config: str, motion: str, steps: in
     """
     from sb3_tempo import TempoCallback, TempoPPO
     from sb3_tempo.recipe_env import make_recipe_vec_env
+    from sb3_tempo.training.speed import learning_speed
 
     recipe = path_recipe(recipe_name, path)
     tempo_config = None
@@ -69,16 +69,9 @@ def train_speed(recipe_name: str, path: str, config: str, motion: str, steps: in
     kwargs["batch_size"] = min(kwargs["batch_size"], kwargs["n_steps"] * n_envs)
     model = TempoPPO("MlpPolicy", venv, seed=seed, device="cpu", **kwargs)
     callbacks = [] if tempo_config is None else [TempoCallback(venv, seed=seed)]
-    rollout = kwargs["n_steps"] * n_envs
-    model.learn(rollout, callback=callbacks)  # warm-up: allocations, the discriminator's first updates
-    started = time.perf_counter()
-    model.learn(steps, callback=callbacks, reset_num_timesteps=False)
-    wall = time.perf_counter() - started
-    timed = model.num_timesteps - rollout
-    for callback in callbacks:
-        callback.trainer.finish()
+    speed = learning_speed(model, steps, warm_up=kwargs["n_steps"] * n_envs, callbacks=callbacks)  # one rollout's warm-up
     venv.close()
-    return timed / wall
+    return speed
 
 
 def ratios(best: dict[str, float], recipe: str) -> dict[str, float]:

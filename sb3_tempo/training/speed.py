@@ -1,0 +1,36 @@
+"""How fast a model learns: the timing the speed benchmarks share (``benchmarks/*_speed.py``).
+
+:func:`learning_speed` runs a warm-up ``learn`` (allocations, the discriminator's first
+updates, an off-policy model's collection before learning starts), then times a second one
+that goes on from it, and lets the callbacks' background discriminator updates finish
+before returning, so that nothing is left running into the next measurement.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any, Sequence
+
+
+def learning_speed(model: Any, steps: int, warm_up: int, callbacks: Sequence[Any] = ()) -> float:
+    """Env steps per second of ``model.learn(steps)`` after ``model.learn(warm_up)``.
+
+    :param model: an SB3 algorithm with its env attached.
+    :param steps: env steps to time.
+    :param warm_up: env steps learned first, untimed.
+    :param callbacks: the callbacks of both ``learn`` calls (a TempoCallback's trainer is finished after them).
+    """
+    callbacks = list(callbacks)
+    model.learn(warm_up, callback=callbacks)
+    done = model.num_timesteps
+    started = time.perf_counter()
+    model.learn(steps, callback=callbacks, reset_num_timesteps=False)
+    wall = time.perf_counter() - started
+    for callback in callbacks:
+        trainer = getattr(callback, "trainer", None)
+        if trainer is not None:
+            trainer.finish()
+    return (model.num_timesteps - done) / wall
+
+
+__all__ = ["learning_speed"]
