@@ -61,7 +61,8 @@ import numpy as np
 if not os.environ.get("DISPLAY"):
     os.environ.setdefault("MUJOCO_GL", "egl")
 
-from sb3_tempo.recipes import get_recipe  # noqa: E402  (after the MUJOCO_GL default)
+from sb3_tempo.eval_callback import EVAL_SEED_BASE  # noqa: E402  (after the MUJOCO_GL default; the evaluation seeds EVAL_SEED_BASE, + 1, ...)
+from sb3_tempo.recipes import get_recipe  # noqa: E402
 from sb3_tempo.runs import machine_info, read_manifest, save_run, strict_json, write_json  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results" / "efficacy"
@@ -71,8 +72,6 @@ RESULTS = Path(__file__).resolve().parent / "results" / "efficacy"
 #: a PPO recipe (the default, practical) its env and discriminator settings apply and of its PPO
 #: settings only observation normalisation.
 SAC_SETTINGS: dict[str, Any] = get_recipe("sac").algorithm.sb3_settings()
-#: The reset seeds of the evaluation episodes: EVAL_SEED_BASE, EVAL_SEED_BASE + 1, ...
-EVAL_SEED_BASE = 10_000
 
 
 def tracking_reward(info: dict[str, Any]) -> float:
@@ -143,7 +142,7 @@ def run_one(config_name: str, seed: int, args: argparse.Namespace, out: Path, li
 
     from sb3_tempo import TempoCallback, TempoPPO
     from sb3_tempo.envs import HumanoidEnv
-    from sb3_tempo.evaluation import evaluate_policy
+    from sb3_tempo.eval_callback import TempoEvalCallback
     from sb3_tempo.recipe_env import make_recipe_vec_env
     from sb3_tempo.training.checkpoint import TempoCheckpointCallback, latest_checkpoint, resume_training
 
@@ -236,11 +235,8 @@ def run_one(config_name: str, seed: int, args: argparse.Namespace, out: Path, li
     started = time.perf_counter() - earlier_wall
     session_started = time.perf_counter()  # --max-wall caps this session's share
 
-    def evaluate(step: int) -> None:
-        normalizer = venv if isinstance(venv, VecNormalize) else None
-        disc = None if tempo is None else tempo.discriminator
-        metrics = evaluate_policy(model, eval_env, seeds, True, normalizer, disc, config)["summary"]
-        metrics["step"] = int(step)
+    def record(metrics: dict[str, Any]) -> None:  # each evaluation's row, with the benchmark's own figures
+        step = metrics["step"]
         metrics["wall_s"] = time.perf_counter() - started
         rows = [] if tempo is None else [r for r in tempo.history if r["step"] <= step]
         recent = [r["tempo/reward_mean"] for r in rows[-max(1, args.eval_every // 100) :]]
@@ -255,21 +251,16 @@ def run_one(config_name: str, seed: int, args: argparse.Namespace, out: Path, li
         print(f"{name} step {step}: {metrics['episode_seconds_mean']:.2f} s (max {metrics['episode_seconds_max']:.2f}), "
               f"pose error 1 s {metrics['pose_error_1s']:.3f}", flush=True)
 
-    class Evaluator(BaseCallback):
-        def __init__(self) -> None:
-            super().__init__()
-            done = 0 if resumed is None else resumed.steps
-            self.next_eval = (done // args.eval_every + 1) * args.eval_every
+    evaluator = TempoEvalCallback(eval_env, args.eval_every, episodes=args.eval_episodes, seed=EVAL_SEED_BASE, tempo_callback=tempo, on_evaluation=record)
 
+    class WallCap(BaseCallback):
         def _on_step(self) -> bool:
-            if self.num_timesteps >= self.next_eval:
-                self.next_eval += args.eval_every
-                evaluate(self.num_timesteps)
             return time.perf_counter() - session_started < args.max_wall
 
     if resumed is None:
-        evaluate(0)
-    callbacks = [Evaluator()] if tempo is None else [tempo, Evaluator()]
+        evaluator.init_callback(model)
+        evaluator.evaluate()  # the untrained policy
+    callbacks = [evaluator, WallCap()] if tempo is None else [tempo, evaluator, WallCap()]
     if checkpoints is not None:
         if tempo is None:
             raise ValueError("--checkpoint-dir: the tracking yardstick has no discriminator state to checkpoint")
@@ -283,7 +274,7 @@ def run_one(config_name: str, seed: int, args: argparse.Namespace, out: Path, li
         callbacks[1].save_checkpoint()  # where the next session goes on (the wall cap stops learn() between saves)
     result.setdefault("sessions", []).append({"from_step": steps_before, "to_step": int(model.num_timesteps), "wall_s": train_wall})
     if not result["curve"] or result["curve"][-1]["step"] != model.num_timesteps:
-        evaluate(model.num_timesteps)
+        evaluator.evaluate()
     result["steps"] = int(model.num_timesteps)
     # the callback's path: DeviceRolloutRecorder (batches on the env's device) or RolloutRecorder (info dicts)
     result["rollout_recorder"] = None if tempo is None else type(tempo.recorder).__name__

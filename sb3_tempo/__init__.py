@@ -50,6 +50,7 @@ _LAZY: dict[str, str] = {
     "RECIPES": "sb3_tempo.recipes",
     "get_recipe": "sb3_tempo.recipes",
     "evaluate_policy": "sb3_tempo.evaluation",
+    "TempoEvalCallback": "sb3_tempo.eval_callback",
     "save_run": "sb3_tempo.runs",
     "load_run": "sb3_tempo.runs",
 }

@@ -143,6 +143,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--resume", action="store_true",
         help="off-policy: go on from the checkpoint in RUN/checkpoints/ (the job it names; --steps is the new total)",
     )  # fmt: skip
+    train.add_argument(
+        "--eval-every", type=int, default=0,
+        help="evaluate the policy every this many steps on fixed seeds (deterministic) and keep the best one in RUN/best/, "
+        "all evaluations in RUN/evaluations.json (0: none)",
+    )  # fmt: skip
+    train.add_argument("--eval-episodes", type=int, default=10, help="episodes per --eval-every evaluation")
     train.add_argument("-o", "--out", default=None, help="run folder (default: runs/CONFIG-MOTION-seedSEED)")
     train.add_argument("--force", action="store_true", help="overwrite a finished run (and its checkpoints) in the output folder")
     train.set_defaults(handler=_train)
@@ -290,6 +296,10 @@ def _train(args: argparse.Namespace) -> int:
         raise ValueError(f"--progress-every: expected a number of steps >= 0, got {args.progress_every}")
     if args.checkpoint_every < 1:
         raise ValueError(f"--checkpoint-every: expected a positive number of steps, got {args.checkpoint_every}")
+    if args.eval_every < 0:
+        raise ValueError(f"--eval-every: expected a number of steps >= 0, got {args.eval_every}")
+    if args.eval_episodes < 1:
+        raise ValueError(f"--eval-episodes: expected a positive number of episodes, got {args.eval_episodes}")
     from sb3_tempo.experiment import FINAL_WINDOW_STEPS, TrainingJob, run_training_job
 
     if args.resume:
@@ -336,6 +346,7 @@ def _train(args: argparse.Namespace) -> int:
     result = run_training_job(
         job, save_dir=out, tensorboard_log=args.logdir, device=device, progress_every=args.progress_every or None,
         checkpoint_dir=checkpoints, checkpoint_every=args.checkpoint_every, resume=args.resume,
+        eval_every=args.eval_every or None, eval_episodes=args.eval_episodes,
     )  # fmt: skip
     if result["status"] != "ok":
         if args.resume and result["error"] and result["error"].split(":")[0] in ("ValueError", "FileNotFoundError"):
@@ -361,6 +372,9 @@ def _train(args: argparse.Namespace) -> int:
         stats = result["rescore"]
         print(f"rescored {int(stats['transitions']):,} transitions in {int(stats['calls'])} calls, {100 * stats['share_of_training_time']:.1f} % of the training time")
     kept = f"; {CHECKPOINT_FOLDER}/ holds the checkpoint to go on from (--resume)" if checkpoints is not None else ""
+    best = result.get("best_evaluation")
+    if best is not None:
+        kept += f"; best/ holds the best evaluated policy ({best['episode_seconds_mean']:.2f} s mean episode at {best['step']:,} steps, evaluations.json all of them)"
     print(f"wrote {out}/: model.zip, tempo.pt, run.json, metrics.json{kept}; next: sb3-tempo evaluate --model {out}")
     return 0
 
@@ -435,6 +449,11 @@ def _check_output_folder(out: Any, force: bool) -> None:
         if not force:
             raise ValueError(f"-o: {checkpoints} holds the checkpoints of a run; pass --resume to go on with it, --force to start over, or choose another -o")
         shutil.rmtree(checkpoints)
+    if force:  # an earlier run's best policy and evaluations are not this run's
+        from sb3_tempo.experiment import BEST_FOLDER, EVALUATIONS_FILE
+
+        shutil.rmtree(out / BEST_FOLDER, ignore_errors=True)
+        (out / EVALUATIONS_FILE).unlink(missing_ok=True)
 
 
 def _resolve_device(device: str) -> str:

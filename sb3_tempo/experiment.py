@@ -477,6 +477,8 @@ def run_training_job(
     checkpoint_dir: str | os.PathLike | None = None,
     checkpoint_every: int | None = None,
     resume: bool = False,
+    eval_every: int | None = None,
+    eval_episodes: int = 10,
 ) -> dict[str, Any]:
     """Train one job and return its result as plain Python values; never raises for a failed run.
 
@@ -494,6 +496,11 @@ def run_training_job(
     :param resume: go on from the newest checkpoint in ``checkpoint_dir`` up to ``job.total_timesteps``
         (:func:`~sb3_tempo.training.resume_training`); a damaged or missing file fails the run
         with a one-line ``error`` and leaves the checkpoint as it was.
+    :param eval_every: evaluate the policy every this many steps
+        (:class:`~sb3_tempo.eval_callback.TempoEvalCallback`, ``eval_episodes`` deterministic episodes)
+        and, with ``save_dir``, keep the best one in ``save_dir/best/`` and all evaluations in
+        ``save_dir/evaluations.json`` (``None``: no evaluations).
+    :param eval_episodes: episodes per evaluation.
     :return: ``{"job", "status": "ok"|"error", "rows", "final", "wall_time_s", "steps",
         "steps_per_s", "error", "traceback", "host", "pid", "resumed_from"}``; ``rows`` holds one
         dict per ``log_interval`` steps with :data:`METRIC_COLUMNS` (this session's, when resumed);
@@ -538,6 +545,11 @@ def run_training_job(
                 save_replay_buffer=True, keep_last=1,
             )  # fmt: skip
             callbacks.append(checkpointer)
+        metadata = run_metadata(job)
+        evaluator = None
+        if eval_every is not None:
+            evaluator = build_evaluator(job, callback, eval_every, eval_episodes, save_dir, metadata)
+            callbacks.append(evaluator)
         if progress_every is not None:
             callbacks.append(ProgressPrinter(callback, progress_every, job.total_timesteps, write))
         steps_before = int(model.num_timesteps)
@@ -548,16 +560,14 @@ def run_training_job(
             checkpointer.save_checkpoint()  # where a next session goes on
         if job.rescore is not None:
             result["rescore"] = {**callback.rescore_stats, "share_of_training_time": callback.rescore_stats["seconds"] / max(learn_wall, 1e-9)}
+        if evaluator is not None:
+            if not evaluator.evaluations or evaluator.evaluations[-1]["step"] != model.num_timesteps:
+                evaluator.evaluate()  # the final policy too
+            evaluator.eval_env.close()
+            result["best_evaluation"] = evaluator.best
         if save_dir is not None:
-            from sb3_tempo.recipes import get_recipe
             from sb3_tempo.runs import save_run
 
-            metadata: dict[str, Any] = {"job": job.to_dict(), "seed": job.seed}
-            if job.recipe is not None:
-                metadata["recipe"] = get_recipe(job.recipe).to_dict()
-                metadata["env_kwargs"] = dict(get_recipe(job.recipe).env_kwargs)
-            if job.character is not None:  # evaluate and render rebuild the env on this character
-                metadata["env_kwargs"] = {**metadata.get("env_kwargs", {}), "character": job.character}
             save_run(save_dir, model, callback, metadata=metadata)
         model.get_env().close()
         result["steps"] = int(model.num_timesteps)
@@ -575,6 +585,43 @@ def run_training_job(
     if result["status"] == "ok" and wall > 0:
         result["steps_per_s"] = result["session_steps"] / wall
     return result
+
+
+def run_metadata(job: TrainingJob) -> dict[str, Any]:
+    """The ``run.json`` entries of a job's run folder: the job, its seed, its recipe and the env
+    options that evaluate and render rebuild the env with (the character included)."""
+    from sb3_tempo.recipes import get_recipe
+
+    metadata: dict[str, Any] = {"job": job.to_dict(), "seed": job.seed}
+    if job.recipe is not None:
+        metadata["recipe"] = get_recipe(job.recipe).to_dict()
+        metadata["env_kwargs"] = dict(get_recipe(job.recipe).env_kwargs)
+    if job.character is not None:
+        metadata["env_kwargs"] = {**metadata.get("env_kwargs", {}), "character": job.character}
+    return metadata
+
+
+#: The folder of a run's best evaluated policy, and the file of its evaluations (``run_training_job(eval_every=...)``).
+BEST_FOLDER = "best"
+EVALUATIONS_FILE = "evaluations.json"
+
+
+def build_evaluator(
+    job: TrainingJob, callback: TempoCallback, eval_every: int, episodes: int, save_dir: str | os.PathLike | None, metadata: dict[str, Any]
+) -> Any:
+    """The job's :class:`~sb3_tempo.eval_callback.TempoEvalCallback`: an env like its training
+    envs, the best policy in ``save_dir/best/`` and the evaluations in ``save_dir/evaluations.json``."""
+    from sb3_tempo.envs import HumanoidEnv
+    from sb3_tempo.eval_callback import TempoEvalCallback
+
+    env_kwargs = dict(metadata.get("env_kwargs") or {})
+    eval_env = HumanoidEnv(job.motion, **env_kwargs)
+    folder = Path(save_dir) if save_dir is not None else None
+    return TempoEvalCallback(
+        eval_env, eval_every, episodes=episodes, tempo_callback=callback, metadata=metadata,
+        best_dir=folder / BEST_FOLDER if folder is not None else None,
+        log_path=folder / EVALUATIONS_FILE if folder is not None else None,
+    )  # fmt: skip
 
 
 #: File name prefix of the checkpoints :func:`run_training_job` keeps (``train_<steps>_steps.zip``...).

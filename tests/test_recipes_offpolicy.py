@@ -198,3 +198,22 @@ def test_crossq_recipe_trains_without_sacs_target_critic_rate(tmp_path):
     # sb3-contrib's algorithms load where the run folder goes: evaluate, render, export
     assert main(["evaluate", "--model", str(tmp_path / "crossq"), "--episodes", "1", "-o", str(tmp_path / "eval.json")]) == 0
     assert json.loads((tmp_path / "eval.json").read_text())["summary"]["episodes"] == 1
+
+
+def test_cli_keeps_the_best_evaluated_policy_and_goes_on_with_its_evaluations(tmp_path, capsys):
+    torch.set_num_threads(1)
+    out = tmp_path / "run"
+    assert tiny_train(out, 200, "--eval-every", "100", "--eval-episodes", "2", "--checkpoint-every", "200") == 0
+    assert "best/ holds the best evaluated policy" in capsys.readouterr().out
+    log = json.loads((out / "evaluations.json").read_text())
+    assert [row["step"] for row in log["evaluations"]] == [100, 200] and log["seeds"] == [10_000, 10_001]
+    best = max(log["evaluations"], key=lambda row: row["episode_seconds_mean"])
+    assert log["best"]["step"] == best["step"] == json.loads((out / "best" / "run.json").read_text())["evaluation"]["step"]
+    assert main(["evaluate", "--model", str(out / "best"), "--episodes", "1"]) == 0  # the best folder is a run folder
+    assert tiny_train(out, 250, "--resume", "--eval-every", "100", "--eval-episodes", "2") == 0
+    log = json.loads((out / "evaluations.json").read_text())
+    assert [row["step"] for row in log["evaluations"]] == [100, 200, 250]  # the earlier session's and the final one
+    assert tiny_train(out, 60, "--force") == 0  # starting over drops the earlier run's best policy and evaluations
+    assert not (out / "best").exists() and not (out / "evaluations.json").exists()
+    assert main(["train", "--eval-every", "-1", "-o", str(tmp_path / "x")]) == 2
+    assert "--eval-every: expected a number of steps >= 0" in capsys.readouterr().err
