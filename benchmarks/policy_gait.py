@@ -1,0 +1,142 @@
+"""A saved policy's gait by joint group: does its stepping repeat, and at what period against the clip's?
+
+``sb3-tempo evaluate`` and ``export`` measure the gait period on the whole joint vector (arms,
+spine and head included), as :func:`sb3_tempo.motion.periodicity.estimate_cycle` does for a
+clip. A policy that walks with irregular arms scores no cycle there even when its legs step
+in a rhythm, so this benchmark asks the same question of joint groups:
+
+* ``all``: every hinge (what ``evaluate`` reports);
+* ``legs``: the hinges whose names match ``--legs`` (CMU humanoid: femur, tibia, foot, toes);
+* ``sagittal_legs``: of those, the ones matching ``--sagittal`` (hip and knee flexion, ``rx``).
+
+For each episode that lasts two clip cycles it gives each group's period and autocorrelation
+score (a period counts from :data:`sb3_tempo.evaluation.MIN_GAIT_SCORE`), and per episode the
+root's path speed and net displacement against the clip's root speed. The clip itself, played
+for three cycles, is the check: its groups score ~1 at its own period.
+
+    python benchmarks/policy_gait.py benchmarks/results/efficacy/v11-crossq-run4-seed0/policy --seed 900000 --episodes 30 --json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import sys
+from typing import Any, Sequence
+
+import numpy as np
+
+#: Joint-name patterns of the groups (CMU humanoid names; --legs / --sagittal change them).
+LEGS = r"femur|tibia|foot|toes"
+SAGITTAL = r"(femur|tibia)rx$"
+
+
+def groups_of(names: Sequence[str], legs: str = LEGS, sagittal: str = SAGITTAL) -> dict[str, list[int]]:
+    """Hinge indices of each group (``all``, ``legs``, ``sagittal_legs``) by name pattern."""
+    leg = [i for i, name in enumerate(names) if re.search(legs, name)]
+    return {"all": list(range(len(names))), "legs": leg, "sagittal_legs": [i for i in leg if re.search(sagittal, names[i])]}
+
+
+def cycle_by_group(hinges: np.ndarray, groups: dict[str, list[int]], control_freq: float, max_period: float) -> dict[str, dict[str, float | None]]:
+    """Each group's ``{"period", "score"}`` (``None`` where it cannot be measured: too short, no motion, empty group)."""
+    from sb3_tempo.evaluation import gait_cycle
+
+    out: dict[str, dict[str, float | None]] = {}
+    for name, index in groups.items():
+        period, score = gait_cycle(hinges[:, index], control_freq, max_period) if index else (None, None)
+        out[name] = {"period": period, "score": score}
+    return out
+
+
+def summarize_groups(episodes: list[dict[str, Any]], groups: Sequence[str], clip_period: float, min_score: float) -> dict[str, Any]:
+    """Per group: mean score over the searched episodes, and the periods of those that reach ``min_score``."""
+    summary: dict[str, Any] = {}
+    for name in groups:
+        cycles = [e["cycles"][name] for e in episodes if e.get("cycles") and e["cycles"][name]["score"] is not None]
+        periods = [c["period"] for c in cycles if c["score"] >= min_score]
+        mean_period = float(np.mean(periods)) if periods else None
+        summary[name] = {
+            "searched": len(cycles),
+            "score_mean": float(np.mean([c["score"] for c in cycles])) if cycles else None,
+            "with_period": len(periods),
+            "period_mean_s": mean_period,
+            "error_percent": 100.0 * (mean_period - clip_period) / clip_period if mean_period is not None else None,
+        }
+    return summary
+
+
+def play(folder: str, seed: int, episodes: int, legs: str, sagittal: str) -> dict[str, Any]:
+    """Play ``episodes`` deterministic episodes of the policy in ``folder`` and measure them."""
+    from sb3_tempo.envs import HumanoidEnv
+    from sb3_tempo.evaluation import MIN_GAIT_SCORE
+    from sb3_tempo.runs import load_run
+
+    run = load_run(folder)
+    env = HumanoidEnv(run.motion_type or "walk", **{**run.env_kwargs, "character": run.character, "control_freq": run.control_freq})
+    base = env.unwrapped
+    dt, clip, root = float(base.control_dt), base.motion_clip, base.character.root_qpos
+    groups = groups_of(base.character.hinge_names, legs, sagittal)
+    cycle = float(clip.duration)
+    times = np.arange(0.0, 3.0 * cycle, dt)
+    clip_qpos = np.asarray([np.asarray(clip.qpos_at(t)) for t in times])
+    clip_speed = float(np.linalg.norm(np.diff(clip_qpos[:, :2], axis=0), axis=1).sum() / (times[-1] - times[0]))
+    rows = []
+    try:
+        for episode_seed in range(seed, seed + episodes):
+            obs, info = env.reset(seed=episode_seed)
+            positions, hinges, done, terminated = [np.asarray(info["qpos"])[:2]], [], False, False
+            while not done:
+                policy_obs = run.normalizer.normalize_obs(obs) if run.normalizer is not None else obs
+                action, _ = run.model.predict(policy_obs, deterministic=True)
+                obs, _, terminated, truncated, info = env.step(action)
+                done = terminated or truncated
+                positions.append(np.asarray(info["qpos"])[:2])
+                hinges.append(np.asarray(info["qpos"])[root:])
+            seconds = len(hinges) * dt
+            path = float(np.linalg.norm(np.diff(np.asarray(positions), axis=0), axis=1).sum())
+            row = {"seed": episode_seed, "seconds": seconds, "fell": bool(terminated), "path_speed": path / seconds,
+                   "net_displacement_m": float(np.linalg.norm(positions[-1] - positions[0])), "cycles": None}  # fmt: skip
+            if seconds >= 2.0 * cycle:
+                row["cycles"] = cycle_by_group(np.asarray(hinges), groups, 1.0 / dt, 2.0 * cycle)
+            rows.append(row)
+    finally:
+        env.close()
+    return {
+        "model": str(folder),
+        "motion": run.motion_type,
+        "seeds": [seed, seed + episodes - 1],
+        "groups": {name: [base.character.hinge_names[i] for i in index] for name, index in groups.items() if name != "all"},
+        "clip": {"period_s": cycle, "root_speed": clip_speed, "cycles": cycle_by_group(clip_qpos[:, root:], groups, 1.0 / dt, 2.0 * cycle)},
+        "episode_seconds_mean": float(np.mean([r["seconds"] for r in rows])),
+        "path_speed_mean": float(np.mean([r["path_speed"] for r in rows])),
+        "net_displacement_mean_m": float(np.mean([r["net_displacement_m"] for r in rows])),
+        "min_score": MIN_GAIT_SCORE,
+        "by_group": summarize_groups(rows, list(groups), cycle, MIN_GAIT_SCORE),
+        "episodes": rows,
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("folder", help="a policy or run folder (sb3-tempo export / save_run)")
+    parser.add_argument("--seed", type=int, default=900_000, help="first episode seed (default: %(default)s, export's)")
+    parser.add_argument("--episodes", type=int, default=30, help="(default: %(default)s)")
+    parser.add_argument("--legs", default=LEGS, help="regular expression of the leg hinges' names (default: %(default)s)")
+    parser.add_argument("--sagittal", default=SAGITTAL, help="regular expression of the sagittal leg hinges (default: %(default)s)")
+    parser.add_argument("--json", action="store_true", help="print the whole report as JSON (default: the summary)")
+    args = parser.parse_args(argv)
+    if args.episodes < 1:
+        parser.error(f"--episodes: expected a positive number, got {args.episodes}")
+    try:
+        report = play(args.folder, args.seed, args.episodes, args.legs, args.sagittal)
+    except (FileNotFoundError, ValueError) as exc:
+        print(f"policy_gait.py: error: {exc}", file=sys.stderr)
+        return 2
+    shown = report if args.json else {key: value for key, value in report.items() if key != "episodes"}
+    print(json.dumps(shown, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

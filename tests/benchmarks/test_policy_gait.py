@@ -1,0 +1,55 @@
+"""benchmarks/policy_gait.py: the gait period by joint group, the clip itself as the check."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+from helpers import load_benchmark, ppo, vec_env
+
+from sb3_tempo.humanoid import HINGE_NAMES
+from sb3_tempo.runs import save_run
+from sb3_tempo.training import TempoCallback
+
+
+def test_groups_are_found_by_name():
+    gait = load_benchmark("policy_gait")
+    groups = gait.groups_of(HINGE_NAMES)
+    assert len(groups["all"]) == 56 and len(groups["legs"]) == 14
+    assert [HINGE_NAMES[i] for i in groups["sagittal_legs"]] == ["lfemurrx", "ltibiarx", "rfemurrx", "rtibiarx"]
+
+
+def test_stepping_legs_show_their_period_where_irregular_arms_hide_it():
+    gait = load_benchmark("policy_gait")
+    rng = np.random.default_rng(0)
+    freq, period, seconds = 30.0, 0.8, 4.0
+    t = np.arange(0, seconds, 1 / freq)[:, None]
+    legs = np.sin(2 * np.pi * t / period + np.linspace(0, np.pi, 4))  # four leg hinges in a rhythm
+    arms = np.cumsum(rng.normal(0, 0.6, (len(t), 12)), axis=0)  # large, wandering arm angles
+    cycles = gait.cycle_by_group(np.hstack([legs, arms]), {"all": list(range(16)), "legs": [0, 1, 2, 3], "sagittal_legs": []}, freq, 2.5)
+    assert cycles["legs"]["period"] == pytest.approx(period, rel=0.03) and cycles["legs"]["score"] > 0.9
+    assert cycles["all"]["score"] is None or cycles["all"]["score"] < 0.5
+    assert cycles["sagittal_legs"] == {"period": None, "score": None}
+    summary = gait.summarize_groups([{"cycles": cycles}, {"cycles": None}], ["legs", "all"], clip_period=1.0, min_score=0.25)
+    assert summary["legs"]["with_period"] == 1 and summary["legs"]["error_percent"] == pytest.approx(-20.0, abs=3)
+
+
+def test_a_saved_run_reports_each_group_and_the_clip_at_its_own_period(tmp_path, capsys):
+    gait = load_benchmark("policy_gait")
+    torch.set_num_threads(1)
+    env_kwargs = {"action_center": "clip_mean"}
+    env = vec_env("run1", n_envs=1, env_kwargs=env_kwargs, motion="walk")
+    model = ppo(env, n_steps=32)
+    callback = TempoCallback(env, discriminator_updates=1, seed=0)
+    model.learn(32, callback=callback)
+    folder = save_run(tmp_path / "run", model, callback, metadata={"env_kwargs": env_kwargs})
+    assert gait.main([str(folder), "--episodes", "2", "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["motion"] == "walk" and len(report["episodes"]) == 2 and report["seeds"] == [900_000, 900_001]
+    for name in ("all", "legs", "sagittal_legs"):  # the clip, played for three cycles, repeats at its period
+        assert report["clip"]["cycles"][name]["period"] == pytest.approx(report["clip"]["period_s"], rel=0.02)
+        assert report["clip"]["cycles"][name]["score"] > 0.9
+    assert report["clip"]["root_speed"] > 0.5 and all(e["cycles"] is None for e in report["episodes"])  # falls at once
+    assert gait.main([str(tmp_path / "missing")]) == 2
