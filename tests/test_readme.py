@@ -54,6 +54,7 @@ def shrink_python(code: str) -> str:
     code = re.sub(r"\.learn\(\d[\d_]*", ".learn(64", code)
     code = re.sub(r"n_steps=\d+", "n_steps=32", code)
     code = re.sub(r"save_freq=\d+", "save_freq=32", code)
+    code = re.sub(r"eval_every=[\d_]+", "eval_every=32", code)
     # (not where the call passes a recipe's **kwargs, which hold n_steps)
     code = re.sub(r'TempoPPO\("MlpPolicy", (\w+)(?![^)]*(?:n_steps|\*\*))', r'TempoPPO("MlpPolicy", \1, n_steps=64', code)
     code = code.replace("n_envs=4", "n_envs=2").replace("seeds=range(5)", "seeds=range(2)")
