@@ -63,26 +63,22 @@ def play(run: Any, env: Any, episodes: int, deterministic: bool) -> dict[str, An
     :param episodes: episodes (seeds ``EVAL_SEED ...``).
     :param deterministic: the policy's mean action, else sampled actions.
     """
+    from sb3_tempo.evaluation import evaluate_policy
+
+    base = env.unwrapped
+    last = max(1, int(round(LAST_SECONDS * base.control_freq)))
+    seeds = range(EVAL_SEED, EVAL_SEED + episodes)
+    played = evaluate_policy(run.model, env, seeds, deterministic, observation_normalizer=run.normalizer, keep_trajectories=True)
     lengths, causes, leans, peak, before = [], Counter(), Counter(), [], []
-    last = max(1, int(round(LAST_SECONDS * env.control_freq)))
-    for episode in range(episodes):
-        obs, _ = env.reset(seed=EVAL_SEED + episode)
-        speeds = []
-        while True:
-            policy_obs = run.normalizer.normalize_obs(obs) if run.normalizer is not None else obs
-            action, _ = run.model.predict(policy_obs, deterministic=deterministic)
-            obs, _, terminated, truncated, _ = env.step(action)
-            speeds.append(float(obs[4]))
-            if terminated or truncated:
-                break
-        lengths.append(len(speeds) * env.control_dt)
-        peak.append(max(speeds))
-        if terminated:
-            causes[env.fall_cause()] += 1
-            leans[lean_direction(obs[1:4])] += 1
+    for episode in played["episodes"]:
+        observations = episode["trajectory"]["observations"]
+        speeds = observations[1:, 4].astype(np.float64)  # the root's forward speed after each step
+        lengths.append(episode["seconds"])
+        peak.append(float(speeds.max()))
+        causes[episode["ended_by"]] += 1
+        if episode["fell"]:
+            leans[lean_direction(observations[-1, 1:4])] += 1
             before.append(float(np.mean(speeds[-last:])))
-        else:
-            causes["time limit"] += 1
     return {
         "episodes": episodes,
         "episode_seconds_mean": float(np.mean(lengths)),
@@ -107,20 +103,21 @@ def diagnose(folder: str, episodes: int) -> dict[str, Any]:
     :param folder: a saved run folder or its ``model.zip``.
     :param episodes: episodes per mode.
     """
-    from sb3_tempo.envs import CMUHumanoidEnv
     from sb3_tempo.runs import load_run
 
     run = load_run(folder)
-    env_kwargs = {key: value for key, value in run.env_kwargs.items() if key != "motion"}
-    env = CMUHumanoidEnv(run.motion_type or "walk", **env_kwargs)
-    return {
-        "run": str(folder),
-        "motion": env.motion_type,
-        "env_kwargs": env_kwargs,
-        "clip_forward_speed": clip_forward_speed(env),
-        "deterministic": play(run, env, episodes, True),
-        "stochastic": play(run, env, episodes, False),
-    }
+    env = run.make_env(run.motion_type or "walk")
+    try:
+        return {
+            "run": str(folder),
+            "motion": env.unwrapped.motion_type,
+            "env_kwargs": run.env_kwargs,
+            "clip_forward_speed": clip_forward_speed(env.unwrapped),
+            "deterministic": play(run, env, episodes, True),
+            "stochastic": play(run, env, episodes, False),
+        }
+    finally:
+        env.close()
 
 
 def scale_servos(

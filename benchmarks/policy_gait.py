@@ -68,12 +68,11 @@ def summarize_groups(episodes: list[dict[str, Any]], groups: Sequence[str], clip
 
 def play(folder: str, seed: int, episodes: int, legs: str, sagittal: str) -> dict[str, Any]:
     """Play ``episodes`` deterministic episodes of the policy in ``folder`` and measure them."""
-    from sb3_tempo.envs import HumanoidEnv
-    from sb3_tempo.evaluation import MIN_GAIT_SCORE
+    from sb3_tempo.evaluation import MIN_GAIT_SCORE, evaluate_policy
     from sb3_tempo.runs import load_run
 
     run = load_run(folder)
-    env = HumanoidEnv(run.motion_type or "walk", **{**run.env_kwargs, "character": run.character, "control_freq": run.control_freq})
+    env = run.make_env(run.motion_type or "walk")
     base = env.unwrapped
     dt, clip, root = float(base.control_dt), base.motion_clip, base.character.root_qpos
     groups = groups_of(base.character.hinge_names, legs, sagittal)
@@ -81,27 +80,20 @@ def play(folder: str, seed: int, episodes: int, legs: str, sagittal: str) -> dic
     times = np.arange(0.0, 3.0 * cycle, dt)
     clip_qpos = np.asarray([np.asarray(clip.qpos_at(t)) for t in times])
     clip_speed = float(np.linalg.norm(np.diff(clip_qpos[:, :2], axis=0), axis=1).sum() / (times[-1] - times[0]))
-    rows = []
     try:
-        for episode_seed in range(seed, seed + episodes):
-            obs, info = env.reset(seed=episode_seed)
-            positions, hinges, done, terminated = [np.asarray(info["qpos"])[:2]], [], False, False
-            while not done:
-                policy_obs = run.normalizer.normalize_obs(obs) if run.normalizer is not None else obs
-                action, _ = run.model.predict(policy_obs, deterministic=True)
-                obs, _, terminated, truncated, info = env.step(action)
-                done = terminated or truncated
-                positions.append(np.asarray(info["qpos"])[:2])
-                hinges.append(np.asarray(info["qpos"])[root:])
-            seconds = len(hinges) * dt
-            path = float(np.linalg.norm(np.diff(np.asarray(positions), axis=0), axis=1).sum())
-            row = {"seed": episode_seed, "seconds": seconds, "fell": bool(terminated), "path_speed": path / seconds,
-                   "net_displacement_m": float(np.linalg.norm(positions[-1] - positions[0])), "cycles": None}  # fmt: skip
-            if seconds >= 2.0 * cycle:
-                row["cycles"] = cycle_by_group(np.asarray(hinges), groups, 1.0 / dt, 2.0 * cycle)
-            rows.append(row)
+        played = evaluate_policy(run.model, env, range(seed, seed + episodes), observation_normalizer=run.normalizer, keep_trajectories=True)
     finally:
         env.close()
+    rows = []
+    for episode in played["episodes"]:
+        qpos = episode["trajectory"]["qpos"]
+        positions, hinges, seconds = qpos[:, :2], qpos[1:, root:], episode["seconds"]
+        path = float(np.linalg.norm(np.diff(positions, axis=0), axis=1).sum())
+        row = {"seed": episode["seed"], "seconds": seconds, "fell": episode["fell"], "path_speed": path / seconds,
+               "net_displacement_m": float(np.linalg.norm(positions[-1] - positions[0])), "cycles": None}  # fmt: skip
+        if seconds >= 2.0 * cycle:
+            row["cycles"] = cycle_by_group(hinges, groups, 1.0 / dt, 2.0 * cycle)
+        rows.append(row)
     return {
         "model": str(folder),
         "motion": run.motion_type,

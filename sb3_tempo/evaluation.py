@@ -67,8 +67,12 @@ def evaluate_policy(
     discriminator: Any = None,
     config: Any = None,
     max_seconds: float | None = None,
+    keep_trajectories: bool = False,
 ) -> dict[str, Any]:
     """Play one episode per seed and return ``{"episodes": [...], "summary": {...}}``.
+
+    Each episode says what ended it (``"ended_by"``): the env's fall cause (``"head"``,
+    ``"contact:<bodies>"``, ...), ``"time limit"`` or ``"max_seconds"``.
 
     :param model: anything with SB3's ``predict(obs, deterministic=...)``.
     :param env: a gymnasium env whose ``unwrapped`` is a :class:`~sb3_tempo.envs.CMUHumanoidEnv`
@@ -81,6 +85,8 @@ def evaluate_policy(
     :param config: the :class:`~sb3_tempo.configs.TempoConfig` whose reward transform gives the
         style reward (default ``"d"``).
     :param max_seconds: stop an episode after this long (default: the env's own time limit).
+    :param keep_trajectories: also keep each episode's ``"trajectory"``: ``{"qpos", "observations"}``
+        arrays with a row for the reset and one per step (not JSON: drop them before saving).
     """
     base = env.unwrapped
     dt = float(base.control_dt)
@@ -93,7 +99,7 @@ def evaluate_policy(
         window = discriminator.window_for_clip(clip_index) if discriminator is not None else 1
         reset_state = pack_states(info["qpos"], info["qvel"], base.character)
         states = [episode_start_states(base, reset_state, max(window, 1), base.character)]
-        hinges, pose_errors = [], []
+        hinges, pose_errors, qpos, observations = [], [], [np.asarray(info["qpos"])], [np.asarray(obs)]
         terminated = truncated = False
         steps = 0
         while not (terminated or truncated):
@@ -107,6 +113,9 @@ def evaluate_policy(
             states.append(state[None])
             hinges.append(np.asarray(info["qpos"])[base.character.root_qpos :])
             pose_errors.append(float(info.get("pose_error", math.nan)))
+            if keep_trajectories:
+                qpos.append(np.asarray(info["qpos"]))
+                observations.append(np.asarray(obs))
             if max_seconds is not None and steps * dt >= max_seconds:
                 break
         seconds = steps * dt
@@ -116,6 +125,7 @@ def evaluate_policy(
             "clip_index": clip_index,
             "seconds": seconds,
             "fell": bool(terminated),
+            "ended_by": _ended_by(base, terminated, truncated),
             "pose_error_1s": float(np.nanmean(pose_errors[:first])) if pose_errors else math.nan,
             "pose_error_episode": float(np.nanmean(pose_errors)) if pose_errors else math.nan,
             "style_reward": math.nan,
@@ -135,8 +145,17 @@ def evaluate_policy(
             episode["gait_searched"] = True
             episode["gait_score"] = score
             episode["gait_period"] = period if score is not None and score >= MIN_GAIT_SCORE else None
+        if keep_trajectories:
+            episode["trajectory"] = {"qpos": np.stack(qpos), "observations": np.stack(observations)}
         episodes.append(episode)
     return {"episodes": episodes, "summary": summarize(episodes, env)}
+
+
+def _ended_by(base: Any, terminated: bool, truncated: bool) -> str:
+    if terminated:
+        fall_cause = getattr(base, "fall_cause", None)
+        return (fall_cause() if fall_cause is not None else None) or "fall"
+    return "time limit" if truncated else "max_seconds"
 
 
 def _pad_front(sequence: np.ndarray, rows: int) -> np.ndarray:

@@ -78,6 +78,31 @@ class TrainedMotion:
     character: str
     env_kwargs: dict[str, Any]
 
+    def make_env(self, motion: str | None = None, policy: Any = None, where: str | os.PathLike = "the run", **options: Any) -> Any:
+        """The :class:`~sb3_tempo.envs.HumanoidEnv` the run trained on (its character, control rate
+        and saved options), for ``motion``.
+
+        :param motion: the clip (default: the one the run trained on).
+        :param policy: a model whose observation shape the env must give (checked), or ``None``.
+        :param where: what the errors name (the model file).
+        :param options: env options that replace the saved ones (``random_start``, ``render_mode``, ...).
+        """
+        from sb3_tempo.envs import HumanoidEnv
+
+        motion = motion or self.motion_type
+        if motion is None:
+            raise ValueError(f"--motion: no tempo.pt beside {where} to read the motion from; pass --motion walk|jog|run")
+        saved = {key: value for key, value in self.env_kwargs.items() if key != "motion"}
+        env = HumanoidEnv(motion, **{**saved, "character": self.character, "control_freq": self.control_freq, **options})
+        expected = getattr(getattr(policy, "observation_space", None), "shape", None)
+        if policy is not None and expected != env.observation_space.shape:
+            env.close()
+            raise ValueError(
+                f"--model: the policy expects observations of shape {expected} but the {motion!r} env gives "
+                f"{env.observation_space.shape}; was it trained on another env or with observe_phase?"
+            )
+        return env
+
 
 def trained_motion(tempo: dict[str, Any] | None, manifest: dict[str, Any]) -> TrainedMotion:
     """What a run trained on, from its ``tempo.pt`` contents and else its ``run.json`` (a policy

@@ -149,28 +149,15 @@ def render_policy(
         raise ValueError(f"seconds: expected a positive time span in seconds, got {seconds!r}")
     trained = trained_motion(_tempo_beside(model_path), read_manifest(model_path.parent))
     control_freq = trained.control_freq
-    if motion is None:
-        motion = trained.motion_type
-    elif trained.motion_type is not None and motion in ENV_IDS and motion != trained.motion_type:
+    if motion is not None and trained.motion_type is not None and motion in ENV_IDS and motion != trained.motion_type:
         warnings.warn(f"--motion {motion!r} differs from the motion the model was trained on ({trained.motion_type!r})", stacklevel=2)
-    if motion is None:
-        raise ValueError(f"--motion: no tempo.pt beside {model_path} to read the motion from; pass --motion walk|jog|run")
     if model is None:
         model = load_policy_model(model_path)
     normalizer = find_normalizer(model_path, model, vecnormalize)  # before any work: refuses missing statistics
-    env_kwargs = {**trained.env_kwargs, "character": trained.character}  # the env the run trained on
-    env_kwargs.update(
-        control_freq=control_freq, time_limit=None, random_start=random_starts, randomize_heading=False,
+    env = trained.make_env(
+        motion, policy=model, where=model_path, time_limit=None, random_start=random_starts, randomize_heading=False,
         render_mode="rgb_array", render_width=width, render_height=height, render_reference=True,
     )  # fmt: skip
-    env = HumanoidEnv(motion, **env_kwargs)
-    expected = model.observation_space.shape
-    if expected != env.observation_space.shape:
-        env.close()
-        raise ValueError(
-            f"--model: the policy expects observations of shape {expected} but the {motion!r} env gives "
-            f"{env.observation_space.shape}; was it trained on another env or with observe_phase?"
-        )
     steps = max(1, int(round(seconds * control_freq)))
     every = max(1, int(math.ceil(control_freq / min(fps, MAX_GIF_FPS))))  # a frame every this many steps
     frames: list[np.ndarray] = []

@@ -291,6 +291,14 @@ class Run:
         discriminator's, else the CMU humanoid (runs written before characters existed)."""
         return self.trained.character
 
+    def make_env(self, motion: str | None = None, **options: Any) -> Any:
+        """The env the run trained on, checked against its policy (:meth:`TrainedMotion.make_env`).
+
+        :param motion: the clip (default: the run's).
+        :param options: env options that replace the saved ones.
+        """
+        return self.trained.make_env(motion, policy=self.model, where=self.folder, **options)
+
 
 def load_run(
     path: str | os.PathLike,
@@ -365,23 +373,12 @@ def evaluate_run(
     :return: ``{"model", "motion", "deterministic", "random_starts", "seeds", "vecnormalize",
         "style_reward_from", "summary", "episodes"}`` (plain values; NaN where nothing was measured).
     """
-    from sb3_tempo.envs import HumanoidEnv
     from sb3_tempo.evaluation import evaluate_policy
 
     run = load_run(path, vecnormalize=vecnormalize)
-    motion = motion or run.motion_type
-    if motion is None:
-        raise ValueError(f"--motion: no tempo.pt beside {model_path_of(path)} to read the motion from; pass --motion walk|jog|run")
-    env_kwargs = {**run.env_kwargs, "character": run.character, "control_freq": run.control_freq, "random_start": bool(random_starts)}
-    if not random_starts:
-        env_kwargs["randomize_heading"] = False
-    env = HumanoidEnv(motion, **env_kwargs)
+    start = {"random_start": bool(random_starts)} if random_starts else {"random_start": False, "randomize_heading": False}
+    env = run.make_env(motion, **start)
     try:
-        if run.model.observation_space.shape != env.observation_space.shape:
-            raise ValueError(
-                f"--model: the policy expects observations of shape {run.model.observation_space.shape} but the {motion!r} "
-                f"env gives {env.observation_space.shape}; was it trained on another env or with observe_phase?"
-            )
         seeds = list(range(int(seed), int(seed) + int(episodes)))
         result = evaluate_policy(
             run.model, env, seeds, deterministic=deterministic, observation_normalizer=run.normalizer,
@@ -391,7 +388,7 @@ def evaluate_run(
         env.close()
     return {
         "model": str(model_path_of(path)),
-        "motion": str(motion),
+        "motion": str(motion or run.motion_type),
         "character": run.character,
         "config": run.config.name if run.config is not None else None,
         "deterministic": bool(deterministic),

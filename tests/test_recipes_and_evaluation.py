@@ -117,6 +117,23 @@ def test_evaluate_policy_measures_falls_and_pose_error():
     assert evaluate_policy(ZeroPolicy(), env, seeds=[1, 2])["episodes"] == episodes
 
 
+def test_evaluate_policy_keeps_trajectories_on_request_and_says_what_ended_each_episode():
+    env = CMUHumanoidEnv(motion="walk")
+    (fallen,) = evaluate_policy(ZeroPolicy(), env, seeds=[1], keep_trajectories=True)["episodes"]
+    steps = int(round(fallen["seconds"] * env.control_freq))
+    qpos, observations = fallen["trajectory"]["qpos"], fallen["trajectory"]["observations"]
+    assert qpos.shape == (steps + 1, env.model.nq) and observations.shape == (steps + 1,) + env.observation_space.shape
+    first_obs, info = env.reset(seed=1)  # the first rows are the reset's, the last the final step's
+    np.testing.assert_allclose(qpos[0], info["qpos"])
+    np.testing.assert_allclose(observations[0], first_obs)
+    assert fallen["fell"] and (fallen["ended_by"] == "head" or fallen["ended_by"].startswith("contact:"))
+    (cut,) = evaluate_policy(ZeroPolicy(), env, seeds=[1], max_seconds=0.1)["episodes"]
+    assert cut["ended_by"] == "max_seconds" and "trajectory" not in cut and not cut["fell"]
+    upright = CMUHumanoidEnv(motion="walk", min_head_height=None, terminate_on_contact=False, time_limit=0.2)
+    (timed,) = evaluate_policy(ZeroPolicy(), upright, seeds=[1])["episodes"]
+    assert timed["ended_by"] == "time limit" and timed["seconds"] == pytest.approx(0.2)
+
+
 def test_evaluate_policy_scores_style_with_a_discriminator():
     from sb3_tempo.discriminators import build_discriminator
     from sb3_tempo.motion import load_motion

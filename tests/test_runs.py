@@ -153,3 +153,27 @@ def test_trained_motion_reads_tempo_file_then_run_json_then_defaults():
     assert exported.control_freq == pytest.approx(30.0)
     bare = trained_motion(None, {})  # a model saved by hand
     assert (bare.motion_type, bare.control_freq, bare.character, bare.env_kwargs) == (None, 30.0, "cmu_humanoid", {})
+
+
+def test_a_run_makes_the_env_it_trained_on_and_checks_its_policy_fits(normalised_run):
+    from gymnasium import spaces
+
+    from sb3_tempo.model_io import trained_motion
+
+    folder, model, _, _ = normalised_run
+    run = load_run(folder)
+    env = run.make_env()
+    assert env.unwrapped.motion_type == "run" and env.observation_space.shape == model.observation_space.shape
+    walk = run.make_env("walk", random_start=False)  # another clip, an option replaced
+    assert walk.unwrapped.motion_type == "walk" and walk.unwrapped.random_start is False
+    trained = trained_motion({"motion_type": "walk", "control_dt": 1 / 60}, {"env_kwargs": {"motion": "run", "time_limit": 1.5}})
+    saved = trained.make_env()  # run.json's options, the saved rate; a stray "motion" option does not win
+    assert (saved.unwrapped.motion_type, saved.unwrapped.time_limit, saved.unwrapped.control_freq) == ("walk", 1.5, pytest.approx(60.0))
+
+    class Mismatched:
+        observation_space = spaces.Box(-1.0, 1.0, (3,))
+
+    with pytest.raises(ValueError, match=r"--model: the policy expects observations of shape \(3,\)"):
+        trained.make_env(policy=Mismatched())
+    with pytest.raises(ValueError, match="--motion: no tempo.pt beside model.zip"):
+        trained_motion(None, {}).make_env(where="model.zip")
