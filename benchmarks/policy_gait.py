@@ -11,8 +11,15 @@ in a rhythm, so this benchmark asks the same question of joint groups:
 
 For each episode that lasts two clip cycles it gives each group's period and autocorrelation
 score (a period counts from :data:`sb3_tempo.evaluation.MIN_GAIT_SCORE`), and per episode the
-root's path speed and net displacement against the clip's root speed. The clip itself, played
-for three cycles, is the check: its groups score ~1 at its own period.
+root's path speed and net displacement against the clip's root speed.
+
+It also times the strides from the feet (the character's left and right foot end effectors):
+a touchdown is a foot coming down below ``ground + STANCE_M`` after it rose above ``ground +
+SWING_M`` (``ground``: the clip's flat-foot height), and a stride is the time between two
+touchdowns of one foot. An episode's stride period is the median of its strides, so that
+irregular steps still give a period where the angles' autocorrelation finds none. The clip
+itself, played for three cycles, is the check: its groups score ~1 at its own period and its
+strides last one cycle.
 
     python benchmarks/policy_gait.py benchmarks/results/efficacy/v11-crossq-run4-seed0/policy --seed 900000 --episodes 30 --json
 """
@@ -30,6 +37,10 @@ import numpy as np
 #: Joint-name patterns of the groups (CMU humanoid names; --legs / --sagittal change them).
 LEGS = r"femur|tibia|foot|toes"
 SAGITTAL = r"(femur|tibia)rx$"
+#: A foot is down below the clip's flat-foot height plus this (m) ...
+STANCE_M = 0.03
+#: ... and in the air above it plus this (m); between the two it keeps its last state.
+SWING_M = 0.08
 
 
 def groups_of(names: Sequence[str], legs: str = LEGS, sagittal: str = SAGITTAL) -> dict[str, list[int]]:
@@ -66,6 +77,59 @@ def summarize_groups(episodes: list[dict[str, Any]], groups: Sequence[str], clip
     return summary
 
 
+def foot_heights(model: Any, character: Any, qpos: np.ndarray) -> np.ndarray:
+    """``(T, 2)`` heights of the left and right foot bodies (the character's ``end_effectors[2:4]``) at each ``qpos`` row."""
+    import mujoco
+
+    data = mujoco.MjData(model)
+    feet = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, character.mj_name(name)) for name in character.end_effectors[2:4]]
+    heights = np.empty((len(qpos), len(feet)))
+    for row, state in enumerate(qpos):
+        data.qpos[:] = state
+        mujoco.mj_kinematics(model, data)
+        heights[row] = data.xpos[feet, character.up_axis]
+    return heights
+
+
+def touchdowns(height: np.ndarray, ground: float, stance: float = STANCE_M, swing: float = SWING_M) -> np.ndarray:
+    """Indices where one foot's ``height`` comes down below ``ground + stance`` after rising above ``ground + swing``."""
+    events, airborne = [], False
+    for index, value in enumerate(height):
+        if value > ground + swing:
+            airborne = True
+        elif value < ground + stance and airborne:
+            events.append(index)
+            airborne = False
+    return np.asarray(events, dtype=int)
+
+
+def strides(heights: np.ndarray, ground: np.ndarray, control_freq: float) -> dict[str, Any]:
+    """The strides (s) of both feet, touchdown to touchdown of the same foot, and their median (``None`` without one).
+
+    :param heights: ``(T, feet)`` foot heights (:func:`foot_heights`).
+    :param ground: each foot's flat-foot height.
+    :param control_freq: rows per second.
+    """
+    times = [float(t) / control_freq for foot in range(heights.shape[1]) for t in np.diff(touchdowns(heights[:, foot], float(ground[foot])))]
+    return {"period": float(np.median(times)) if times else None, "strides": len(times), "stride_s": times}
+
+
+def summarize_strides(episodes: list[dict[str, Any]], clip_period: float, tolerance: float = 0.1) -> dict[str, Any]:
+    """Over the episodes long enough to search: how many have a stride period, its mean, its error
+    against ``clip_period`` and how many lie within ``tolerance`` of it."""
+    searched = [e["strides"] for e in episodes if e.get("strides") is not None]
+    periods = [s["period"] for s in searched if s["period"] is not None]
+    mean_period = float(np.mean(periods)) if periods else None
+    return {
+        "searched": len(searched),
+        "with_period": len(periods),
+        "period_mean_s": mean_period,
+        "error_percent": 100.0 * (mean_period - clip_period) / clip_period if mean_period is not None else None,
+        "within_tolerance": sum(abs(p - clip_period) <= tolerance * clip_period for p in periods),
+        "tolerance_percent": 100.0 * tolerance,
+    }
+
+
 def play(folder: str, seed: int, episodes: int, legs: str, sagittal: str) -> dict[str, Any]:
     """Play ``episodes`` deterministic episodes of the policy in ``folder`` and measure them."""
     from sb3_tempo.evaluation import MIN_GAIT_SCORE, evaluate_policy
@@ -80,6 +144,8 @@ def play(folder: str, seed: int, episodes: int, legs: str, sagittal: str) -> dic
     times = np.arange(0.0, 3.0 * cycle, dt)
     clip_qpos = np.asarray([np.asarray(clip.qpos_at(t)) for t in times])
     clip_speed = float(np.linalg.norm(np.diff(clip_qpos[:, :2], axis=0), axis=1).sum() / (times[-1] - times[0]))
+    clip_feet = foot_heights(base.model, base.character, clip_qpos)
+    ground = np.percentile(clip_feet, 5, axis=0)  # the flat foot's height
     try:
         played = evaluate_policy(run.model, env, range(seed, seed + episodes), observation_normalizer=run.normalizer, keep_trajectories=True)
     finally:
@@ -90,21 +156,26 @@ def play(folder: str, seed: int, episodes: int, legs: str, sagittal: str) -> dic
         positions, hinges, seconds = qpos[:, :2], qpos[1:, root:], episode["seconds"]
         path = float(np.linalg.norm(np.diff(positions, axis=0), axis=1).sum())
         row = {"seed": episode["seed"], "seconds": seconds, "fell": episode["fell"], "path_speed": path / seconds,
-               "net_displacement_m": float(np.linalg.norm(positions[-1] - positions[0])), "cycles": None}  # fmt: skip
+               "net_displacement_m": float(np.linalg.norm(positions[-1] - positions[0])), "cycles": None, "strides": None}  # fmt: skip
         if seconds >= 2.0 * cycle:
             row["cycles"] = cycle_by_group(hinges, groups, 1.0 / dt, 2.0 * cycle)
+            row["strides"] = strides(foot_heights(base.model, base.character, qpos), ground, 1.0 / dt)
         rows.append(row)
     return {
         "model": str(folder),
         "motion": run.motion_type,
         "seeds": [seed, seed + episodes - 1],
         "groups": {name: [base.character.hinge_names[i] for i in index] for name, index in groups.items() if name != "all"},
-        "clip": {"period_s": cycle, "root_speed": clip_speed, "cycles": cycle_by_group(clip_qpos[:, root:], groups, 1.0 / dt, 2.0 * cycle)},
+        "clip": {
+            "period_s": cycle, "root_speed": clip_speed, "cycles": cycle_by_group(clip_qpos[:, root:], groups, 1.0 / dt, 2.0 * cycle),
+            "strides": strides(clip_feet, ground, 1.0 / dt), "flat_foot_height_m": ground.tolist(),
+        },  # fmt: skip
         "episode_seconds_mean": float(np.mean([r["seconds"] for r in rows])),
         "path_speed_mean": float(np.mean([r["path_speed"] for r in rows])),
         "net_displacement_mean_m": float(np.mean([r["net_displacement_m"] for r in rows])),
         "min_score": MIN_GAIT_SCORE,
         "by_group": summarize_groups(rows, list(groups), cycle, MIN_GAIT_SCORE),
+        "strides": summarize_strides(rows, cycle),
         "episodes": rows,
     }
 
