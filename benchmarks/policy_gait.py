@@ -13,13 +13,10 @@ For each episode that lasts two clip cycles it gives each group's period and aut
 score (a period counts from :data:`sb3_tempo.evaluation.MIN_GAIT_SCORE`), and per episode the
 root's path speed and net displacement against the clip's root speed.
 
-It also times the strides from the feet (the character's left and right foot end effectors):
-a touchdown is a foot coming down below ``ground + STANCE_M`` after it rose above ``ground +
-SWING_M`` (``ground``: the clip's flat-foot height), and a stride is the time between two
-touchdowns of one foot. An episode's stride period is the median of its strides, so that
-irregular steps still give a period where the angles' autocorrelation finds none. The clip
-itself, played for three cycles, is the check: its groups score ~1 at its own period and its
-strides last one cycle.
+Beside the groups it gives each episode's stride period (:mod:`sb3_tempo.strides`: the median
+time between two touchdowns of a foot, which ``evaluate`` reports too) and how many of the
+episodes lie within 10 % of the clip's period. The clip itself, played for three cycles, is the
+check: its groups score ~1 at its own period and its strides last one cycle.
 
     python benchmarks/policy_gait.py benchmarks/results/efficacy/v11-crossq-run4-seed0/policy --seed 900000 --episodes 30 --json
 """
@@ -37,10 +34,6 @@ import numpy as np
 #: Joint-name patterns of the groups (CMU humanoid names; --legs / --sagittal change them).
 LEGS = r"femur|tibia|foot|toes"
 SAGITTAL = r"(femur|tibia)rx$"
-#: A foot is down below the clip's flat-foot height plus this (m) ...
-STANCE_M = 0.03
-#: ... and in the air above it plus this (m); between the two it keeps its last state.
-SWING_M = 0.08
 
 
 def groups_of(names: Sequence[str], legs: str = LEGS, sagittal: str = SAGITTAL) -> dict[str, list[int]]:
@@ -77,48 +70,11 @@ def summarize_groups(episodes: list[dict[str, Any]], groups: Sequence[str], clip
     return summary
 
 
-def foot_heights(model: Any, character: Any, qpos: np.ndarray) -> np.ndarray:
-    """``(T, 2)`` heights of the left and right foot bodies (the character's ``end_effectors[2:4]``) at each ``qpos`` row."""
-    import mujoco
-
-    data = mujoco.MjData(model)
-    feet = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, character.mj_name(name)) for name in character.end_effectors[2:4]]
-    heights = np.empty((len(qpos), len(feet)))
-    for row, state in enumerate(qpos):
-        data.qpos[:] = state
-        mujoco.mj_kinematics(model, data)
-        heights[row] = data.xpos[feet, character.up_axis]
-    return heights
-
-
-def touchdowns(height: np.ndarray, ground: float, stance: float = STANCE_M, swing: float = SWING_M) -> np.ndarray:
-    """Indices where one foot's ``height`` comes down below ``ground + stance`` after rising above ``ground + swing``."""
-    events, airborne = [], False
-    for index, value in enumerate(height):
-        if value > ground + swing:
-            airborne = True
-        elif value < ground + stance and airborne:
-            events.append(index)
-            airborne = False
-    return np.asarray(events, dtype=int)
-
-
-def strides(heights: np.ndarray, ground: np.ndarray, control_freq: float) -> dict[str, Any]:
-    """The strides (s) of both feet, touchdown to touchdown of the same foot, and their median (``None`` without one).
-
-    :param heights: ``(T, feet)`` foot heights (:func:`foot_heights`).
-    :param ground: each foot's flat-foot height.
-    :param control_freq: rows per second.
-    """
-    times = [float(t) / control_freq for foot in range(heights.shape[1]) for t in np.diff(touchdowns(heights[:, foot], float(ground[foot])))]
-    return {"period": float(np.median(times)) if times else None, "strides": len(times), "stride_s": times}
-
-
 def summarize_strides(episodes: list[dict[str, Any]], clip_period: float, tolerance: float = 0.1) -> dict[str, Any]:
-    """Over the episodes long enough to search: how many have a stride period, its mean, its error
-    against ``clip_period`` and how many lie within ``tolerance`` of it."""
-    searched = [e["strides"] for e in episodes if e.get("strides") is not None]
-    periods = [s["period"] for s in searched if s["period"] is not None]
+    """Over the episodes long enough to search (``cycles`` measured): how many have a stride
+    period, its mean, its error against ``clip_period`` and how many lie within ``tolerance`` of it."""
+    searched = [e for e in episodes if e.get("cycles") is not None]
+    periods = [e["stride_period"] for e in searched if e["stride_period"] is not None]
     mean_period = float(np.mean(periods)) if periods else None
     return {
         "searched": len(searched),
@@ -134,6 +90,7 @@ def play(folder: str, seed: int, episodes: int, legs: str, sagittal: str) -> dic
     """Play ``episodes`` deterministic episodes of the policy in ``folder`` and measure them."""
     from sb3_tempo.evaluation import MIN_GAIT_SCORE, evaluate_policy
     from sb3_tempo.runs import load_run
+    from sb3_tempo.strides import flat_foot_heights, foot_heights, stride_period, stride_times
 
     run = load_run(folder)
     env = run.make_env(run.motion_type or "walk")
@@ -145,7 +102,7 @@ def play(folder: str, seed: int, episodes: int, legs: str, sagittal: str) -> dic
     clip_qpos = np.asarray([np.asarray(clip.qpos_at(t)) for t in times])
     clip_speed = float(np.linalg.norm(np.diff(clip_qpos[:, :2], axis=0), axis=1).sum() / (times[-1] - times[0]))
     clip_feet = foot_heights(base.model, base.character, clip_qpos)
-    ground = np.percentile(clip_feet, 5, axis=0)  # the flat foot's height
+    clip_strides = stride_times(clip_feet, flat_foot_heights(clip_feet), 1.0 / dt)
     try:
         played = evaluate_policy(run.model, env, range(seed, seed + episodes), observation_normalizer=run.normalizer, keep_trajectories=True)
     finally:
@@ -156,10 +113,10 @@ def play(folder: str, seed: int, episodes: int, legs: str, sagittal: str) -> dic
         positions, hinges, seconds = qpos[:, :2], qpos[1:, root:], episode["seconds"]
         path = float(np.linalg.norm(np.diff(positions, axis=0), axis=1).sum())
         row = {"seed": episode["seed"], "seconds": seconds, "fell": episode["fell"], "path_speed": path / seconds,
-               "net_displacement_m": float(np.linalg.norm(positions[-1] - positions[0])), "cycles": None, "strides": None}  # fmt: skip
+               "net_displacement_m": float(np.linalg.norm(positions[-1] - positions[0])), "cycles": None,
+               "stride_period": episode["stride_period"], "strides": episode["strides"]}  # fmt: skip
         if seconds >= 2.0 * cycle:
             row["cycles"] = cycle_by_group(hinges, groups, 1.0 / dt, 2.0 * cycle)
-            row["strides"] = strides(foot_heights(base.model, base.character, qpos), ground, 1.0 / dt)
         rows.append(row)
     return {
         "model": str(folder),
@@ -168,7 +125,7 @@ def play(folder: str, seed: int, episodes: int, legs: str, sagittal: str) -> dic
         "groups": {name: [base.character.hinge_names[i] for i in index] for name, index in groups.items() if name != "all"},
         "clip": {
             "period_s": cycle, "root_speed": clip_speed, "cycles": cycle_by_group(clip_qpos[:, root:], groups, 1.0 / dt, 2.0 * cycle),
-            "strides": strides(clip_feet, ground, 1.0 / dt), "flat_foot_height_m": ground.tolist(),
+            "stride_period": stride_period(clip_strides), "strides": len(clip_strides),
         },  # fmt: skip
         "episode_seconds_mean": float(np.mean([r["seconds"] for r in rows])),
         "path_speed_mean": float(np.mean([r["path_speed"] for r in rows])),

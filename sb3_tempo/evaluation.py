@@ -7,7 +7,8 @@ discriminator gives it (when one is passed), and its gait period (from the hinge
 episodes long enough to hold two cycles) against the clip's, the rhythm that Tempo-Match is
 about, with its gait score (how strongly the joint angles repeat: the autocorrelation at the
 period, 1 for a perfect cycle; a period is reported only from a score of
-:data:`MIN_GAIT_SCORE`). The summary averages them.
+:data:`MIN_GAIT_SCORE`), and its stride period, the median time between two touchdowns of a
+foot (:mod:`sb3_tempo.strides`), which irregular steps do not hide. The summary averages them.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ import numpy as np
 
 from sb3_tempo.features import pack_states
 from sb3_tempo.rewards import style_reward
+from sb3_tempo.strides import clip_foot_heights, flat_foot_heights, foot_heights, stride_period, stride_times
 from sb3_tempo.wrapper import episode_start_states
 
 #: Seconds of an episode over which the "first second" pose error is taken.
@@ -76,7 +78,8 @@ def evaluate_policy(
 
     :param model: anything with SB3's ``predict(obs, deterministic=...)``.
     :param env: a gymnasium env whose ``unwrapped`` is a :class:`~sb3_tempo.envs.CMUHumanoidEnv`
-        (or provides ``reference_state``, ``control_dt``, ``character``, ``motion_clip``).
+        (or provides ``reference_state``, ``control_dt``, ``character``, ``motion_clip``; and
+        ``model``, the ``MjModel``, for the strides).
     :param seeds: one reset seed per episode.
     :param deterministic: the policy's mean action (``True``) or samples.
     :param observation_normalizer: the training run's ``VecNormalize`` (its ``normalize_obs`` is
@@ -91,6 +94,8 @@ def evaluate_policy(
     base = env.unwrapped
     dt = float(base.control_dt)
     transform = getattr(config, "reward_transform", "d")
+    mj_model = getattr(base, "model", None)
+    flat_feet: dict[int, np.ndarray] = {}  # each clip's flat-foot heights, by id
     episodes = []
     for seed in seeds:
         obs, info = env.reset(seed=int(seed))
@@ -113,8 +118,8 @@ def evaluate_policy(
             states.append(state[None])
             hinges.append(np.asarray(info["qpos"])[base.character.root_qpos :])
             pose_errors.append(float(info.get("pose_error", math.nan)))
+            qpos.append(np.asarray(info["qpos"]))
             if keep_trajectories:
-                qpos.append(np.asarray(info["qpos"]))
                 observations.append(np.asarray(obs))
             if max_seconds is not None and steps * dt >= max_seconds:
                 break
@@ -132,7 +137,14 @@ def evaluate_policy(
             "gait_period": None,
             "gait_score": None,
             "gait_searched": False,
+            "stride_period": None,
+            "strides": 0,
         }
+        if mj_model is not None:
+            if id(clip) not in flat_feet:
+                flat_feet[id(clip)] = flat_foot_heights(clip_foot_heights(mj_model, base.character, clip, dt))
+            strides = stride_times(foot_heights(mj_model, base.character, np.stack(qpos)), flat_feet[id(clip)], 1.0 / dt)
+            episode["stride_period"], episode["strides"] = stride_period(strides), len(strides)
         if discriminator is not None and steps:
             # pad to max_window history rows: this clip's heads read only their last window frames
             padded = _pad_front(np.concatenate(states), discriminator.max_window - window)
@@ -170,6 +182,8 @@ def summarize(episodes: Sequence[dict[str, Any]], env: Any = None) -> dict[str, 
     """Averages of :func:`evaluate_policy`'s episodes (and the clip's own cycle, given the env)."""
     seconds = np.array([e["seconds"] for e in episodes], dtype=np.float64)
     periods = [e["gait_period"] for e in episodes if e["gait_period"] is not None]
+    # strides over the episodes that lasted two cycles, as the gait period's
+    strides = [e["stride_period"] for e in episodes if e.get("gait_searched") and e.get("stride_period") is not None]
     scores = [e["gait_score"] for e in episodes if e.get("gait_score") is not None]
     summary: dict[str, Any] = {
         "episodes": len(episodes),
@@ -184,12 +198,16 @@ def summarize(episodes: Sequence[dict[str, Any]], env: Any = None) -> dict[str, 
         "gait_score": float(np.mean(scores)) if scores else None,
         "gait_scored_episodes": len(scores),
         "gait_searched_episodes": int(sum(bool(e.get("gait_searched")) for e in episodes)),
+        "stride_period": float(np.mean(strides)) if strides else None,
+        "stride_episodes": len(strides),
     }
     clip = getattr(getattr(env, "unwrapped", None), "motion_clip", None)
     if clip is not None and clip.loop:
         summary["clip_period"] = float(clip.duration)
         if periods:
             summary["rhythm_error"] = abs(summary["gait_period"] - summary["clip_period"]) / summary["clip_period"]
+        if strides:
+            summary["stride_error"] = abs(summary["stride_period"] - summary["clip_period"]) / summary["clip_period"]
     return summary
 
 

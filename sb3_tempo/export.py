@@ -91,21 +91,25 @@ def _source_files(source: Path, recipe: str | None) -> dict[str, Any]:
 
 
 def gait_against_clip(summary: dict[str, Any]) -> dict[str, Any]:
-    """The gait period of the evaluated episodes against the clip's, or why it is not measurable.
+    """The gait period of the evaluated episodes against the clip's, or why it is not measurable,
+    and the stride period (feet) beside it.
 
     :param summary: an :func:`~sb3_tempo.runs.evaluate_run` report's ``summary``.
     """
     clip = summary.get("clip_period")
     searched = int(summary.get("gait_searched_episodes") or 0)
+    stride = summary.get("stride_period")
+    strides = {"stride_period_s": stride, "stride_episodes": int(summary.get("stride_episodes") or 0),
+               "stride_error_percent": 100.0 * abs(stride - clip) / clip if stride is not None and clip else None}  # fmt: skip
     if summary.get("gait_period") is not None:
         period = float(summary["gait_period"])
         return {"status": "measured", "period_s": period, "clip_period_s": clip, "episodes": int(summary["gait_episodes"]),
-                "error_percent": 100.0 * abs(period - clip) / clip if clip else None}  # fmt: skip
+                "error_percent": 100.0 * abs(period - clip) / clip if clip else None, **strides}  # fmt: skip
     if searched:
         why = f"not measurable: no clear cycle in the {searched} episodes that lasted two cycles (gait score {summary.get('gait_score')})"
     else:
         why = "not measurable: no episode lasted two cycles" + (f" of the {clip:.2f} s clip" if clip else "")
-    return {"status": why, "period_s": None, "clip_period_s": clip, "episodes": 0, "error_percent": None}
+    return {"status": why, "period_s": None, "clip_period_s": clip, "episodes": 0, "error_percent": None, **strides}
 
 
 def export_policy(

@@ -439,6 +439,11 @@ def format_report(report: dict[str, Any]) -> str:
         )
     else:
         lines.append(f"  gait period      n/a (no episode lasted two cycles{f' of the {clip:.2f} s clip' if clip else ''})")
+    if summary.get("stride_period") is not None:
+        lines.append(
+            f"  stride period    {number(summary['stride_period'])} s over {summary['stride_episodes']} episodes "
+            f"(median touchdown to touchdown of a foot; error {number(100 * summary.get('stride_error', math.nan), 1)} %)"
+        )
     return "\n".join(lines)
 
 

@@ -127,6 +127,7 @@ def test_evaluate_policy_keeps_trajectories_on_request_and_says_what_ended_each_
     np.testing.assert_allclose(qpos[0], info["qpos"])
     np.testing.assert_allclose(observations[0], first_obs)
     assert fallen["fell"] and (fallen["ended_by"] == "head" or fallen["ended_by"].startswith("contact:"))
+    assert fallen["strides"] == 0 and fallen["stride_period"] is None  # falls before a foot lands twice
     (cut,) = evaluate_policy(ZeroPolicy(), env, seeds=[1], max_seconds=0.1)["episodes"]
     assert cut["ended_by"] == "max_seconds" and "trajectory" not in cut and not cut["fell"]
     upright = CMUHumanoidEnv(motion="walk", min_head_height=None, terminate_on_contact=False, time_limit=0.2)
@@ -194,3 +195,16 @@ def test_summarize_averages_only_measured_values():
     summary = summarize(episodes)
     assert summary["episode_seconds_mean"] == 2.0 and summary["episode_seconds_max"] == 3.0
     assert summary["falls"] == 1 and summary["style_reward"] == 1.0 and summary["gait_period"] == 1.2
+
+
+def test_the_stride_period_averages_the_episodes_that_lasted_two_cycles():
+    def episode(seconds, searched, stride):
+        return {"seconds": seconds, "fell": True, "pose_error_1s": 0.2, "pose_error_episode": 0.3, "style_reward": math.nan,
+                "gait_period": None, "gait_searched": searched, "stride_period": stride}  # fmt: skip
+
+    env = CMUHumanoidEnv(motion="walk")
+    clip = env.motion_clip.duration
+    summary = summarize([episode(1.0, False, 0.5), episode(3.0, True, 1.0), episode(4.0, True, 1.2), episode(3.0, True, None)], env)
+    assert summary["stride_episodes"] == 2 and summary["stride_period"] == pytest.approx(1.1)  # the short episode's stride left out
+    assert summary["stride_error"] == pytest.approx(abs(1.1 - clip) / clip)
+    assert summarize([episode(1.0, False, 0.5)], env)["stride_period"] is None and "stride_error" not in summarize([episode(1.0, False, 0.5)], env)

@@ -36,20 +36,11 @@ def test_stepping_legs_show_their_period_where_irregular_arms_hide_it():
     assert summary["legs"]["with_period"] == 1 and summary["legs"]["error_percent"] == pytest.approx(-20.0, abs=3)
 
 
-def test_strides_are_timed_from_touchdown_to_touchdown_of_each_foot():
+def test_strides_are_summarised_over_the_episodes_long_enough_to_search():
     gait = load_benchmark("policy_gait")
-    freq = 30.0
-    t = np.arange(0, 4.0, 1 / freq)
-    left = 0.05 + 0.2 * np.clip(np.sin(2 * np.pi * t / 1.0), 0, None)  # lifts every 1 s, flat (0.05) between
-    right = np.full_like(t, 0.05)
-    right[np.arange(len(t)) % 15 < 3] = 0.11  # shuffles: rises 6 cm, under the swing threshold
-    heights = np.stack([left, right], axis=1)
-    assert np.diff(gait.touchdowns(left, ground=0.05)).tolist() == [30, 30, 30]
-    assert gait.touchdowns(right, ground=0.05).size == 0  # never leaves the ground
-    measured = gait.strides(heights, np.array([0.05, 0.05]), freq)
-    assert measured["period"] == pytest.approx(1.0) and measured["strides"] == 3
-    assert gait.strides(np.full((60, 2), 0.05), np.array([0.05, 0.05]), freq) == {"period": None, "strides": 0, "stride_s": []}
-    episodes = [{"strides": {"period": 0.8}}, {"strides": {"period": 1.05}}, {"strides": {"period": None}}, {"strides": None}]
+    cycles = {"all": {"period": None, "score": None}}
+    episodes = [{"cycles": cycles, "stride_period": 0.8}, {"cycles": cycles, "stride_period": 1.05},
+                {"cycles": cycles, "stride_period": None}, {"cycles": None, "stride_period": 0.5}]  # fmt: skip
     summary = gait.summarize_strides(episodes, clip_period=1.0)
     assert (summary["searched"], summary["with_period"], summary["within_tolerance"]) == (3, 2, 1)
     assert summary["error_percent"] == pytest.approx(-7.5)
@@ -70,8 +61,8 @@ def test_a_saved_run_reports_each_group_and_the_clip_at_its_own_period(tmp_path,
     for name in ("all", "legs", "sagittal_legs"):  # the clip, played for three cycles, repeats at its period
         assert report["clip"]["cycles"][name]["period"] == pytest.approx(report["clip"]["period_s"], rel=0.02)
         assert report["clip"]["cycles"][name]["score"] > 0.9
-    assert report["clip"]["strides"]["period"] == pytest.approx(report["clip"]["period_s"], rel=0.03)  # one stride a cycle
-    assert report["clip"]["strides"]["strides"] >= 4  # both feet, three cycles
-    assert report["clip"]["root_speed"] > 0.5 and all(e["cycles"] is None and e["strides"] is None for e in report["episodes"])  # falls at once
+    assert report["clip"]["stride_period"] == pytest.approx(report["clip"]["period_s"], rel=0.03)  # one stride a cycle
+    assert report["clip"]["strides"] >= 4  # both feet, three cycles
+    assert report["clip"]["root_speed"] > 0.5 and all(e["cycles"] is None and e["strides"] == 0 for e in report["episodes"])  # falls at once
     assert report["strides"]["searched"] == 0
     assert gait.main([str(tmp_path / "missing")]) == 2
