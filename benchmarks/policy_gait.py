@@ -90,7 +90,7 @@ def play(folder: str, seed: int, episodes: int, legs: str, sagittal: str) -> dic
     """Play ``episodes`` deterministic episodes of the policy in ``folder`` and measure them."""
     from sb3_tempo.evaluation import MIN_GAIT_SCORE, evaluate_policy
     from sb3_tempo.runs import load_run
-    from sb3_tempo.strides import flat_foot_heights, foot_heights, stride_period, stride_times
+    from sb3_tempo.strides import clip_qpos, flat_foot_heights, foot_heights, stride_period, stride_times
 
     run = load_run(folder)
     env = run.make_env(run.motion_type or "walk")
@@ -98,10 +98,9 @@ def play(folder: str, seed: int, episodes: int, legs: str, sagittal: str) -> dic
     dt, clip, root = float(base.control_dt), base.motion_clip, base.character.root_qpos
     groups = groups_of(base.character.hinge_names, legs, sagittal)
     cycle = float(clip.duration)
-    times = np.arange(0.0, 3.0 * cycle, dt)
-    clip_qpos = np.asarray([np.asarray(clip.qpos_at(t)) for t in times])
-    clip_speed = float(np.linalg.norm(np.diff(clip_qpos[:, :2], axis=0), axis=1).sum() / (times[-1] - times[0]))
-    clip_feet = foot_heights(base.model, base.character, clip_qpos)
+    clip_positions = clip_qpos(clip, dt)  # three cycles
+    clip_speed = float(np.linalg.norm(np.diff(clip_positions[:, :2], axis=0), axis=1).sum() / ((len(clip_positions) - 1) * dt))
+    clip_feet = foot_heights(base.model, base.character, clip_positions)
     clip_strides = stride_times(clip_feet, flat_foot_heights(clip_feet), 1.0 / dt)
     try:
         played = evaluate_policy(run.model, env, range(seed, seed + episodes), observation_normalizer=run.normalizer, keep_trajectories=True)
@@ -124,7 +123,7 @@ def play(folder: str, seed: int, episodes: int, legs: str, sagittal: str) -> dic
         "seeds": [seed, seed + episodes - 1],
         "groups": {name: [base.character.hinge_names[i] for i in index] for name, index in groups.items() if name != "all"},
         "clip": {
-            "period_s": cycle, "root_speed": clip_speed, "cycles": cycle_by_group(clip_qpos[:, root:], groups, 1.0 / dt, 2.0 * cycle),
+            "period_s": cycle, "root_speed": clip_speed, "cycles": cycle_by_group(clip_positions[:, root:], groups, 1.0 / dt, 2.0 * cycle),
             "stride_period": stride_period(clip_strides), "strides": len(clip_strides),
         },  # fmt: skip
         "episode_seconds_mean": float(np.mean([r["seconds"] for r in rows])),

@@ -104,7 +104,7 @@ def evaluate_policy(
         window = discriminator.window_for_clip(clip_index) if discriminator is not None else 1
         reset_state = pack_states(info["qpos"], info["qvel"], base.character)
         states = [episode_start_states(base, reset_state, max(window, 1), base.character)]
-        hinges, pose_errors, qpos, observations = [], [], [np.asarray(info["qpos"])], [np.asarray(obs)]
+        pose_errors, qpos, observations = [], [np.asarray(info["qpos"])], [np.asarray(obs)]
         terminated = truncated = False
         steps = 0
         while not (terminated or truncated):
@@ -116,7 +116,6 @@ def evaluate_policy(
             steps += 1
             state = pack_states(info["qpos"], info["qvel"], base.character)
             states.append(state[None])
-            hinges.append(np.asarray(info["qpos"])[base.character.root_qpos :])
             pose_errors.append(float(info.get("pose_error", math.nan)))
             qpos.append(np.asarray(info["qpos"]))
             if keep_trajectories:
@@ -124,6 +123,7 @@ def evaluate_policy(
             if max_seconds is not None and steps * dt >= max_seconds:
                 break
         seconds = steps * dt
+        positions = np.stack(qpos)  # the reset's row, then one per step
         first = max(1, int(round(FIRST_SECOND / dt)))
         episode: dict[str, Any] = {
             "seed": int(seed),
@@ -143,7 +143,7 @@ def evaluate_policy(
         if mj_model is not None:
             if id(clip) not in flat_feet:
                 flat_feet[id(clip)] = flat_foot_heights(clip_foot_heights(mj_model, base.character, clip, dt))
-            strides = stride_times(foot_heights(mj_model, base.character, np.stack(qpos)), flat_feet[id(clip)], 1.0 / dt)
+            strides = stride_times(foot_heights(mj_model, base.character, positions), flat_feet[id(clip)], 1.0 / dt)
             episode["stride_period"], episode["strides"] = stride_period(strides), len(strides)
         if discriminator is not None and steps:
             # pad to max_window history rows: this clip's heads read only their last window frames
@@ -153,12 +153,12 @@ def evaluate_policy(
             episode["style_reward"] = float(np.mean(style_reward(d, transform)))
         clip_cycle = float(clip.duration) if clip.loop else None
         if clip_cycle and seconds >= 2.0 * clip_cycle:
-            period, score = gait_cycle(np.asarray(hinges), 1.0 / dt, max_period=2.0 * clip_cycle)
+            period, score = gait_cycle(positions[1:, base.character.root_qpos :], 1.0 / dt, max_period=2.0 * clip_cycle)
             episode["gait_searched"] = True
             episode["gait_score"] = score
             episode["gait_period"] = period if score is not None and score >= MIN_GAIT_SCORE else None
         if keep_trajectories:
-            episode["trajectory"] = {"qpos": np.stack(qpos), "observations": np.stack(observations)}
+            episode["trajectory"] = {"qpos": positions, "observations": np.stack(observations)}
         episodes.append(episode)
     return {"episodes": episodes, "summary": summarize(episodes, env)}
 

@@ -45,10 +45,15 @@ def foot_heights(model: Any, character: Any, qpos: np.ndarray) -> np.ndarray:
     return heights
 
 
+def clip_qpos(clip: Any, control_dt: float, cycles: float = CLIP_CYCLES) -> np.ndarray:
+    """``clip``'s positions (a :class:`~sb3_tempo.motion.MotionClip`) every ``control_dt`` over ``cycles`` cycles from its start."""
+    times = np.arange(0.0, cycles * float(clip.duration), control_dt)
+    return np.asarray([np.asarray(clip.qpos_at(t)) for t in times])
+
+
 def clip_foot_heights(model: Any, character: Any, clip: Any, control_dt: float) -> np.ndarray:
-    """The feet's heights over :data:`CLIP_CYCLES` cycles of ``clip`` (a :class:`~sb3_tempo.motion.MotionClip`), every ``control_dt``."""
-    times = np.arange(0.0, CLIP_CYCLES * float(clip.duration), control_dt)
-    return foot_heights(model, character, np.asarray([np.asarray(clip.qpos_at(t)) for t in times]))
+    """The feet's heights over :data:`CLIP_CYCLES` cycles of ``clip`` (:func:`clip_qpos`)."""
+    return foot_heights(model, character, clip_qpos(clip, control_dt))
 
 
 def flat_foot_heights(heights: np.ndarray) -> np.ndarray:
@@ -88,6 +93,7 @@ __all__ = [
     "STANCE_M",
     "SWING_M",
     "clip_foot_heights",
+    "clip_qpos",
     "flat_foot_heights",
     "foot_heights",
     "stride_period",
