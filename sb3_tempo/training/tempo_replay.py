@@ -12,7 +12,9 @@ frames (``TempoConfig.replay_capacity``, 10⁵ by default).
 
 The off-policy recipes (:class:`~sb3_tempo.recipes.OffPolicySettings`) use it; for your own
 algorithm pass ``replay_buffer_class=TempoReplayBuffer``. It pickles with the two arrays, so
-``save_replay_buffer`` / ``load_replay_buffer`` keep them.
+``save_replay_buffer`` / ``load_replay_buffer`` keep them, and a buffer that is not yet full
+pickles only its stored rows (a checkpoint at 5·10⁴ of SAC's 10⁶ holds 5 % of the file a full
+one would); loading gives back the whole capacity.
 """
 
 from __future__ import annotations
@@ -36,6 +38,32 @@ class TempoReplayBuffer(ReplayBuffer):
         self.frame_positions = np.full((self.buffer_size, self.n_envs), -1, dtype=np.int64)
         self.env_rewards = np.zeros((self.buffer_size, self.n_envs), dtype=np.float32)
         self._noted_slot: int | None = None
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = self.__dict__.copy()
+        if self.full:
+            return state
+        # the rows not yet written are zeros: leave them out of the pickle, note the capacity
+        rows = min(self.pos + 1, self.buffer_size) if self.optimize_memory_usage else self.pos  # + the next observation
+        trimmed = {}
+        for name, value in state.items():
+            if isinstance(value, np.ndarray) and value.ndim >= 1 and value.shape[0] == self.buffer_size:
+                state[name] = value[:rows]
+                trimmed[name] = -1 if name == "frame_positions" else 0
+        state["_stored_rows"] = {"rows": rows, "fill": trimmed}
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        stored = state.pop("_stored_rows", None)  # absent in a full buffer's pickle and in older ones
+        if stored is not None:
+            for name, fill in stored["fill"].items():
+                rows = state[name]
+                whole = np.zeros((state["buffer_size"], *rows.shape[1:]), dtype=rows.dtype)  # untouched pages stay unallocated
+                if fill:
+                    whole[len(rows) :] = fill
+                whole[: len(rows)] = rows
+                state[name] = whole
+        self.__dict__.update(state)
 
     def note_sources(self, frame_positions: np.ndarray, env_rewards: np.ndarray) -> None:
         """Record the sources of the transitions the next :meth:`add` stores (call it just before,
