@@ -90,6 +90,10 @@ def _source_files(source: Path, recipe: str | None) -> dict[str, Any]:
             "manifest": manifest, "from": str(checkpoint.manifest or checkpoint.model)}  # fmt: skip
 
 
+def _percent(fraction: float | None) -> float | None:
+    return None if fraction is None else 100.0 * float(fraction)
+
+
 def gait_against_clip(summary: dict[str, Any]) -> dict[str, Any]:
     """The gait period of the evaluated episodes against the clip's, or why it is not measurable,
     and the stride period (feet) beside it.
@@ -100,11 +104,11 @@ def gait_against_clip(summary: dict[str, Any]) -> dict[str, Any]:
     searched = int(summary.get("gait_searched_episodes") or 0)
     stride = summary.get("stride_period")
     strides = {"stride_period_s": stride, "stride_episodes": int(summary.get("stride_episodes") or 0),
-               "stride_error_percent": 100.0 * abs(stride - clip) / clip if stride is not None and clip else None}  # fmt: skip
+               "stride_error_percent": _percent(summary.get("stride_error"))}  # fmt: skip
     if summary.get("gait_period") is not None:
         period = float(summary["gait_period"])
         return {"status": "measured", "period_s": period, "clip_period_s": clip, "episodes": int(summary["gait_episodes"]),
-                "error_percent": 100.0 * abs(period - clip) / clip if clip else None, **strides}  # fmt: skip
+                "error_percent": _percent(summary.get("rhythm_error")), **strides}  # fmt: skip
     if searched:
         why = f"not measurable: no clear cycle in the {searched} episodes that lasted two cycles (gait score {summary.get('gait_score')})"
     else:
