@@ -364,9 +364,9 @@ def plot_curves(results: list[dict[str, Any]], path: Path, title: str) -> bool:
     return True
 
 
-def keep_best(results: list[dict[str, Any]], out: Path) -> Path | None:
+def keep_best(results: list[dict[str, Any]], out: Path, gif_seconds: float = 5.0) -> Path | None:
     """Copy the adversarial run with the longest final episodes to ``best/`` and draw ``best.gif``
-    (the policy beside the reference ghost) when rendering works."""
+    (the policy beside the reference ghost, ``gif_seconds`` long; 0: none) when rendering works."""
     import shutil
 
     adversarial = [r for r in results if r["config"] != "tracking"]
@@ -378,10 +378,13 @@ def keep_best(results: list[dict[str, Any]], out: Path) -> Path | None:
         shutil.rmtree(target)
     shutil.copytree(out / "models" / best["name"], target)
     write_json(target / "run.json", {**read_manifest(target), "name": best["name"], "final": best["curve"][-1]})
+    if gif_seconds <= 0:
+        return target
     try:
         from sb3_tempo.render_policy import render_policy
 
-        render_policy(target / "model.zip", target / "best.gif", motion=best["motion"], seconds=5.0, seed=EVAL_SEED_BASE)
+        # without shadows and reflections: software OpenGL draws such a frame about 2.5x faster
+        render_policy(target / "model.zip", target / "best.gif", motion=best["motion"], seconds=gif_seconds, seed=EVAL_SEED_BASE, fast=True)
     except Exception as exc:  # rendering needs an OpenGL backend and imageio; the numbers do not
         print(f"efficacy.py: no GIF of the best policy ({type(exc).__name__}: {exc})", file=sys.stderr)
     return target
@@ -530,6 +533,7 @@ def build_parser() -> argparse.ArgumentParser:
                              "discriminator on its device (default: the recipe's, batched for practical PPO, else cpu)")  # fmt: skip
     parser.add_argument("--device", default=None, help="warp device for --env-backend warp: cuda:0, cpu (default: the GPU if there is one)")
     parser.add_argument("--n-steps", type=int, default=None, help="PPO rollout length per env (default: the recipe's)")
+    parser.add_argument("--gif-seconds", type=float, default=5.0, help="length of best/best.gif, simulated seconds; 0: none (default: %(default)s)")
     parser.add_argument("--hidden", type=int, nargs="+", default=None, help="discriminator hidden sizes (default: the config's)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads per run (default: %(default)s)")
     parser.add_argument("--checkpoint-dir", type=Path, default=None,
@@ -559,6 +563,8 @@ def parse_arguments(argv: list[str] | None = None) -> argparse.Namespace:
         if args.steps == parser.get_default("steps"):  # --quick's length unless --steps says otherwise
             args.steps = 2048
         args.eval_every, args.eval_episodes = 1024, 2
+        if args.gif_seconds == parser.get_default("gif_seconds"):
+            args.gif_seconds = 1.0
         args.seeds, args.n_envs, args.n_steps = args.seeds[:1], 1, 512
         args.hidden = args.hidden or [32, 32]
     return args
@@ -618,7 +624,7 @@ def main(argv: list[str] | None = None) -> int:
     write_json(args.out / "summary.json", {"command": command, "motion": args.motion, "character": args.character, "recipe": args.recipe, "configs": summary})
     write_table(summary, args.out / "table.md", command)
     plot_curves(results, args.out / "curves.png", f"{command} ({args.motion})")
-    keep_best(results, args.out)
+    keep_best(results, args.out, args.gif_seconds)
     print(json.dumps(strict_json(summary), indent=1))
     return 1 if failed else 0
 

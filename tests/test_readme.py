@@ -78,7 +78,7 @@ def shrink_command(line: str) -> list[str]:
     if command == "train":
         argv += ["--n-steps", "64", "--disc-hidden", "16"] + (["--progress-every", "64"] if "sb3_tempo.cli" in argv else ["--no-progress-bar"])
     elif command == "export":
-        argv = [("2" if prev == "--episodes" else a) for prev, a in zip([None, *argv], argv)]
+        argv = [("2" if prev == "--episodes" else a) for prev, a in zip([None, *argv], argv)] + ["--gif-seconds", "0.5"]
     elif command == "evaluate":
         argv = [("2" if prev == "--episodes" else a) for prev, a in zip([None, *argv], argv)]
     elif command == "render":
