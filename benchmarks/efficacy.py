@@ -16,7 +16,7 @@ PPO trained on. Writes, under ``--out``:
 * ``summary.json`` and ``table.md``: per configuration, mean and spread over seeds;
 * ``curves.png``: episode length and pose error against steps, one line per configuration;
 * ``best/``: the best run's ``model.zip``, ``tempo.pt``, ``vecnormalize.pkl`` (and ``best.gif``
-  beside the reference when rendering works).
+  beside the reference when rendering works, ``--gif-seconds`` long).
 
 Every run is its own process (``--backend local``, ``--workers`` at a time) or a Ray task
 (``--backend ray``, on the cluster at ``RAY_ADDRESS``; each worker needs ``sb3-tempo[ray]``
