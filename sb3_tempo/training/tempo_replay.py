@@ -50,7 +50,7 @@ class TempoReplayBuffer(ReplayBuffer):
             if isinstance(value, np.ndarray) and value.ndim >= 1 and value.shape[0] == self.buffer_size:
                 state[name] = value[:rows]
                 trimmed[name] = -1 if name == "frame_positions" else 0
-        state["_stored_rows"] = {"rows": rows, "fill": trimmed}
+        state["_stored_rows"] = {"fill": trimmed}  # the rows kept are the trimmed arrays' length
         return state
 
     def __setstate__(self, state: dict[str, Any]) -> None:
