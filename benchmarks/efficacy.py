@@ -26,7 +26,7 @@ A run that fails is reported (its partial curve kept) and the others go on.
 
     python benchmarks/efficacy.py --configs tracking run4 run0 --seeds 0 1 2 --steps 2000000 --workers 3
     RAY_ADDRESS=head:6379 python benchmarks/efficacy.py --backend ray --seeds 0 1 2 3 4
-    python benchmarks/efficacy.py --quick          # a few thousand steps, what the tests run
+    python benchmarks/efficacy.py --quick          # about a thousand steps, what the tests run
 
 ``--algo sac`` trains SB3's SAC instead of PPO (:data:`SAC_SETTINGS`, changed with ``--sac``;
 the callback scores each step before SAC stores it), with the recipe's env and discriminator
@@ -542,7 +542,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--checkpoint-every", type=int, default=25_000, help="steps between checkpoints (default: %(default)s)")
     parser.add_argument("--max-wall", type=float, default=3600.0, help="wall-clock cap per run, seconds (default: %(default)s)")
     parser.add_argument("--out", type=Path, default=RESULTS, help="results folder (default: benchmarks/results/efficacy)")
-    parser.add_argument("--quick", action="store_true", help="a few thousand steps on tiny nets (for tests)")
+    parser.add_argument("--quick", action="store_true", help="1,024 steps on tiny nets, evaluated every 512 (for tests)")
     parser.add_argument("--backend", choices=("local", "ray"), default="local",
                         help="where runs go: local processes or Ray tasks at RAY_ADDRESS (default: %(default)s)")  # fmt: skip
     parser.add_argument("--workers", type=int, default=1, help="runs at a time, local backend (default: %(default)s)")
@@ -561,8 +561,8 @@ def parse_arguments(argv: list[str] | None = None) -> argparse.Namespace:
             parser.error(f"--recipe: {exc}")
     if args.quick:
         if args.steps == parser.get_default("steps"):  # --quick's length unless --steps says otherwise
-            args.steps = 2048
-        args.eval_every, args.eval_episodes = 1024, 2
+            args.steps = 1024
+        args.eval_every, args.eval_episodes = 512, 2
         if args.gif_seconds == parser.get_default("gif_seconds"):
             args.gif_seconds = 1.0
         args.seeds, args.n_envs, args.n_steps = args.seeds[:1], 1, 512

@@ -20,9 +20,9 @@ Targets (one H100): >= 100k env steps/s alone at 4096 envs, >= 30k steps/s train
 env's training steps/s.
 
 Usage (a GPU): ``python benchmarks/gpu_throughput.py --json --out benchmarks/results/gpu_throughput.json``
-Smoke test (a CPU, no GPU): ``python benchmarks/gpu_throughput.py --device cpu --envs 2 4 --steps 20 --json``
-(``tests/envs/test_warp_env.py`` adds ``--cpu-steps 64 --rollouts 2``). Small rollouts are dominated by the
-discriminator's updates, so only the GPU defaults give meaningful training figures.
+Smoke test (a CPU, no GPU): ``python benchmarks/gpu_throughput.py --device cpu --envs 2 4 --steps 8 --json``
+(``tests/envs/test_warp_env.py`` adds ``--cpu-steps 32 --rollouts 2 --disc-hidden 16``). Small rollouts are
+dominated by the discriminator's updates, so only the GPU defaults give meaningful training figures.
 """
 
 from __future__ import annotations
@@ -64,7 +64,7 @@ def steps_per_s_after_first_rollout(marks: list[tuple[float, int]]) -> float:
     return (s1 - s0) / max(t1 - t0, 1e-9)
 
 
-def train(env: Any, n_envs: int, n_steps: int, rollouts: int, device: str, config: str) -> tuple[float, str]:
+def train(env: Any, n_envs: int, n_steps: int, rollouts: int, device: str) -> tuple[float, str]:
     """Run TempoPPO + TempoCallback for ``rollouts`` rollouts; return the training steps/s after
     the first and the callback's rollout recorder (its path: device or info dicts)."""
     from sb3_tempo.ppo import TempoPPO
@@ -79,6 +79,14 @@ def train(env: Any, n_envs: int, n_steps: int, rollouts: int, device: str, confi
     )  # fmt: skip
     model.learn(batch * rollouts, callback=CallbackList([tempo, clock]))
     return steps_per_s_after_first_rollout(clock.marks), type(tempo.recorder).__name__
+
+
+def tempo_config(args: argparse.Namespace) -> Any:
+    """``--config``'s :class:`~sb3_tempo.configs.TempoConfig`, with ``--disc-hidden``'s layer sizes where given."""
+    from sb3_tempo.configs import get_config
+
+    config = get_config(args.config)
+    return config.replace(hidden_sizes=tuple(args.disc_hidden)) if args.disc_hidden else config
 
 
 def warp_rows(args: argparse.Namespace) -> list[dict[str, Any]]:
@@ -102,8 +110,8 @@ def warp_rows(args: argparse.Namespace) -> list[dict[str, Any]]:
         for _ in range(args.steps):
             venv.step(actions)
         env_s = time.perf_counter() - start
-        recorder = TempoWarpRecorder(venv, args.config)
-        train_rate, path = train(recorder, n_envs, args.steps, args.rollouts, str(venv.torch_device), args.config)
+        recorder = TempoWarpRecorder(venv, tempo_config(args))
+        train_rate, path = train(recorder, n_envs, args.steps, args.rollouts, str(venv.torch_device))
         rows.append(
             {
                 "n_envs": n_envs,
@@ -131,7 +139,7 @@ def cpu_rows(args: argparse.Namespace) -> list[dict[str, Any]]:
         kwargs = dict(start_method="forkserver") if cls is SubprocVecEnv else {}
         venv = make_vec_env(
             CMUHumanoidEnv, n_envs=n_envs, seed=0, env_kwargs=dict(motion=args.motion), wrapper_class=TempoRewardWrapper,
-            wrapper_kwargs=dict(config=args.config), vec_env_cls=cls, vec_env_kwargs=kwargs,
+            wrapper_kwargs=dict(config=tempo_config(args)), vec_env_cls=cls, vec_env_kwargs=kwargs,
         )  # fmt: skip
         venv.reset()
         actions = np.random.default_rng(0).uniform(-0.3, 0.3, size=(n_envs, venv.action_space.shape[0])).astype(np.float32)
@@ -140,7 +148,7 @@ def cpu_rows(args: argparse.Namespace) -> list[dict[str, Any]]:
         for _ in range(steps):
             venv.step(actions)
         env_rate = n_envs * steps / (time.perf_counter() - start)
-        train_rate, path = train(venv, n_envs, steps, args.rollouts, "cpu", args.config)
+        train_rate, path = train(venv, n_envs, steps, args.rollouts, "cpu")
         venv.close()
         rows.append({"vec_env": cls.__name__, "n_envs": n_envs, "env_steps_per_s": env_rate, "train_steps_per_s": train_rate,
                      "rollout_recorder": path})  # fmt: skip
@@ -181,12 +189,16 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser.add_argument("--cpu-steps", type=int, default=512, help="timed control steps (and PPO's n_steps) of the CPU rows")
     parser.add_argument("--motion", default="run", help="packaged clip name or .npz path")
     parser.add_argument("--config", default="run4", help="Tempo-Match configuration")
+    parser.add_argument("--disc-hidden", type=int, nargs="+", default=None,
+                        help="discriminator hidden sizes for smoke runs (default: the configuration's 1024 1024)")
     parser.add_argument("--no-cpu", action="store_true", help="skip the CPU env rows")
     parser.add_argument("--json", action="store_true", help="print the results as JSON on stdout")
     parser.add_argument("--out", default=None, help="also write the JSON to this file")
     args = parser.parse_args(argv)
     if args.rollouts < 2:
         parser.error("--rollouts: at least 2 (the first rollout is not timed)")
+    if args.disc_hidden is not None and min(args.disc_hidden) < 1:
+        parser.error(f"--disc-hidden: expected positive layer sizes, got {args.disc_hidden}")
 
     import warp as wp
 
@@ -197,7 +209,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     results: dict[str, Any] = {
         "command": " ".join([os.path.basename(sys.executable), *sys.argv]),
         "machine": machine(args.device),
-        "settings": {k: getattr(args, k) for k in ("steps", "rollouts", "warmup", "cpu_steps", "motion", "config")},
+        "settings": {k: getattr(args, k) for k in ("steps", "rollouts", "warmup", "cpu_steps", "motion", "config", "disc_hidden")},
         "targets": TARGETS,
         "warp": warp_rows(args),
         "cpu": [] if args.no_cpu else cpu_rows(args),

@@ -244,7 +244,8 @@ class LocalBackend:
         methods = multiprocessing.get_all_start_methods()
         self.context = multiprocessing.get_context("forkserver" if "forkserver" in methods else "spawn")
         if "forkserver" in methods:
-            self.context.set_forkserver_preload(["sb3_tempo.experiment"])
+            # torch's optimizers import torch._dynamo when the first is built (~2 s a job otherwise)
+            self.context.set_forkserver_preload(["sb3_tempo.experiment", "torch._dynamo"])
 
     def run(self, jobs: Sequence[dict[str, Any]], on_result: Callable[[dict[str, Any]], None]) -> None:
         queue = list(jobs)

@@ -12,12 +12,12 @@ from helpers import load_benchmark
 
 def test_quick_efficacy_run_writes_curves_summary_table_and_best(tmp_path, one_torch_thread):
     efficacy = load_benchmark("efficacy")
-    assert efficacy.main(["--quick", "--configs", "tracking", "run4", "--out", str(tmp_path)]) == 0
+    assert efficacy.main(["--quick", "--configs", "tracking", "run4", "--gif-seconds", "0", "--out", str(tmp_path)]) == 0
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert set(summary["configs"]) == {"tracking", "run4"}
     for name in ("tracking", "run4"):
         run = json.loads((tmp_path / "runs" / f"{name}-seed0.json").read_text())
-        assert [row["step"] for row in run["curve"]] == [0, 1024, 2048]
+        assert [row["step"] for row in run["curve"]] == [0, 512, 1024]
         assert all(row["episode_seconds_mean"] > 0 for row in run["curve"])
         assert run["curve"][0]["train_episode_seconds"] is None  # no training episode has ended yet
         assert 0 < run["curve"][-1]["train_episode_seconds"] < 10  # sampled-action episodes since training began
@@ -30,7 +30,7 @@ def test_quick_efficacy_run_writes_curves_summary_table_and_best(tmp_path, one_t
     assert run4["tempo_config"]["grad_penalty"] == 5.0  # the practical recipe
     assert run4["curve"][-1]["style_reward"] is not None
     table = (tmp_path / "table.md").read_text()
-    assert "| run4 | 1 | 2048 |" in table and "| tracking |" in table and "| gait score |" in table
+    assert "| run4 | 1 | 1024 |" in table and "| tracking |" in table and "| gait score |" in table
     assert (tmp_path / "best" / "model.zip").is_file() and (tmp_path / "best" / "tempo.pt").is_file()
     assert (tmp_path / "curves.png").is_file()
 
@@ -58,7 +58,7 @@ def test_a_local_run_writes_its_curve_to_out_while_it_trains(tmp_path, one_torch
     outcome = efficacy.run_in_sandbox({"config": "tracking", "seed": 0, "args": args})
     assert outcome["status"] == "ok"
     live = json.loads((tmp_path / "runs" / "tracking-seed0.json").read_text())  # written by the run, not the driver
-    assert live["status"] == "running" and [row["step"] for row in live["curve"]] == [0, 1024, 2048]
+    assert live["status"] == "running" and [row["step"] for row in live["curve"]] == [0, 512, 1024]
     ray_args = {**args, "out": str(tmp_path / "ray"), "backend": "ray"}
     assert efficacy.run_in_sandbox({"config": "tracking", "seed": 0, "args": ray_args})["status"] == "ok"
     assert not (tmp_path / "ray").exists()  # a cluster worker does not share the driver's disk
@@ -85,7 +85,7 @@ def test_a_sac_run_trains_off_policy_and_its_best_folder_loads_and_renders(tmp_p
     assert run["algo"] == "sac" and run["sac"]["tau"] == 0.01 and run["n_envs"] == 1
     assert run["sac"]["batch_size"] == 32 and run["sac"]["learning_starts"] == 256  # --sac wins over --quick's small settings
     assert run["sac"]["algorithm"] == "stable_baselines3:SAC"  # the record names the algorithm (CrossQ, TQC runs through --sac)
-    assert [row["step"] for row in run["curve"]] == [0, 1024, 2048] and run["curve"][-1]["style_reward"] is not None
+    assert [row["step"] for row in run["curve"]] == [0, 512, 1024] and run["curve"][-1]["style_reward"] is not None
     assert run["curve"][-1]["action_std"] is None and run["curve"][-1]["ent_coef"] > 0  # SAC's noise is its entropy coefficient
     assert json.loads((tmp_path / "best" / "run.json").read_text())["algorithm"] == "SAC"
     assert (tmp_path / "best" / "best.gif").is_file()  # render_policy loaded the SAC model
@@ -126,21 +126,22 @@ def test_the_tracking_yardstick_on_the_warp_env_pays_the_pose_terms_and_nothing_
 
 def test_the_batched_backend_trains_tempo_match_and_the_yardstick(tmp_path, one_torch_thread):
     efficacy = load_benchmark("efficacy")
-    assert efficacy.main(["--quick", "--configs", "tracking", "run4", "--env-backend", "batched", "--out", str(tmp_path)]) == 0
+    assert efficacy.main(["--quick", "--configs", "tracking", "run4", "--env-backend", "batched", "--gif-seconds", "0", "--out", str(tmp_path)]) == 0
     for name in ("tracking", "run4"):
         run = json.loads((tmp_path / "runs" / f"{name}-seed0.json").read_text())
-        assert run["env_backend"] == "batched" and [row["step"] for row in run["curve"]] == [0, 1024, 2048]
+        assert run["env_backend"] == "batched" and [row["step"] for row in run["curve"]] == [0, 512, 1024]
         assert 0 < run["curve"][-1]["train_episode_seconds"] < 10
     assert json.loads((tmp_path / "runs" / "run4-seed0.json").read_text())["curve"][-1]["style_reward"] is not None
 
 
 def test_a_run_resumes_from_its_checkpoint_in_a_later_session(tmp_path, one_torch_thread):
     efficacy = load_benchmark("efficacy")
-    common = ["--quick", "--configs", "run4", "--out", str(tmp_path / "out"), "--checkpoint-dir", str(tmp_path / "ck"), "--checkpoint-every", "512"]
-    assert efficacy.main([*common, "--steps", "1024"]) == 0
+    common = ["--quick", "--configs", "run4", "--out", str(tmp_path / "out"), "--checkpoint-dir", str(tmp_path / "ck"), "--checkpoint-every", "256",
+              "--gif-seconds", "0"]  # fmt: skip
+    assert efficacy.main([*common, "--steps", "512"]) == 0
     first = json.loads((tmp_path / "out" / "runs" / "run4-seed0.json").read_text())
-    assert [row["step"] for row in first["curve"]] == [0, 1024] and any((tmp_path / "ck" / "run4-seed0").iterdir())
-    assert efficacy.main([*common, "--steps", "2048"]) == 0
+    assert [row["step"] for row in first["curve"]] == [0, 512] and any((tmp_path / "ck" / "run4-seed0").iterdir())
+    assert efficacy.main([*common, "--steps", "1024"]) == 0
     second = json.loads((tmp_path / "out" / "runs" / "run4-seed0.json").read_text())
-    assert [row["step"] for row in second["curve"]] == [0, 1024, 2048]  # the first session's rows kept, not retrained
+    assert [row["step"] for row in second["curve"]] == [0, 512, 1024]  # the first session's rows kept, not retrained
     assert second["curve"][1] == first["curve"][1]

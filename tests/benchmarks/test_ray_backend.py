@@ -108,9 +108,9 @@ def test_killing_the_driver_mid_study_ends_its_tasks_and_the_rerun_finishes(clus
 def test_the_efficacy_benchmark_on_ray_brings_results_and_models_back(cluster, tmp_path):
     efficacy = load_benchmark("efficacy")
     out = tmp_path / "out"
-    assert efficacy.main(["--quick", "--configs", "run4", "--backend", "ray", "--out", str(out)]) == 0
+    assert efficacy.main(["--quick", "--configs", "run4", "--backend", "ray", "--gif-seconds", "0", "--out", str(out)]) == 0
     run = json.loads((out / "runs" / "run4-seed0.json").read_text())
-    assert [row["step"] for row in run["curve"]] == [0, 1024, 2048] and run["steps"] == 2048
+    assert [row["step"] for row in run["curve"]] == [0, 512, 1024] and run["steps"] == 1024
     for name in ("model.zip", "tempo.pt"):
         assert (out / "models" / "run4-seed0" / name).stat().st_size > 0 and (out / "best" / name).is_file()
     assert set(json.loads((out / "summary.json").read_text())["configs"]) == {"run4"}

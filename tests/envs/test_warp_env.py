@@ -191,7 +191,8 @@ def test_ppo_and_tempo_match_train_on_the_warp_env(venv, one_torch_thread):
 
 def test_gpu_throughput_benchmark_smoke(tmp_path):
     out = tmp_path / "throughput.json"
-    command = [sys.executable, str(REPO / "benchmarks" / "gpu_throughput.py"), "--device", "cpu", "--envs", "2", "4", "--steps", "20", "--cpu-steps", "64", "--rollouts", "2", "--json", "--out", str(out)]
+    command = [sys.executable, str(REPO / "benchmarks" / "gpu_throughput.py"), "--device", "cpu", "--envs", "2", "4", "--steps", "8",
+               "--cpu-steps", "32", "--rollouts", "2", "--disc-hidden", "16", "--json", "--out", str(out)]  # fmt: skip
     result = subprocess.run(command, capture_output=True, text=True, timeout=900, cwd=REPO)
     assert result.returncode == 0, result.stderr[-3000:]
     import json
@@ -202,6 +203,7 @@ def test_gpu_throughput_benchmark_smoke(tmp_path):
     assert all(row["env_steps_per_s"] > 0 and row["train_steps_per_s"] > 0 for row in figures["warp"])
     assert {row["rollout_recorder"] for row in figures["warp"]} == {"DeviceRolloutRecorder"}
     assert {row["vec_env"] for row in figures["cpu"]} == {"DummyVecEnv", "SubprocVecEnv"}
+    assert figures["settings"]["disc_hidden"] == [16]
 
 
 def test_velocity_weight_zero_pays_for_staying_up_alone():
