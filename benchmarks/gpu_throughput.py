@@ -20,8 +20,8 @@ Targets (one H100): >= 100k env steps/s alone at 4096 envs, >= 30k steps/s train
 env's training steps/s.
 
 Usage (a GPU): ``python benchmarks/gpu_throughput.py --json --out benchmarks/results/gpu_throughput.json``
-Smoke test (a CPU, no GPU): ``python benchmarks/gpu_throughput.py --device cpu --envs 2 4 --steps 8 --json``
-(``tests/envs/test_warp_env.py`` adds ``--cpu-steps 32 --rollouts 2 --disc-hidden 16``). Small rollouts are
+Smoke test (a CPU, no GPU): ``python benchmarks/gpu_throughput.py --device cpu --envs 2 4 --steps 4 --json``
+(``tests/envs/test_warp_env.py`` adds ``--warmup 1 --cpu-steps 16 --rollouts 2 --disc-hidden 16``). Small rollouts are
 dominated by the discriminator's updates, so only the GPU defaults give meaningful training figures.
 """
 

@@ -152,8 +152,10 @@ def test_a_damaged_or_missing_checkpoint_file_fails_in_one_line_and_is_left_as_i
 def test_rescore_option_reaches_the_callback(tmp_path, capsys):
     torch.set_num_threads(1)
     out = tmp_path / "run"
+    # the discriminator first trains at 1,000 steps: no gradient steps before it (learning_starts)
     assert main(["train", "--recipe", "sac", "--config", "run4", "--motion", "walk", "--steps", "1100", "--disc-hidden", "16",
-                 "--progress-every", "0", "--threads", "1", "--rescore", "all", "-o", str(out), *TINY]) == 0  # fmt: skip
+                 "--progress-every", "0", "--threads", "1", "--rescore", "all", "-o", str(out), *TINY,
+                 "--set", "learning_starts=1000"]) == 0  # fmt: skip
     assert "rescored" in capsys.readouterr().out
     rescore = json.loads((out / "metrics.json").read_text())["rescore"]
     assert rescore["calls"] >= 1 and rescore["transitions"] > 0 and 0 < rescore["share_of_training_time"] < 1

@@ -74,7 +74,7 @@ def test_pose_error_re_anchors_as_cmu_humanoid_env():
     warp.reset_worlds([0], start_times=[start], yaws=[yaw])
     rng = np.random.default_rng(1)
     cpu_root, warp_root = [], []
-    for step in range(1, 41):
+    for step in range(1, 25):  # anchors at steps 8 and 16
         action = (cpu.reference_action() + rng.normal(0.0, 0.3, 56)).astype(np.float32)
         _, _, _, infos = warp.step(action[None])
         *_, cpu_info = cpu.step(action)
@@ -86,7 +86,7 @@ def test_pose_error_re_anchors_as_cmu_humanoid_env():
     cpu.pose_anchor_period = None
     cpu.reset(seed=2)
     rng = np.random.default_rng(1)
-    runaway = [cpu.step((cpu.reference_action() + rng.normal(0.0, 0.3, 56)).astype(np.float32))[4]["pose_error/root_pos"] for _ in range(40)]
+    runaway = [cpu.step((cpu.reference_action() + rng.normal(0.0, 0.3, 56)).astype(np.float32))[4]["pose_error/root_pos"] for _ in range(24)]
     np.testing.assert_allclose(warp_root[:8], runaway[:8], atol=SCALAR_TOL)
     assert np.max(np.abs(np.array(warp_root[8:]) - runaway[8:])) > 10 * SCALAR_TOL
     warp.close()
@@ -191,8 +191,8 @@ def test_ppo_and_tempo_match_train_on_the_warp_env(venv, one_torch_thread):
 
 def test_gpu_throughput_benchmark_smoke(tmp_path):
     out = tmp_path / "throughput.json"
-    command = [sys.executable, str(REPO / "benchmarks" / "gpu_throughput.py"), "--device", "cpu", "--envs", "2", "4", "--steps", "8",
-               "--cpu-steps", "32", "--rollouts", "2", "--disc-hidden", "16", "--json", "--out", str(out)]  # fmt: skip
+    command = [sys.executable, str(REPO / "benchmarks" / "gpu_throughput.py"), "--device", "cpu", "--envs", "2", "4", "--steps", "4",
+               "--warmup", "1", "--cpu-steps", "16", "--rollouts", "2", "--disc-hidden", "16", "--json", "--out", str(out)]  # fmt: skip
     result = subprocess.run(command, capture_output=True, text=True, timeout=900, cwd=REPO)
     assert result.returncode == 0, result.stderr[-3000:]
     import json
