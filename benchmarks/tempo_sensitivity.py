@@ -48,9 +48,7 @@ def policy_windows(payload: dict[str, Any], count: int, rng: np.random.Generator
     state = payload.get("replay_buffer")
     if state is None:
         return None
-    state = {key: value.numpy() if hasattr(value, "numpy") else value for key, value in state.items()}
-    buffer = PolicyReplayBuffer(int(state["capacity"]), int(state["max_window"]), int(state["n_envs"]), int(state["warm_start"]), int(state["state_size"]))
-    buffer.load_state_dict(state)
+    buffer = PolicyReplayBuffer.from_state_dict(state)
     return buffer.sample_windows(count, rng) if len(buffer) else None
 
 

@@ -34,12 +34,28 @@ class ReplayBufferState:
             "current_clip": self._current_clip.copy(),
         }
 
+    @classmethod
+    def from_state_dict(cls, state: dict[str, Any]) -> Any:
+        """A buffer of the state's own capacity, ``max_window``, ``n_envs``, warm start and
+        ``state_size``, restored from it (e.g. a state file's, to sample the policy windows it kept).
+
+        :raises ValueError: naming the field that is missing or does not fit.
+        """
+        sizes = ("capacity", "max_window", "n_envs", "warm_start", "state_size")
+        missing = [key for key in sizes if key not in state]
+        if missing:
+            raise ValueError(f"state: missing field(s) {', '.join(missing)}")
+        buffer = cls(*(int(state[key]) for key in sizes))
+        buffer.load_state_dict(state)
+        return buffer
+
     def check_state_dict(self, state: dict[str, Any]) -> dict[str, np.ndarray]:
         """Check that :meth:`load_state_dict` can restore ``state`` (changing nothing); return its arrays.
 
         The file's ring may hold more rows than this buffer's (its histories made it grow);
         capacity, ``max_window``, ``n_envs`` and ``state_size`` must match. States of older
-        versions (capacity counting rows, no clip indices) load too.
+        versions (capacity counting rows, no clip indices) load too. Arrays may be NumPy arrays
+        or CPU tensors (a state file read back with ``torch.load``).
 
         :raises ValueError: naming the field that does not fit.
         """
@@ -51,7 +67,7 @@ class ReplayBufferState:
         missing = [key for key in ("states", "episode_start", "is_policy", "n_written", "current_start") if key not in state]
         if missing:
             raise ValueError(f"state: missing field(s) {', '.join(missing)}")
-        arrays = {key: np.asarray(value) for key, value in state.items() if isinstance(value, np.ndarray) or hasattr(value, "shape")}
+        arrays = {key: np.asarray(value) for key, value in state.items() if hasattr(value, "shape")}  # ndarrays and tensors
         used = arrays["states"].shape[1] if arrays["states"].ndim == 3 else -1
         rows = int(state.get("rows", used))  # older states: every slot, no "rows"
         if not self.max_window <= rows <= max(self.max_env_rows, rows if "capacity_counts" not in state else 0):

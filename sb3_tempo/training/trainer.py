@@ -288,7 +288,7 @@ class DiscriminatorTrainer:
             )
         buffer = None
         if "replay_buffer" in state:
-            buffer = {key: value.numpy() if isinstance(value, torch.Tensor) else value for key, value in state["replay_buffer"].items()}
+            buffer = state["replay_buffer"]  # its tensors (a state file read back) are read as arrays
             try:
                 replay.check_state_dict(buffer)
             except ValueError as exc:

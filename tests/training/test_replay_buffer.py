@@ -220,6 +220,26 @@ def test_state_dict_round_trip():
         other.load_state_dict(state)
 
 
+def test_a_buffer_rebuilt_from_a_state_file_dict_of_tensors_samples_as_the_original():
+    import torch
+
+    rng = np.random.default_rng(4)
+    buffer = PolicyReplayBuffer(capacity=40, max_window=4, n_envs=2, warm_start=5, state_size=STATE)
+    for env in range(2):
+        buffer.start_episode(env, rng.normal(size=(4, STATE)))
+    for _ in range(30):
+        buffer.add(rng.normal(size=(2, STATE)))
+    # a state file read back with torch.load holds tensors where the buffer wrote arrays
+    state = {key: torch.as_tensor(value) if isinstance(value, np.ndarray) else value for key, value in buffer.state_dict().items()}
+    twin = PolicyReplayBuffer.from_state_dict(state)
+    assert (twin.capacity, twin.max_window, twin.n_envs, twin.warm_start, len(twin)) == (40, 4, 2, 5, len(buffer))
+    np.testing.assert_array_equal(
+        twin.sample_windows(64, np.random.default_rng(9)), buffer.sample_windows(64, np.random.default_rng(9))
+    )
+    with pytest.raises(ValueError, match="missing field.*warm_start"):
+        PolicyReplayBuffer.from_state_dict({key: value for key, value in state.items() if key != "warm_start"})
+
+
 def test_the_characters_state_size():
     from sb3_tempo.character import CMU_HUMANOID
 
