@@ -43,13 +43,14 @@ class TempoReplayBuffer(ReplayBuffer):
         state = self.__dict__.copy()
         if self.full:
             return state
-        # the rows not yet written are zeros: leave them out of the pickle, note the capacity
+        # the rows not yet written hold their array's initial value: leave them out of the pickle
         rows = min(self.pos + 1, self.buffer_size) if self.optimize_memory_usage else self.pos  # + the next observation
         trimmed = {}
         for name, value in state.items():
             if isinstance(value, np.ndarray) and value.ndim >= 1 and value.shape[0] == self.buffer_size:
                 state[name] = value[:rows]
-                trimmed[name] = -1 if name == "frame_positions" else 0
+                # the first unwritten row stands for all of them (zeros; -1 in frame_positions)
+                trimmed[name] = value[rows].copy() if rows < self.buffer_size else None
         state["_stored_rows"] = {"fill": trimmed}  # the rows kept are the trimmed arrays' length
         return state
 
@@ -59,7 +60,7 @@ class TempoReplayBuffer(ReplayBuffer):
             for name, fill in stored["fill"].items():
                 rows = state[name]
                 whole = np.zeros((state["buffer_size"], *rows.shape[1:]), dtype=rows.dtype)  # untouched pages stay unallocated
-                if fill:
+                if fill is not None and np.any(fill):  # (older pickles: a number, 0 or -1)
                     whole[len(rows) :] = fill
                 whole[: len(rows)] = rows
                 state[name] = whole
