@@ -70,19 +70,19 @@ def summarize_groups(episodes: list[dict[str, Any]], groups: Sequence[str], clip
     return summary
 
 
-def summarize_strides(episodes: list[dict[str, Any]], clip_period: float, tolerance: float = 0.1) -> dict[str, Any]:
-    """Over the episodes long enough to search (``cycles`` measured): how many have a stride
-    period, its mean, its error against ``clip_period`` and how many lie within ``tolerance`` of it."""
-    searched = [e for e in episodes if e.get("cycles") is not None]
-    periods = [e["stride_period"] for e in searched if e["stride_period"] is not None]
-    mean_period = float(np.mean(periods)) if periods else None
+def stride_summary(summary: dict[str, Any]) -> dict[str, Any]:
+    """``evaluate_policy``'s stride figures over the episodes that lasted two cycles, with the
+    mean's signed error against the clip's period."""
+    from sb3_tempo.evaluation import STRIDE_TOLERANCE
+
+    clip, mean_period = summary.get("clip_period"), summary.get("stride_period")
     return {
-        "searched": len(searched),
-        "with_period": len(periods),
+        "searched": int(summary["gait_searched_episodes"]),
+        "with_period": int(summary["stride_episodes"]),
         "period_mean_s": mean_period,
-        "error_percent": 100.0 * (mean_period - clip_period) / clip_period if mean_period is not None else None,
-        "within_tolerance": sum(abs(p - clip_period) <= tolerance * clip_period for p in periods),
-        "tolerance_percent": 100.0 * tolerance,
+        "error_percent": 100.0 * (mean_period - clip) / clip if mean_period is not None and clip else None,
+        "within_tolerance": int(summary.get("strides_within_tolerance", 0)),
+        "tolerance_percent": 100.0 * STRIDE_TOLERANCE,
     }
 
 
@@ -131,7 +131,7 @@ def play(folder: str, seed: int, episodes: int, legs: str, sagittal: str) -> dic
         "net_displacement_mean_m": float(np.mean([r["net_displacement_m"] for r in rows])),
         "min_score": MIN_GAIT_SCORE,
         "by_group": summarize_groups(rows, list(groups), cycle, MIN_GAIT_SCORE),
-        "strides": summarize_strides(rows, cycle),
+        "strides": stride_summary(played["summary"]),
         "episodes": rows,
     }
 

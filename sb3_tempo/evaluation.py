@@ -28,6 +28,8 @@ FIRST_SECOND = 1.0
 
 #: The joint angles' autocorrelation at the period must reach this for a gait period to count.
 MIN_GAIT_SCORE = 0.25
+#: How close an episode's stride period must come to the clip's period to match it (a fraction).
+STRIDE_TOLERANCE = 0.1
 
 
 def gait_period(hinge_angles: np.ndarray, control_freq: float, max_period: float) -> float | None:
@@ -208,6 +210,9 @@ def summarize(episodes: Sequence[dict[str, Any]], env: Any = None) -> dict[str, 
             summary["rhythm_error"] = abs(summary["gait_period"] - summary["clip_period"]) / summary["clip_period"]
         if strides:
             summary["stride_error"] = abs(summary["stride_period"] - summary["clip_period"]) / summary["clip_period"]
+            # episodes whose own stride period is within STRIDE_TOLERANCE of the clip's
+            summary["strides_within_tolerance"] = int(sum(abs(p - clip.duration) <= STRIDE_TOLERANCE * clip.duration for p in strides))
+            summary["stride_tolerance"] = STRIDE_TOLERANCE
     return summary
 
 

@@ -104,7 +104,8 @@ def gait_against_clip(summary: dict[str, Any]) -> dict[str, Any]:
     searched = int(summary.get("gait_searched_episodes") or 0)
     stride = summary.get("stride_period")
     strides = {"stride_period_s": stride, "stride_episodes": int(summary.get("stride_episodes") or 0),
-               "stride_error_percent": _percent(summary.get("stride_error"))}  # fmt: skip
+               "stride_error_percent": _percent(summary.get("stride_error")),
+               "strides_within_tolerance": int(summary.get("strides_within_tolerance") or 0)}  # fmt: skip
     if summary.get("gait_period") is not None:
         period = float(summary["gait_period"])
         return {"status": "measured", "period_s": period, "clip_period_s": clip, "episodes": int(summary["gait_episodes"]),

@@ -95,5 +95,7 @@ def test_gait_is_measured_only_on_episodes_of_two_cycles():
     no_cycle = gait_against_clip({"gait_period": None, "clip_period": 1.0, "gait_searched_episodes": 2, "gait_score": 0.1})
     assert no_cycle["status"].startswith("not measurable: no clear cycle in the 2 episodes") and no_cycle["period_s"] is None
     assert measured["stride_period_s"] is None and measured["stride_episodes"] == 0  # no strides in the summary
-    with_strides = gait_against_clip({"gait_period": None, "clip_period": 1.0, "gait_searched_episodes": 3, "stride_period": 0.85, "stride_error": 0.15, "stride_episodes": 3})
+    with_strides = gait_against_clip({"gait_period": None, "clip_period": 1.0, "gait_searched_episodes": 3, "stride_period": 0.85, "stride_error": 0.15,
+                                      "stride_episodes": 3, "strides_within_tolerance": 1})  # fmt: skip
     assert with_strides["stride_error_percent"] == pytest.approx(15.0) and with_strides["stride_episodes"] == 3
+    assert with_strides["strides_within_tolerance"] == 1 and measured["strides_within_tolerance"] == 0

@@ -207,4 +207,6 @@ def test_the_stride_period_averages_the_episodes_that_lasted_two_cycles():
     summary = summarize([episode(1.0, False, 0.5), episode(3.0, True, 1.0), episode(4.0, True, 1.2), episode(3.0, True, None)], env)
     assert summary["stride_episodes"] == 2 and summary["stride_period"] == pytest.approx(1.1)  # the short episode's stride left out
     assert summary["stride_error"] == pytest.approx(abs(1.1 - clip) / clip)
+    matching = summarize([episode(3.0, True, clip * 1.08), episode(3.0, True, clip * 0.85), episode(1.0, False, clip)], env)
+    assert (matching["strides_within_tolerance"], matching["stride_tolerance"]) == (1, 0.1)  # the short episode is not counted
     assert summarize([episode(1.0, False, 0.5)], env)["stride_period"] is None and "stride_error" not in summarize([episode(1.0, False, 0.5)], env)

@@ -36,14 +36,14 @@ def test_stepping_legs_show_their_period_where_irregular_arms_hide_it():
     assert summary["legs"]["with_period"] == 1 and summary["legs"]["error_percent"] == pytest.approx(-20.0, abs=3)
 
 
-def test_strides_are_summarised_over_the_episodes_long_enough_to_search():
+def test_the_stride_figures_are_evaluate_policys_with_a_signed_error():
     gait = load_benchmark("policy_gait")
-    cycles = {"all": {"period": None, "score": None}}
-    episodes = [{"cycles": cycles, "stride_period": 0.8}, {"cycles": cycles, "stride_period": 1.05},
-                {"cycles": cycles, "stride_period": None}, {"cycles": None, "stride_period": 0.5}]  # fmt: skip
-    summary = gait.summarize_strides(episodes, clip_period=1.0)
-    assert (summary["searched"], summary["with_period"], summary["within_tolerance"]) == (3, 2, 1)
-    assert summary["error_percent"] == pytest.approx(-7.5)
+    summary = {"clip_period": 1.0, "gait_searched_episodes": 3, "stride_episodes": 2, "stride_period": 0.925, "strides_within_tolerance": 1}
+    strides = gait.stride_summary(summary)
+    assert (strides["searched"], strides["with_period"], strides["within_tolerance"]) == (3, 2, 1)
+    assert strides["error_percent"] == pytest.approx(-7.5) and strides["tolerance_percent"] == 10.0
+    none = gait.stride_summary({"clip_period": 1.0, "gait_searched_episodes": 0, "stride_episodes": 0, "stride_period": None})
+    assert none["error_percent"] is None and none["within_tolerance"] == 0
 
 
 def test_a_saved_run_reports_each_group_and_the_clip_at_its_own_period(tmp_path, capsys):
