@@ -199,13 +199,19 @@ def test_bad_arguments_name_themselves():
         buffer.sample_windows(0, np.random.default_rng(0))
 
 
-def test_state_dict_round_trip():
-    rng = np.random.default_rng(3)
+def filled_two_env_buffer(rng: np.random.Generator) -> PolicyReplayBuffer:
+    """A 40-frame, window-4 buffer of two envs after one episode start each and 30 steps."""
     buffer = PolicyReplayBuffer(capacity=40, max_window=4, n_envs=2, warm_start=5, state_size=STATE)
     for env in range(2):
         buffer.start_episode(env, rng.normal(size=(4, STATE)))
     for _ in range(30):
         buffer.add(rng.normal(size=(2, STATE)))
+    return buffer
+
+
+def test_state_dict_round_trip():
+    rng = np.random.default_rng(3)
+    buffer = filled_two_env_buffer(rng)
     state = buffer.state_dict()
     twin = PolicyReplayBuffer(capacity=40, max_window=4, n_envs=2, warm_start=0, state_size=STATE)
     twin.load_state_dict(state)
@@ -223,12 +229,7 @@ def test_state_dict_round_trip():
 def test_a_buffer_rebuilt_from_a_state_file_dict_of_tensors_samples_as_the_original():
     import torch
 
-    rng = np.random.default_rng(4)
-    buffer = PolicyReplayBuffer(capacity=40, max_window=4, n_envs=2, warm_start=5, state_size=STATE)
-    for env in range(2):
-        buffer.start_episode(env, rng.normal(size=(4, STATE)))
-    for _ in range(30):
-        buffer.add(rng.normal(size=(2, STATE)))
+    buffer = filled_two_env_buffer(np.random.default_rng(4))
     # a state file read back with torch.load holds tensors where the buffer wrote arrays
     state = {key: torch.as_tensor(value) if isinstance(value, np.ndarray) else value for key, value in buffer.state_dict().items()}
     twin = PolicyReplayBuffer.from_state_dict(state)
