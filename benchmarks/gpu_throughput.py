@@ -81,14 +81,6 @@ def train(env: Any, n_envs: int, n_steps: int, rollouts: int, device: str) -> tu
     return steps_per_s_after_first_rollout(clock.marks), type(tempo.recorder).__name__
 
 
-def tempo_config(args: argparse.Namespace) -> Any:
-    """``--config``'s :class:`~sb3_tempo.configs.TempoConfig`, with ``--disc-hidden``'s layer sizes where given."""
-    from sb3_tempo.configs import get_config
-
-    config = get_config(args.config)
-    return config.replace(hidden_sizes=tuple(args.disc_hidden)) if args.disc_hidden else config
-
-
 def warp_rows(args: argparse.Namespace) -> list[dict[str, Any]]:
     """Time the warp env alone and the whole training at each ``--envs`` count."""
     import torch
@@ -110,7 +102,7 @@ def warp_rows(args: argparse.Namespace) -> list[dict[str, Any]]:
         for _ in range(args.steps):
             venv.step(actions)
         env_s = time.perf_counter() - start
-        recorder = TempoWarpRecorder(venv, tempo_config(args))
+        recorder = TempoWarpRecorder(venv, args.tempo_config)
         train_rate, path = train(recorder, n_envs, args.steps, args.rollouts, str(venv.torch_device))
         rows.append(
             {
@@ -139,7 +131,7 @@ def cpu_rows(args: argparse.Namespace) -> list[dict[str, Any]]:
         kwargs = dict(start_method="forkserver") if cls is SubprocVecEnv else {}
         venv = make_vec_env(
             CMUHumanoidEnv, n_envs=n_envs, seed=0, env_kwargs=dict(motion=args.motion), wrapper_class=TempoRewardWrapper,
-            wrapper_kwargs=dict(config=tempo_config(args)), vec_env_cls=cls, vec_env_kwargs=kwargs,
+            wrapper_kwargs=dict(config=args.tempo_config), vec_env_cls=cls, vec_env_kwargs=kwargs,
         )  # fmt: skip
         venv.reset()
         actions = np.random.default_rng(0).uniform(-0.3, 0.3, size=(n_envs, venv.action_space.shape[0])).astype(np.float32)
@@ -197,8 +189,13 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     args = parser.parse_args(argv)
     if args.rollouts < 2:
         parser.error("--rollouts: at least 2 (the first rollout is not timed)")
-    if args.disc_hidden is not None and min(args.disc_hidden) < 1:
-        parser.error(f"--disc-hidden: expected positive layer sizes, got {args.disc_hidden}")
+    from sb3_tempo.configs import get_config
+
+    try:  # --config's TempoConfig, with --disc-hidden's layer sizes where given (checked by TempoConfig)
+        config = get_config(args.config)
+        args.tempo_config = config.replace(hidden_sizes=tuple(args.disc_hidden)) if args.disc_hidden else config
+    except ValueError as exc:
+        parser.error(f"--config/--disc-hidden: {exc}")
 
     import warp as wp
 
