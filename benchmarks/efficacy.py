@@ -197,11 +197,16 @@ def run_one(config_name: str, seed: int, args: argparse.Namespace, out: Path, li
     name = f"{config_name}-seed{seed}"
     checkpoints = None if args.checkpoint_dir is None else Path(args.checkpoint_dir) / name
     resumed = None
-    if checkpoints is not None and latest_checkpoint(checkpoints) is not None:  # go on where the last session stopped
+    source, forked = checkpoints, False
+    if checkpoints is not None and latest_checkpoint(checkpoints) is None and args.fork_from is not None:
+        source, forked = Path(args.fork_from) / name, True  # this run's first session starts from another run's checkpoint
+        if latest_checkpoint(source) is None:
+            raise FileNotFoundError(f"--fork-from: {source}: no complete checkpoint of run {name} to fork")
+    if source is not None and latest_checkpoint(source) is not None:  # go on where the last session (or the forked run) stopped
         base = venv.venv if isinstance(venv, VecNormalize) else venv
-        resumed = resume_training(checkpoints, base, device=device, seed=seed, rescore=args.rescore)
+        resumed = resume_training(source, base, device=device, seed=seed, rescore=args.rescore, reweight_levels=forked)
         model, tempo, venv = resumed.model, resumed.callback, resumed.env
-        print(f"{name}: resumed from {resumed.checkpoint.model.name} ({resumed.steps} steps)", flush=True)
+        print(f"{name}: {'forked' if forked else 'resumed'} from {source / resumed.checkpoint.model.name} ({resumed.steps} steps)", flush=True)
     else:
         tempo = None if tracking else TempoCallback(venv, seed=seed, device=device, rescore=args.rescore)
     eval_env = HumanoidEnv(**env_kwargs)
@@ -224,11 +229,15 @@ def run_one(config_name: str, seed: int, args: argparse.Namespace, out: Path, li
         "machine": machine_info(),
         "curve": [],
     }
+    if forked:
+        result["forked_from"] = {"checkpoint": str(source / resumed.checkpoint.model.name), "steps": resumed.steps}
     earlier_wall = 0.0
-    if resumed is not None:  # the curve so far, from the run record the last session left under --out
+    if resumed is not None and not forked:  # the curve so far, from the run record the last session left under --out
         record = Path(args.out) / "runs" / f"{name}.json"
         if record.exists():
             previous = json.loads(record.read_text())
+            if "forked_from" in previous:
+                result["forked_from"] = previous["forked_from"]
             result["curve"] = [row for row in previous.get("curve", []) if row["step"] <= resumed.steps]
             result["sessions"] = previous.get("sessions", [])
             earlier_wall = float(result["curve"][-1]["wall_s"]) if result["curve"] else 0.0
@@ -257,9 +266,9 @@ def run_one(config_name: str, seed: int, args: argparse.Namespace, out: Path, li
         def _on_step(self) -> bool:
             return time.perf_counter() - session_started < args.max_wall
 
-    if resumed is None:
+    if resumed is None or forked:
         evaluator.init_callback(model)
-        evaluator.evaluate()  # the untrained policy
+        evaluator.evaluate()  # the untrained policy, or the forked one under this run's discriminator
     callbacks = [evaluator, WallCap()] if tempo is None else [tempo, evaluator, WallCap()]
     if checkpoints is not None:
         if tempo is None:
@@ -539,6 +548,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--checkpoint-dir", type=Path, default=None,
                         help="keep a complete checkpoint of each run (model, discriminator, SAC's replay buffer) in DIR/<run>, "
                              "and resume a run from there when one exists; keep DIR outside the repository")
+    parser.add_argument("--fork-from", type=Path, default=None, metavar="DIR",
+                        help="with --checkpoint-dir: start each run that has no checkpoint of its own from the newest one in "
+                             "DIR/<run> (another command's --checkpoint-dir: its model, replay buffer and discriminator), under "
+                             "this command's level weights (--tempo '{\"weights\": [0.25, 0.75]}'); later sessions resume the fork")  # fmt: skip
     parser.add_argument("--checkpoint-every", type=int, default=25_000, help="steps between checkpoints (default: %(default)s)")
     parser.add_argument("--max-wall", type=float, default=3600.0, help="wall-clock cap per run, seconds (default: %(default)s)")
     parser.add_argument("--out", type=Path, default=RESULTS, help="results folder (default: benchmarks/results/efficacy)")
@@ -595,6 +608,9 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     if args.algo == "sac" and args.env_backend == "warp":
         print("efficacy.py: --algo sac: the CPU env only (the warp env's device path is on-policy)", file=sys.stderr)
+        return 2
+    if args.fork_from is not None and args.checkpoint_dir is None:
+        print("efficacy.py: --fork-from: only with --checkpoint-dir (where the fork keeps its own checkpoints)", file=sys.stderr)
         return 2
     if args.device is not None and args.env_backend != "warp":
         print("efficacy.py: --device: only with --env-backend warp (the CPU env trains on the CPU)", file=sys.stderr)

@@ -300,7 +300,7 @@ class TempoCallback(BaseCallback):
             return save_inference_state(path, trainer, self.config, self.motion_type, self.control_dt, weights_dtype)
         return save_training_state(path, trainer, self.config, self.motion_type, self.control_dt, self.save_buffer)
 
-    def load(self, path: str | os.PathLike, use_file_config: bool = False) -> None:
+    def load(self, path: str | os.PathLike, use_file_config: bool = False, reweight_levels: bool = False) -> None:
         """Restore a :meth:`save` file (also of older versions) written for the same discriminator
         and configuration; a ``ValueError`` names what differs, and nothing is replaced when any
         part does not fit (call it before ``learn``).
@@ -308,11 +308,14 @@ class TempoCallback(BaseCallback):
         :param use_file_config: take the file's configuration (``disc_lr``, ``disc_batch_size``,
             ``replay_capacity``, ``warm_start``...) instead of refusing a file saved with other
             settings; :attr:`config` then is the file's. The discriminator and reward fields must match.
+        :param reweight_levels: train on under this callback's level weights (same levels and
+            windows, other weights, e.g. a run forked to weigh the global level more) instead of
+            refusing a file saved with other weights.
         """
         trainer = self._trainer("load")
         self.finish_training()
         before = self.config
-        self.config = load_training_state(path, trainer, use_file_config)
+        self.config = load_training_state(path, trainer, use_file_config, reweight_levels)
         if self.config is not before:
             if self.discriminator_updates == before.disc_updates:  # it followed the config, not an argument
                 self.discriminator_updates = trainer.updates = self.config.disc_updates

@@ -287,6 +287,7 @@ def resume_training(
     name_prefix: str | None = None,
     device: str = "auto",
     use_file_config: bool = False,
+    reweight_levels: bool = False,
     fall_back: bool = True,
     callback_class: type | None = None,
     **callback_kwargs: Any,
@@ -304,6 +305,8 @@ def resume_training(
     :param name_prefix: only checkpoints of this prefix.
     :param device: torch device of the model.
     :param use_file_config: passed to :meth:`TempoCallback.load`.
+    :param reweight_levels: passed to :meth:`TempoCallback.load`: go on under the level weights of
+        the callback that ``callback_kwargs`` build (``config=``), e.g. to fork a run.
     :param fall_back: if the newest checkpoint does not load (a damaged file), warn and try the next.
     :param callback_class: the :class:`TempoCallback` subclass to rebuild (default: ``TempoCallback``).
     :param callback_kwargs: for the new :class:`TempoCallback` (``device``, ``discriminator_updates``...).
@@ -316,7 +319,8 @@ def resume_training(
     errors = []
     for checkpoint in checkpoints if fall_back else checkpoints[:1]:
         try:
-            return _resume_from(checkpoint, venv, algorithm, device, use_file_config, callback_kwargs, callback_class or TempoCallback)
+            loading = {"use_file_config": use_file_config, "reweight_levels": reweight_levels}
+            return _resume_from(checkpoint, venv, algorithm, device, loading, callback_kwargs, callback_class or TempoCallback)
         except ValueError as exc:
             errors.append(f"{checkpoint.steps} steps: {exc}")
             if fall_back and checkpoint is not checkpoints[-1]:
@@ -325,10 +329,10 @@ def resume_training(
 
 
 def _resume_from(
-    checkpoint: Checkpoint, venv: Any, algorithm: Any, device: str, use_file_config: bool, callback_kwargs: dict[str, Any], callback_class: type
+    checkpoint: Checkpoint, venv: Any, algorithm: Any, device: str, loading: dict[str, bool], callback_kwargs: dict[str, Any], callback_class: type
 ) -> ResumedTraining:
     callback = callback_class(venv, **callback_kwargs)
-    callback.load(checkpoint.tempo, use_file_config=use_file_config)  # checks first: nothing else is loaded if it fails
+    callback.load(checkpoint.tempo, **loading)  # checks first: nothing else is loaded if it fails
     if checkpoint.vecnormalize is not None:
         base = venv.venv if isinstance(venv, VecNormalize) else venv  # the saved statistics replace these
         try:

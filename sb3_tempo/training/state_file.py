@@ -157,13 +157,15 @@ def _require_keys(path: Path, payload: dict[str, Any], keys: tuple[str, ...]) ->
         raise ValueError(f"{path}: incomplete Tempo-Match state file: missing {', '.join(missing)}")
 
 
-def check_same_discriminator(path: Path, payload: dict[str, Any], discriminator: Discriminator) -> None:
+def check_same_discriminator(path: Path, payload: dict[str, Any], discriminator: Discriminator, ignore: tuple[str, ...] = ()) -> None:
     """Raise a ``ValueError`` naming the differences when the file's discriminator is not built like ``discriminator``.
 
     Both configs are compared in today's form, so files written by older versions compare too.
+
+    :param ignore: constructor arguments that may differ (``"weights"``: the level weights).
     """
-    saved = canonical_discriminator_config(payload["discriminator_config"])
-    mine = canonical_discriminator_config(discriminator.config())
+    saved = {k: v for k, v in canonical_discriminator_config(payload["discriminator_config"]).items() if k not in ignore}
+    mine = {k: v for k, v in canonical_discriminator_config(discriminator.config()).items() if k not in ignore}
     if saved != mine:
         keys = sorted(set(saved) | set(mine))
         diffs = ", ".join(f"{k}: file {saved.get(k)!r} vs this callback {mine.get(k)!r}" for k in keys if saved.get(k) != mine.get(k))
@@ -269,7 +271,9 @@ def config_differences(saved: TempoConfig, mine: TempoConfig) -> dict[str, tuple
     return {key: (a.get(key), b.get(key)) for key in sorted(set(a) | set(b)) if key not in LABEL_FIELDS and a.get(key) != b.get(key)}
 
 
-def load_training_state(path: str | os.PathLike, trainer: DiscriminatorTrainer, use_file_config: bool = False) -> TempoConfig:
+def load_training_state(
+    path: str | os.PathLike, trainer: DiscriminatorTrainer, use_file_config: bool = False, reweight_levels: bool = False
+) -> TempoConfig:
     """Restore a :func:`save_training_state` file into ``trainer``; return the configuration now in effect.
 
     Everything is checked before anything changes (checksum, keys, discriminator, configuration,
@@ -278,6 +282,9 @@ def load_training_state(path: str | os.PathLike, trainer: DiscriminatorTrainer, 
     :param use_file_config: take the file's configuration (learning rate, batch size, capacity,
         warm start...) instead of refusing a file saved with different settings. The reward
         fields must still agree with the trainer's (they are the env wrappers').
+    :param reweight_levels: train on under the trainer's level weights ``lambda_i`` (the same
+        levels, windows and nets, combined with other weights) instead of refusing a file saved
+        with other weights; the file's nets, optimiser and buffer are loaded as they are.
     :raises ValueError: one line naming the file and what does not fit.
     """
     from sb3_tempo.training.setup import REWARD_FIELDS
@@ -290,11 +297,13 @@ def load_training_state(path: str | os.PathLike, trainer: DiscriminatorTrainer, 
             "load_discriminator() scores with it, but training cannot resume from it"
         )
     _require_keys(path, payload, TRAINING_KEYS)
-    check_same_discriminator(path, payload, trainer.discriminator)
+    check_same_discriminator(path, payload, trainer.discriminator, ignore=("weights",) if reweight_levels else ())
     try:
         saved = TempoConfig.from_dict(payload["config"])
     except (ValueError, TypeError) as exc:
         raise ValueError(f"{path}: its configuration does not load ({one_line(exc)})") from exc
+    if reweight_levels and saved.windows == trainer.config.windows:  # the levels differ in their weights alone
+        saved = saved.replace(levels=trainer.config.levels)
     diffs = config_differences(saved, trainer.config)
     reward_diffs = {key: value for key, value in diffs.items() if key in REWARD_FIELDS}
     if diffs and not use_file_config:

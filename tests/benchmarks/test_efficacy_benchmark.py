@@ -8,6 +8,8 @@ import numpy as np
 import pytest
 
 from helpers import load_benchmark
+from sb3_tempo.configs import TempoConfig
+from sb3_tempo.training import latest_checkpoint
 
 
 def test_quick_efficacy_run_writes_curves_summary_table_and_best(tmp_path, one_torch_thread):
@@ -71,6 +73,7 @@ def test_options_that_do_not_fit_together_are_refused(tmp_path, capsys):
         (["--sac", '{"tau": 0.01}'], "--sac: only with --algo sac"),
         (["--algo", "sac", "--sac", '{"tua": 0.01}'], "--sac: unknown setting(s) tua"),
         (["--algo", "sac", "--env-backend", "warp"], "--algo sac: the CPU env only"),
+        (["--fork-from", str(tmp_path)], "--fork-from: only with --checkpoint-dir"),
     ):
         assert efficacy.main(["--quick", "--out", str(tmp_path), *argv]) == 2
         assert message in capsys.readouterr().err
@@ -145,3 +148,10 @@ def test_a_run_resumes_from_its_checkpoint_in_a_later_session(tmp_path, one_torc
     second = json.loads((tmp_path / "out" / "runs" / "run4-seed0.json").read_text())
     assert [row["step"] for row in second["curve"]] == [0, 512, 1024]  # the first session's rows kept, not retrained
     assert second["curve"][1] == first["curve"][1]
+    # a fork: the run's 1,024-step checkpoint trained on in another folder under other level weights
+    fork = [*common[:3], "--out", str(tmp_path / "fork"), "--checkpoint-dir", str(tmp_path / "fork-ck"), *common[7:]]
+    assert efficacy.main([*fork, "--fork-from", str(tmp_path / "ck"), "--tempo", '{"weights": [0.25, 0.75]}', "--steps", "1536"]) == 0
+    forked = json.loads((tmp_path / "fork" / "runs" / "run4-seed0.json").read_text())
+    assert forked["forked_from"]["steps"] == 1024 and [row["step"] for row in forked["curve"]] == [1024, 1536]
+    assert TempoConfig.from_dict(forked["tempo_config"]).weights == (0.25, 0.75)
+    assert latest_checkpoint(tmp_path / "fork-ck" / "run4-seed0").steps == 1536 and latest_checkpoint(tmp_path / "ck" / "run4-seed0").steps == 1024

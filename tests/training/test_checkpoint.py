@@ -101,3 +101,20 @@ def test_checkpoint_callback_saves_tempo_state_beside_each_model_and_resumes(tmp
     assert resumed_tempo.disc_updates_done == 0 and len(resumed_tempo.replay) == 64
     resumed.learn(32, callback=resumed_tempo, reset_num_timesteps=False)
     assert resumed.num_timesteps == 96 and resumed_tempo.disc_updates_done == 1 and len(resumed_tempo.replay) == 96
+
+
+def test_reweight_levels_forks_a_file_under_other_level_weights(tmp_path):
+    env = make_env("run1")
+    source = TempoCallback(env, discriminator_updates=2, seed=0)
+    ppo(env, n_steps=32).learn(64, callback=source)
+    path = source.save(tmp_path / "run1.pt")
+    target = TempoCallback(make_env("run2"))  # run1's windows, weights 0.7 / 0.3
+    with pytest.raises(ValueError, match=r"weights: file \[0.5, 0.5\] vs this callback \[0.7, 0.3\]"):
+        target.load(path)
+    target.load(path, reweight_levels=True)
+    assert target.config.weights == (0.7, 0.3) and target.trainer.discriminator.current_weights() == pytest.approx((0.7, 0.3))
+    assert target.trainer.updates_done == source.trainer.updates_done and len(target.replay) == len(source.replay)
+    loaded, saved = target.trainer.discriminator.state_dict(), source.trainer.discriminator.state_dict()
+    assert loaded.keys() == saved.keys() and all(torch.equal(loaded[key], saved[key]) for key in saved)
+    with pytest.raises(ValueError, match="windows"):  # other windows are other nets: never forked
+        TempoCallback(make_env("run3")).load(path, reweight_levels=True)
