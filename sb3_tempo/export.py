@@ -16,7 +16,9 @@
 ``policy.gif``         the policy beside the reference ghost (``sb3-tempo render``)
 =====================  ========================================================================
 
-``SOURCE`` is a run folder (``model.zip`` with ``tempo.pt`` beside it), a folder of
+``SOURCE`` is a run folder (``model.zip`` with ``tempo.pt`` beside it; with
+``discriminator="none"`` a ``run.json`` naming the motion will do, as in a policy folder exported
+so, e.g. to evaluate it again on other seeds), a folder of
 :class:`~sb3_tempo.training.TempoCheckpointCallback` checkpoints (its newest complete one), or
 a run folder whose ``checkpoints/`` holds them (``sb3-tempo train --recipe sac``). A checkpoint
 carries no env options: they come from the ``job.json`` beside it or from ``recipe``.
@@ -48,18 +50,23 @@ EXPORT_WEIGHTS_DTYPE = "float16"
 DISCRIMINATOR_CHOICES = ("float16", "bfloat16", "float32", "none")
 
 
-def _source_files(source: Path, recipe: str | None) -> dict[str, Any]:
-    """The model, tempo, statistics files and manifest entries of ``source`` (see the module docstring)."""
+def _source_files(source: Path, recipe: str | None, with_tempo: bool = True) -> dict[str, Any]:
+    """The model, tempo, statistics files and manifest entries of ``source`` (see the module docstring).
+
+    :param with_tempo: the export writes a discriminator; without one, a run folder needs no
+        ``tempo.pt`` where its ``run.json`` names the motion (e.g. a policy folder exported so).
+    """
     from sb3_tempo.training.checkpoint import latest_checkpoint
     from sb3_tempo.training.state_file import load_tempo_file
 
     if (source / MODEL_FILE).is_file():
         tempo = source / TEMPO_FILE
-        if not tempo.is_file():
-            raise ValueError(f"source: {source} has a model but no {TEMPO_FILE} (the discriminator and motion)")
-        stats = source / VECNORMALIZE_FILE
         manifest = read_manifest(source)
-        return {"model": source / MODEL_FILE, "tempo": tempo, "vecnormalize": stats if stats.is_file() else None,
+        if not tempo.is_file() and (with_tempo or not manifest.get("motion_type")):
+            hint = "" if with_tempo else f", and its {MANIFEST_FILE} names no motion_type"
+            raise ValueError(f"source: {source} has a model but no {TEMPO_FILE} (the discriminator and motion){hint}")
+        stats = source / VECNORMALIZE_FILE
+        return {"model": source / MODEL_FILE, "tempo": tempo if tempo.is_file() else None, "vecnormalize": stats if stats.is_file() else None,
                 "manifest": manifest, "from": str(source)}  # fmt: skip
     folder = source / "checkpoints" if (source / "checkpoints").is_dir() else source
     checkpoint = latest_checkpoint(folder)
@@ -156,14 +163,14 @@ def export_policy(
         raise ValueError(f"-o: {target}: the policy folder must not be its source")
     if (target / MODEL_FILE).exists() and not force:
         raise ValueError(f"-o: {target} holds a policy already; pass --force to overwrite it")
-    files = _source_files(source, recipe)
+    with_tempo = discriminator != "none"
+    files = _source_files(source, recipe, with_tempo)
     target.mkdir(parents=True, exist_ok=True)
     atomic_write(target / MODEL_FILE, lambda tmp: shutil.copyfile(files["model"], tmp))
     if files["vecnormalize"] is not None:
         atomic_write(target / VECNORMALIZE_FILE, lambda tmp: shutil.copyfile(files["vecnormalize"], tmp))
     elif (target / VECNORMALIZE_FILE).exists():
         (target / VECNORMALIZE_FILE).unlink()  # a stale one would be read as this policy's
-    with_tempo = discriminator != "none"
     if with_tempo:
         export_inference_file(files["tempo"], target / TEMPO_FILE, weights_dtype=discriminator)
     elif (target / TEMPO_FILE).exists():

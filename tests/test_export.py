@@ -87,6 +87,15 @@ def test_export_without_the_discriminator_still_evaluates(trained_sac_run, tmp_p
     assert main(argv) == 0 and (tmp_path / "small.gif").stat().st_size > 0
     with pytest.raises(ValueError, match="--discriminator: expected one of float16, bfloat16, float32, none, got 'int8'"):
         export_policy(trained_sac_run, tmp_path / "x", discriminator="int8")
+    # such a folder exports again without its discriminator (e.g. on other seeds): run.json names the motion
+    again = export_policy(policy, tmp_path / "again", episodes=1, seed=950_000, gif_seconds=None, discriminator="none")
+    assert again["seeds"] == [950_000, 950_000] and (tmp_path / "again" / "model.zip").read_bytes() == (policy / "model.zip").read_bytes()
+    assert json.loads((tmp_path / "again" / "run.json").read_text())["motion_type"] == manifest["motion_type"]
+    with pytest.raises(ValueError, match="small has a model but no tempo.pt"):
+        export_policy(policy, tmp_path / "x")  # a discriminator to export needs one
+    (policy / "run.json").write_text(json.dumps({**manifest, "motion_type": None}))
+    with pytest.raises(ValueError, match="and its run.json names no motion_type"):
+        export_policy(policy, tmp_path / "x", discriminator="none")
 
 
 def test_gait_is_measured_only_on_episodes_of_two_cycles():
