@@ -150,6 +150,23 @@ def ppo(env, n_steps: int = 32, **kwargs):
     return TempoPPO("MlpPolicy", env, n_steps=n_steps, n_epochs=1, seed=0, **kwargs)
 
 
+def saved_walk_run(folder: Path) -> Path:
+    """A run folder (``save_run``) of a barely trained policy on the walk clip, actions centred
+    on the clip's mean pose: it falls at once. One torch thread."""
+    import torch
+
+    from sb3_tempo.runs import save_run
+    from sb3_tempo.training import TempoCallback
+
+    torch.set_num_threads(1)
+    env_kwargs = {"action_center": "clip_mean"}
+    env = vec_env("run1", n_envs=1, env_kwargs=env_kwargs, motion="walk")
+    model = ppo(env, n_steps=32)
+    callback = TempoCallback(env, discriminator_updates=1, seed=0)
+    model.learn(32, callback=callback)
+    return save_run(folder, model, callback, metadata={"env_kwargs": env_kwargs})
+
+
 def contains_module(value, seen: set | None = None) -> bool:
     """Whether ``value`` is or holds (in attributes, dicts, lists, tuples, sets) a ``torch.nn.Module``."""
     import torch

@@ -6,12 +6,9 @@ import json
 
 import numpy as np
 import pytest
-import torch
-from helpers import load_benchmark, ppo, vec_env
+from helpers import load_benchmark, saved_walk_run
 
 from sb3_tempo.humanoid import HINGE_NAMES
-from sb3_tempo.runs import save_run
-from sb3_tempo.training import TempoCallback
 
 
 def test_groups_are_found_by_name():
@@ -48,13 +45,7 @@ def test_the_stride_figures_are_evaluate_policys_with_a_signed_error():
 
 def test_a_saved_run_reports_each_group_and_the_clip_at_its_own_period(tmp_path, capsys):
     gait = load_benchmark("policy_gait")
-    torch.set_num_threads(1)
-    env_kwargs = {"action_center": "clip_mean"}
-    env = vec_env("run1", n_envs=1, env_kwargs=env_kwargs, motion="walk")
-    model = ppo(env, n_steps=32)
-    callback = TempoCallback(env, discriminator_updates=1, seed=0)
-    model.learn(32, callback=callback)
-    folder = save_run(tmp_path / "run", model, callback, metadata={"env_kwargs": env_kwargs})
+    folder = saved_walk_run(tmp_path / "run")
     assert gait.main([str(folder), "--episodes", "2", "--json"]) == 0
     report = json.loads(capsys.readouterr().out)
     assert report["motion"] == "walk" and len(report["episodes"]) == 2 and report["seeds"] == [900_000, 900_001]

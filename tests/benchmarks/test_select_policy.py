@@ -5,11 +5,7 @@ from __future__ import annotations
 import json
 
 import pytest
-import torch
-from helpers import load_benchmark, ppo, vec_env
-
-from sb3_tempo.runs import save_run
-from sb3_tempo.training import TempoCallback
+from helpers import load_benchmark, saved_walk_run
 
 
 def row(name, seconds, stride_error, period=1.0):
@@ -73,13 +69,7 @@ def test_only_the_chosen_candidate_plays_the_test_seeds_and_the_cache_spares_rep
 
 def test_a_saved_run_is_played_on_the_selection_seeds(tmp_path, capsys):
     select = load_benchmark("select_policy")
-    torch.set_num_threads(1)
-    env_kwargs = {"action_center": "clip_mean"}
-    env = vec_env("run1", n_envs=1, env_kwargs=env_kwargs, motion="walk")
-    model = ppo(env, n_steps=32)
-    callback = TempoCallback(env, discriminator_updates=1, seed=0)
-    model.learn(32, callback=callback)
-    folder = save_run(tmp_path / "run", model, callback, metadata={"env_kwargs": env_kwargs})
+    folder = saved_walk_run(tmp_path / "run")
     out = tmp_path / "selection.json"
     assert select.main([f"untrained={folder}", "--selection", "7:2", "--test", "50:1", "--out", str(out)]) == 0
     report = json.loads(capsys.readouterr().out)
