@@ -197,12 +197,14 @@ def run_one(config_name: str, seed: int, args: argparse.Namespace, out: Path, li
     name = f"{config_name}-seed{seed}"
     checkpoints = None if args.checkpoint_dir is None else Path(args.checkpoint_dir) / name
     resumed = None
-    source, forked = checkpoints, False
-    if checkpoints is not None and latest_checkpoint(checkpoints) is None and args.fork_from is not None:
-        source, forked = Path(args.fork_from) / name, True  # this run's first session starts from another run's checkpoint
+    own = checkpoints is not None and latest_checkpoint(checkpoints) is not None
+    forked = checkpoints is not None and not own and args.fork_from is not None
+    source = checkpoints if own else None
+    if forked:  # this run's first session starts from another run's checkpoint
+        source = Path(args.fork_from) / name
         if latest_checkpoint(source) is None:
             raise FileNotFoundError(f"--fork-from: {source}: no complete checkpoint of run {name} to fork")
-    if source is not None and latest_checkpoint(source) is not None:  # go on where the last session (or the forked run) stopped
+    if source is not None:  # go on where the last session (or the forked run) stopped
         base = venv.venv if isinstance(venv, VecNormalize) else venv
         resumed = resume_training(source, base, device=device, seed=seed, rescore=args.rescore, reweight_levels=forked)
         model, tempo, venv = resumed.model, resumed.callback, resumed.env

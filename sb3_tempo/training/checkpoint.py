@@ -317,9 +317,9 @@ def resume_training(
         raise FileNotFoundError(f"{folder}: no complete checkpoint (model zip, tempo.pt and manifest) to resume from")
     venv = env if isinstance(env, VecEnv) else DummyVecEnv([lambda: env])
     errors = []
+    loading = {"use_file_config": use_file_config, "reweight_levels": reweight_levels}
     for checkpoint in checkpoints if fall_back else checkpoints[:1]:
         try:
-            loading = {"use_file_config": use_file_config, "reweight_levels": reweight_levels}
             return _resume_from(checkpoint, venv, algorithm, device, loading, callback_kwargs, callback_class or TempoCallback)
         except ValueError as exc:
             errors.append(f"{checkpoint.steps} steps: {exc}")
