@@ -139,8 +139,8 @@ def test_the_batched_backend_trains_tempo_match_and_the_yardstick(tmp_path, one_
 
 def test_a_run_resumes_from_its_checkpoint_in_a_later_session(tmp_path, one_torch_thread):
     efficacy = load_benchmark("efficacy")
-    common = ["--quick", "--configs", "run4", "--out", str(tmp_path / "out"), "--checkpoint-dir", str(tmp_path / "ck"), "--checkpoint-every", "256",
-              "--gif-seconds", "0"]  # fmt: skip
+    run = ["--quick", "--configs", "run4", "--checkpoint-every", "256", "--gif-seconds", "0"]
+    common = [*run, "--out", str(tmp_path / "out"), "--checkpoint-dir", str(tmp_path / "ck")]
     assert efficacy.main([*common, "--steps", "512"]) == 0
     first = json.loads((tmp_path / "out" / "runs" / "run4-seed0.json").read_text())
     assert [row["step"] for row in first["curve"]] == [0, 512] and any((tmp_path / "ck" / "run4-seed0").iterdir())
@@ -149,7 +149,7 @@ def test_a_run_resumes_from_its_checkpoint_in_a_later_session(tmp_path, one_torc
     assert [row["step"] for row in second["curve"]] == [0, 512, 1024]  # the first session's rows kept, not retrained
     assert second["curve"][1] == first["curve"][1]
     # a fork: the run's 1,024-step checkpoint trained on in another folder under other level weights
-    fork = [*common[:3], "--out", str(tmp_path / "fork"), "--checkpoint-dir", str(tmp_path / "fork-ck"), *common[7:]]
+    fork = [*run, "--out", str(tmp_path / "fork"), "--checkpoint-dir", str(tmp_path / "fork-ck")]
     assert efficacy.main([*fork, "--fork-from", str(tmp_path / "ck"), "--tempo", '{"weights": [0.25, 0.75]}', "--steps", "1536"]) == 0
     forked = json.loads((tmp_path / "fork" / "runs" / "run4-seed0.json").read_text())
     assert forked["forked_from"]["steps"] == 1024 and [row["step"] for row in forked["curve"]] == [1024, 1536]
