@@ -209,20 +209,21 @@ def run(quick: bool, steps: int | None, repeats: int | None, device: str = "cpu"
 
     env_step_us = time_env_step(300 if quick else 2000)
     score_repeats = 20 if quick else 200
-    batched_repeats = max(2, score_repeats // 20)
+    batched_repeats = 1 if quick else score_repeats // 20
+    batch = 256 if quick else 1024  # windows per batched scoring call
     default_dtype = resolve_score_dtype(CONFIGS["run4"].score_dtype, device)
     run4 = CONFIGS["run4"]
     scoring = {
         **rollout_scoring,
         # batch 1 is the per-step path with one env (float32, one call per step)
         "tempo_w30_batch1_us": time_scoring(run4, 1, score_repeats * 5, dtype="float32"),
-        "tempo_w30_batched_us": time_scoring(run4, 1024, batched_repeats, device),
-        "tempo_w30_batched_float32_us": time_scoring(run4, 1024, batched_repeats, device, "float32"),
-        "tempo_w30_batched_bf16_us": time_scoring(run4, 1024, batched_repeats, device, "bfloat16"),
-        "tempo_w60_batched_us": time_scoring(CONFIGS["run3"], 1024, batched_repeats, device),
-        "tempo_w60_batched_float32_us": time_scoring(CONFIGS["run3"], 1024, batched_repeats, device, "float32"),
+        "tempo_w30_batched_us": time_scoring(run4, batch, batched_repeats, device),
+        "tempo_w30_batched_float32_us": time_scoring(run4, batch, batched_repeats, device, "float32"),
+        "tempo_w30_batched_bf16_us": time_scoring(run4, batch, batched_repeats, device, "bfloat16"),
+        "tempo_w60_batched_us": time_scoring(CONFIGS["run3"], batch, batched_repeats, device),
+        "tempo_w60_batched_float32_us": time_scoring(CONFIGS["run3"], batch, batched_repeats, device, "float32"),
         "amp_batch1_us": time_scoring(CONFIGS["run0"], 1, score_repeats * 5, dtype="float32"),
-        "amp_batched_us": time_scoring(CONFIGS["run0"], 1024, batched_repeats, device),
+        "amp_batched_us": time_scoring(CONFIGS["run0"], batch, batched_repeats, device),
     }
     # The least float32 can take on this core: the MLPs' multiply-adds at the rate of a large
     # matrix product (features, normalisation and the small output layers come on top).
@@ -233,8 +234,8 @@ def run(quick: bool, steps: int | None, repeats: int | None, device: str = "cpu"
     # so the batched scoring may use every core, as torch does by default; the targets keep
     # the stricter one-thread figures.
     torch.set_num_threads(os.cpu_count() or 1)
-    scoring["tempo_w30_batched_all_cores_us"] = time_scoring(run4, 1024, batched_repeats, device)
-    scoring["tempo_w30_batched_float32_all_cores_us"] = time_scoring(run4, 1024, batched_repeats, device, "float32")
+    scoring["tempo_w30_batched_all_cores_us"] = time_scoring(run4, batch, batched_repeats, device)
+    scoring["tempo_w30_batched_float32_all_cores_us"] = time_scoring(run4, batch, batched_repeats, device, "float32")
     torch.set_num_threads(threads)
     bytes_per_frame = {"w30": replay_bytes_per_frame(30), "w60": replay_bytes_per_frame(60)}
 
@@ -278,6 +279,7 @@ def run(quick: bool, steps: int | None, repeats: int | None, device: str = "cpu"
             "timesteps_per_variant": steps,
             "n_steps": n_steps,
             "repeats": repeats,
+            "scoring_batch": batch,
             "ppo": PAPER_PPO.ppo_kwargs(),
             "disc_hidden_sizes": list(run4.hidden_sizes),
             "disc_updates_per_rollout": run4.disc_updates,
