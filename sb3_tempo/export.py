@@ -3,7 +3,9 @@
 ``sb3-tempo export SOURCE -o FOLDER`` (:func:`export_policy`) writes, each file atomically:
 
 =====================  ========================================================================
-``model.zip``          the SB3 model, copied as it is
+``model.zip``          the SB3 model without its optimisers' running state (Adam's moments,
+                       two thirds of an off-policy model's bytes): it loads and acts as the
+                       source does (:func:`~sb3_tempo.model_io.write_inference_model`)
 ``vecnormalize.pkl``   its ``VecNormalize`` statistics, if it trained under them
 ``tempo.pt``           an inference-only discriminator, weights in half precision (float16):
                        no optimiser, no replay buffer (``discriminator="none"``: left out, for a
@@ -34,6 +36,7 @@ from pathlib import Path
 from typing import Any
 
 from sb3_tempo.io import atomic_write
+from sb3_tempo.model_io import write_inference_model
 from sb3_tempo.runs import MANIFEST_FILE, MODEL_FILE, TEMPO_FILE, VECNORMALIZE_FILE, read_manifest, write_json
 
 #: The first reset seed of an exported policy's evaluation (seeds EXPORT_SEED_BASE ... + episodes - 1):
@@ -166,7 +169,7 @@ def export_policy(
     with_tempo = discriminator != "none"
     files = _source_files(source, recipe, with_tempo)
     target.mkdir(parents=True, exist_ok=True)
-    atomic_write(target / MODEL_FILE, lambda tmp: shutil.copyfile(files["model"], tmp))
+    atomic_write(target / MODEL_FILE, lambda tmp: write_inference_model(files["model"], tmp))
     if files["vecnormalize"] is not None:
         atomic_write(target / VECNORMALIZE_FILE, lambda tmp: shutil.copyfile(files["vecnormalize"], tmp))
     elif (target / VECNORMALIZE_FILE).exists():

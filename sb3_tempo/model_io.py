@@ -133,6 +133,33 @@ def model_path_of(path: str | os.PathLike) -> Path:
     return model_path
 
 
+def write_inference_model(source: str | os.PathLike, target: str | os.PathLike) -> None:
+    """Copy the SB3 model zip ``source`` to ``target`` without its optimisers' running state.
+
+    Each ``*optimizer.pth`` entry keeps its parameter groups (learning rates, betas and the
+    parameters that SB3 checks on load) and drops the per-parameter state: Adam's two moment
+    estimates, twice the size of the weights they follow. The copy loads, predicts and renders
+    as the source does; training it further starts the optimisers' moments afresh.
+
+    :param source: the model ``.zip`` (as ``model.save`` writes it).
+    :param target: the file to write.
+    """
+    import io
+    import zipfile
+
+    import torch
+
+    with zipfile.ZipFile(source) as archive, zipfile.ZipFile(target, "w") as copy:
+        for entry in archive.infolist():
+            data = archive.read(entry)
+            if entry.filename.endswith("optimizer.pth"):
+                state = torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
+                buffer = io.BytesIO()
+                torch.save({**state, "state": {}}, buffer)
+                data = buffer.getvalue()
+            copy.writestr(entry, data)
+
+
 def load_model(model_path: str | os.PathLike, env: Any = None, device: str = "auto") -> Any:
     """Load a ``TempoPPO`` zip, or a plain SB3 ``PPO`` zip (e.g. from rl-zoo3), or the SB3 or
     sb3-contrib algorithm (``SAC``, ``TQC``, ``CrossQ``, ...) that the ``run.json`` beside it names.
@@ -179,4 +206,5 @@ __all__ = [
     "read_manifest",
     "record_training_setup",
     "trained_motion",
+    "write_inference_model",
 ]

@@ -3,13 +3,17 @@ committed, which ``sb3-tempo evaluate --model`` and ``render --model`` take as i
 
 from __future__ import annotations
 
+import io
 import json
+import zipfile
 
+import numpy as np
 import pytest
 import torch
 
 from sb3_tempo.cli import main
 from sb3_tempo.export import EXPORT_SEED_BASE, export_policy, gait_against_clip
+from sb3_tempo.model_io import load_model, write_inference_model
 from sb3_tempo.training import load_tempo_file
 
 TINY = ["--set", "learning_starts=50", "--set", "buffer_size=1000", "--set", "batch_size=16", "--set", "net_arch=[16]"]
@@ -36,6 +40,7 @@ def test_export_writes_a_policy_folder_that_evaluate_and_render_take(trained_sac
     tempo = load_tempo_file(policy / "tempo.pt")
     assert tempo["inference_only"] and tempo["weights_dtype"] == "float16" and "optimizer" not in tempo and "replay_buffer" not in tempo
     assert (policy / "tempo.pt").stat().st_size < (trained_sac_run / "tempo.pt").stat().st_size
+    assert (policy / "model.zip").stat().st_size < (trained_sac_run / "model.zip").stat().st_size  # no optimiser state
     evaluation = json.loads((policy / "evaluation.json").read_text())
     assert evaluation["seeds"] == [EXPORT_SEED_BASE + i for i in range(3)] and evaluation["deterministic"]
     assert evaluation["gait"]["status"].startswith("not measurable: no episode lasted two cycles")  # 120 steps: it falls at once
@@ -50,6 +55,24 @@ def test_export_writes_a_policy_folder_that_evaluate_and_render_take(trained_sac
 
     assert main(["export", str(trained_sac_run), "-o", str(policy), "--episodes", "1", "--gif-seconds", "0"]) == 2
     assert "holds a policy already" in capsys.readouterr().err
+
+
+def test_the_exported_model_acts_as_its_source_without_the_optimisers_state(trained_sac_run, tmp_path):
+    copy = tmp_path / "copy"
+    copy.mkdir()
+    (copy / "run.json").write_bytes((trained_sac_run / "run.json").read_bytes())  # names the algorithm
+    write_inference_model(trained_sac_run / "model.zip", copy / "model.zip")
+    with zipfile.ZipFile(trained_sac_run / "model.zip") as source, zipfile.ZipFile(copy / "model.zip") as exported:
+        assert exported.namelist() == source.namelist()
+        optimizers = [name for name in source.namelist() if name.endswith("optimizer.pth")]
+        assert len(optimizers) == 3  # SAC's actor, critic and entropy coefficient
+        for name in optimizers:
+            before, after = (torch.load(io.BytesIO(archive.read(name)), weights_only=True) for archive in (source, exported))
+            assert before["state"] and after["state"] == {} and after["param_groups"] == before["param_groups"]
+        assert all(exported.read(name) == source.read(name) for name in source.namelist() if name not in optimizers)
+    original, inference = load_model(trained_sac_run / "model.zip"), load_model(copy / "model.zip")
+    observations = np.random.default_rng(0).normal(size=(8, *original.observation_space.shape)).astype(np.float32)
+    np.testing.assert_array_equal(original.predict(observations, deterministic=True)[0], inference.predict(observations, deterministic=True)[0])
 
 
 def test_export_takes_a_checkpoint_folder(trained_sac_run, tmp_path, capsys):

@@ -32,4 +32,5 @@ def test_throughput_benchmark_quick_mode(capsys):
     floor = results["float32_floor"]
     assert floor["multiply_adds_per_window"] == 127 * 1024 + 30 * 127 * 1024 + 2 * (1024 * 1024 + 1024)
     assert floor["us"] > 0 and floor["gemm_macs_per_s"] > 0
+    assert results["settings"]["scoring_batch"] == 256  # --quick's batch; the full run scores 1,024 windows a call
     assert scoring["tempo_w30_batched_us"] < scoring["tempo_w30_batch1_us"]
