@@ -12,14 +12,17 @@ from sb3_tempo.configs import TempoConfig
 from sb3_tempo.training import latest_checkpoint
 
 
-def test_quick_efficacy_run_writes_curves_summary_table_and_best(tmp_path, one_torch_thread):
+def test_quick_efficacy_run_on_the_batched_env_writes_curves_summary_table_and_best(tmp_path, one_torch_thread):
+    """Tempo-Match and the tracking yardstick on the batched env (the practical recipe's; --quick's
+    own default is wrapped envs, which the other runs here take)."""
     efficacy = load_benchmark("efficacy")
-    assert efficacy.main(["--quick", "--configs", "tracking", "run4", "--gif-seconds", "0", "--out", str(tmp_path)]) == 0
+    argv = ["--quick", "--configs", "tracking", "run4", "--env-backend", "batched", "--gif-seconds", "0", "--out", str(tmp_path)]
+    assert efficacy.main(argv) == 0
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert set(summary["configs"]) == {"tracking", "run4"}
     for name in ("tracking", "run4"):
         run = json.loads((tmp_path / "runs" / f"{name}-seed0.json").read_text())
-        assert [row["step"] for row in run["curve"]] == [0, 512, 1024]
+        assert run["env_backend"] == "batched" and [row["step"] for row in run["curve"]] == [0, 512, 1024]
         assert all(row["episode_seconds_mean"] > 0 for row in run["curve"])
         assert run["curve"][0]["train_episode_seconds"] is None  # no training episode has ended yet
         assert 0 < run["curve"][-1]["train_episode_seconds"] < 10  # sampled-action episodes since training began
@@ -125,16 +128,6 @@ def test_the_tracking_yardstick_on_the_warp_env_pays_the_pose_terms_and_nothing_
                 assert 0.0 < reward <= 1.0 and reward == pytest.approx(efficacy.tracking_reward(info), rel=1e-6)
     venv.close()
     assert falls >= 2
-
-
-def test_the_batched_backend_trains_tempo_match_and_the_yardstick(tmp_path, one_torch_thread):
-    efficacy = load_benchmark("efficacy")
-    assert efficacy.main(["--quick", "--configs", "tracking", "run4", "--env-backend", "batched", "--gif-seconds", "0", "--out", str(tmp_path)]) == 0
-    for name in ("tracking", "run4"):
-        run = json.loads((tmp_path / "runs" / f"{name}-seed0.json").read_text())
-        assert run["env_backend"] == "batched" and [row["step"] for row in run["curve"]] == [0, 512, 1024]
-        assert 0 < run["curve"][-1]["train_episode_seconds"] < 10
-    assert json.loads((tmp_path / "runs" / "run4-seed0.json").read_text())["curve"][-1]["style_reward"] is not None
 
 
 def test_a_run_resumes_from_its_checkpoint_in_a_later_session(tmp_path, one_torch_thread):
