@@ -58,12 +58,13 @@ def load_policy_model(model_path: str | os.PathLike, device: str = "cpu") -> Any
     return load_model(model_path, device=device)
 
 
-def write_gif(path: str | os.PathLike, frames: list[np.ndarray], frame_seconds: float) -> Path:
+def write_gif(path: str | os.PathLike, frames: list[np.ndarray], frame_seconds: float, comment: str | None = None) -> Path:
     """Write ``frames`` as a looping GIF quickly: one 255-colour palette from the first frame for all.
 
     :param path: the ``.gif``.
     :param frames: ``(H, W, 3)`` uint8 images.
     :param frame_seconds: how long each frame shows.
+    :param comment: text stored in the GIF's comment block (what the animation shows).
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -77,7 +78,8 @@ def write_gif(path: str | os.PathLike, frames: list[np.ndarray], frame_seconds: 
     first = Image.fromarray(frames[0]).quantize(colors=255, method=Image.Quantize.FASTOCTREE, dither=Image.Dither.NONE)
     images = [first] + [Image.fromarray(f).quantize(palette=first, dither=Image.Dither.NONE) for f in frames[1:]]
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    images[0].save(tmp, format="GIF", save_all=True, append_images=images[1:], duration=int(round(1000.0 * frame_seconds)), loop=0)
+    extra = {"comment": comment.encode("utf-8")} if comment else {}
+    images[0].save(tmp, format="GIF", save_all=True, append_images=images[1:], duration=int(round(1000.0 * frame_seconds)), loop=0, **extra)
     os.replace(tmp, path)
     return path
 
@@ -158,6 +160,7 @@ def render_policy(
         motion, policy=model, where=model_path, time_limit=None, random_start=random_starts, randomize_heading=False,
         render_mode="rgb_array", render_width=width, render_height=height, render_reference=True,
     )  # fmt: skip
+    shown = _motion_label(motion if motion is not None else trained.motion_type)
     steps = max(1, int(round(seconds * control_freq)))
     every = max(1, int(math.ceil(control_freq / min(fps, MAX_GIF_FPS))))  # a frame every this many steps
     frames: list[np.ndarray] = []
@@ -169,7 +172,7 @@ def render_policy(
                 if step == 0 and fast:
                     env.render()  # creates the renderer
                     _simplify_scene(env)
-                label = f"{motion}  t={env.time_since_reset:4.1f}s  episode {episode + 1}  falls={falls}  (blue: reference)"
+                label = f"{shown}  t={env.time_since_reset:4.1f}s  episode {episode + 1}  falls={falls}  (blue: reference)"
                 frames.append(_caption(env.render(), label))
             policy_obs = normalizer.normalize_obs(obs) if normalizer is not None else obs
             action, _ = model.predict(policy_obs, deterministic=deterministic)
@@ -180,7 +183,16 @@ def render_policy(
                 obs, _ = env.reset(seed=seed + episode)  # a new start time for each restart
     finally:
         env.close()
-    return write_gif(out_path, frames, every / control_freq)
+    actions = "deterministic" if deterministic else "sampled"
+    comment = f"sb3-tempo render: {model_path} on {shown}, {actions} actions, seeds {seed} on, {episode + 1} episodes, {falls} falls"
+    return write_gif(out_path, frames, every / control_freq, comment=comment)
+
+
+def _motion_label(motion: str | os.PathLike | None) -> str:
+    """The short name a caption shows for a motion: ``walk``, a clip file's stem, or ``clip``."""
+    if motion is None:
+        return "clip"
+    return str(motion) if str(motion) in ENV_IDS else Path(motion).stem
 
 
 __all__ = ["DEFAULT_GIF_FPS", "load_policy_model", "motion_from_tempo_file", "render_policy", "write_gif"]

@@ -41,6 +41,10 @@ def test_cli_renders_the_policy_beside_the_reference_ghost(saved_run, capsys):
     assert ghost.sum() > 30
     assert picture[:15].max(axis=-1).min() < 10 and picture[:15].max() > 200  # the caption strip (black, white text; GIF palette)
     assert not np.array_equal(frames[0], frames[-1])  # it moves
+    from PIL import Image
+
+    with Image.open(out) as gif:  # the motion read from tempo.pt names the animation (it was "None")
+        assert gif.info["comment"].decode().startswith(f"sb3-tempo render: {saved_run / 'model.zip'} on walk, deterministic actions, seeds 0 on")
 
 
 def test_render_policy_errors_name_the_argument(saved_run, tmp_path):
