@@ -2,8 +2,8 @@
 
 The model is dm_control's position-controlled 2020 walker
 (``CMUHumanoidPositionControlledV2020``) attached to ``floors.Floor()`` with a free
-root joint, world z up. It is built once per process from dm_control's assets and
-then run with the plain ``mujoco`` bindings (no composer layer on the hot path).
+root joint, world z up. dm_control builds its XML once per machine (cached, see
+:mod:`sb3_tempo.cache`); it then runs with the plain ``mujoco`` bindings (no composer layer on the hot path).
 
 Layout (used by the retargeter, the reference clips and the environment):
 
@@ -43,13 +43,30 @@ def mj_name(name: str) -> str:
     return CMU_HUMANOID.mj_name(name)
 
 
+#: Bumped when :func:`build_cmu_humanoid_xml` changes what it builds (it names the cached file).
+_XML_FORMAT = 1
+
+
 @functools.lru_cache(maxsize=1)
 def cmu_humanoid_xml() -> str:
-    """Build the walker + floor MJCF with dm_control once per process and return its XML.
+    """Return the walker + floor MJCF, built by dm_control once per machine (:mod:`sb3_tempo.cache`).
 
     The XML needs no asset files (the floor texture is builtin), so
     ``mujoco.MjModel.from_xml_string`` loads it directly.
     """
+    from importlib.metadata import PackageNotFoundError, version
+
+    from sb3_tempo.cache import cached_xml
+
+    try:
+        dm_control_version = version("dm-control")
+    except PackageNotFoundError:  # a source checkout of dm_control: nothing names its version, so no cache
+        return build_cmu_humanoid_xml()
+    return cached_xml(f"cmu_humanoid-v{_XML_FORMAT}-dm_control-{dm_control_version}.xml", build_cmu_humanoid_xml)
+
+
+def build_cmu_humanoid_xml() -> str:
+    """Build the walker + floor MJCF with dm_control (seconds: :func:`cmu_humanoid_xml` caches it)."""
     # dm_control is imported lazily: it is slow to import and only needed here. Its renderer
     # probes GLFW first and, without an X display, warns although building a model never
     # renders; the backend it then picks (EGL, OSMesa) is unchanged, only that warning goes.

@@ -4,8 +4,8 @@
 
 The simulator is the plain ``mujoco`` bindings on the character's model
 (:meth:`~sb3_tempo.character.CharacterSpec.make_model`: for the CMU humanoid
-:func:`sb3_tempo.humanoid.make_model`, dm_control only used once per process to build the model
-XML; for DeepMimic's ``humanoid3d`` a model built from its character file). :class:`HumanoidEnv`
+:func:`sb3_tempo.humanoid.make_model`, dm_control only used once per machine to build the model
+XML, :mod:`sb3_tempo.cache`; for DeepMimic's ``humanoid3d`` a model built from its character file). :class:`HumanoidEnv`
 is the gymnasium API over one-job components: :mod:`~sb3_tempo.envs.options` (argument checks),
 :mod:`~sb3_tempo.envs.servos` (the servo map), :mod:`~sb3_tempo.envs.layout` (model and
 observation indices), :mod:`~sb3_tempo.envs.reference` (the episode's reference and pose error),
