@@ -557,7 +557,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--checkpoint-every", type=int, default=25_000, help="steps between checkpoints (default: %(default)s)")
     parser.add_argument("--max-wall", type=float, default=3600.0, help="wall-clock cap per run, seconds (default: %(default)s)")
     parser.add_argument("--out", type=Path, default=RESULTS, help="results folder (default: benchmarks/results/efficacy)")
-    parser.add_argument("--quick", action="store_true", help="1,024 steps on tiny nets, evaluated every 512 (for tests)")
+    parser.add_argument("--quick", action="store_true", help="1,024 steps on tiny nets, evaluated every 512, a 0.5 s GIF (for tests; --steps and --eval-every still apply)")
     parser.add_argument("--backend", choices=("local", "ray"), default="local",
                         help="where runs go: local processes or Ray tasks at RAY_ADDRESS (default: %(default)s)")  # fmt: skip
     parser.add_argument("--workers", type=int, default=1, help="runs at a time, local backend (default: %(default)s)")
@@ -577,9 +577,11 @@ def parse_arguments(argv: list[str] | None = None) -> argparse.Namespace:
     if args.quick:
         if args.steps == parser.get_default("steps"):  # --quick's length unless --steps says otherwise
             args.steps = 1024
-        args.eval_every, args.eval_episodes = 512, 2
+        if args.eval_every == parser.get_default("eval_every"):
+            args.eval_every = 512
+        args.eval_episodes = 2
         if args.gif_seconds == parser.get_default("gif_seconds"):
-            args.gif_seconds = 1.0
+            args.gif_seconds = 0.5
         args.seeds, args.n_envs, args.n_steps = args.seeds[:1], 1, 512
         args.hidden = args.hidden or [32, 32]
     return args

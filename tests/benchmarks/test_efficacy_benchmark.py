@@ -12,11 +12,12 @@ from sb3_tempo.configs import TempoConfig
 from sb3_tempo.training import latest_checkpoint
 
 
-def test_quick_efficacy_run_on_the_batched_env_writes_curves_summary_table_and_best(tmp_path, one_torch_thread):
+def test_quick_efficacy_run_on_the_batched_env_writes_curves_summary_table_and_best(tmp_path, one_torch_thread, capsys):
     """Tempo-Match and the tracking yardstick on the batched env (the practical recipe's; --quick's
-    own default is wrapped envs, which the other runs here take)."""
+    own default is wrapped envs, which the other runs here take), under --ppo/--tempo/--env overrides."""
     efficacy = load_benchmark("efficacy")
-    argv = ["--quick", "--configs", "tracking", "run4", "--env-backend", "batched", "--gif-seconds", "0", "--out", str(tmp_path)]
+    argv = ["--quick", "--configs", "tracking", "run4", "--env-backend", "batched", "--out", str(tmp_path),
+            "--ppo", '{"gamma": 0.9}', "--tempo", '{"style_weight": 2}', "--env", '{"observe_phase": true}']  # fmt: skip
     assert efficacy.main(argv) == 0
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert set(summary["configs"]) == {"tracking", "run4"}
@@ -31,26 +32,17 @@ def test_quick_efficacy_run_on_the_batched_env_writes_curves_summary_table_and_b
         assert run["train_steps_per_s"] > 0
         assert run["machine"]["cpu"] and run["machine"]["versions"]["stable-baselines3"]
         assert "status" not in run  # the finished record replaced the one written while it ran
+        assert run["recipe"]["ppo"]["gamma"] == 0.9 and run["recipe"]["name"] == "practical+gamma=0.9+style_weight=2+observe_phase=True"
     run4 = json.loads((tmp_path / "runs" / "run4-seed0.json").read_text())
-    assert run4["tempo_config"]["grad_penalty"] == 5.0  # the practical recipe
+    assert run4["tempo_config"]["grad_penalty"] == 5.0 and run4["tempo_config"]["style_weight"] == 2  # the recipe's, and --tempo's
     assert run4["curve"][-1]["style_reward"] is not None
     table = (tmp_path / "table.md").read_text()
     assert "| run4 | 1 | 1024 |" in table and "| tracking |" in table and "| gait score |" in table
     assert (tmp_path / "best" / "model.zip").is_file() and (tmp_path / "best" / "tempo.pt").is_file()
-    assert (tmp_path / "curves.png").is_file()
-
-
-def test_efficacy_overrides_reach_the_run_and_bad_json_is_refused(tmp_path, one_torch_thread, capsys):
-    efficacy = load_benchmark("efficacy")
-    argv = ["--quick", "--configs", "run4", "--out", str(tmp_path), "--ppo", '{"gamma": 0.9}', "--tempo", '{"style_weight": 2}',
-            "--env", '{"observe_phase": true}']  # fmt: skip
-    assert efficacy.main(argv) == 0
-    run = json.loads((tmp_path / "runs" / "run4-seed0.json").read_text())
     # the best policy's folder names the env it trained on, so its GIF (and evaluate) rebuild that env
     assert json.loads((tmp_path / "best" / "run.json").read_text())["env_kwargs"]["observe_phase"] is True
     assert (tmp_path / "best" / "best.gif").is_file()
-    assert run["recipe"]["ppo"]["gamma"] == 0.9 and run["recipe"]["name"] == "practical+gamma=0.9+style_weight=2+observe_phase=True"
-    assert run["tempo_config"]["style_weight"] == 2 and run["tempo_config"]["grad_penalty"] == 5.0
+    assert (tmp_path / "curves.png").is_file()
     with pytest.raises(SystemExit):
         efficacy.main(["--quick", "--ppo", "[0.9]"])
     assert "--ppo: expected a JSON object" in capsys.readouterr().err
@@ -85,13 +77,14 @@ def test_options_that_do_not_fit_together_are_refused(tmp_path, capsys):
 
 def test_a_sac_run_trains_off_policy_and_its_best_folder_loads_and_renders(tmp_path, one_torch_thread):
     efficacy = load_benchmark("efficacy")
-    argv = ["--quick", "--algo", "sac", "--sac", '{"tau": 0.01, "batch_size": 32}', "--configs", "run4", "--out", str(tmp_path)]
+    argv = ["--quick", "--algo", "sac", "--sac", '{"tau": 0.01, "batch_size": 32}', "--configs", "run4", "--out", str(tmp_path),
+            "--steps", "512", "--eval-every", "256"]  # fmt: skip
     assert efficacy.main(argv) == 0
     run = json.loads((tmp_path / "runs" / "run4-seed0.json").read_text())
     assert run["algo"] == "sac" and run["sac"]["tau"] == 0.01 and run["n_envs"] == 1
     assert run["sac"]["batch_size"] == 32 and run["sac"]["learning_starts"] == 256  # --sac wins over --quick's small settings
     assert run["sac"]["algorithm"] == "stable_baselines3:SAC"  # the record names the algorithm (CrossQ, TQC runs through --sac)
-    assert [row["step"] for row in run["curve"]] == [0, 512, 1024] and run["curve"][-1]["style_reward"] is not None
+    assert [row["step"] for row in run["curve"]] == [0, 256, 512] and run["curve"][-1]["style_reward"] is not None
     assert run["curve"][-1]["action_std"] is None and run["curve"][-1]["ent_coef"] > 0  # SAC's noise is its entropy coefficient
     assert json.loads((tmp_path / "best" / "run.json").read_text())["algorithm"] == "SAC"
     assert (tmp_path / "best" / "best.gif").is_file()  # render_policy loaded the SAC model
