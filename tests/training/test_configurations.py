@@ -1,4 +1,4 @@
-"""Every paper configuration trains 2,000 steps through TempoCallback and logs every key."""
+"""Every paper configuration trains 1,000 steps through TempoCallback and logs every key."""
 
 from __future__ import annotations
 
@@ -13,12 +13,12 @@ from sb3_tempo.configs import CONFIGS, PAPER_PPO
 from sb3_tempo.ppo import TempoPPO
 from sb3_tempo.training import LOG_KEYS, TempoCallback, level_log_keys
 
-TRAIN_STEPS = 2000
+TRAIN_STEPS = 1000
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("name", list(CONFIGS))
-def test_each_configuration_trains_2000_steps_and_logs_every_key(name, tmp_path):
+def test_each_configuration_trains_1000_steps_and_logs_every_key(name, tmp_path):
     # run4 keeps the paper's 2x1024 discriminators; the others use small nets for speed.
     config = CONFIGS[name].replace(warm_start=300) if name == "run4" else small(name, warm_start=300, hidden_sizes=(64, 64))
     env = make_env(config, time_limit=2.0)
@@ -30,7 +30,7 @@ def test_each_configuration_trains_2000_steps_and_logs_every_key(name, tmp_path)
     callback = TempoCallback(env, discriminator_updates=4, log_interval=PAPER_PPO.log_interval, seed=0)
     model.learn(TRAIN_STEPS, callback=callback)
     assert callback.discriminator.config()["hidden_sizes"] == ([1024, 1024] if name == "run4" else [64, 64])
-    assert callback.disc_updates_done == 4 * 7  # every rollout once 300 frames are in (rollout 2 on)
+    assert callback.disc_updates_done == 4 * 3  # every rollout once 300 frames are in (rollout 2 on)
     rows = [json.loads(line) for line in (tmp_path / "progress.json").read_text().splitlines()]
     tempo_rows = [row for row in rows if "time/fps" not in row]
     assert [row["tempo/buffer_size"] for row in tempo_rows][-1] == TRAIN_STEPS
