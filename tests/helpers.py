@@ -249,9 +249,9 @@ def run_lockstep(venv, envs, check, **kwargs) -> list:
 _PRELOADED = r"""
 import atexit, json, os, runpy, sys, traceback
 import numpy, torch, gymnasium, mujoco, dm_control.mjcf, stable_baselines3, matplotlib.pyplot, imageio  # noqa: F401
-# torch's optimizers import torch._dynamo on first construction (~2 s), building the humanoid
-# imports dm_control's locomotion package: both once here, not in every program
-import torch._dynamo, dm_control.locomotion.arenas.floors, dm_control.locomotion.walkers.cmu_humanoid  # noqa: F401
+# torch's optimizers import torch._dynamo on first construction (~2 s): once here, not in every
+# program (the humanoid's XML comes from sb3_tempo.cache, without dm_control's locomotion package)
+import torch._dynamo  # noqa: F401
 print(json.dumps({"ready": True}), flush=True)
 for line in sys.stdin:
     request = json.loads(line)

@@ -94,14 +94,33 @@ def python():
     runner.close()
 
 
+#: The blocks in groups that run apart (each in its own scratch folder, so the slow test spreads
+#: over the test processes): a page follows the pages of its group before it, in table-of-
+#: contents order; the drop-in guide goes on from the README's quick start. Every page is in one.
+GROUPS = {
+    "readme": ("README.md", "docs/guides/drop-in.md"),
+    "off-policy-checkpoints": ("docs/guides/off-policy.md", "docs/guides/checkpoints.md"),
+    "guides": tuple(where for where, _ in SOURCES if where not in {"README.md", "docs/guides/drop-in.md", "docs/guides/off-policy.md", "docs/guides/checkpoints.md"}),
+}
+#: What each group leaves in its folder, read back after its blocks ran.
+GROUP_OUTPUTS = {
+    "readme": ("runs/quickstart/tempo.pt", "runs/walk4/vecnormalize.pkl", "run4.gif", "runs/run4-run-seed0/run.json"),
+    "off-policy-checkpoints": ("runs/walk-resumed/run.json", "policies/sac-walk/model.zip", "sac-walk.gif"),
+    "guides": ("runs/walk-batched/model.zip", "runs/h3d-walk/run.json"),
+}
+
+
 @pytest.mark.slow
-def test_every_readme_and_guide_block_runs_as_written(tmp_path, python):
+@pytest.mark.parametrize("group", list(GROUPS))
+def test_every_readme_and_guide_block_runs_as_written(group, tmp_path, python):
     def run(argv: list[str], cwd: Path) -> subprocess.CompletedProcess:
         assert argv[0] == sys.executable
         return python.run(argv[1:], cwd)
 
     ran = []
     for index, (where, language, code) in enumerate(BLOCKS):
+        if where not in GROUPS[group]:
+            continue
         if language == "python":
             script = tmp_path / f"block{index}.py"
             script.write_text(shrink_python(code))
@@ -116,11 +135,15 @@ def test_every_readme_and_guide_block_runs_as_written(tmp_path, python):
                 result = run(argv, tmp_path)
                 assert result.returncode == 0, f"{where} line {line!r} as {argv}:\n{result.stdout[-2000:]}\n{result.stderr[-3000:]}"
                 ran.append(line)
-    assert sum(r.startswith("python") for r in ran) >= 8 and any("sb3-tempo evaluate" in r for r in ran), ran
-    assert {where for where, _, _ in BLOCKS} >= {"README.md", "docs/guides/drop-in.md", "docs/guides/checkpoints.md"}
-    assert (tmp_path / "runs" / "quickstart" / "tempo.pt").is_file() and (tmp_path / "runs" / "walk4" / "vecnormalize.pkl").is_file()
-    assert (tmp_path / "run4.gif").is_file() and (tmp_path / "runs" / "run4-run-seed0" / "run.json").is_file()
-    assert (tmp_path / "runs" / "walk-resumed" / "run.json").is_file() and (tmp_path / "runs" / "walk-batched" / "model.zip").is_file()
+    assert sum(r.startswith("python") for r in ran) >= 3 and any("sb3-tempo evaluate" in r for r in ran), ran
+    for output in GROUP_OUTPUTS[group]:
+        assert (tmp_path / output).is_file(), (output, ran)
+
+
+def test_the_block_groups_hold_every_page_once():
+    pages = [where for group in GROUPS.values() for where in group]
+    assert sorted(pages) == sorted(where for where, _ in SOURCES)
+    assert {"README.md", "docs/guides/drop-in.md", "docs/guides/checkpoints.md"} <= {where for where, _, _ in BLOCKS}
 
 
 def test_the_forked_programs_run_as_in_a_fresh_interpreter(tmp_path, python):

@@ -10,10 +10,6 @@ the same step for every termination and truncation. Measured here: qpos 2.4e-5, 
 
 from __future__ import annotations
 
-import subprocess
-import sys
-from pathlib import Path
-
 import numpy as np
 import pytest
 
@@ -26,7 +22,6 @@ from sb3_tempo.motion import MotionLibrary, load_motion  # noqa: E402
 from sb3_tempo.wrapper import TempoRewardWrapper  # noqa: E402
 from helpers import episode_frame as _episode_frame, run_lockstep  # noqa: E402
 
-REPO = Path(__file__).resolve().parents[2]
 TIME_LIMIT = 1.0  # s: 30 control steps, so that the comparison sees a truncation too
 QPOS_TOL, OBS_TOL, SCALAR_TOL = 1e-3, 2e-2, 1e-3
 
@@ -189,16 +184,17 @@ def test_ppo_and_tempo_match_train_on_the_warp_env(venv, one_torch_thread):
     assert np.isfinite(callback.history[-1]["tempo/disc_loss"])
 
 
-def test_gpu_throughput_benchmark_smoke(tmp_path):
-    out = tmp_path / "throughput.json"
-    command = [sys.executable, str(REPO / "benchmarks" / "gpu_throughput.py"), "--device", "cpu", "--envs", "2", "4", "--steps", "4",
-               "--warmup", "1", "--cpu-steps", "16", "--rollouts", "2", "--disc-hidden", "16", "--json", "--out", str(out)]  # fmt: skip
-    result = subprocess.run(command, capture_output=True, text=True, timeout=900, cwd=REPO)
-    assert result.returncode == 0, result.stderr[-3000:]
+def test_gpu_throughput_benchmark_smoke(tmp_path, capsys):
     import json
 
+    from helpers import load_benchmark
+
+    out = tmp_path / "throughput.json"
+    argv = ["--device", "cpu", "--envs", "2", "4", "--steps", "4", "--warmup", "1", "--cpu-steps", "16", "--rollouts", "2",
+            "--disc-hidden", "16", "--json", "--out", str(out)]  # fmt: skip
+    load_benchmark("gpu_throughput").main(argv)
     figures = json.loads(out.read_text())
-    assert json.loads(result.stdout) == figures
+    assert json.loads(capsys.readouterr().out) == figures
     assert [row["n_envs"] for row in figures["warp"]] == [2, 4]
     assert all(row["env_steps_per_s"] > 0 and row["train_steps_per_s"] > 0 for row in figures["warp"])
     assert {row["rollout_recorder"] for row in figures["warp"]} == {"DeviceRolloutRecorder"}
