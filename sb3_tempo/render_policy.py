@@ -184,7 +184,7 @@ def render_policy(
     finally:
         env.close()
     actions = "deterministic" if deterministic else "sampled"
-    comment = f"sb3-tempo render: {model_path} on {shown}, {actions} actions, seeds {seed} on, {episode + 1} episodes, {falls} falls"
+    comment = f"sb3-tempo render: {model_path} on {shown}, {actions} actions, seeds {seed} on; episodes: {episode + 1}, falls: {falls}"
     return write_gif(out_path, frames, every / control_freq, comment=comment)
 
 
