@@ -186,8 +186,8 @@ def replay_bytes_per_frame(window: int) -> float:
 
 def run(quick: bool, steps: int | None, repeats: int | None, device: str = "cpu", threads: int = 1) -> dict[str, Any]:
     torch.set_num_threads(threads)  # default 1: a shared machine, one thread for every variant alike
-    steps = steps or (768 if quick else 4096)
-    n_steps = 256 if quick else 1024
+    steps = steps or (384 if quick else 4096)
+    n_steps = 128 if quick else 1024
     repeats = repeats or (1 if quick else 2)
     if steps % n_steps:
         raise ValueError(f"--steps: expected a multiple of n_steps={n_steps}, got {steps}")

@@ -14,13 +14,13 @@ from sb3_tempo.discriminators import resolve_score_dtype
 @pytest.mark.slow
 def test_throughput_benchmark_quick_mode(capsys):
     module = load_benchmark("throughput")
-    assert module.main(["--quick", "--json", "--steps", "512"]) == 0
+    assert module.main(["--quick", "--json", "--steps", "384"]) == 0
     results = json.loads(capsys.readouterr().out)
     assert set(results["training_steps_per_s"]) == {"bare", "amp", "tempo_per_step", "tempo_batched", "amp_float32", "tempo_batched_float32"}
     assert all(value > 0 for value in results["training_steps_per_s"].values())
     assert results["ratios"]["bytes_per_frame_w60_over_w30"] == 1.0 and results["targets"]["bytes_per_frame_w60_over_w30"][2]
     for run in results["training_runs"]["tempo_batched"] + results["training_runs"]["tempo_batched_float32"]:
-        assert run["disc_updates"] == CONFIGS["run4"].disc_updates  # trained once: after the second rollout
+        assert run["disc_updates"] == CONFIGS["run4"].disc_updates  # trained once: after the third rollout (384 >= the 300-frame warm start)
     assert results["training_runs"]["tempo_per_step"][0]["disc_updates"] == CONFIGS["run4"].disc_updates
     assert results["training_runs"]["tempo_batched_float32"][0]["score_dtype"] == "float32"
     assert results["training_runs"]["tempo_batched"][0]["score_dtype"] == resolve_score_dtype("auto")
