@@ -9,6 +9,15 @@ from types import ModuleType
 REPO_ROOT = Path(__file__).resolve().parent.parent
 
 
+def require_mujoco_warp() -> None:
+    """Skip the calling test module where mujoco-warp is not installed, without importing it:
+    a module-level ``importorskip`` would import it (seconds) while every test process collects."""
+    import pytest
+
+    if importlib.util.find_spec("mujoco_warp") is None:
+        pytest.skip('mujoco-warp is not installed (pip install -e ".[gpu]")', allow_module_level=True)
+
+
 def load_benchmark(name: str) -> ModuleType:
     """Import ``benchmarks/<name>.py`` as a module (the benchmarks folder is not a package).
 

@@ -10,7 +10,9 @@ import copy
 import numpy as np
 import pytest
 
-pytest.importorskip("mujoco_warp", reason='mujoco-warp is not installed (pip install -e ".[gpu]")')
+from helpers import require_mujoco_warp  # noqa: E402
+
+require_mujoco_warp()
 
 import torch  # noqa: E402
 from helpers import POLICY, small  # noqa: E402

@@ -13,7 +13,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-pytest.importorskip("mujoco_warp", reason='mujoco-warp is not installed (pip install -e ".[gpu]")')
+from helpers import require_mujoco_warp  # noqa: E402
+
+require_mujoco_warp()
 
 import torch  # noqa: E402
 
