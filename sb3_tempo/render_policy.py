@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from sb3_tempo.envs import ENV_IDS, HumanoidEnv
+from sb3_tempo.io import atomic_write
 from sb3_tempo.model_io import TEMPO_FILE, read_manifest, trained_motion
 
 MAX_GIF_FPS = 30.0
@@ -77,11 +78,11 @@ def write_gif(path: str | os.PathLike, frames: list[np.ndarray], frame_seconds: 
         return path
     first = Image.fromarray(frames[0]).quantize(colors=255, method=Image.Quantize.FASTOCTREE, dither=Image.Dither.NONE)
     images = [first] + [Image.fromarray(f).quantize(palette=first, dither=Image.Dither.NONE) for f in frames[1:]]
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     extra = {"comment": comment.encode("utf-8")} if comment else {}
-    images[0].save(tmp, format="GIF", save_all=True, append_images=images[1:], duration=int(round(1000.0 * frame_seconds)), loop=0, **extra)
-    os.replace(tmp, path)
-    return path
+    duration = int(round(1000.0 * frame_seconds))
+    return atomic_write(
+        path, lambda tmp: images[0].save(tmp, format="GIF", save_all=True, append_images=images[1:], duration=duration, loop=0, **extra), fsync=False
+    )
 
 
 def _simplify_scene(env: HumanoidEnv) -> None:
