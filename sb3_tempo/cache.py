@@ -15,6 +15,8 @@ import os
 from pathlib import Path
 from typing import Callable
 
+from sb3_tempo.io import atomic_write
+
 CACHE_DIR_ENV = "SB3_TEMPO_CACHE_DIR"
 _HEADER = "<!-- sb3-tempo cache sha256="
 
@@ -36,14 +38,12 @@ def cached_xml(name: str, build: Callable[[], str]) -> str:
     :param build: returns the text when the cache holds no valid copy.
     """
     folder = cache_dir()
-    path = folder / name if folder is not None else None
-    if path is not None:
-        text = _read_checked(path)
-        if text is not None:
-            return text
-    text = build()
-    if path is not None:
-        _write_atomically(path, text)
+    if folder is None:
+        return build()
+    text = _read_checked(folder / name)
+    if text is None:
+        text = build()
+        _write_atomically(folder / name, text)
     return text
 
 
@@ -53,22 +53,20 @@ def _read_checked(path: Path) -> str | None:
         header, _, text = path.read_text(encoding="utf-8").partition("\n")
     except (OSError, UnicodeDecodeError):
         return None
-    expected = f"{_HEADER}{hashlib.sha256(text.encode('utf-8')).hexdigest()} -->"
-    return text if header == expected else None
+    return text if header == _header(text) else None
 
 
 def _write_atomically(path: Path, text: str) -> None:
     """Write ``text`` under its checksum header; another process reads the old file or the whole new one."""
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp.write_text(f"{_HEADER}{hashlib.sha256(text.encode('utf-8')).hexdigest()} -->\n{text}", encoding="utf-8")
-        os.replace(tmp, path)
+        atomic_write(path, lambda tmp: tmp.write_text(f"{_header(text)}\n{text}", encoding="utf-8"), fsync=False)
     except OSError:  # a read-only home or a full disk: the text is simply built again next time
-        try:
-            tmp.unlink(missing_ok=True)
-        except OSError:
-            pass
+        pass
+
+
+def _header(text: str) -> str:
+    """The first line of a cached file: the sha256 of the text below it."""
+    return f"{_HEADER}{hashlib.sha256(text.encode('utf-8')).hexdigest()} -->"
 
 
 __all__ = ["CACHE_DIR_ENV", "cache_dir", "cached_xml"]

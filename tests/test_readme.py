@@ -100,8 +100,8 @@ def python():
 GROUPS = {
     "readme": ("README.md", "docs/guides/drop-in.md"),
     "off-policy-checkpoints": ("docs/guides/off-policy.md", "docs/guides/checkpoints.md"),
-    "guides": tuple(where for where, _ in SOURCES if where not in {"README.md", "docs/guides/drop-in.md", "docs/guides/off-policy.md", "docs/guides/checkpoints.md"}),
 }
+GROUPS["guides"] = tuple(where for where, _ in SOURCES if not any(where in pages for pages in GROUPS.values()))
 #: What each group leaves in its folder, read back after its blocks ran.
 GROUP_OUTPUTS = {
     "readme": ("runs/quickstart/tempo.pt", "runs/walk4/vecnormalize.pkl", "run4.gif", "runs/run4-run-seed0/run.json"),

@@ -10,7 +10,7 @@ import copy
 import numpy as np
 import pytest
 
-from helpers import require_mujoco_warp  # noqa: E402
+from helpers import require_mujoco_warp
 
 require_mujoco_warp()
 

@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from helpers import require_mujoco_warp  # noqa: E402
+from helpers import require_mujoco_warp
 
 require_mujoco_warp()
 
