@@ -61,15 +61,30 @@ def flat_foot_heights(heights: np.ndarray) -> np.ndarray:
     return np.percentile(heights, 5, axis=0)
 
 
+def touchdown_step(height: Any, ground: Any, airborne: Any, stance: float = STANCE_M, swing: float = SWING_M) -> tuple[Any, Any]:
+    """One control step of the touchdown rule, for any number of feet at once.
+
+    Written with comparisons and logical operators only, so that numpy arrays (the offline
+    measure, :func:`touchdowns`) and torch tensors (the envs' stride pay,
+    :class:`~sb3_tempo.envs.stride_pay.StridePay`) run the same rule.
+
+    :param height: the feet's heights (m) now.
+    :param ground: their flat heights (:func:`flat_foot_heights`), broadcast against ``height``.
+    :param airborne: bool, whether each foot has risen above ``ground + swing`` since it was last down.
+    :return: ``(touched, airborne)``: which feet come down this step, and the new airborne state.
+    """
+    up = height > ground + swing
+    touched = airborne & ~up & (height < ground + stance)
+    return touched, up | (airborne & ~touched)
+
+
 def touchdowns(height: np.ndarray, ground: float, stance: float = STANCE_M, swing: float = SWING_M) -> np.ndarray:
     """Indices where one foot's ``height`` comes down below ``ground + stance`` after rising above ``ground + swing``."""
-    events, airborne = [], False
-    for index, value in enumerate(np.asarray(height)):
-        if value > ground + swing:
-            airborne = True
-        elif value < ground + stance and airborne:
+    events, airborne = [], np.False_
+    for index, value in enumerate(np.asarray(height, dtype=float)):
+        touched, airborne = touchdown_step(value, ground, airborne, stance, swing)
+        if touched:
             events.append(index)
-            airborne = False
     return np.asarray(events, dtype=int)
 
 
@@ -88,15 +103,28 @@ def stride_period(strides: Sequence[float]) -> float | None:
     return float(np.median(strides)) if len(strides) else None
 
 
+def clip_gait(model: Any, character: Any, clip: Any, control_dt: float) -> tuple[np.ndarray, float | None]:
+    """``clip``'s flat-foot heights ``(feet,)`` and its gait period (s; ``None`` where its feet show no stride).
+
+    :param model: the character's ``mujoco.MjModel``; :param character: its spec.
+    :param clip: a :class:`~sb3_tempo.motion.MotionClip`; :param control_dt: seconds between samples.
+    """
+    heights = clip_foot_heights(model, character, clip, control_dt)
+    ground = flat_foot_heights(heights)
+    return ground, stride_period(stride_times(heights, ground, 1.0 / control_dt))
+
+
 __all__ = [
     "CLIP_CYCLES",
     "STANCE_M",
     "SWING_M",
     "clip_foot_heights",
+    "clip_gait",
     "clip_qpos",
     "flat_foot_heights",
     "foot_heights",
     "stride_period",
     "stride_times",
+    "touchdown_step",
     "touchdowns",
 ]

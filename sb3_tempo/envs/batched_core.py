@@ -23,6 +23,7 @@ from sb3_tempo.character import CharacterSpec
 from sb3_tempo.envs import warp_quantities as quantities
 from sb3_tempo.envs.cmu_humanoid import HumanoidEnv
 from sb3_tempo.envs.reference import anchor_steps
+from sb3_tempo.envs.stride_pay import StridePay
 from sb3_tempo.envs.warp_episodes import WorldEpisodes
 from sb3_tempo.envs.warp_host import checked_actions, info_dicts, pack
 from sb3_tempo.envs.warp_reference import DeviceClips
@@ -111,6 +112,11 @@ class BatchedHumanoidVecEnv(VecEnv):
         ctrl_dtype = self.sim.ctrl.dtype  # float64 for C MuJoCo: the same sums as CMUHumanoidEnv's
         self._ctrl_center = torch.as_tensor(servos.ctrl_center, dtype=ctrl_dtype, device=dev) if servos.ctrl_center.any() else None
         self._end_effectors = torch.as_tensor(layout.end_effector_bodies, dtype=torch.int64, device=dev)
+        self._feet = self._end_effectors[2:4]
+        #: The touchdown pay of every world (``None`` without ``stride_weight``).
+        self.stride_pay = (
+            StridePay(env.model, env.character, env.motion_library, env.control_dt, env.stride_weight, env.stride_scale, n, dev) if env.stride_weight > 0 else None
+        )
         fall = torch.zeros(layout.ngeom * layout.ngeom, dtype=torch.bool)
         if layout.fall_pairs:
             fall[torch.tensor(sorted(layout.fall_pairs))] = True
@@ -248,6 +254,8 @@ class BatchedHumanoidVecEnv(VecEnv):
         )  # fmt: skip
         ctrl = quantities.servo_controls(qpos[:, self.character.root_qpos :], self._actuator_hinge, self._ctrl_scale, self._ctrl_shift)
         self.sim.reset_worlds(worlds, qpos, qvel, ctrl)
+        if self.stride_pay is not None:
+            self.stride_pay.start(worlds, self.clip_indices[worlds], self._foot_heights(worlds))
         self.episode_starts[worlds] = True
         return self._observations(worlds)
 
@@ -278,7 +286,10 @@ class BatchedHumanoidVecEnv(VecEnv):
         terminated = self._has_fallen(obs)
         limit = self.max_episode_steps
         truncated = self.step_counts >= limit if limit is not None else torch.zeros_like(terminated)
-        rewards = torch.where(terminated, torch.zeros_like(obs[:, 0]), self._reward(obs))
+        rewards = self._reward(obs)
+        if self.stride_pay is not None:
+            rewards = rewards + self.stride_pay.pay(self._foot_heights(), self.step_counts).to(rewards.dtype)
+        rewards = torch.where(terminated, torch.zeros_like(obs[:, 0]), rewards)
         self._step_states = self.states()
         host = pack(obs, (rewards, terminated.float(), truncated.float(), *pose), self.sim.qpos, self.sim.qvel).cpu().numpy()
         obs_host = host[:, : self._obs_size].astype(np.float32)
@@ -317,6 +328,11 @@ class BatchedHumanoidVecEnv(VecEnv):
             ref_qpos, _ = self.episodes.current_reference()
         parts = quantities.pose_errors(self.sim.qpos, self.episodes.anchored_reference(ref_qpos))
         return *parts, self.episodes.ref_times(), self.step_clip_indices.to(torch.float64)
+
+    def _foot_heights(self, worlds: torch.Tensor | None = None) -> torch.Tensor:
+        """``(w, feet)`` float64 heights of the feet of ``worlds`` (default: all)."""
+        sel = slice(None) if worlds is None else worlds
+        return self.sim.xpos[sel][:, self._feet, self.character.up_axis].to(torch.float64)
 
     def _has_fallen(self, obs: torch.Tensor) -> torch.Tensor:
         env, sim = self.template, self.sim

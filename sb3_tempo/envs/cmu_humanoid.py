@@ -63,7 +63,11 @@ horizontal velocity in its heading frame and ``v_ref`` the reference's horizonta
 velocity in the reference's heading frame at the same time (m/s). Defaults
 ``alive_bonus=0.5``, ``velocity_weight=1``, ``velocity_scale=0.5`` m/s: a step's reward is in
 [0.5, 1.5], and 0 on the step that terminates (a fall). ``velocity_weight=0`` leaves a pay for
-staying up alone (the practical recipe's task reward).
+staying up alone (the practical recipe's task reward). ``stride_weight > 0`` adds a pay at each
+touchdown of a foot for a stride as long as the clip's gait period
+(:class:`~sb3_tempo.envs.stride_pay.StridePay`: ``stride_weight * exp(-((stride - period) /
+(stride_scale * period))^2)``, the strides timed from the feet as :mod:`sb3_tempo.strides` times a
+policy's), a signal for the clip's cadence that needs no clock in the observation.
 
 **Interface other code builds on** (reset info has the same keys):
 
@@ -153,6 +157,8 @@ class HumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
     :param alive_bonus: reward per step for not having fallen.
     :param velocity_weight: weight of the velocity-following reward (0: the reward is ``alive_bonus`` alone).
     :param velocity_scale: tolerance (m/s) of the velocity-following reward.
+    :param stride_weight: pay at each touchdown for a stride of the clip's gait period (0: none).
+    :param stride_scale: tolerance of that pay, a fraction of the clip's period.
     :param render_mode: ``None`` or ``"rgb_array"``.
     :param render_width: width of rendered images (pixels).
     :param render_height: height of rendered images (pixels).
@@ -202,6 +208,8 @@ class HumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
         alive_bonus: float = 0.5,
         velocity_scale: float = 0.5,
         velocity_weight: float = 1.0,
+        stride_weight: float = 0.0,
+        stride_scale: float = 0.2,
         render_mode: str | None = None,
         render_width: int = 320,
         render_height: int = 240,
@@ -236,6 +244,8 @@ class HumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
         self.alive_bonus = float(alive_bonus)
         self.velocity_scale = positive(velocity_scale, "velocity_scale")
         self.velocity_weight = non_negative(velocity_weight, "velocity_weight")
+        self.stride_weight = non_negative(stride_weight, "stride_weight")
+        self.stride_scale = positive(stride_scale, "stride_scale")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode: expected None or 'rgb_array', got {render_mode!r}")
         self.render_mode = render_mode
@@ -264,6 +274,14 @@ class HumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
         obs_size = observation_size(self.character, self.observe_phase)
         self.observation_space = spaces.Box(-np.inf, np.inf, shape=(obs_size,), dtype=np.float32)
         self.action_space = spaces.Box(self.servos.action_low, self.servos.action_high, dtype=np.float32)
+
+        #: The touchdown pay's state (:class:`~sb3_tempo.envs.stride_pay.StridePay`; ``None`` without ``stride_weight``).
+        self.stride_pay = None
+        if self.stride_weight > 0:  # imported here: it needs torch, which the env otherwise does not load
+            from sb3_tempo.envs.stride_pay import StridePay
+
+            self.stride_pay = StridePay(self.model, self.character, self._library, self._control_dt, self.stride_weight, self.stride_scale)
+        self._feet = np.asarray(self.layout.end_effector_bodies[2:4])
 
         # Episode state.
         self._step_count = 0
@@ -382,6 +400,8 @@ class HumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
         # mj_forward leaves positions, contacts and velocities current; step() keeps it so
         # by ending with mj_step1 (dm_control's scheme).
         mujoco.mj_forward(model, data)
+        if self.stride_pay is not None:
+            self.stride_pay.start(slice(None), np.array([self._clip_index]), self._foot_heights())
         self._view.new_episode()
         return self._observation(), self._info()
 
@@ -409,7 +429,8 @@ class HumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
         self._reference.anchor_if_due(self._step_count, self._observer.root_qpos)
         terminated = self._observer.fallen(self.min_head_height, self.terminate_on_contact)
         truncated = self._max_steps is not None and self._step_count >= self._max_steps
-        reward = 0.0 if terminated else self._reward()
+        stride_pay = 0.0 if self.stride_pay is None else self.stride_pay.pay_one(self._foot_heights(), self._step_count)
+        reward = 0.0 if terminated else self._reward() + stride_pay
         return observation, reward, terminated, truncated, info
 
     def fall_cause(self) -> str | None:
@@ -443,6 +464,10 @@ class HumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
             "ref_time": self._reference.start_time + self.time_since_reset,
             "clip_index": self._clip_index,
         }
+
+    def _foot_heights(self) -> np.ndarray:
+        """``(1, feet)`` float64 heights of the feet (the character's ``end_effectors[2:4]``)."""
+        return self.data.xpos[self._feet, self.character.up_axis].reshape(1, -1)
 
     def _reward(self) -> float:
         """Return the native reward (reads this step's observation buffer)."""

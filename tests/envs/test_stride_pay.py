@@ -1,0 +1,165 @@
+"""The env's pay for stepping at the clip's cadence (``stride_weight``): paid at touchdowns for
+strides of the clip's period and not for quicker ones, the same touchdowns as the offline stride
+measure, the same pay in the batched env, and bad options named."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from helpers import episode_frame
+
+from sb3_tempo.envs import CMUHumanoidEnv, CMUHumanoidVecEnv
+from sb3_tempo.envs.stride_pay import StridePay
+from sb3_tempo.motion import load_motion
+from sb3_tempo.strides import clip_foot_heights, touchdowns
+
+WALKING_POLICY = Path(__file__).resolve().parents[2] / "benchmarks/results/efficacy/v16-gait-selection/policy"
+OPTIONS = dict(action_center="clip_mean", alive_bonus=0.2, velocity_weight=0.0)
+
+
+def _walk_pay(weight: float = 2.0, scale: float = 0.2) -> tuple[CMUHumanoidEnv, StridePay]:
+    env = CMUHumanoidEnv("walk", **OPTIONS)
+    return env, StridePay(env.model, env.character, env.motion_library, env.control_dt, weight, scale)
+
+
+def _play(pay: StridePay, heights: np.ndarray) -> np.ndarray:
+    """The pay of each step when the feet move through ``heights`` ``(T, 2)`` from a reset at row 0."""
+    pay.start(slice(None), np.array([0]), heights[:1])
+    return np.array([pay.pay_one(heights[step : step + 1], step) for step in range(1, len(heights))])
+
+
+def test_the_clips_own_strides_are_paid_in_full_and_quicker_ones_hardly():
+    env, pay = _walk_pay(weight=2.0)
+    assert float(pay.clip_period[0]) == pytest.approx(1.27, abs=0.04)  # the walk's cycle, timed from its feet
+    heights = clip_foot_heights(env.model, env.character, env.motion_clip, env.control_dt)
+    paid = _play(pay, heights)
+    touched = [touchdowns(heights[:, foot], float(pay.clip_ground[0, foot])) for foot in range(2)]
+    timed = sum(max(0, len(events) - 1) for events in touched)  # each foot's first touchdown is not paid
+    assert timed >= 2
+    assert np.count_nonzero(paid) == timed
+    assert paid[paid > 0] == pytest.approx(np.full(timed, 2.0), abs=0.1)
+    quick = _play(pay, heights[(np.arange(len(heights) * 2 // 3) * 1.5).astype(int)])  # the clip's feet 1.5x as fast
+    assert np.count_nonzero(quick) >= 2
+    assert quick.max() < 0.1 * 2.0
+
+
+def test_the_first_touchdown_after_a_reset_is_not_paid():
+    env, pay = _walk_pay()
+    heights = clip_foot_heights(env.model, env.character, env.motion_clip, env.control_dt)
+    first_paid = np.flatnonzero(_play(pay, heights))[0]
+    again = _play(pay, heights)  # start() forgets the last episode's touchdowns
+    assert np.flatnonzero(again)[0] == first_paid
+    first_touchdowns = [touchdowns(heights[:, foot], float(pay.clip_ground[0, foot]))[0] for foot in range(2)]
+    assert first_paid + 1 > max(first_touchdowns)
+
+
+def test_a_walking_policy_is_paid_at_the_touchdowns_its_strides_are_timed_from():
+    from sb3_tempo.runs import load_run
+
+    run = load_run(WALKING_POLICY, device="cpu")
+    paid_env, plain_env = run.make_env(stride_weight=3.0), run.make_env()
+    obs, _ = paid_env.reset(seed=990007)
+    plain_env.reset(seed=990007)
+    extra, qpos = [], []
+    for _ in range(150):
+        action = run.model.predict(run.normalizer.normalize_obs(obs[None]), deterministic=True)[0][0]
+        obs, paid, terminated, truncated, info = paid_env.step(action)
+        _, plain, *_ = plain_env.step(action)
+        extra.append(paid - plain)
+        qpos.append(info["qpos"])
+        if terminated or truncated:
+            break
+    from sb3_tempo.strides import foot_heights
+
+    heights = foot_heights(paid_env.model, paid_env.character, np.asarray(qpos))
+    ground = paid_env.stride_pay.clip_ground[0].numpy()
+    period = float(paid_env.stride_pay.clip_period[0])
+    expected = np.zeros(len(extra))
+    for foot in range(2):
+        events = touchdowns(heights[:, foot], float(ground[foot]))
+        for before, now in zip(events[:-1], events[1:]):
+            expected[now] += 3.0 * np.exp(-(((now - before) * paid_env.control_dt - period) / (0.2 * period)) ** 2)
+    if terminated:
+        expected[-1] = 0.0  # a fall pays nothing
+    assert np.count_nonzero(expected) >= 2, "the policy should take strides within 150 steps"
+    # the online pay can see a touchdown the reset frame starts (the offline record starts a step later)
+    np.testing.assert_allclose(np.asarray(extra)[1:], expected[1:], atol=1e-6)
+
+
+def test_the_batched_env_pays_as_cmu_humanoid_env():
+    from sb3_tempo.runs import load_run
+
+    run = load_run(WALKING_POLICY, device="cpu")
+    options = dict(run.env_kwargs, stride_weight=3.0)
+    options.pop("character", None)
+    single = [CMUHumanoidEnv("walk", **options) for _ in range(2)]
+    venv = CMUHumanoidVecEnv("walk", n_envs=2, seed=0, n_threads=1, **options)
+    venv.reset()
+    resets = [env.reset(seed=seed) for env, seed in zip(single, (990004, 990005))]
+    frames = [episode_frame(env, info) for env, (_, info) in zip(single, resets)]
+    venv.reset_worlds([0, 1], start_times=[f[0] for f in frames], yaws=[f[1] for f in frames])
+    observations = np.stack([obs for obs, _ in resets])
+    paid_steps = 0
+    for step in range(120):
+        actions, _ = run.model.predict(run.normalizer.normalize_obs(observations), deterministic=True)
+        _, rewards, dones, _ = venv.step(actions)
+        outcomes = [env.step(actions[index]) for index, env in enumerate(single)]
+        for index, (obs, reward, terminated, truncated, _) in enumerate(outcomes):
+            assert rewards[index] == pytest.approx(reward, abs=1e-5), f"step {step} env {index}"
+            paid_steps += reward > 0.2 + 0.5  # a step the style-free reward pays a stride on
+            assert bool(dones[index]) == (terminated or truncated)
+        if dones.any():
+            break
+        observations = np.stack([outcome[0] for outcome in outcomes])
+    assert paid_steps >= 2
+    venv.close()
+
+
+@pytest.mark.parametrize(
+    ("options", "message"),
+    [
+        (dict(stride_weight=-1.0), "stride_weight"),
+        (dict(stride_weight=1.0, stride_scale=0.0), "stride_scale"),
+    ],
+)
+def test_bad_stride_options_name_themselves(options, message):
+    with pytest.raises(ValueError, match=message):
+        CMUHumanoidEnv("walk", **options)
+
+
+def test_a_clip_without_strides_is_refused_by_name():
+    clip = load_motion("walk")
+    standing = clip.__class__(np.repeat(clip.qpos[:1], 60, axis=0), np.zeros((60, clip.qvel.shape[1])), clip.fps, loop=False, motion_type="stand", source="test")
+    with pytest.raises(ValueError, match="stride_weight: clip 0 .'stand'. shows no strides"):
+        CMUHumanoidEnv(standing, stride_weight=1.0)
+    assert CMUHumanoidEnv(standing).stride_pay is None  # without the pay the clip is fine
+
+
+def test_relabelling_a_replay_buffer_pays_what_the_env_paid(tmp_path):
+    from stable_baselines3.common.buffers import ReplayBuffer
+
+    from helpers import load_benchmark
+    from sb3_tempo.runs import load_run
+
+    relabel = load_benchmark("relabel_stride_pay")
+    run = load_run(WALKING_POLICY, device="cpu")
+    env = run.make_env(stride_weight=3.0, time_limit=2.0)
+    plain = run.make_env(time_limit=2.0)
+    buffer = ReplayBuffer(400, env.observation_space, env.action_space, device="cpu", n_envs=1)
+    paid = []
+    for seed in (990011, 990012, 990013):  # a truncated episode and falls, each stored from its reset
+        obs, _ = env.reset(seed=seed)
+        plain.reset(seed=seed)
+        while True:
+            action = run.model.predict(run.normalizer.normalize_obs(obs[None]), deterministic=True)[0][0]
+            next_obs, reward, terminated, truncated, _ = env.step(action)
+            paid.append(reward - plain.step(action)[1])
+            buffer.add(obs[None], next_obs[None], action[None], np.array([reward]), np.array([terminated or truncated]), [{"TimeLimit.truncated": truncated and not terminated}])
+            obs = next_obs
+            if terminated or truncated:
+                break
+    pays = relabel.stride_pays(buffer, run.make_env(stride_weight=3.0).stride_pay, env.character)
+    assert np.count_nonzero(paid) >= 2
+    np.testing.assert_allclose(pays, paid, atol=1e-4)  # feet read back from float32 observations
