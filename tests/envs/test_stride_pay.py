@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import episode_frame
+from helpers import episode_frame, load_benchmark
 
 from sb3_tempo.envs import CMUHumanoidEnv, CMUHumanoidVecEnv
 from sb3_tempo.envs.stride_pay import StridePay
@@ -28,6 +28,72 @@ def _play(pay: StridePay, heights: np.ndarray) -> np.ndarray:
     """The pay of each step when the feet move through ``heights`` ``(T, 2)`` from a reset at row 0."""
     pay.start(slice(None), np.array([0]), heights[:1])
     return np.array([pay.pay_one(heights[step : step + 1], step) for step in range(1, len(heights))])
+
+
+@pytest.fixture(scope="module")
+def walking_run():
+    """The committed walking policy (AMP, 4.2 s on fresh seeds)."""
+    from sb3_tempo.runs import load_run
+
+    return load_run(WALKING_POLICY, device="cpu")
+
+
+@pytest.fixture(scope="module")
+def walked(walking_run):
+    """Three episodes of the walking policy (one truncated at 3 s, two falls) in an env with the
+    stride pay and its twin without: each step's extra reward, ``qpos`` and ``(episode, step)``,
+    and the transitions in an SB3 replay buffer as an off-policy run stores them."""
+    from stable_baselines3.common.buffers import ReplayBuffer
+
+    run = walking_run
+    env, plain = run.make_env(stride_weight=3.0, time_limit=3.0), run.make_env(time_limit=3.0)
+    buffer = ReplayBuffer(400, env.observation_space, env.action_space, device="cpu", n_envs=1)
+    extra, qpos, ends = [], [], []
+    for seed in (990007, 990011, 990012):
+        obs, info = env.reset(seed=seed)
+        plain.reset(seed=seed)
+        episode_qpos = [info["qpos"]]
+        while True:
+            action = run.model.predict(run.normalizer.normalize_obs(obs[None]), deterministic=True)[0][0]
+            next_obs, reward, terminated, truncated, info = env.step(action)
+            extra.append(reward - plain.step(action)[1])
+            episode_qpos.append(info["qpos"])
+            buffer.add(obs[None], next_obs[None], action[None], np.array([reward]), np.array([terminated or truncated]), [{"TimeLimit.truncated": truncated and not terminated}])
+            obs = next_obs
+            if terminated or truncated:
+                break
+        qpos.append(np.asarray(episode_qpos))
+        ends.append(terminated)
+    return env, np.asarray(extra), qpos, ends, buffer
+
+
+def test_a_walking_policy_is_paid_at_the_touchdowns_its_strides_are_timed_from(walked):
+    from sb3_tempo.strides import foot_heights
+
+    env, extra, qpos, ends, _ = walked
+    ground, period = env.stride_pay.clip_ground[0].numpy(), float(env.stride_pay.clip_period[0])
+    expected = []
+    for episode, terminated in zip(qpos, ends):
+        heights = foot_heights(env.model, env.character, episode)  # row 0: the reset
+        pays = np.zeros(len(episode))
+        for foot in range(2):
+            events = touchdowns(heights[:, foot], float(ground[foot]))
+            for before, now in zip(events[:-1], events[1:]):
+                pays[now] += 3.0 * np.exp(-(((now - before) * env.control_dt - period) / (0.2 * period)) ** 2)
+        if terminated:
+            pays[-1] = 0.0  # a fall pays nothing
+        expected.append(pays[1:])
+    expected = np.concatenate(expected)
+    assert np.count_nonzero(expected) >= 4, "the policy should take strides"
+    np.testing.assert_allclose(extra, expected, atol=1e-9)
+    assert ends.count(True) >= 1 and ends.count(False) >= 1
+
+
+def test_relabelling_a_replay_buffer_pays_what_the_env_paid(walked):
+    env, extra, _, _, buffer = walked
+    relabel = load_benchmark("relabel_stride_pay")
+    pays = relabel.stride_pays(buffer, env.stride_pay, env.character)
+    np.testing.assert_allclose(pays, extra, atol=1e-4)  # the feet read back from float32 observations
 
 
 def test_the_clips_own_strides_are_paid_in_full_and_quicker_ones_hardly():
@@ -55,43 +121,8 @@ def test_the_first_touchdown_after_a_reset_is_not_paid():
     assert first_paid + 1 > max(first_touchdowns)
 
 
-def test_a_walking_policy_is_paid_at_the_touchdowns_its_strides_are_timed_from():
-    from sb3_tempo.runs import load_run
-
-    run = load_run(WALKING_POLICY, device="cpu")
-    paid_env, plain_env = run.make_env(stride_weight=3.0), run.make_env()
-    obs, _ = paid_env.reset(seed=990007)
-    plain_env.reset(seed=990007)
-    extra, qpos = [], []
-    for _ in range(150):
-        action = run.model.predict(run.normalizer.normalize_obs(obs[None]), deterministic=True)[0][0]
-        obs, paid, terminated, truncated, info = paid_env.step(action)
-        _, plain, *_ = plain_env.step(action)
-        extra.append(paid - plain)
-        qpos.append(info["qpos"])
-        if terminated or truncated:
-            break
-    from sb3_tempo.strides import foot_heights
-
-    heights = foot_heights(paid_env.model, paid_env.character, np.asarray(qpos))
-    ground = paid_env.stride_pay.clip_ground[0].numpy()
-    period = float(paid_env.stride_pay.clip_period[0])
-    expected = np.zeros(len(extra))
-    for foot in range(2):
-        events = touchdowns(heights[:, foot], float(ground[foot]))
-        for before, now in zip(events[:-1], events[1:]):
-            expected[now] += 3.0 * np.exp(-(((now - before) * paid_env.control_dt - period) / (0.2 * period)) ** 2)
-    if terminated:
-        expected[-1] = 0.0  # a fall pays nothing
-    assert np.count_nonzero(expected) >= 2, "the policy should take strides within 150 steps"
-    # the online pay can see a touchdown the reset frame starts (the offline record starts a step later)
-    np.testing.assert_allclose(np.asarray(extra)[1:], expected[1:], atol=1e-6)
-
-
-def test_the_batched_env_pays_as_cmu_humanoid_env():
-    from sb3_tempo.runs import load_run
-
-    run = load_run(WALKING_POLICY, device="cpu")
+def test_the_batched_env_pays_as_cmu_humanoid_env(walking_run):
+    run = walking_run
     options = dict(run.env_kwargs, stride_weight=3.0)
     options.pop("character", None)
     single = [CMUHumanoidEnv("walk", **options) for _ in range(2)]
@@ -136,30 +167,3 @@ def test_a_clip_without_strides_is_refused_by_name():
         CMUHumanoidEnv(standing, stride_weight=1.0)
     assert CMUHumanoidEnv(standing).stride_pay is None  # without the pay the clip is fine
 
-
-def test_relabelling_a_replay_buffer_pays_what_the_env_paid(tmp_path):
-    from stable_baselines3.common.buffers import ReplayBuffer
-
-    from helpers import load_benchmark
-    from sb3_tempo.runs import load_run
-
-    relabel = load_benchmark("relabel_stride_pay")
-    run = load_run(WALKING_POLICY, device="cpu")
-    env = run.make_env(stride_weight=3.0, time_limit=2.0)
-    plain = run.make_env(time_limit=2.0)
-    buffer = ReplayBuffer(400, env.observation_space, env.action_space, device="cpu", n_envs=1)
-    paid = []
-    for seed in (990011, 990012, 990013):  # a truncated episode and falls, each stored from its reset
-        obs, _ = env.reset(seed=seed)
-        plain.reset(seed=seed)
-        while True:
-            action = run.model.predict(run.normalizer.normalize_obs(obs[None]), deterministic=True)[0][0]
-            next_obs, reward, terminated, truncated, _ = env.step(action)
-            paid.append(reward - plain.step(action)[1])
-            buffer.add(obs[None], next_obs[None], action[None], np.array([reward]), np.array([terminated or truncated]), [{"TimeLimit.truncated": truncated and not terminated}])
-            obs = next_obs
-            if terminated or truncated:
-                break
-    pays = relabel.stride_pays(buffer, run.make_env(stride_weight=3.0).stride_pay, env.character)
-    assert np.count_nonzero(paid) >= 2
-    np.testing.assert_allclose(pays, paid, atol=1e-4)  # feet read back from float32 observations
