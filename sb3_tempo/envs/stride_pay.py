@@ -26,6 +26,10 @@ from sb3_tempo.strides import clip_gait, touchdown_step
 class StridePay:
     """The stride pay's state and rule for ``n_worlds`` characters following clips of one library.
 
+    The state lives in numpy arrays (``device=None``: a single env, where torch's per-call cost
+    would exceed the physics') or torch tensors on ``device`` (the batched envs); the same code
+    runs on both.
+
     :param model: the character's ``mujoco.MjModel`` (its feet are ``end_effectors[2:4]``).
     :param character: its :class:`~sb3_tempo.character.CharacterSpec`.
     :param library: the env's :class:`~sb3_tempo.motion.MotionLibrary`.
@@ -33,11 +37,13 @@ class StridePay:
     :param weight: the pay for a stride of exactly the clip's period (> 0).
     :param scale: the tolerance as a fraction of the clip's period.
     :param n_worlds: how many characters.
-    :param device: torch device of the state.
+    :param device: ``None`` for numpy arrays, else the torch device of the state.
     :raises ValueError: a clip whose feet show no stride (it has no cadence to ask for).
     """
 
-    def __init__(self, model: Any, character: Any, library: Any, control_dt: float, weight: float, scale: float, n_worlds: int = 1, device: torch.device | str = "cpu") -> None:
+    def __init__(
+        self, model: Any, character: Any, library: Any, control_dt: float, weight: float, scale: float, n_worlds: int = 1, device: Any = None
+    ) -> None:
         grounds, periods = [], []
         for index, clip in enumerate(library):
             ground, period = clip_gait(model, character, clip, control_dt)
@@ -45,44 +51,56 @@ class StridePay:
                 raise ValueError(f"stride_weight: clip {index} ({clip.motion_type!r}) shows no strides to time; use stride_weight=0 for it")
             grounds.append(ground)
             periods.append(period)
-        self.device = torch.device(device)
+        self.device = None if device is None else torch.device(device)
+        self._xp = np if self.device is None else torch
         self.control_dt = float(control_dt)
         self.weight, self.scale = float(weight), float(scale)
         #: ``(clips, feet)`` each clip's flat-foot heights (m) and ``(clips,)`` its gait period (s).
-        self.clip_ground = torch.as_tensor(np.asarray(grounds), dtype=torch.float64, device=self.device)
-        self.clip_period = torch.as_tensor(periods, dtype=torch.float64, device=self.device)
+        self.clip_ground = self._floats(np.asarray(grounds))
+        self.clip_period = self._floats(np.asarray(periods))
         feet = self.clip_ground.shape[1]
-        self._ground = torch.zeros((n_worlds, feet), dtype=torch.float64, device=self.device)
-        self._period = torch.ones(n_worlds, dtype=torch.float64, device=self.device)
-        self._airborne = torch.zeros((n_worlds, feet), dtype=torch.bool, device=self.device)
+        self._ground = self._floats(np.zeros((n_worlds, feet)))
+        self._period = self._floats(np.ones(n_worlds))
+        self._airborne = self._floats(np.zeros((n_worlds, feet))) > 0
         #: ``(worlds, feet)`` each foot's last touchdown, in control steps since the reset (-1: none yet).
-        self.last_touchdown = torch.full((n_worlds, feet), -1, dtype=torch.int64, device=self.device)
+        self.last_touchdown = self._floats(np.full((n_worlds, feet), -1.0))
 
-    def start(self, worlds: Any, clip_indices: torch.Tensor, heights: torch.Tensor) -> None:
-        """Begin new episodes in ``worlds`` (an index or slice) on clips ``clip_indices`` with feet at ``heights``."""
-        clip_indices = torch.as_tensor(clip_indices, dtype=torch.int64, device=self.device)
-        heights = torch.as_tensor(heights, dtype=torch.float64, device=self.device)
+    def _floats(self, values: Any) -> Any:
+        """``values`` as float64 in the state's kind (numpy, or torch on :attr:`device`)."""
+        if self.device is None:
+            return np.asarray(values, dtype=np.float64)
+        return torch.as_tensor(values, dtype=torch.float64, device=self.device)
+
+    def _indices(self, values: Any) -> Any:
+        if self.device is None:
+            return np.asarray(values, dtype=np.int64)
+        return torch.as_tensor(values, dtype=torch.int64, device=self.device)
+
+    def start(self, worlds: Any, clip_indices: Any, heights: Any) -> None:
+        """Begin new episodes in ``worlds`` (indices or a slice) on clips ``clip_indices`` with feet at ``heights``."""
+        clip_indices, heights = self._indices(clip_indices), self._floats(heights)
         ground = self.clip_ground[clip_indices]
         self._ground[worlds] = ground
         self._period[worlds] = self.clip_period[clip_indices]
-        _, self._airborne[worlds] = touchdown_step(heights, ground, torch.zeros_like(heights, dtype=torch.bool))
-        self.last_touchdown[worlds] = -1
+        _, self._airborne[worlds] = touchdown_step(heights, ground, heights < -np.inf)
+        self.last_touchdown[worlds] = -1.0
 
-    def pay(self, heights: torch.Tensor, step_counts: torch.Tensor) -> torch.Tensor:
+    def pay(self, heights: Any, step_counts: Any) -> Any:
         """Advance every world one step with its feet at ``heights`` ``(worlds, feet)`` after step
         ``step_counts`` ``(worlds,)`` of its episode; return each world's pay ``(worlds,)`` (float64)."""
-        touched, self._airborne = touchdown_step(heights, self._ground, self._airborne)
-        steps = step_counts.to(torch.int64).unsqueeze(1).expand_as(touched)
+        xp = self._xp
+        touched, self._airborne = touchdown_step(self._floats(heights), self._ground, self._airborne)
+        steps = self._floats(step_counts)[:, None]
         timed = touched & (self.last_touchdown >= 0)
-        stride = (steps - self.last_touchdown).to(torch.float64) * self.control_dt
-        error = (stride - self._period.unsqueeze(1)) / (self.scale * self._period.unsqueeze(1))
-        pay = torch.where(timed, self.weight * torch.exp(-(error**2)), torch.zeros_like(stride)).sum(dim=1)
-        self.last_touchdown = torch.where(touched, steps, self.last_touchdown)
+        period = self._period[:, None]
+        error = ((steps - self.last_touchdown) * self.control_dt - period) / (self.scale * period)
+        pay = xp.where(timed, self.weight * xp.exp(-(error**2)), 0.0).sum(axis=1)
+        self.last_touchdown = xp.where(touched, steps, self.last_touchdown)
         return pay
 
-    def pay_one(self, heights: np.ndarray, step_count: int) -> float:
+    def pay_one(self, heights: Any, step_count: int) -> float:
         """:meth:`pay` for a batch of one world (a single env): ``heights`` ``(1, feet)``, its step count."""
-        return float(self.pay(torch.from_numpy(np.asarray(heights, dtype=np.float64)), torch.tensor([step_count]))[0])
+        return float(self.pay(heights, [step_count])[0])
 
 
 def foot_heights_from_observations(observations: np.ndarray, character: Any) -> np.ndarray:

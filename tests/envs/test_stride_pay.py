@@ -71,7 +71,7 @@ def test_a_walking_policy_is_paid_at_the_touchdowns_its_strides_are_timed_from(w
     from sb3_tempo.strides import foot_heights
 
     env, extra, qpos, ends, _ = walked
-    ground, period = env.stride_pay.clip_ground[0].numpy(), float(env.stride_pay.clip_period[0])
+    ground, period = env.stride_pay.clip_ground[0], float(env.stride_pay.clip_period[0])
     expected = []
     for episode, terminated in zip(qpos, ends):
         heights = foot_heights(env.model, env.character, episode)  # row 0: the reset
