@@ -133,6 +133,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="change an off-policy recipe's setting (a JSON value), e.g. --set learning_starts=1000 --set 'net_arch=[64, 64]'",
     )  # fmt: skip
     train.add_argument(
+        "--env", dest="env_options", action="append", default=None, metavar="KEY=VALUE",
+        help="an env option on top of the recipe's (a JSON value), e.g. --env stride_weight=3 for the pay for stepping "
+        "at the clip's cadence (any HumanoidEnv option; evaluate and render rebuild the env with it)",
+    )  # fmt: skip
+    train.add_argument(
         "--rescore", default=None,
         help="off-policy: after each discriminator training give the newest N stored transitions (or 'all' the callback "
         "still holds windows of) the current discriminator's rewards (default: off, the rewards paid when collected)",
@@ -312,6 +317,8 @@ def _train(args: argparse.Namespace) -> int:
             fields["torch_threads"] = args.threads
         if args.settings:
             fields["algorithm"] = _parse_settings(args.settings)
+        if args.env_options:
+            fields["env_options"] = _parse_settings(args.env_options, "--env")
         if args.rescore is not None:
             fields["rescore"] = _parse_rescore(args.rescore)
         if args.character is not None:
@@ -405,15 +412,15 @@ def _resumed_job(args: argparse.Namespace) -> tuple[Any, Any]:
     return dataclasses.replace(job, **changes), out
 
 
-def _parse_settings(settings: Sequence[str]) -> dict[str, Any]:
-    """``--set KEY=VALUE`` pairs as a dict (values read as JSON, else kept as text)."""
+def _parse_settings(settings: Sequence[str], flag: str = "--set") -> dict[str, Any]:
+    """``--set KEY=VALUE`` (or ``flag``) pairs as a dict (values read as JSON, else kept as text)."""
     import json
 
     parsed: dict[str, Any] = {}
     for item in settings:
         key, sep, text = item.partition("=")
         if not sep or not key.strip():
-            raise ValueError(f"--set: expected KEY=VALUE, got {item!r}")
+            raise ValueError(f"{flag}: expected KEY=VALUE, got {item!r}")
         try:
             parsed[key.strip()] = json.loads(text)
         except ValueError:

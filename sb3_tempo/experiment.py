@@ -72,6 +72,22 @@ _LOG_KEY_TO_COLUMN = {
 FINAL_WINDOW_STEPS = 1000
 
 
+def checked_env_options(options: Any) -> dict[str, Any]:
+    """``options`` as a dict of :class:`~sb3_tempo.envs.HumanoidEnv` options, or a ValueError naming
+    the first that is not one (``motion`` and ``character`` are a job's own fields)."""
+    import inspect
+
+    from sb3_tempo.envs import HumanoidEnv
+
+    if not isinstance(options, dict):
+        raise ValueError(f"env_options: expected a dict of HumanoidEnv options, got {options!r}")
+    known = set(inspect.signature(HumanoidEnv.__init__).parameters) - {"self", "motion", "character"}
+    for key in options:
+        if key not in known:
+            raise ValueError(f"env_options: {key!r} is not an option of HumanoidEnv; expected one of {', '.join(sorted(known))}")
+    return dict(options)
+
+
 @dataclasses.dataclass(frozen=True)
 class TrainingJob:
     """One run of the study: a configuration trained on one motion with one seed.
@@ -102,6 +118,8 @@ class TrainingJob:
         fields, e.g. ``{"learning_starts": 1000}``); ``None``: the recipe's.
     :param rescore: an off-policy recipe: the stored transitions rescored after each
         discriminator training (``TempoCallback(rescore=...)``: a count or ``"all"``); ``None``: off.
+    :param env_options: :class:`~sb3_tempo.envs.HumanoidEnv` options on top of the recipe's (e.g.
+        ``{"stride_weight": 3.0}``); ``None``: the recipe's (``motion`` and ``character`` are fields of the job).
     """
 
     config: str
@@ -121,6 +139,7 @@ class TrainingJob:
     character: str | None = None
     algorithm: dict[str, Any] | None = None
     rescore: int | str | None = None
+    env_options: dict[str, Any] | None = None
 
     def __post_init__(self) -> None:
         if isinstance(self.config, str) and self.config.lower() in ALL_CONFIGS:
@@ -153,6 +172,8 @@ class TrainingJob:
                 self.resolved_recipe()  # unknown fields and bad values fail here, naming the field
             if self.rescore is not None and self.rescore != "all" and (isinstance(self.rescore, bool) or not isinstance(self.rescore, int) or self.rescore < 1):
                 raise ValueError(f"rescore: expected a positive number of transitions, 'all' or None, got {self.rescore!r}")
+        if self.env_options is not None:
+            object.__setattr__(self, "env_options", checked_env_options(self.env_options))
 
     @property
     def off_policy(self) -> bool:
@@ -168,7 +189,19 @@ class TrainingJob:
         if self.recipe is None:
             return None
         recipe = get_recipe(self.recipe)
-        return recipe.replace(name=recipe.name, algorithm=self.algorithm) if self.algorithm else recipe
+        if not self.algorithm and not self.env_options:
+            return recipe
+        return recipe.replace(name=recipe.name, algorithm=self.algorithm, env_kwargs=self.env_options)
+
+    def training_recipe(self) -> Any:
+        """The :class:`~sb3_tempo.recipes.Recipe` the job trains with: :meth:`resolved_recipe`, or
+        without a recipe the paper's (with :attr:`env_options`)."""
+        from sb3_tempo.recipes import get_recipe
+
+        if self.recipe is not None:
+            return self.resolved_recipe()
+        paper = get_recipe("paper")
+        return paper.replace(name=paper.name, env_kwargs=self.env_options) if self.env_options else paper
 
     @classmethod
     def for_recipe(cls, config: str, motion: str, recipe: str = "paper", **fields: Any) -> "TrainingJob":
@@ -216,7 +249,7 @@ class TrainingJob:
         data = dataclasses.asdict(self)
         if data["disc_hidden"] is not None:
             data["disc_hidden"] = list(data["disc_hidden"])
-        for key in ("score_dtype", "recipe", "n_envs", "character", "algorithm", "rescore"):  # unset: as in done.json files made before they existed
+        for key in ("score_dtype", "recipe", "n_envs", "character", "algorithm", "rescore", "env_options"):  # unset: as in done.json files made before they existed
             if data[key] is None:
                 del data[key]
         return data
@@ -386,7 +419,7 @@ def build_job(
     if job.score_dtype is not None:
         changes["score_dtype"] = job.score_dtype
     config = get_config(job.config).replace(**changes) if changes else get_config(job.config)
-    env = TempoRewardWrapper(gym.make(job.env_id), config)
+    env = TempoRewardWrapper(gym.make(job.env_id, **(job.env_options or {})), config)
     ppo_kwargs = PAPER_PPO.ppo_kwargs()
     ppo_kwargs["batch_size"] = job.batch_size
     model = TempoPPO(
@@ -412,9 +445,8 @@ def _devices(device: str | None) -> tuple[dict[str, str], dict[str, str]]:
 def _build_recipe_job(job: TrainingJob, tensorboard_log: str | None, device: str | None, verbose: int) -> tuple[Any, RecordingTempoCallback]:
     """:func:`build_job` with a recipe: vectorised envs, the recipe's algorithm and settings."""
     from sb3_tempo.ppo import TempoPPO
-    from sb3_tempo.recipes import get_recipe
 
-    recipe = job.resolved_recipe() if job.recipe is not None else get_recipe("paper")
+    recipe = job.training_recipe()
     env = build_recipe_env(job)
     if recipe.off_policy is not None:
         kwargs = recipe.model_kwargs()
@@ -430,9 +462,7 @@ def _build_recipe_job(job: TrainingJob, tensorboard_log: str | None, device: str
 
 def job_tempo_config(job: TrainingJob) -> TempoConfig:
     """The job's configuration: its recipe's discriminator settings and the job's own changes applied."""
-    from sb3_tempo.recipes import get_recipe
-
-    recipe = job.resolved_recipe() if job.recipe is not None else get_recipe("paper")
+    recipe = job.training_recipe()
     config = recipe.tempo_config(job.config)
     changes = {key: value for key, value in (("hidden_sizes", job.disc_hidden), ("warm_start", job.warm_start), ("score_dtype", job.score_dtype)) if value is not None}
     return config.replace(**changes) if changes else config
@@ -446,9 +476,8 @@ def build_recipe_env(job: TrainingJob, normalize: bool = True) -> Any:
         e.g. to resume from a checkpoint whose statistics wrap them).
     """
     from sb3_tempo.recipe_env import make_recipe_vec_env
-    from sb3_tempo.recipes import get_recipe
 
-    recipe = job.resolved_recipe() if job.recipe is not None else get_recipe("paper")
+    recipe = job.training_recipe()
     n_envs = job.n_envs or recipe.algorithm.n_envs
     character = {} if job.character is None else {"character": job.character}
     return make_recipe_vec_env(recipe, job.motion, job_tempo_config(job), n_envs=n_envs, seed=job.seed, env_kwargs=character, normalize=normalize)
@@ -595,7 +624,9 @@ def run_metadata(job: TrainingJob) -> dict[str, Any]:
     metadata: dict[str, Any] = {"job": job.to_dict(), "seed": job.seed}
     if job.recipe is not None:
         metadata["recipe"] = get_recipe(job.recipe).to_dict()
-        metadata["env_kwargs"] = dict(get_recipe(job.recipe).env_kwargs)
+        metadata["env_kwargs"] = dict(job.resolved_recipe().env_kwargs)
+    elif job.env_options:
+        metadata["env_kwargs"] = dict(job.env_options)
     if job.character is not None:
         metadata["env_kwargs"] = {**metadata.get("env_kwargs", {}), "character": job.character}
     return metadata

@@ -16,10 +16,13 @@ from sb3_tempo.configs import ALL_CONFIGS
 
 @pytest.fixture(scope="module")
 def trained_run(tmp_path_factory):
-    """A short run of the CLI's default path (the paper recipe), small discriminator nets."""
+    """A short run of the CLI's default path (the paper recipe), small discriminator nets, an env option."""
     torch.set_num_threads(1)
     out = tmp_path_factory.mktemp("cli") / "run"
-    argv = ["train", "--config", "RUN1", "--motion", "walk", "--steps", "300", "--n-steps", "256", "--disc-hidden", "32", "--progress-every", "256", "-o", str(out)]
+    argv = [
+        "train", "--config", "RUN1", "--motion", "walk", "--steps", "300", "--n-steps", "256", "--disc-hidden", "32", "--progress-every", "256",
+        "--env", "stride_weight=2", "-o", str(out),
+    ]  # fmt: skip
     assert main(argv) == 0
     return out
 
@@ -35,6 +38,19 @@ def test_train_writes_a_run_folder_and_prints_progress(trained_run, capsys):
     manifest = json.loads((out / "run.json").read_text())
     assert manifest["files"]["vecnormalize"] is None and manifest["trained_under_vecnormalize"] is False
     assert manifest["job"]["n_steps"] == 256 and manifest["motion_type"] == "walk"
+    assert manifest["env_kwargs"]["stride_weight"] == 2 and manifest["job"]["env_options"] == {"stride_weight": 2}
+    from sb3_tempo.runs import load_run
+
+    assert load_run(out, device="cpu").make_env().stride_weight == 2  # evaluate and render rebuild the env with it
+
+
+def test_train_refuses_an_env_option_the_env_does_not_have(tmp_path, capsys):
+    assert main(["train", "--env", "stride_wieght=2", "-o", str(tmp_path / "run")]) == 2
+    err = capsys.readouterr().err
+    assert "'stride_wieght' is not an option of HumanoidEnv" in err and "stride_weight" in err
+    assert main(["train", "--env", "stride_weight", "-o", str(tmp_path / "run")]) == 2
+    assert "--env: expected KEY=VALUE" in capsys.readouterr().err
+    assert not (tmp_path / "run").exists()
 
 
 def test_train_output_lines(tmp_path, capsys):

@@ -76,6 +76,21 @@ def test_off_policy_settings_errors_name_the_field():
         missing.algorithm.algorithm_class()
 
 
+def test_a_jobs_env_options_go_on_top_of_its_recipes_and_travel_with_it():
+    from sb3_tempo.experiment import TrainingJob, build_recipe_env, run_metadata
+
+    job = TrainingJob.for_recipe("run4", "walk", "crossq", env_options={"stride_weight": 3.0}, torch_threads=1)
+    assert TrainingJob.from_dict(json.loads(json.dumps(job.to_dict()))) == job  # as it travels to a worker or job.json
+    assert run_metadata(job)["env_kwargs"] == {**get_recipe("crossq").env_kwargs, "stride_weight": 3.0}
+    venv = build_recipe_env(job)
+    assert venv.get_attr("stride_weight") == [3.0] and venv.get_attr("alive_bonus") == [0.2]
+    venv.close()
+    paper = TrainingJob("run4", "walk", env_options={"velocity_weight": 0.0})
+    assert paper.training_recipe().env_kwargs == {"velocity_weight": 0.0} and "env_options" not in TrainingJob("run4", "walk").to_dict()
+    with pytest.raises(ValueError, match="env_options: 'motion' is not an option of HumanoidEnv"):
+        TrainingJob("run4", "walk", env_options={"motion": "run"})
+
+
 def test_model_kwargs_build_sb3s_sac_with_a_tempo_replay_buffer():
     from stable_baselines3 import SAC
     from stable_baselines3.common.vec_env import DummyVecEnv
