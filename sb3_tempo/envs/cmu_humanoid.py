@@ -67,7 +67,7 @@ staying up alone (the practical recipe's task reward). ``stride_weight > 0`` add
 touchdown of a foot for a stride as long as the clip's gait period
 (:class:`~sb3_tempo.envs.stride_pay.StridePay`: ``stride_weight * exp(-((stride - period) /
 (stride_scale * period))^2)``, the strides timed from the feet as :mod:`sb3_tempo.strides` times a
-policy's), a signal for the clip's cadence that needs no clock in the observation.
+policy's), a signal for the clip's cadence; it adds nothing to the observation.
 
 **Interface other code builds on** (reset info has the same keys):
 

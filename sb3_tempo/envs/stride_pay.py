@@ -4,12 +4,13 @@ Each time a foot comes down (:func:`sb3_tempo.strides.touchdown_step`, the rule 
 a policy's strides), the env pays ``stride_weight * exp(-((stride - period) / (stride_scale * period))^2)``
 with ``stride`` the time since that foot's previous touchdown and ``period`` the episode's clip's
 gait period, both measured from the feet as :mod:`sb3_tempo.strides` measures them. A foot's
-first touchdown after a reset is not paid (it has no stride yet). The pay needs no clock in the
-observation: it looks at the feet only, so it asks for the clip's tempo and leaves the pose to
-the motion prior.
+first touchdown after a reset is not paid (it has no stride yet). The pay looks at the feet
+only, so it asks for the clip's tempo and leaves the pose to the motion prior; it adds nothing to
+the observation, so a policy does not see how long ago a foot came down.
 
-One implementation for every env: the state is torch tensors over ``(worlds, feet)``, a single
-:class:`~sb3_tempo.envs.HumanoidEnv` is a batch of one.
+One implementation for every env: the state is arrays over ``(worlds, feet)``, numpy for a single
+:class:`~sb3_tempo.envs.HumanoidEnv` (a batch of one) and torch tensors on the simulator's
+device for the batched envs.
 """
 
 from __future__ import annotations
