@@ -87,10 +87,9 @@ def main(argv: list[str] | None = None) -> int:
         buffer = pickle.load(handle)
     pays = stride_pays(buffer, env.stride_pay, env.character)
     rows = len(pays)
-    order = np.arange(rows)
-    buffer.rewards[order, 0] += pays
+    buffer.rewards[:rows, 0] += pays
     if hasattr(buffer, "env_rewards"):
-        buffer.env_rewards[order, 0] += pays
+        buffer.env_rewards[:rows, 0] += pays
     args.target.mkdir(parents=True, exist_ok=True)
     for path in files:
         if path != buffers[0]:

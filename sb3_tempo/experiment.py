@@ -624,9 +624,8 @@ def run_metadata(job: TrainingJob) -> dict[str, Any]:
     metadata: dict[str, Any] = {"job": job.to_dict(), "seed": job.seed}
     if job.recipe is not None:
         metadata["recipe"] = get_recipe(job.recipe).to_dict()
-        metadata["env_kwargs"] = dict(job.resolved_recipe().env_kwargs)
-    elif job.env_options:
-        metadata["env_kwargs"] = dict(job.env_options)
+    if job.recipe is not None or job.env_options:
+        metadata["env_kwargs"] = dict(job.training_recipe().env_kwargs)
     if job.character is not None:
         metadata["env_kwargs"] = {**metadata.get("env_kwargs", {}), "character": job.character}
     return metadata

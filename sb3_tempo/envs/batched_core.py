@@ -23,7 +23,6 @@ from sb3_tempo.character import CharacterSpec
 from sb3_tempo.envs import warp_quantities as quantities
 from sb3_tempo.envs.cmu_humanoid import HumanoidEnv
 from sb3_tempo.envs.reference import anchor_steps
-from sb3_tempo.envs.stride_pay import StridePay
 from sb3_tempo.envs.warp_episodes import WorldEpisodes
 from sb3_tempo.envs.warp_host import checked_actions, info_dicts, pack
 from sb3_tempo.envs.warp_reference import DeviceClips
@@ -113,10 +112,8 @@ class BatchedHumanoidVecEnv(VecEnv):
         self._ctrl_center = torch.as_tensor(servos.ctrl_center, dtype=ctrl_dtype, device=dev) if servos.ctrl_center.any() else None
         self._end_effectors = torch.as_tensor(layout.end_effector_bodies, dtype=torch.int64, device=dev)
         self._feet = self._end_effectors[2:4]
-        #: The touchdown pay of every world (``None`` without ``stride_weight``).
-        self.stride_pay = (
-            StridePay(env.model, env.character, env.motion_library, env.control_dt, env.stride_weight, env.stride_scale, n, dev) if env.stride_weight > 0 else None
-        )
+        #: The touchdown pay of every world (the template's for ``n_envs`` on the device; ``None`` without ``stride_weight``).
+        self.stride_pay = env.stride_pay.for_worlds(n, dev) if env.stride_pay is not None else None
         fall = torch.zeros(layout.ngeom * layout.ngeom, dtype=torch.bool)
         if layout.fall_pairs:
             fall[torch.tensor(sorted(layout.fall_pairs))] = True

@@ -26,6 +26,17 @@ FLOOR_GEOM = "groundplane"
 ROOT_OBSERVATION_SIZE = 10
 
 
+def end_effector_observation_index(character: CharacterSpec, end_effector: int, axis: int) -> int:
+    """Return the observation index of end effector ``end_effector``'s coordinate ``axis`` relative
+    to the root (heading frame: x forward, y left, z up; the block holds x, y, z per end effector).
+
+    :param character: the character (its hinge count).
+    :param end_effector: the index in the character's ``end_effectors``.
+    :param axis: 0, 1 or 2.
+    """
+    return ROOT_OBSERVATION_SIZE + 2 * character.num_hinges + 3 * end_effector + axis
+
+
 def observation_size(character: CharacterSpec, observe_phase: bool) -> int:
     """Return the length of the env's observation.
 
@@ -67,9 +78,7 @@ class BodyLayout:
             if missing:
                 raise ValueError(f"{character.name}: {field}: the model has no body {missing[0]!r}")
         end_effectors = tuple(body(name) for name in character.end_effectors)
-        # the observation's end-effector block holds x, y, z relative to the root per body
-        head = character.end_effectors.index(character.head_body)
-        head_z_index = ROOT_OBSERVATION_SIZE + 2 * character.num_hinges + 3 * head + 2
+        head_z_index = end_effector_observation_index(character, character.end_effectors.index(character.head_body), 2)
         return cls(body(character.root_body), end_effectors, head_z_index, model.ngeom, _fall_pairs(model, body, allowed_contacts))
 
 
@@ -94,4 +103,4 @@ def _fall_pairs(model: mujoco.MjModel, body: Callable[[str], int], names: tuple[
     return frozenset(fall_pairs)
 
 
-__all__ = ["BodyLayout", "CONTACT_PRESETS", "END_EFFECTORS", "FLOOR_GEOM", "FOOT_BODIES", "observation_size"]
+__all__ = ["BodyLayout", "CONTACT_PRESETS", "END_EFFECTORS", "FLOOR_GEOM", "FOOT_BODIES", "end_effector_observation_index", "observation_size"]

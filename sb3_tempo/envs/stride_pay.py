@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from sb3_tempo.envs.layout import ROOT_OBSERVATION_SIZE
+from sb3_tempo.envs.layout import end_effector_observation_index
 from sb3_tempo.strides import clip_gait, touchdown_step
 
 
@@ -52,13 +52,24 @@ class StridePay:
                 raise ValueError(f"stride_weight: clip {index} ({clip.motion_type!r}) shows no strides to time; use stride_weight=0 for it")
             grounds.append(ground)
             periods.append(period)
+        self._configure(np.asarray(grounds), np.asarray(periods), control_dt, weight, scale, n_worlds, device)
+
+    def for_worlds(self, n_worlds: int, device: Any = None) -> "StridePay":
+        """The same pay (clips, weight, tolerance) for ``n_worlds`` new characters on ``device``
+        (``None``: numpy), without measuring the clips' gait again."""
+        pay = object.__new__(StridePay)
+        host = lambda values: values.cpu().numpy() if isinstance(values, torch.Tensor) else values  # noqa: E731
+        pay._configure(host(self.clip_ground), host(self.clip_period), self.control_dt, self.weight, self.scale, n_worlds, device)
+        return pay
+
+    def _configure(self, grounds: np.ndarray, periods: np.ndarray, control_dt: float, weight: float, scale: float, n_worlds: int, device: Any) -> None:
         self.device = None if device is None else torch.device(device)
         self._xp = np if self.device is None else torch
         self.control_dt = float(control_dt)
         self.weight, self.scale = float(weight), float(scale)
         #: ``(clips, feet)`` each clip's flat-foot heights (m) and ``(clips,)`` its gait period (s).
-        self.clip_ground = self._floats(np.asarray(grounds))
-        self.clip_period = self._floats(np.asarray(periods))
+        self.clip_ground = self._floats(grounds)
+        self.clip_period = self._floats(periods)
         feet = self.clip_ground.shape[1]
         self._ground = self._floats(np.zeros((n_worlds, feet)))
         self._period = self._floats(np.ones(n_worlds))
@@ -112,8 +123,7 @@ def foot_heights_from_observations(observations: np.ndarray, character: Any) -> 
     :param observations: :class:`~sb3_tempo.envs.HumanoidEnv` observations (not normalised).
     :param character: the env's :class:`~sb3_tempo.character.CharacterSpec`.
     """
-    end_effectors = ROOT_OBSERVATION_SIZE + 2 * character.num_hinges
-    columns = [end_effectors + 3 * foot + character.up_axis for foot in (2, 3)]
+    columns = [end_effector_observation_index(character, foot, character.up_axis) for foot in (2, 3)]
     observations = np.asarray(observations, dtype=np.float64)
     return observations[..., :1] + observations[..., columns]
 
