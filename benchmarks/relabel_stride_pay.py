@@ -1,4 +1,5 @@
-"""Fork an off-policy checkpoint into one whose replay buffer already holds the stride pay.
+"""Fork an off-policy checkpoint into one whose replay buffer already holds the stride pay, and
+optionally the stride clock in every observation.
 
 A fork that adds ``stride_weight`` to the env (``efficacy.py --fork-from ... --env
 '{"stride_weight": W}'``) would otherwise learn from a buffer whose stored rewards lack the pay
@@ -9,8 +10,16 @@ stored observations (:func:`sb3_tempo.envs.stride_pay.foot_heights_from_observat
 episode is replayed through :class:`~sb3_tempo.envs.stride_pay.StridePay` from its first stored
 step, and a terminating step pays nothing, as in the env.
 
+With ``--observe-stride-clock`` the fork also sees the clock the pay is timed by (the env's
+``observe_stride_clock``): the two clock values are appended to every stored observation (from the
+same replay), to the VecNormalize statistics (the stored clocks' mean and variance) and to the
+networks' inputs. The new inputs enter each first layer through zero weights (and, under a batch
+normalisation, at its identity with the stored clocks' statistics), so the forked policy and
+critics start as the source's functions and learn to use the clock; the Adam moments of the new
+weights start at zero. The first episode after the fork starts from a reset.
+
     python benchmarks/relabel_stride_pay.py SOURCE_DIR/run4-seed1 TARGET_DIR/run4-seed1 --steps 201555 \\
-        --stride-weight 3 [--stride-scale 0.2] [--motion walk] [--json]
+        --stride-weight 3 [--stride-scale 0.2] [--observe-stride-clock] [--motion walk] [--json]
 
 Then fork from ``TARGET_DIR`` with the same ``--env`` options. Prints what it paid as JSON.
 """
@@ -18,6 +27,7 @@ Then fork from ``TARGET_DIR`` with the same ``--env`` options. Prints what it pa
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import pickle
 import shutil
@@ -30,12 +40,14 @@ import numpy as np
 CHECKPOINT_PREFIX = "efficacy"
 
 
-def stride_pays(buffer: Any, pay: Any, character: Any) -> np.ndarray:
-    """The stride pay of every stored transition of a one-env replay buffer ``(rows,)`` (float32), in storage order.
+def replay_feet(buffer: Any, pay: Any, character: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Replay the feet of every stored transition of a one-env replay buffer through ``pay``, in storage order.
 
     :param buffer: an SB3 ``ReplayBuffer`` of :class:`~sb3_tempo.envs.HumanoidEnv` observations (``n_envs`` 1).
     :param pay: a :class:`~sb3_tempo.envs.stride_pay.StridePay` of the env's clip (one world).
     :param character: the env's character spec.
+    :return: each row's stride pay ``(rows,)`` (float32; 0 on a fall) and the stride clock of its
+        observation and of its next observation, ``(rows, feet)`` each (float32).
     """
     from sb3_tempo.envs.stride_pay import foot_heights_from_observations
 
@@ -45,19 +57,146 @@ def stride_pays(buffer: Any, pay: Any, character: Any) -> np.ndarray:
         raise ValueError("buffer: a buffer with optimize_memory_usage keeps no next observations to read the feet from")
     rows = buffer.buffer_size if buffer.full else buffer.pos
     order = np.roll(np.arange(rows), -buffer.pos) if buffer.full else np.arange(rows)  # oldest first
+    width = pay.clip_ground.shape[1]
     before = foot_heights_from_observations(buffer.observations[order, 0], character)
     after = foot_heights_from_observations(buffer.next_observations[order, 0], character)
     dones, timeouts = buffer.dones[order, 0] > 0.5, buffer.timeouts[order, 0] > 0.5
     pays = np.zeros(rows, dtype=np.float32)
+    clocks, next_clocks = np.zeros((rows, width), dtype=np.float32), np.zeros((rows, width), dtype=np.float32)
     step = 0
     for index in range(rows):
         if index == 0 or dones[index - 1]:
             pay.start(slice(None), np.array([0]), before[index : index + 1])
             step = 0
+        clocks[order[index]] = pay.clock([step])[0]
         step += 1
         value = pay.pay_one(after[index : index + 1], step)
+        next_clocks[order[index]] = pay.clock([step])[0]
         pays[order[index]] = 0.0 if dones[index] and not timeouts[index] else value
-    return pays
+    return pays, clocks, next_clocks
+
+
+def stride_pays(buffer: Any, pay: Any, character: Any) -> np.ndarray:
+    """The stride pay of every stored transition of a one-env replay buffer ``(rows,)`` (float32), in
+    storage order (:func:`replay_feet`'s first value)."""
+    return replay_feet(buffer, pay, character)[0]
+
+
+def widened_space(space: Any, extra: int) -> Any:
+    """The observation ``Box`` ``space`` with ``extra`` unbounded values appended."""
+    from gymnasium import spaces
+
+    low = np.concatenate([space.low, np.full(extra, -np.inf, dtype=space.dtype)])
+    high = np.concatenate([space.high, np.full(extra, np.inf, dtype=space.dtype)])
+    return spaces.Box(low, high, dtype=space.dtype)
+
+
+def widen_buffer(buffer: Any, clocks: np.ndarray, next_clocks: np.ndarray) -> None:
+    """Append the stride clock to every stored observation and next observation of ``buffer`` (in place).
+
+    :param clocks: ``(rows, feet)`` clocks of the stored observations (:func:`replay_feet`); rows not
+        stored yet get zeros.
+    :param next_clocks: the same for the next observations.
+    """
+    rows = len(clocks)
+    for name, values in (("observations", clocks), ("next_observations", next_clocks)):
+        stored = getattr(buffer, name)
+        extra = np.zeros(stored.shape[:-1] + (values.shape[1],), dtype=stored.dtype)
+        extra[:rows, 0] = values
+        setattr(buffer, name, np.concatenate([stored, extra], axis=-1))
+    buffer.observation_space = widened_space(buffer.observation_space, clocks.shape[1])
+    buffer.obs_shape = buffer.observation_space.shape
+
+
+def _inserted(old: Any, new_shape: tuple[int, ...], at: int, fill: float) -> Any:
+    """``old`` with ``fill`` inserted at index ``at`` of the one axis where ``new_shape`` is longer."""
+    import torch
+
+    (axis,) = [index for index, (a, b) in enumerate(zip(old.shape, new_shape)) if a != b]
+    extra = new_shape[axis] - old.shape[axis]
+    shape = list(old.shape)
+    shape[axis] = extra
+    head, tail = old.narrow(axis, 0, at), old.narrow(axis, at, old.shape[axis] - at)
+    return torch.cat([head, torch.full(shape, fill, dtype=old.dtype, device=old.device), tail], dim=axis)
+
+
+def _input_fill(name: str, old: Any, mean: float, var: float) -> float:
+    """What a new input's entry of ``name`` starts at: the identity of a batch normalisation
+    (scale 1, shift 0, the stored clocks' running mean and variance) and zero weights elsewhere."""
+    leaf = name.rsplit(".", 1)[-1]
+    if leaf in ("ra_mean", "running_mean"):
+        return mean
+    if leaf in ("ra_var", "running_var"):
+        return var
+    if leaf == "scale" or (leaf == "weight" and old.dim() == 1):
+        return 1.0
+    return 0.0
+
+
+def widen_model(source: Path, target: Path, algorithm: str, extra: int, mean: float, var: float) -> dict[str, int]:
+    """Save the SB3 off-policy model of ``source`` to ``target`` with ``extra`` observation values
+    appended, which its first layers read through zero weights (see the module docstring).
+
+    :param algorithm: the model's class as ``"module:Class"`` (the checkpoint record's).
+    :param mean: the running mean a batch normalisation starts with for each new (normalised) input.
+    :param var: its running variance.
+    :return: how many tensors of the policy and of the optimizers' moments were widened.
+    """
+    import torch
+    from stable_baselines3.common.save_util import load_from_zip_file
+
+    module, _, name = algorithm.partition(":")
+    cls = getattr(importlib.import_module(module), name)
+    data, params, variables = load_from_zip_file(source, device="cpu")
+    width = int(data["observation_space"].shape[0])
+    data["observation_space"] = widened_space(data["observation_space"], extra)
+    data["_last_obs"] = data["_last_original_obs"] = None  # the fork's first episode starts from a reset
+    model = cls(policy=data["policy_class"], env=None, device="cpu", _init_setup_model=False)
+    model.__dict__.update(data)
+    model._setup_model()
+    shapes = {key: tuple(value.shape) for key, value in model.policy.state_dict().items()}
+    widened = {"policy": 0, "optimizer moments": 0}
+    for key, value in params["policy"].items():
+        if tuple(value.shape) != shapes[key]:
+            params["policy"][key] = _inserted(value, shapes[key], width, _input_fill(key, value, mean, var))
+            widened["policy"] += 1
+    for optimizer_name in ("actor.optimizer", "critic.optimizer"):
+        optimizer = getattr(model, optimizer_name.split(".")[0]).optimizer
+        ordered = [parameter for group in optimizer.param_groups for parameter in group["params"]]
+        for index, moments in params[optimizer_name]["state"].items():
+            for key in ("exp_avg", "exp_avg_sq"):
+                if key in moments and tuple(moments[key].shape) != tuple(ordered[index].shape):
+                    moments[key] = _inserted(moments[key], tuple(ordered[index].shape), width, 0.0)
+                    widened["optimizer moments"] += 1
+    model.set_parameters(params, exact_match=True, device="cpu")
+    for variable, value in (variables or {}).items():
+        with torch.no_grad():
+            getattr(model, variable).data.copy_(value.data)
+    from sb3_tempo.io import atomic_write
+
+    atomic_write(target, lambda tmp: model.save(tmp))
+    return widened
+
+
+def widen_normalizer(source: Path, target: Path, clocks: np.ndarray) -> tuple[float, float]:
+    """Write ``source``'s pickled VecNormalize to ``target`` with the clock's statistics appended.
+
+    :param clocks: ``(rows, feet)`` the stored observations' clocks.
+    :return: the mean and variance of the clocks after normalisation (what the networks see).
+    """
+    from sb3_tempo.io import atomic_write
+
+    with open(source, "rb") as handle:
+        normalizer = pickle.load(handle)
+    mean, var = clocks.mean(axis=0).astype(np.float64), clocks.var(axis=0).astype(np.float64) + 1e-6
+    rms = normalizer.obs_rms
+    rms.mean, rms.var = np.concatenate([rms.mean, mean]), np.concatenate([rms.var, var])
+    normalizer.observation_space = widened_space(normalizer.observation_space, clocks.shape[1])
+    normalizer.old_obs = None
+    normalizer.class_attributes, normalizer.returns = {}, None  # what VecNormalize's pickling drops, absent once unpickled
+    atomic_write(target, lambda tmp: Path(tmp).write_bytes(pickle.dumps(normalizer, protocol=pickle.HIGHEST_PROTOCOL)))
+    seen = np.clip((clocks - mean) / np.sqrt(var + normalizer.epsilon), -normalizer.clip_obs, normalizer.clip_obs)
+    return float(seen.mean()), float(seen.var())
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -65,48 +204,71 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("source", type=Path, help="a run's checkpoint folder (efficacy.py --checkpoint-dir DIR: DIR/NAME)")
     parser.add_argument("target", type=Path, help="where the relabelled checkpoint goes (a new folder)")
     parser.add_argument("--steps", type=int, required=True, help="the checkpoint's step count")
-    parser.add_argument("--stride-weight", type=float, required=True, help="the env's stride_weight in the fork")
+    parser.add_argument("--stride-weight", type=float, required=True, help="the env's stride_weight in the fork (0: the clock alone)")
     parser.add_argument("--stride-scale", type=float, default=0.2, help="the env's stride_scale in the fork")
+    parser.add_argument("--observe-stride-clock", action="store_true", help="widen the observations, normaliser and networks by the stride clock")
     parser.add_argument("--motion", default="walk", help="the clip the run trains on")
     parser.add_argument("--json", action="store_true", help="print only the JSON")
     args = parser.parse_args(argv)
+    if args.stride_weight < 0 or (args.stride_weight == 0 and not args.observe_stride_clock):
+        print("relabel_stride_pay.py: --stride-weight: expected > 0 (or 0 with --observe-stride-clock)", file=sys.stderr)
+        return 2
 
     from sb3_tempo.envs import CMUHumanoidEnv
     from sb3_tempo.io import atomic_write
 
     files = sorted(args.source.glob(f"{CHECKPOINT_PREFIX}*_{args.steps}_steps.*"))
-    buffers = [path for path in files if "replay_buffer" in path.name]
-    if not buffers:
+    by_role = {role: [path for path in files if path.name.startswith(f"{CHECKPOINT_PREFIX}_{role}")] for role in ("replay_buffer", "vecnormalize", "checkpoint")}
+    models = [path for path in files if path.name == f"{CHECKPOINT_PREFIX}_{args.steps}_steps.zip"]
+    if not by_role["replay_buffer"]:
         print(f"relabel_stride_pay.py: {args.source}: no replay buffer of a checkpoint at {args.steps} steps", file=sys.stderr)
+        return 2
+    if args.observe_stride_clock and not (models and by_role["vecnormalize"] and by_role["checkpoint"]):
+        print(f"relabel_stride_pay.py: {args.source}: --observe-stride-clock needs the checkpoint's model, VecNormalize and record at {args.steps} steps", file=sys.stderr)
         return 2
     if args.target.exists() and any(args.target.iterdir()):
         print(f"relabel_stride_pay.py: {args.target}: not empty; the relabelled checkpoint needs a new folder", file=sys.stderr)
         return 2
-    env = CMUHumanoidEnv(args.motion, stride_weight=args.stride_weight, stride_scale=args.stride_scale)
-    with open(buffers[0], "rb") as handle:
+    env = CMUHumanoidEnv(args.motion, stride_weight=args.stride_weight, stride_scale=args.stride_scale, observe_stride_clock=args.observe_stride_clock)
+    buffer_file = by_role["replay_buffer"][0]
+    with open(buffer_file, "rb") as handle:
         buffer = pickle.load(handle)
-    pays = stride_pays(buffer, env.stride_pay, env.character)
+    pays, clocks, next_clocks = replay_feet(buffer, env.stride_pay, env.character)
     rows = len(pays)
     buffer.rewards[:rows, 0] += pays
     if hasattr(buffer, "env_rewards"):
         buffer.env_rewards[:rows, 0] += pays
     args.target.mkdir(parents=True, exist_ok=True)
+    rewritten = [buffer_file]
+    report: dict[str, Any] = {}
+    if args.observe_stride_clock:
+        widen_buffer(buffer, clocks, next_clocks)
+        normalizer_file = by_role["vecnormalize"][0]
+        seen_mean, seen_var = widen_normalizer(normalizer_file, args.target / normalizer_file.name, clocks)
+        record = json.loads(by_role["checkpoint"][0].read_text())
+        widened = widen_model(models[0], args.target / models[0].name, record["algorithm"], clocks.shape[1], seen_mean, seen_var)
+        rewritten += [normalizer_file, models[0]]
+        report.update(
+            observation_size=int(buffer.obs_shape[0]), clock_mean=clocks.mean(axis=0).round(4).tolist(),
+            clock_std=clocks.std(axis=0).round(4).tolist(), widened_tensors=widened,
+        )  # fmt: skip
     for path in files:
-        if path != buffers[0]:
+        if path not in rewritten:
             shutil.copy2(path, args.target / path.name)
-    written = args.target / buffers[0].name
+    written = args.target / buffer_file.name
     atomic_write(written, lambda tmp: Path(tmp).write_bytes(pickle.dumps(buffer, protocol=pickle.HIGHEST_PROTOCOL)))
-    for record in args.target.glob(f"{CHECKPOINT_PREFIX}_checkpoint_{args.steps}_steps.json"):  # it names each file's size
-        manifest = json.loads(record.read_text())
-        if written.name in manifest.get("sizes", {}):
-            manifest["sizes"][written.name] = written.stat().st_size
-            atomic_write(record, lambda tmp, text=json.dumps(manifest, indent=1): Path(tmp).write_text(text))
+    for record_file in args.target.glob(f"{CHECKPOINT_PREFIX}_checkpoint_{args.steps}_steps.json"):  # it names each file's size
+        manifest = json.loads(record_file.read_text())
+        for path in rewritten:
+            if path.name in manifest.get("sizes", {}):
+                manifest["sizes"][path.name] = (args.target / path.name).stat().st_size
+        atomic_write(record_file, lambda tmp, text=json.dumps(manifest, indent=1): Path(tmp).write_text(text))
     report = {
         "source": str(args.source), "target": str(args.target), "steps": args.steps, "transitions": rows,
-        "stride_weight": args.stride_weight, "stride_scale": args.stride_scale,
+        "stride_weight": args.stride_weight, "stride_scale": args.stride_scale, "observe_stride_clock": args.observe_stride_clock,
         "clip_period_s": float(env.stride_pay.clip_period[0]), "paid_transitions": int(np.count_nonzero(pays)),
         "mean_pay_per_transition": float(pays.mean()) if rows else 0.0,
-        "mean_pay_per_paid_transition": float(pays[pays > 0].mean()) if np.any(pays > 0) else 0.0,
+        "mean_pay_per_paid_transition": float(pays[pays > 0].mean()) if np.any(pays > 0) else 0.0, **report,
     }  # fmt: skip
     print(json.dumps(report, indent=None if args.json else 2))
     return 0

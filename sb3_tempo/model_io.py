@@ -99,7 +99,7 @@ class TrainedMotion:
             env.close()
             raise ValueError(
                 f"--model: the policy expects observations of shape {expected} but the {motion!r} env gives "
-                f"{env.observation_space.shape}; was it trained on another env or with observe_phase?"
+                f"{env.observation_space.shape}; was it trained on another env, or with another observe_phase or observe_stride_clock?"
             )
         return env
 

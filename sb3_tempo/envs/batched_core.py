@@ -112,7 +112,8 @@ class BatchedHumanoidVecEnv(VecEnv):
         self._ctrl_center = torch.as_tensor(servos.ctrl_center, dtype=ctrl_dtype, device=dev) if servos.ctrl_center.any() else None
         self._end_effectors = torch.as_tensor(layout.end_effector_bodies, dtype=torch.int64, device=dev)
         self._feet = self._end_effectors[2:4]
-        #: The touchdown pay of every world (the template's for ``n_envs`` on the device; ``None`` without ``stride_weight``).
+        #: The feet's touchdown pay and clock of every world (the template's for ``n_envs`` on the
+        #: device; ``None`` without ``stride_weight`` and ``observe_stride_clock``).
         self.stride_pay = env.stride_pay.for_worlds(n, dev) if env.stride_pay is not None else None
         fall = torch.zeros(layout.ngeom * layout.ngeom, dtype=torch.bool)
         if layout.fall_pairs:
@@ -275,6 +276,8 @@ class BatchedHumanoidVecEnv(VecEnv):
         self.episodes.step_counts += 1
         self.episode_starts.zero_()
         self.step_clip_indices = self.clip_indices.clone()
+        # before the observations, which read the stride clock this step's touchdowns set
+        stride_pays = self.stride_pay.pay(self._foot_heights(), self.step_counts) if self.stride_pay is not None else None
         obs = self._observations()
         ref_qpos, _ = self.episodes.current_reference()
         pose = self._pose_error(ref_qpos)  # against the anchor before this step's, as CMUHumanoidEnv
@@ -284,8 +287,8 @@ class BatchedHumanoidVecEnv(VecEnv):
         limit = self.max_episode_steps
         truncated = self.step_counts >= limit if limit is not None else torch.zeros_like(terminated)
         rewards = self._reward(obs)
-        if self.stride_pay is not None:
-            rewards = rewards + self.stride_pay.pay(self._foot_heights(), self.step_counts).to(rewards.dtype)
+        if stride_pays is not None:
+            rewards = rewards + stride_pays.to(rewards.dtype)
         rewards = torch.where(terminated, torch.zeros_like(obs[:, 0]), rewards)
         self._step_states = self.states()
         host = pack(obs, (rewards, terminated.float(), truncated.float(), *pose), self.sim.qpos, self.sim.qvel).cpu().numpy()
@@ -311,10 +314,14 @@ class BatchedHumanoidVecEnv(VecEnv):
         sel = slice(None) if worlds is None else worlds
         phase = self.episodes.clip_phase(sel) if self.template.observe_phase else None
         sim = self.sim
-        return quantities.observations(
+        obs = quantities.observations(
             sim.qpos[sel], sim.qvel[sel], sim.xpos[sel], sim.xmat[sel], self.template.layout.root_body, self._end_effectors, phase,
             self.character.forward_axis,
         )
+        if not self.template.observe_stride_clock:
+            return obs
+        clock = self.stride_pay.clock(self.step_counts[sel], sel)
+        return torch.cat([obs, clock.to(obs.dtype)], dim=1)
 
     def _pose_error(self, ref_qpos: torch.Tensor | None = None) -> tuple[torch.Tensor, ...]:
         """``pose_error``, its root_pos, root_rot, joints parts, ``ref_time`` and the clip (each ``(n,)``, float64).

@@ -32,7 +32,8 @@ MuJoCo steps of ``physics_timestep`` (default 1/240 s: 8 substeps at 30 Hz, 4 at
 (3); root linear (3, m/s) and angular (3, rad/s) velocity in the heading frame; hinge
 angles (56, rad) and velocities (56, rad/s); the character's ``end_effectors`` positions
 (the CMU humanoid's lhand, rhand, lfoot, rfoot, head) relative to the root in the heading frame
-(15, m); with ``observe_phase=True`` also sin and cos of the clip's cycle phase (2). The heading
+(15, m); with ``observe_phase=True`` also sin and cos of the clip's cycle phase (2); with
+``observe_stride_clock=True`` last the feet's stride clock (2: left, right; see ``stride_weight``). The heading
 frame is the yaw of the root body's forward axis (the character's ``forward_axis``: the CMU
 root's local +z, humanoid3d's +x): x forward, y left, z up.
 Nothing global (no absolute x/y or yaw) is observed.
@@ -67,7 +68,9 @@ staying up alone (the practical recipe's task reward). ``stride_weight > 0`` add
 touchdown of a foot for a stride as long as the clip's gait period
 (:class:`~sb3_tempo.envs.stride_pay.StridePay`: ``stride_weight * exp(-((stride - period) /
 (stride_scale * period))^2)``, the strides timed from the feet as :mod:`sb3_tempo.strides` times a
-policy's), a signal for the clip's cadence; it adds nothing to the observation.
+policy's), a signal for the clip's cadence. It adds nothing to the observation:
+``observe_stride_clock`` appends the clock it pays on (each foot's time since its last
+touchdown, in clip periods) as the observation's last two values.
 
 **Interface other code builds on** (reset info has the same keys):
 
@@ -152,6 +155,9 @@ class HumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
     :param randomize_heading: turn each episode's start (and its reference) by a uniform random yaw.
     :param position_noise: half-width in metres of the uniform random xy start offset.
     :param observe_phase: append sin/cos of the clip's cycle phase to the observation.
+    :param observe_stride_clock: append the feet's stride clock to the observation: each foot's
+        time since its last touchdown (since the reset before its first) in clip gait periods, at
+        most 2 (:meth:`~sb3_tempo.envs.stride_pay.StridePay.clock`); what ``stride_weight`` pays on.
     :param min_head_height: head height (m) below which the episode terminates; ``None`` disables.
     :param terminate_on_contact: terminate when a body other than the feet/toes touches the floor.
     :param alive_bonus: reward per step for not having fallen.
@@ -203,6 +209,7 @@ class HumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
         randomize_heading: bool = True,
         position_noise: float = 0.0,
         observe_phase: bool = False,
+        observe_stride_clock: bool = False,
         min_head_height: float | None = 0.8,
         terminate_on_contact: bool = True,
         alive_bonus: float = 0.5,
@@ -239,6 +246,7 @@ class HumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
         self.randomize_heading = bool(randomize_heading)
         self.position_noise = non_negative(position_noise, "position_noise")
         self.observe_phase = bool(observe_phase)
+        self.observe_stride_clock = bool(observe_stride_clock)
         self.min_head_height = None if min_head_height is None else float(min_head_height)
         self.terminate_on_contact = bool(terminate_on_contact)
         self.alive_bonus = float(alive_bonus)
@@ -269,15 +277,16 @@ class HumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
         self.action_center = action_center if isinstance(action_center, str) else center_pose
         self.servos = ServoMap.from_model(self.model, self.character).centred_on(center_pose)
         self.actuator_names = self.servos.actuator_names
-        self._observer = StateObserver(self.data, self.layout, self.character, self.observe_phase)
+        self._observer = StateObserver(self.data, self.layout, self.character, self.observe_phase, self.observe_stride_clock)
 
-        obs_size = observation_size(self.character, self.observe_phase)
+        obs_size = observation_size(self.character, self.observe_phase, self.observe_stride_clock)
         self.observation_space = spaces.Box(-np.inf, np.inf, shape=(obs_size,), dtype=np.float32)
         self.action_space = spaces.Box(self.servos.action_low, self.servos.action_high, dtype=np.float32)
 
-        #: The touchdown pay's state (:class:`~sb3_tempo.envs.stride_pay.StridePay`; ``None`` without ``stride_weight``).
+        #: The feet's touchdown state, pay and clock (:class:`~sb3_tempo.envs.stride_pay.StridePay`;
+        #: ``None`` without ``stride_weight`` and ``observe_stride_clock``).
         self.stride_pay = None
-        if self.stride_weight > 0:  # imported here: it needs torch, which the env otherwise does not load
+        if self.stride_weight > 0 or self.observe_stride_clock:  # imported here: it needs torch, which the env otherwise does not load
             from sb3_tempo.envs.stride_pay import StridePay
 
             self.stride_pay = StridePay(self.model, self.character, self._library, self._control_dt, self.stride_weight, self.stride_scale)
@@ -423,13 +432,14 @@ class HumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
         mujoco.mj_step1(model, data)
         self._step_count += 1
         self._reference.advance(self._step_count)
+        # before the observation, which reads the stride clock this step's touchdowns set
+        stride_pay = 0.0 if self.stride_pay is None else self.stride_pay.pay_one(self._foot_heights(), self._step_count)
 
         observation = self._observation()
         info = self._info()
         self._reference.anchor_if_due(self._step_count, self._observer.root_qpos)
         terminated = self._observer.fallen(self.min_head_height, self.terminate_on_contact)
         truncated = self._max_steps is not None and self._step_count >= self._max_steps
-        stride_pay = 0.0 if self.stride_pay is None else self.stride_pay.pay_one(self._foot_heights(), self._step_count)
         reward = 0.0 if terminated else self._reward() + stride_pay
         return observation, reward, terminated, truncated, info
 
@@ -449,7 +459,9 @@ class HumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
 
     def _observation(self) -> np.ndarray:
         """Fill the observer's buffer (which :meth:`_reward` reads) and return a float32 copy."""
-        return self._observer.observe(self._reference.phase(self.time_since_reset) if self.observe_phase else None)
+        phase = self._reference.phase(self.time_since_reset) if self.observe_phase else None
+        clock = self.stride_pay.clock([self._step_count])[0] if self.observe_stride_clock else None
+        return self._observer.observe(phase, clock)
 
     def _info(self) -> dict[str, Any]:
         observer = self._observer

@@ -37,14 +37,19 @@ def end_effector_observation_index(character: CharacterSpec, end_effector: int, 
     return ROOT_OBSERVATION_SIZE + 2 * character.num_hinges + 3 * end_effector + axis
 
 
-def observation_size(character: CharacterSpec, observe_phase: bool) -> int:
+#: Values the stride clock adds to the observation: one per foot (``end_effectors[2:4]``).
+STRIDE_CLOCK_SIZE = 2
+
+
+def observation_size(character: CharacterSpec, observe_phase: bool, observe_stride_clock: bool = False) -> int:
     """Return the length of the env's observation.
 
     :param character: the character (its hinge count).
     :param observe_phase: whether sin/cos of the clip phase are appended.
+    :param observe_stride_clock: whether the feet's stride clock (two values) is appended last.
     """
     size = ROOT_OBSERVATION_SIZE + 2 * character.num_hinges + 3 * len(character.end_effectors)
-    return size + (2 if observe_phase else 0)
+    return size + (2 if observe_phase else 0) + (STRIDE_CLOCK_SIZE if observe_stride_clock else 0)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -103,4 +108,4 @@ def _fall_pairs(model: mujoco.MjModel, body: Callable[[str], int], names: tuple[
     return frozenset(fall_pairs)
 
 
-__all__ = ["BodyLayout", "CONTACT_PRESETS", "END_EFFECTORS", "FLOOR_GEOM", "FOOT_BODIES", "end_effector_observation_index", "observation_size"]
+__all__ = ["BodyLayout", "CONTACT_PRESETS", "END_EFFECTORS", "FLOOR_GEOM", "FOOT_BODIES", "STRIDE_CLOCK_SIZE", "end_effector_observation_index", "observation_size"]

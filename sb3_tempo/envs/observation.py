@@ -22,17 +22,20 @@ class StateObserver:
     :param data: the simulator state.
     :param layout: the model's indices.
     :param character: the character (state layout, forward axis, end effectors).
-    :param observe_phase: whether the observation ends with sin/cos of the clip phase.
+    :param observe_phase: whether the observation holds sin/cos of the clip phase.
+    :param observe_stride_clock: whether it ends with the feet's stride clock.
     """
 
-    def __init__(self, data: mujoco.MjData, layout: BodyLayout, character: CharacterSpec, observe_phase: bool) -> None:
+    def __init__(
+        self, data: mujoco.MjData, layout: BodyLayout, character: CharacterSpec, observe_phase: bool, observe_stride_clock: bool = False
+    ) -> None:
         self.data = data
         self.layout = layout
         self.num_hinges = character.num_hinges
         self._forward = character.forward_axis
         self._num_end_effectors = len(character.end_effectors)
         #: The last observation (float64); :meth:`fallen` and the env's reward read it.
-        self.obs = np.zeros(observation_size(character, observe_phase), dtype=np.float64)
+        self.obs = np.zeros(observation_size(character, observe_phase, observe_stride_clock), dtype=np.float64)
         self._root_body = layout.root_body
         self._end_effector_bodies = np.array(layout.end_effector_bodies)
         self._xpos = data.xpos
@@ -43,10 +46,11 @@ class StateObserver:
         self.root_qpos = data.qpos[: character.root_qpos]
         self.hinge_qpos = data.qpos[character.root_qpos :]
 
-    def observe(self, phase: float | None) -> np.ndarray:
+    def observe(self, phase: float | None, stride_clock: np.ndarray | None = None) -> np.ndarray:
         """Fill :attr:`obs` from the simulator state and return a float32 copy.
 
         :param phase: the clip's cycle phase in [0, 1) (``None`` when the phase is not observed).
+        :param stride_clock: ``(feet,)`` the feet's stride clock (``None`` when it is not observed).
         """
         obs, n = self.obs, self.num_hinges
         rot = self._root_xmat.tolist()
@@ -76,6 +80,9 @@ class StateObserver:
         if phase is not None:
             angle = 2.0 * math.pi * phase
             obs[end : end + 2] = (math.sin(angle), math.cos(angle))
+            end += 2
+        if stride_clock is not None:
+            obs[end:] = stride_clock
         return obs.astype(np.float32)
 
     def fallen(self, min_head_height: float | None, terminate_on_contact: bool) -> bool:

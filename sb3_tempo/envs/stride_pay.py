@@ -5,8 +5,13 @@ a policy's strides), the env pays ``stride_weight * exp(-((stride - period) / (s
 with ``stride`` the time since that foot's previous touchdown and ``period`` the episode's clip's
 gait period, both measured from the feet as :mod:`sb3_tempo.strides` measures them. A foot's
 first touchdown after a reset is not paid (it has no stride yet). The pay looks at the feet
-only, so it asks for the clip's tempo and leaves the pose to the motion prior; it adds nothing to
-the observation, so a policy does not see how long ago a foot came down.
+only, so it asks for the clip's tempo and leaves the pose to the motion prior.
+
+The same touchdown state is the **stride clock** (:meth:`StridePay.clock`), which the env appends
+to the observation with ``observe_stride_clock``: each foot's time since its last touchdown (since
+the reset before its first), in clip periods, capped at :data:`CLOCK_CAP`. Without it a policy and
+its critics cannot see how long ago a foot came down, so they cannot tell a swing the pay will
+reward from one it will not (``benchmarks/results/efficacy/FINDINGS.md`` §21).
 
 One implementation for every env: the state is arrays over ``(worlds, feet)``, numpy for a single
 :class:`~sb3_tempo.envs.HumanoidEnv` (a batch of one) and torch tensors on the simulator's
@@ -23,6 +28,9 @@ import torch
 from sb3_tempo.envs.layout import end_effector_observation_index
 from sb3_tempo.strides import clip_gait, touchdown_step
 
+#: The stride clock's largest value, in clip periods (a foot that stays down longer reads this).
+CLOCK_CAP = 2.0
+
 
 class StridePay:
     """The stride pay's state and rule for ``n_worlds`` characters following clips of one library.
@@ -35,7 +43,7 @@ class StridePay:
     :param character: its :class:`~sb3_tempo.character.CharacterSpec`.
     :param library: the env's :class:`~sb3_tempo.motion.MotionLibrary`.
     :param control_dt: seconds per control step.
-    :param weight: the pay for a stride of exactly the clip's period (> 0).
+    :param weight: the pay for a stride of exactly the clip's period (0: the clock alone, no pay).
     :param scale: the tolerance as a fraction of the clip's period.
     :param n_worlds: how many characters.
     :param device: ``None`` for numpy arrays, else the torch device of the state.
@@ -49,7 +57,10 @@ class StridePay:
         for index, clip in enumerate(library):
             ground, period = clip_gait(model, character, clip, control_dt)
             if period is None:
-                raise ValueError(f"stride_weight: clip {index} ({clip.motion_type!r}) shows no strides to time; use stride_weight=0 for it")
+                raise ValueError(
+                    f"stride_weight / observe_stride_clock: clip {index} ({clip.motion_type!r}) shows no strides to time; "
+                    "use neither for it"
+                )
             grounds.append(ground)
             periods.append(period)
         self._configure(np.asarray(grounds), np.asarray(periods), control_dt, weight, scale, n_worlds, device)
@@ -114,6 +125,16 @@ class StridePay:
         """:meth:`pay` for a batch of one world (a single env): ``heights`` ``(1, feet)``, its step count."""
         return float(self.pay(heights, [step_count])[0])
 
+    def clock(self, step_counts: Any, worlds: Any = slice(None)) -> Any:
+        """``(w, feet)`` float64 stride clock of ``worlds`` at ``step_counts`` ``(w,)`` (after the
+        :meth:`pay` of that step, or the :meth:`start` of the episode): each foot's time since its
+        last touchdown, or since the reset before its first, over the clip's period, at most
+        :data:`CLOCK_CAP`."""
+        xp = self._xp
+        last = self.last_touchdown[worlds]
+        since = self._floats(step_counts)[:, None] - xp.where(last >= 0, last, xp.zeros_like(last))
+        return xp.clip(since * self.control_dt / self._period[worlds][:, None], 0.0, CLOCK_CAP)
+
 
 def foot_heights_from_observations(observations: np.ndarray, character: Any) -> np.ndarray:
     """``(..., feet)`` heights (m) of the feet read back from env observations ``(..., obs_size)``:
@@ -128,4 +149,4 @@ def foot_heights_from_observations(observations: np.ndarray, character: Any) -> 
     return observations[..., :1] + observations[..., columns]
 
 
-__all__ = ["StridePay", "foot_heights_from_observations"]
+__all__ = ["CLOCK_CAP", "StridePay", "foot_heights_from_observations"]

@@ -163,7 +163,7 @@ def test_bad_stride_options_name_themselves(options, message):
 def test_a_clip_without_strides_is_refused_by_name():
     clip = load_motion("walk")
     standing = clip.__class__(np.repeat(clip.qpos[:1], 60, axis=0), np.zeros((60, clip.qvel.shape[1])), clip.fps, loop=False, motion_type="stand", source="test")
-    with pytest.raises(ValueError, match="stride_weight: clip 0 .'stand'. shows no strides"):
+    with pytest.raises(ValueError, match="clip 0 .'stand'. shows no strides"):
         CMUHumanoidEnv(standing, stride_weight=1.0)
     assert CMUHumanoidEnv(standing).stride_pay is None  # without the pay the clip is fine
 
