@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import episode_frame
+from helpers import episode_frame, load_benchmark
 
 from sb3_tempo.envs import CMUHumanoidEnv, CMUHumanoidVecEnv
 from sb3_tempo.envs.stride_pay import CLOCK_CAP, StridePay
@@ -34,11 +34,15 @@ def _act(run, obs: np.ndarray) -> np.ndarray:
 @pytest.fixture(scope="module")
 def clocked(walking_run):
     """Two episodes of the walking policy in an env with the clock and its twin without:
-    observations, rewards and ``qpos`` of each step (row 0: the reset)."""
+    observations, rewards and ``qpos`` of each step (row 0: the reset), and the twin's transitions
+    in an SB3 replay buffer as an off-policy run without the clock stores them."""
+    from stable_baselines3.common.buffers import ReplayBuffer
+
     run = walking_run
     options = dict(run.env_kwargs, time_limit=3.0)
     options.pop("character", None)
     env, plain = CMUHumanoidEnv("walk", observe_stride_clock=True, **options), CMUHumanoidEnv("walk", **options)
+    buffer = ReplayBuffer(400, plain.observation_space, plain.action_space, device="cpu", n_envs=1)
     episodes = []
     for seed in (3005, 3009):
         obs, info = env.reset(seed=seed)
@@ -47,16 +51,19 @@ def clocked(walking_run):
         while True:
             action = _act(run, obs)
             obs, reward, terminated, truncated, info = env.step(action)
-            plain_obs, plain_reward = plain.step(action)[:2]
+            next_plain_obs, plain_reward = plain.step(action)[:2]
+            ended = [{"TimeLimit.truncated": truncated and not terminated}]
+            buffer.add(plain_obs[None], next_plain_obs[None], action[None], np.array([plain_reward]), np.array([terminated or truncated]), ended)
+            plain_obs = next_plain_obs
             rows.append((obs, plain_obs, reward, plain_reward, info["qpos"]))
             if terminated or truncated:
                 break
         episodes.append([np.asarray(column) for column in zip(*rows)])
-    return env, episodes
+    return env, episodes, buffer
 
 
 def test_the_clock_counts_from_each_touchdown_the_stride_measure_finds(clocked):
-    env, episodes = clocked
+    env, episodes, _ = clocked
     ground, period = env.stride_pay.clip_ground[0], float(env.stride_pay.clip_period[0])
     steps_touched = 0
     for obs, _, _, _, qpos in episodes:
@@ -73,12 +80,23 @@ def test_the_clock_counts_from_each_touchdown_the_stride_measure_finds(clocked):
 
 
 def test_the_clock_changes_nothing_else(clocked):
-    env, episodes = clocked
+    env, episodes, _ = clocked
     assert env.observation_space.shape == (137 + 2,)
     for obs, plain_obs, rewards, plain_rewards, _ in episodes:
         np.testing.assert_array_equal(obs[:, :-2], plain_obs)
         np.testing.assert_array_equal(rewards, plain_rewards)  # the clock alone pays nothing
     assert env.stride_weight == 0.0
+
+
+def test_replaying_a_replay_buffer_gives_the_clock_the_env_observed(clocked):
+    env, episodes, buffer = clocked
+    relabel = load_benchmark("relabel_stride_pay")
+    _, clocks, next_clocks = relabel.replay_feet(buffer, env.stride_pay, env.character)
+    observed = np.concatenate([obs[:-1, -2:] for obs, *_ in episodes])
+    next_observed = np.concatenate([obs[1:, -2:] for obs, *_ in episodes])
+    np.testing.assert_allclose(clocks, observed, atol=1e-6)
+    np.testing.assert_allclose(next_clocks, next_observed, atol=1e-6)
+    assert np.ptp(next_clocks) > 0.3
 
 
 def test_a_foot_that_stays_down_reads_the_cap():
