@@ -18,6 +18,12 @@ time between two touchdowns of a foot, which ``evaluate`` reports too) and how m
 episodes lie within 10 % of the clip's period. The clip itself, played for three cycles, is the
 check: its groups score ~1 at its own period and its strides last one cycle.
 
+And it scores the episodes' feet with the env's pay for stepping at the clip's cadence
+(:class:`~sb3_tempo.envs.stride_pay.StridePay`, ``--stride-weight``, 3 by default) whether or not
+the policy was trained with it: the pay per step, how many touchdowns it paid and what each
+earned on average, against what a gait at the clip's period earns (every touchdown paid in full,
+both feet once a period). A policy that goes after the pay closes that gap.
+
     python benchmarks/policy_gait.py benchmarks/results/efficacy/v11-crossq-run4-seed0/policy --seed 900000 --episodes 30 --json
 """
 
@@ -86,8 +92,36 @@ def stride_summary(summary: dict[str, Any]) -> dict[str, Any]:
     }
 
 
-def play(folder: str, seed: int, episodes: int, legs: str, sagittal: str) -> dict[str, Any]:
+def episode_stride_pays(pay: Any, heights: np.ndarray, fell: bool) -> np.ndarray:
+    """The stride pay of each step ``(T - 1,)`` of an episode whose feet pass ``heights`` ``(T, feet)``
+    (row 0: the reset), as the env pays it (nothing on the step that falls).
+
+    :param pay: a :class:`~sb3_tempo.envs.stride_pay.StridePay` of one world on the episode's clip (index 0).
+    """
+    pay.start(slice(None), np.array([0]), heights[:1])
+    pays = np.array([pay.pay_one(heights[step : step + 1], step) for step in range(1, len(heights))])
+    if fell and len(pays):
+        pays[-1] = 0.0
+    return pays
+
+
+def stride_pay_summary(pays: list[np.ndarray], weight: float, clip_period: float, control_dt: float, feet: int = 2) -> dict[str, Any]:
+    """The episodes' stride pay: per step, the touchdowns it paid and their mean, and per step at
+    the clip's cadence (``feet`` touchdowns a period, each paid ``weight``)."""
+    every = np.concatenate(pays) if pays else np.zeros(0)
+    paid = every[every > 0]
+    return {
+        "weight": weight,
+        "per_step": float(every.mean()) if len(every) else 0.0,
+        "touchdowns_paid": int(len(paid)),
+        "mean_at_paid_touchdown": float(paid.mean()) if len(paid) else None,
+        "at_clip_cadence_per_step": feet * weight * control_dt / clip_period,
+    }
+
+
+def play(folder: str, seed: int, episodes: int, legs: str, sagittal: str, stride_weight: float = 3.0) -> dict[str, Any]:
     """Play ``episodes`` deterministic episodes of the policy in ``folder`` and measure them."""
+    from sb3_tempo.envs.stride_pay import StridePay
     from sb3_tempo.evaluation import MIN_GAIT_SCORE, evaluate_policy
     from sb3_tempo.runs import load_run
     from sb3_tempo.strides import clip_qpos, flat_foot_heights, foot_heights, stride_period, stride_times
@@ -102,13 +136,15 @@ def play(folder: str, seed: int, episodes: int, legs: str, sagittal: str) -> dic
     clip_speed = float(np.linalg.norm(np.diff(clip_positions[:, :2], axis=0), axis=1).sum() / ((len(clip_positions) - 1) * dt))
     clip_feet = foot_heights(base.model, base.character, clip_positions)
     clip_strides = stride_times(clip_feet, flat_foot_heights(clip_feet), 1.0 / dt)
+    pay = StridePay(base.model, base.character, [clip], dt, stride_weight, 0.2)
     try:
         played = evaluate_policy(run.model, env, range(seed, seed + episodes), observation_normalizer=run.normalizer, keep_trajectories=True)
     finally:
         env.close()
-    rows = []
+    rows, pays = [], []
     for episode in played["episodes"]:
         qpos = episode["trajectory"]["qpos"]
+        pays.append(episode_stride_pays(pay, foot_heights(base.model, base.character, qpos), episode["fell"]))
         positions, hinges, seconds = qpos[:, :2], qpos[1:, root:], episode["seconds"]
         path = float(np.linalg.norm(np.diff(positions, axis=0), axis=1).sum())
         row = {"seed": episode["seed"], "seconds": seconds, "fell": episode["fell"], "path_speed": path / seconds,
@@ -132,6 +168,7 @@ def play(folder: str, seed: int, episodes: int, legs: str, sagittal: str) -> dic
         "min_score": MIN_GAIT_SCORE,
         "by_group": summarize_groups(rows, list(groups), cycle, MIN_GAIT_SCORE),
         "strides": stride_summary(played["summary"]),
+        "stride_pay": stride_pay_summary(pays, stride_weight, float(pay.clip_period[0]), dt),
         "episodes": rows,
     }
 
@@ -143,12 +180,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--episodes", type=int, default=30, help="(default: %(default)s)")
     parser.add_argument("--legs", default=LEGS, help="regular expression of the leg hinges' names (default: %(default)s)")
     parser.add_argument("--sagittal", default=SAGITTAL, help="regular expression of the sagittal leg hinges (default: %(default)s)")
+    parser.add_argument("--stride-weight", type=float, default=3.0, help="the stride pay the feet are scored with (default: %(default)s)")
     parser.add_argument("--json", action="store_true", help="print the whole report as JSON (default: the summary)")
     args = parser.parse_args(argv)
     if args.episodes < 1:
         parser.error(f"--episodes: expected a positive number, got {args.episodes}")
+    if not args.stride_weight > 0:
+        parser.error(f"--stride-weight: expected a positive number, got {args.stride_weight}")
     try:
-        report = play(args.folder, args.seed, args.episodes, args.legs, args.sagittal)
+        report = play(args.folder, args.seed, args.episodes, args.legs, args.sagittal, args.stride_weight)
     except (FileNotFoundError, ValueError) as exc:
         print(f"policy_gait.py: error: {exc}", file=sys.stderr)
         return 2

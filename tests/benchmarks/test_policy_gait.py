@@ -43,6 +43,22 @@ def test_the_stride_figures_are_evaluate_policys_with_a_signed_error():
     assert none["error_percent"] is None and none["within_tolerance"] == 0
 
 
+def test_the_clips_own_feet_earn_the_pay_at_its_cadence():
+    from sb3_tempo.envs import CMUHumanoidEnv
+    from sb3_tempo.strides import clip_foot_heights
+
+    gait = load_benchmark("policy_gait")
+    env = CMUHumanoidEnv("walk", stride_weight=3.0)
+    heights = clip_foot_heights(env.model, env.character, env.motion_clip, env.control_dt)  # three cycles
+    pays = gait.episode_stride_pays(env.stride_pay, heights, fell=False)
+    summary = gait.stride_pay_summary([pays], 3.0, float(env.stride_pay.clip_period[0]), env.control_dt)
+    assert summary["touchdowns_paid"] >= 4 and summary["mean_at_paid_touchdown"] == pytest.approx(3.0, abs=0.15)
+    assert summary["at_clip_cadence_per_step"] == pytest.approx(2 * 3.0 / (1.27 * 30), rel=0.05)
+    assert gait.episode_stride_pays(env.stride_pay, heights, fell=True)[-1] == 0.0  # the step that falls pays nothing
+    twice = gait.episode_stride_pays(env.stride_pay, heights[::2], fell=False)  # the same feet twice as fast
+    assert twice.max() < 0.05 * 3.0
+
+
 def test_a_saved_run_reports_each_group_and_the_clip_at_its_own_period(tmp_path, capsys):
     gait = load_benchmark("policy_gait")
     folder = saved_walk_run(tmp_path / "run")
@@ -56,4 +72,5 @@ def test_a_saved_run_reports_each_group_and_the_clip_at_its_own_period(tmp_path,
     assert report["clip"]["strides"] >= 4  # both feet, three cycles
     assert report["clip"]["root_speed"] > 0.5 and all(e["cycles"] is None and e["strides"] == 0 for e in report["episodes"])  # falls at once
     assert report["strides"]["searched"] == 0
+    assert report["stride_pay"]["touchdowns_paid"] == 0 and report["stride_pay"]["weight"] == 3.0
     assert gait.main([str(tmp_path / "missing")]) == 2
