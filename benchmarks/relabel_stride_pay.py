@@ -138,8 +138,8 @@ def widen_model(source: Path, target: Path, algorithm: str, extra: int, mean: fl
     appended, which its first layers read through zero weights (see the module docstring).
 
     :param algorithm: the model's class as ``"module:Class"`` (the checkpoint record's).
-    :param mean: the running mean a batch normalisation starts with for each new (normalised) input.
-    :param var: its running variance.
+    :param mean: the running mean a batch normalisation starts with at the new (normalised) inputs.
+    :param var: their running variance.
     :return: how many tensors of the policy and of the optimizers' moments were widened.
     """
     import torch
@@ -182,7 +182,7 @@ def widen_normalizer(source: Path, target: Path, clocks: np.ndarray) -> tuple[fl
     """Write ``source``'s pickled VecNormalize to ``target`` with the clock's statistics appended.
 
     :param clocks: ``(rows, feet)`` the stored observations' clocks.
-    :return: the mean and variance of the clocks after normalisation (what the networks see).
+    :return: the mean and variance of the clocks after normalisation (what the networks see), over both feet.
     """
     from sb3_tempo.io import atomic_write
 
