@@ -21,7 +21,7 @@ def trained_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("cli") / "run"
     argv = [
         "train", "--config", "RUN1", "--motion", "walk", "--steps", "300", "--n-steps", "256", "--disc-hidden", "32", "--progress-every", "256",
-        "--env", "stride_weight=2", "-o", str(out),
+        "--env", "stride_weight=2", "--env", "observe_stride_clock=true", "-o", str(out),
     ]  # fmt: skip
     assert main(argv) == 0
     return out
@@ -38,10 +38,11 @@ def test_train_writes_a_run_folder_and_prints_progress(trained_run, capsys):
     manifest = json.loads((out / "run.json").read_text())
     assert manifest["files"]["vecnormalize"] is None and manifest["trained_under_vecnormalize"] is False
     assert manifest["job"]["n_steps"] == 256 and manifest["motion_type"] == "walk"
-    assert manifest["env_kwargs"]["stride_weight"] == 2 and manifest["job"]["env_options"] == {"stride_weight": 2}
+    assert manifest["env_kwargs"]["stride_weight"] == 2 and manifest["job"]["env_options"] == {"stride_weight": 2, "observe_stride_clock": True}
     from sb3_tempo.runs import load_run
 
-    assert load_run(out, device="cpu").make_env().stride_weight == 2  # evaluate and render rebuild the env with it
+    env = load_run(out, device="cpu").make_env()  # evaluate and render rebuild the env with them
+    assert env.stride_weight == 2 and env.observation_space.shape == (139,)
 
 
 def test_train_refuses_an_env_option_the_env_does_not_have(tmp_path, capsys):
