@@ -1,6 +1,7 @@
 """The feet's stride clock in the observation (``observe_stride_clock``): each foot's time since
 its last touchdown in clip periods, timed by the touchdowns the offline stride measure finds, the
-rest of the env unchanged, the same clock in the batched env, and a cap for a foot that stays down."""
+rest of the env unchanged, the same clock and stride pay in the batched env, and a cap for a foot
+that stays down."""
 
 from __future__ import annotations
 
@@ -115,7 +116,7 @@ def test_a_foot_that_stays_down_reads_the_cap():
     assert clocks[9 + 15][1] == pytest.approx(np.full(2, 15 * env.control_dt / period))  # 15 steps after landing
 
 
-def test_the_batched_env_observes_the_clock_as_cmu_humanoid_env(walking_run):
+def test_the_batched_env_observes_the_clock_and_pays_as_cmu_humanoid_env(walking_run):
     run = walking_run
     options = dict(run.env_kwargs, observe_stride_clock=True, stride_weight=3.0)
     options.pop("character", None)
@@ -128,7 +129,7 @@ def test_the_batched_env_observes_the_clock_as_cmu_humanoid_env(walking_run):
     frames = [episode_frame(env, info) for env, (_, info) in zip(single, resets)]
     venv.reset_worlds([0, 1], start_times=[f[0] for f in frames], yaws=[f[1] for f in frames])
     observations = np.stack([obs for obs, _ in resets])
-    ticking = 0
+    ticking = paid_steps = 0
     for step in range(120):
         actions = _act(run, observations)
         batched, rewards, dones, infos = venv.step(actions)
@@ -137,10 +138,11 @@ def test_the_batched_env_observes_the_clock_as_cmu_humanoid_env(walking_run):
             seen = infos[index].get("terminal_observation", batched[index])
             np.testing.assert_allclose(seen[-2:], obs[-2:], atol=1e-6, err_msg=f"step {step} env {index}")
             assert rewards[index] == pytest.approx(reward, abs=1e-5), f"step {step} env {index}"
+            paid_steps += reward > 0.2 + 1e-3  # a step the style-free reward pays a stride on
             assert bool(dones[index]) == (terminated or truncated)
         ticking += int(np.any(np.abs(batched[:, -2:] - observations[:, -2:]) > 0.5))  # a clock went back: a touchdown
         if dones.any():
             break
         observations = np.stack([outcome[0] for outcome in outcomes])
-    assert ticking >= 1
+    assert ticking >= 1 and paid_steps >= 2
     venv.close()

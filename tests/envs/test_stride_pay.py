@@ -1,6 +1,6 @@
 """The env's pay for stepping at the clip's cadence (``stride_weight``): paid at touchdowns for
 strides of the clip's period and not for quicker ones, the same touchdowns as the offline stride
-measure, the same pay in the batched env, and bad options named."""
+measure, and bad options named (the batched env's pay: tests/envs/test_stride_clock.py)."""
 
 from __future__ import annotations
 
@@ -8,9 +8,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import episode_frame, load_benchmark
+from helpers import load_benchmark
 
-from sb3_tempo.envs import CMUHumanoidEnv, CMUHumanoidVecEnv
+from sb3_tempo.envs import CMUHumanoidEnv
 from sb3_tempo.envs.stride_pay import StridePay
 from sb3_tempo.motion import load_motion
 from sb3_tempo.strides import clip_foot_heights, touchdowns
@@ -119,33 +119,6 @@ def test_the_first_touchdown_after_a_reset_is_not_paid():
     assert np.flatnonzero(again)[0] == first_paid
     first_touchdowns = [touchdowns(heights[:, foot], float(pay.clip_ground[0, foot]))[0] for foot in range(2)]
     assert first_paid + 1 > max(first_touchdowns)
-
-
-def test_the_batched_env_pays_as_cmu_humanoid_env(walking_run):
-    run = walking_run
-    options = dict(run.env_kwargs, stride_weight=3.0)
-    options.pop("character", None)
-    single = [CMUHumanoidEnv("walk", **options) for _ in range(2)]
-    venv = CMUHumanoidVecEnv("walk", n_envs=2, seed=0, n_threads=1, **options)
-    venv.reset()
-    resets = [env.reset(seed=seed) for env, seed in zip(single, (3002, 3004))]
-    frames = [episode_frame(env, info) for env, (_, info) in zip(single, resets)]
-    venv.reset_worlds([0, 1], start_times=[f[0] for f in frames], yaws=[f[1] for f in frames])
-    observations = np.stack([obs for obs, _ in resets])
-    paid_steps = 0
-    for step in range(120):
-        actions, _ = run.model.predict(run.normalizer.normalize_obs(observations), deterministic=True)
-        _, rewards, dones, _ = venv.step(actions)
-        outcomes = [env.step(actions[index]) for index, env in enumerate(single)]
-        for index, (obs, reward, terminated, truncated, _) in enumerate(outcomes):
-            assert rewards[index] == pytest.approx(reward, abs=1e-5), f"step {step} env {index}"
-            paid_steps += reward > 0.2 + 1e-3  # a step the style-free reward pays a stride on
-            assert bool(dones[index]) == (terminated or truncated)
-        if dones.any():
-            break
-        observations = np.stack([outcome[0] for outcome in outcomes])
-    assert paid_steps >= 2
-    venv.close()
 
 
 @pytest.mark.parametrize(
