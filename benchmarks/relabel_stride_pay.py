@@ -1,5 +1,5 @@
-"""Fork an off-policy checkpoint into one whose replay buffer already holds the stride pay, and
-optionally the stride clock in every observation.
+"""Fork an off-policy checkpoint into one whose replay buffer already holds the stride pay or the
+servos' energy cost, and optionally the stride clock in every observation.
 
 A fork that adds ``stride_weight`` to the env (``efficacy.py --fork-from ... --env
 '{"stride_weight": W}'``) would otherwise learn from a buffer whose stored rewards lack the pay
@@ -10,6 +10,12 @@ stored observations (:func:`sb3_tempo.envs.stride_pay.foot_heights_from_observat
 episode is replayed through :class:`~sb3_tempo.envs.stride_pay.StridePay` from its first stored
 step, and a terminating step pays nothing, as in the env.
 
+With ``--energy-weight W`` each stored reward is also charged the env's ``energy_weight``
+(:mod:`sb3_tempo.envs.servo_power`): ``W`` per kilowatt of the servos' mechanical power at the
+end of the step. The hinge states are read from the stored next observations and the servos'
+activations replayed from the stored actions (:func:`energy_costs`), each episode from the
+activations its reset set; a terminating step is charged nothing, as in the env.
+
 With ``--observe-stride-clock`` the fork also sees the clock the pay is timed by (the env's
 ``observe_stride_clock``): the two clock values are appended to every stored observation (from the
 same replay), to the VecNormalize statistics (the stored clocks' mean and variance) and to the
@@ -19,7 +25,7 @@ critics start as the source's functions and learn to use the clock; the Adam mom
 weights start at zero. The first episode after the fork starts from a reset.
 
     python benchmarks/relabel_stride_pay.py SOURCE_DIR/run4-seed1 TARGET_DIR/run4-seed1 --steps 201555 \\
-        --stride-weight 3 [--stride-scale 0.2] [--observe-stride-clock] [--motion walk] [--json]
+        [--stride-weight 3] [--stride-scale 0.2] [--observe-stride-clock] [--energy-weight 0.02] [--motion walk] [--json]
 
 Then fork from ``TARGET_DIR`` with the same ``--env`` options. Prints what it paid as JSON.
 """
@@ -55,8 +61,7 @@ def replay_feet(buffer: Any, pay: Any, character: Any) -> tuple[np.ndarray, np.n
         raise ValueError(f"buffer: expected a one-env replay buffer, got n_envs={buffer.n_envs}")
     if buffer.optimize_memory_usage:
         raise ValueError("buffer: a buffer with optimize_memory_usage keeps no next observations to read the feet from")
-    rows = buffer.buffer_size if buffer.full else buffer.pos
-    order = np.roll(np.arange(rows), -buffer.pos) if buffer.full else np.arange(rows)  # oldest first
+    rows, order = _storage_order(buffer)
     width = pay.clip_ground.shape[1]
     before = foot_heights_from_observations(buffer.observations[order, 0], character)
     after = foot_heights_from_observations(buffer.next_observations[order, 0], character)
@@ -74,6 +79,53 @@ def replay_feet(buffer: Any, pay: Any, character: Any) -> tuple[np.ndarray, np.n
         next_clocks[order[index]] = pay.clock([step])[0]
         pays[order[index]] = 0.0 if dones[index] and not timeouts[index] else value
     return pays, clocks, next_clocks
+
+
+def _storage_order(buffer: Any) -> tuple[int, np.ndarray]:
+    """How many rows ``buffer`` holds and their indices, oldest first."""
+    rows = buffer.buffer_size if buffer.full else buffer.pos
+    return rows, (np.roll(np.arange(rows), -buffer.pos) if buffer.full else np.arange(rows))
+
+
+def energy_costs(buffer: Any, env: Any, energy_weight: float) -> tuple[np.ndarray, np.ndarray]:
+    """Charge every stored transition of a one-env replay buffer the env's energy cost, in storage order.
+
+    The servos' activations are replayed from the stored actions (SB3 stores them scaled to
+    [-1, 1]; the env applied ``unscale_action`` of them), each episode's from the controls its
+    reset set (the servos settled on the first stored observation's pose). An episode cut off at
+    the buffer's oldest row starts from the same guess, which the servos' filter forgets within
+    a few steps.
+
+    :param buffer: an SB3 ``ReplayBuffer`` of :class:`~sb3_tempo.envs.HumanoidEnv` observations (``n_envs`` 1).
+    :param env: an env of the run's character (its ``servo_power`` and ``servos``); the action
+        bounds are the buffer's.
+    :param energy_weight: the cost per step and kilowatt.
+    :return: each row's cost ``(rows,)`` (float32; 0 on a fall) and servo power in watts ``(rows,)``.
+    """
+    from sb3_tempo.envs.servo_power import WATTS_PER_KW, hinge_states_from_observations
+
+    if buffer.n_envs != 1:
+        raise ValueError(f"buffer: expected a one-env replay buffer, got n_envs={buffer.n_envs}")
+    rows, order = _storage_order(buffer)
+    servo_power, servos, character = env.servo_power, env.servos, env.character
+    low, high = buffer.action_space.low, buffer.action_space.high
+    env_actions = low + 0.5 * (buffer.actions[order, 0] + 1.0) * (high - low)  # SB3's unscale_action, in float32
+    controls = env_actions.astype(np.float64) + (-1.0 - low.astype(np.float64))  # + ctrl_center: the bounds are [-1, 1] - centre
+    reset_poses, _ = hinge_states_from_observations(buffer.observations[order, 0], character)
+    next_angles, next_velocities = hinge_states_from_observations(buffer.next_observations[order, 0], character)
+    dones, timeouts = buffer.dones[order, 0] > 0.5, buffer.timeouts[order, 0] > 0.5
+    drives = np.zeros((rows, servos.nu))
+    drive = None
+    for index in range(rows):
+        if drive is None or dones[index - 1]:
+            drive = servos.hinge_pose_to_ctrl(reset_poses[index]).astype(np.float64)
+        drive = servo_power.drive_after_step(drive, controls[index])
+        drives[index] = drive
+    power = servo_power.power(drives, next_angles, next_velocities) if rows else np.zeros(0)
+    costs = np.where(dones & ~timeouts, 0.0, energy_weight * power / WATTS_PER_KW)
+    out_costs, out_power = np.zeros(rows, dtype=np.float32), np.zeros(rows, dtype=np.float32)
+    out_costs[order], out_power[order] = costs, power
+    return out_costs, out_power
 
 
 def stride_pays(buffer: Any, pay: Any, character: Any) -> np.ndarray:
@@ -204,14 +256,18 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("source", type=Path, help="a run's checkpoint folder (efficacy.py --checkpoint-dir DIR: DIR/NAME)")
     parser.add_argument("target", type=Path, help="where the relabelled checkpoint goes (a new folder)")
     parser.add_argument("--steps", type=int, required=True, help="the checkpoint's step count")
-    parser.add_argument("--stride-weight", type=float, required=True, help="the env's stride_weight in the fork (0: the clock alone)")
+    parser.add_argument("--stride-weight", type=float, default=0.0, help="the env's stride_weight in the fork (0: none, or the clock alone)")
     parser.add_argument("--stride-scale", type=float, default=0.2, help="the env's stride_scale in the fork")
     parser.add_argument("--observe-stride-clock", action="store_true", help="widen the observations, normaliser and networks by the stride clock")
+    parser.add_argument("--energy-weight", type=float, default=0.0, help="the env's energy_weight in the fork: cost per step and kW of servo power")
     parser.add_argument("--motion", default="walk", help="the clip the run trains on")
     parser.add_argument("--json", action="store_true", help="print only the JSON")
     args = parser.parse_args(argv)
-    if args.stride_weight < 0 or (args.stride_weight == 0 and not args.observe_stride_clock):
-        print("relabel_stride_pay.py: --stride-weight: expected > 0 (or 0 with --observe-stride-clock)", file=sys.stderr)
+    if args.stride_weight < 0 or args.energy_weight < 0:
+        print("relabel_stride_pay.py: --stride-weight and --energy-weight: expected >= 0", file=sys.stderr)
+        return 2
+    if args.stride_weight == 0 and args.energy_weight == 0 and not args.observe_stride_clock:
+        print("relabel_stride_pay.py: nothing to relabel: expected --stride-weight > 0, --energy-weight > 0 or --observe-stride-clock", file=sys.stderr)
         return 2
 
     from sb3_tempo.envs import CMUHumanoidEnv
@@ -229,15 +285,23 @@ def main(argv: list[str] | None = None) -> int:
     if args.target.exists() and any(args.target.iterdir()):
         print(f"relabel_stride_pay.py: {args.target}: not empty; the relabelled checkpoint needs a new folder", file=sys.stderr)
         return 2
-    env = CMUHumanoidEnv(args.motion, stride_weight=args.stride_weight, stride_scale=args.stride_scale, observe_stride_clock=args.observe_stride_clock)
+    env = CMUHumanoidEnv(
+        args.motion, stride_weight=args.stride_weight, stride_scale=args.stride_scale, observe_stride_clock=args.observe_stride_clock,
+        energy_weight=args.energy_weight,
+    )  # fmt: skip
     buffer_file = by_role["replay_buffer"][0]
     with open(buffer_file, "rb") as handle:
         buffer = pickle.load(handle)
-    pays, clocks, next_clocks = replay_feet(buffer, env.stride_pay, env.character)
-    rows = len(pays)
-    buffer.rewards[:rows, 0] += pays
+    rows = _storage_order(buffer)[0]
+    pays = np.zeros(rows, dtype=np.float32)
+    if env.stride_pay is not None:
+        pays, clocks, next_clocks = replay_feet(buffer, env.stride_pay, env.character)
+    costs = power = np.zeros(rows, dtype=np.float32)
+    if args.energy_weight > 0:
+        costs, power = energy_costs(buffer, env, args.energy_weight)
+    buffer.rewards[:rows, 0] += pays - costs
     if hasattr(buffer, "env_rewards"):
-        buffer.env_rewards[:rows, 0] += pays
+        buffer.env_rewards[:rows, 0] += pays - costs
     args.target.mkdir(parents=True, exist_ok=True)
     rewritten = [buffer_file]
     report: dict[str, Any] = {}
@@ -266,9 +330,11 @@ def main(argv: list[str] | None = None) -> int:
     report = {
         "source": str(args.source), "target": str(args.target), "steps": args.steps, "transitions": rows,
         "stride_weight": args.stride_weight, "stride_scale": args.stride_scale, "observe_stride_clock": args.observe_stride_clock,
-        "clip_period_s": float(env.stride_pay.clip_period[0]), "paid_transitions": int(np.count_nonzero(pays)),
-        "mean_pay_per_transition": float(pays.mean()) if rows else 0.0,
-        "mean_pay_per_paid_transition": float(pays[pays > 0].mean()) if np.any(pays > 0) else 0.0, **report,
+        "clip_period_s": float(env.stride_pay.clip_period[0]) if env.stride_pay is not None else None,
+        "paid_transitions": int(np.count_nonzero(pays)), "mean_pay_per_transition": float(pays.mean()) if rows else 0.0,
+        "mean_pay_per_paid_transition": float(pays[pays > 0].mean()) if np.any(pays > 0) else 0.0,
+        "energy_weight": args.energy_weight, "mean_energy_cost_per_transition": float(costs.mean()) if rows else 0.0,
+        "mean_servo_power_w": float(power.mean()) if rows and args.energy_weight > 0 else None, **report,
     }  # fmt: skip
     print(json.dumps(report, indent=None if args.json else 2))
     return 0

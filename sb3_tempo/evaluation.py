@@ -76,7 +76,8 @@ def evaluate_policy(
     """Play one episode per seed and return ``{"episodes": [...], "summary": {...}}``.
 
     Each episode says what ended it (``"ended_by"``): the env's fall cause (``"head"``,
-    ``"contact:<bodies>"``, ...), ``"time limit"`` or ``"max_seconds"``.
+    ``"contact:<bodies>"``, ...), ``"time limit"`` or ``"max_seconds"``, and its mean servo
+    power in watts (``"servo_power"``: the env's ``power()`` after each step; NaN without one).
 
     :param model: anything with SB3's ``predict(obs, deterministic=...)``.
     :param env: a gymnasium env whose ``unwrapped`` is a :class:`~sb3_tempo.envs.CMUHumanoidEnv`
@@ -98,6 +99,7 @@ def evaluate_policy(
     transform = getattr(config, "reward_transform", "d")
     mj_model = getattr(base, "model", None)
     flat_feet: dict[int, np.ndarray] = {}  # each clip's flat-foot heights, by id
+    power = getattr(base, "power", None)
     episodes = []
     for seed in seeds:
         obs, info = env.reset(seed=int(seed))
@@ -106,7 +108,7 @@ def evaluate_policy(
         window = discriminator.window_for_clip(clip_index) if discriminator is not None else 1
         reset_state = pack_states(info["qpos"], info["qvel"], base.character)
         states = [episode_start_states(base, reset_state, max(window, 1), base.character)]
-        pose_errors, qpos, observations = [], [np.asarray(info["qpos"])], [np.asarray(obs)]
+        pose_errors, qpos, observations, powers = [], [np.asarray(info["qpos"])], [np.asarray(obs)], []
         terminated = truncated = False
         steps = 0
         while not (terminated or truncated):
@@ -119,6 +121,8 @@ def evaluate_policy(
             state = pack_states(info["qpos"], info["qvel"], base.character)
             states.append(state[None])
             pose_errors.append(float(info.get("pose_error", math.nan)))
+            if power is not None:
+                powers.append(power())
             qpos.append(np.asarray(info["qpos"]))
             if keep_trajectories:
                 observations.append(np.asarray(obs))
@@ -135,6 +139,7 @@ def evaluate_policy(
             "ended_by": _ended_by(base, terminated, truncated),
             "pose_error_1s": float(np.nanmean(pose_errors[:first])) if pose_errors else math.nan,
             "pose_error_episode": float(np.nanmean(pose_errors)) if pose_errors else math.nan,
+            "servo_power": float(np.mean(powers)) if powers else math.nan,
             "style_reward": math.nan,
             "gait_period": None,
             "gait_score": None,
@@ -195,6 +200,7 @@ def summarize(episodes: Sequence[dict[str, Any]], env: Any = None) -> dict[str, 
         "pose_error_1s": _nanmean([e["pose_error_1s"] for e in episodes]),
         "pose_error_episode": _nanmean([e["pose_error_episode"] for e in episodes]),
         "style_reward": _nanmean([e["style_reward"] for e in episodes]),
+        "servo_power": _nanmean([e.get("servo_power", math.nan) for e in episodes]),
         "gait_period": float(np.mean(periods)) if periods else None,
         "gait_episodes": len(periods),
         "gait_score": float(np.mean(scores)) if scores else None,

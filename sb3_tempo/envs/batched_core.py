@@ -23,6 +23,7 @@ from sb3_tempo.character import CharacterSpec
 from sb3_tempo.envs import warp_quantities as quantities
 from sb3_tempo.envs.cmu_humanoid import HumanoidEnv
 from sb3_tempo.envs.reference import anchor_steps
+from sb3_tempo.envs.servo_power import WATTS_PER_KW
 from sb3_tempo.envs.warp_episodes import WorldEpisodes
 from sb3_tempo.envs.warp_host import checked_actions, info_dicts, pack
 from sb3_tempo.envs.warp_reference import DeviceClips
@@ -289,6 +290,8 @@ class BatchedHumanoidVecEnv(VecEnv):
         rewards = self._reward(obs)
         if stride_pays is not None:
             rewards = rewards + stride_pays.to(rewards.dtype)
+        if self.template.energy_weight > 0:
+            rewards = rewards - (self.template.energy_weight / WATTS_PER_KW) * self.power().to(rewards.dtype)
         rewards = torch.where(terminated, torch.zeros_like(obs[:, 0]), rewards)
         self._step_states = self.states()
         host = pack(obs, (rewards, terminated.float(), truncated.float(), *pose), self.sim.qpos, self.sim.qvel).cpu().numpy()
@@ -337,6 +340,12 @@ class BatchedHumanoidVecEnv(VecEnv):
         """``(w, feet)`` float64 heights of the feet of ``worlds`` (default: all)."""
         sel = slice(None) if worlds is None else worlds
         return self.sim.xpos[sel][:, self._feet, self.character.up_axis].to(torch.float64)
+
+    def power(self) -> torch.Tensor:
+        """``(n_envs,)`` the servos' mechanical power of every world now, in watts (as :meth:`CMUHumanoidEnv.power`)."""
+        sim, servo_power, root = self.sim, self.template.servo_power, self.character
+        drive = sim.act if servo_power.filtered else sim.ctrl
+        return servo_power.power(drive, sim.qpos[:, root.root_qpos :], sim.qvel[:, root.root_qvel :])
 
     def _has_fallen(self, obs: torch.Tensor) -> torch.Tensor:
         env, sim = self.template, self.sim

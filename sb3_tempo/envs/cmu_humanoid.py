@@ -70,7 +70,10 @@ touchdown of a foot for a stride as long as the clip's gait period
 (stride_scale * period))^2)``, the strides timed from the feet as :mod:`sb3_tempo.strides` times a
 policy's), a signal for the clip's cadence. It adds nothing to the observation:
 ``observe_stride_clock`` appends the clock it pays on (each foot's time since its last
-touchdown, in clip periods) as the observation's last two values.
+touchdown, in clip periods) as the observation's last two values. ``energy_weight > 0``
+charges each step ``energy_weight`` per kilowatt of the servos' mechanical power at the step's
+end (:meth:`HumanoidEnv.power`, :class:`~sb3_tempo.envs.servo_power.ServoPower`: ``sum |force *
+velocity|`` over the actuators), a pay for moving with less effort.
 
 **Interface other code builds on** (reset info has the same keys):
 
@@ -133,6 +136,7 @@ from sb3_tempo.envs.options import (
 )
 from sb3_tempo.envs.reference import POSE_ERROR_WEIGHTS, EpisodeReference, anchor_steps, draw_start
 from sb3_tempo.envs.rendering import GHOST_VIEW_TURN, EpisodeView
+from sb3_tempo.envs.servo_power import WATTS_PER_KW, ServoPower
 from sb3_tempo.envs.servos import ServoMap, scale_servos
 from sb3_tempo.motion import MotionClip, MotionLibrary
 from sb3_tempo.render import check_image_size
@@ -165,6 +169,8 @@ class HumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
     :param velocity_scale: tolerance (m/s) of the velocity-following reward.
     :param stride_weight: pay at each touchdown for a stride of the clip's gait period (0: none).
     :param stride_scale: tolerance of that pay, a fraction of the clip's period.
+    :param energy_weight: cost per step and kilowatt of the servos' mechanical power at the
+        step's end (:class:`~sb3_tempo.envs.servo_power.ServoPower`; 0: none).
     :param render_mode: ``None`` or ``"rgb_array"``.
     :param render_width: width of rendered images (pixels).
     :param render_height: height of rendered images (pixels).
@@ -217,6 +223,7 @@ class HumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
         velocity_weight: float = 1.0,
         stride_weight: float = 0.0,
         stride_scale: float = 0.2,
+        energy_weight: float = 0.0,
         render_mode: str | None = None,
         render_width: int = 320,
         render_height: int = 240,
@@ -254,6 +261,7 @@ class HumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
         self.velocity_weight = non_negative(velocity_weight, "velocity_weight")
         self.stride_weight = non_negative(stride_weight, "stride_weight")
         self.stride_scale = positive(stride_scale, "stride_scale")
+        self.energy_weight = non_negative(energy_weight, "energy_weight")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode: expected None or 'rgb_array', got {render_mode!r}")
         self.render_mode = render_mode
@@ -291,6 +299,9 @@ class HumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
 
             self.stride_pay = StridePay(self.model, self.character, self._library, self._control_dt, self.stride_weight, self.stride_scale)
         self._feet = np.asarray(self.layout.end_effector_bodies[2:4])
+        #: The servos' mechanical power (:class:`~sb3_tempo.envs.servo_power.ServoPower`), which
+        #: ``energy_weight`` charges for.
+        self.servo_power = ServoPower(self.model, self.character, self._substeps)
 
         # Episode state.
         self._step_count = 0
@@ -440,8 +451,14 @@ class HumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
         self._reference.anchor_if_due(self._step_count, self._observer.root_qpos)
         terminated = self._observer.fallen(self.min_head_height, self.terminate_on_contact)
         truncated = self._max_steps is not None and self._step_count >= self._max_steps
-        reward = 0.0 if terminated else self._reward() + stride_pay
+        reward = 0.0 if terminated else self._reward() + stride_pay - self.energy_weight * self.power() / WATTS_PER_KW
         return observation, reward, terminated, truncated, info
+
+    def power(self) -> float:
+        """The servos' mechanical power now, in watts (what ``energy_weight`` charges for per kW)."""
+        data, root = self.data, self.character
+        drive = data.act if self.servo_power.filtered else data.ctrl
+        return float(self.servo_power.power(drive, data.qpos[root.root_qpos :], data.qvel[root.root_qvel :]))
 
     def fall_cause(self) -> str | None:
         """Why the current state is a fall (what the last step's ``terminated`` says), else ``None``.

@@ -56,7 +56,10 @@ class ThreadedSimulation:
         self.qpos, self.qvel = torch.from_numpy(self._qpos), torch.from_numpy(self._qvel)
         #: ``(n_worlds, nu)`` float64 controls the next :meth:`physics` applies.
         self.ctrl = torch.from_numpy(self._ctrl)
-        self.act = None  # activations are set per env at reset (see reset_worlds)
+        self._act = np.zeros((n, model.na)) if model.na else None
+        #: ``(n_worlds, na)`` float64 servo activations now (``None`` for a model without them;
+        #: read only: :meth:`reset_worlds` sets them on the envs).
+        self.act = torch.from_numpy(self._act) if model.na else None
         self.xpos = torch.from_numpy(self._xpos)
         #: ``(n_worlds, nbody, 3, 3)`` body-to-world rotations.
         self.xmat = torch.from_numpy(self._xmat).view(n, nbody, 3, 3)
@@ -98,6 +101,8 @@ class ThreadedSimulation:
         data = self.datas[index]
         self._qpos[index] = data.qpos
         self._qvel[index] = data.qvel
+        if self._act is not None:
+            self._act[index] = data.act
         self._xpos[index] = data.xpos
         self._xmat[index] = data.xmat
         self._contacts[index] = data.contact.geom.copy() if data.ncon else np.zeros((0, 2), dtype=np.int32)

@@ -65,7 +65,7 @@ class CMUHumanoidWarpVecEnv(BatchedHumanoidVecEnv):
     :param env_kwargs: the :class:`CMUHumanoidEnv` options ``control_freq``, ``physics_timestep``,
         ``time_limit``, ``random_start``, ``randomize_heading``, ``position_noise``,
         ``observe_phase``, ``observe_stride_clock``, ``min_head_height``, ``terminate_on_contact``, ``alive_bonus``,
-        ``velocity_scale``, ``velocity_weight``, ``stride_weight``, ``stride_scale``, ``motion_weights``, ``servo_stiffness_scale``,
+        ``velocity_scale``, ``velocity_weight``, ``stride_weight``, ``stride_scale``, ``energy_weight``, ``motion_weights``, ``servo_stiffness_scale``,
         ``servo_damping_ratio``, ``force_limit_scale``, ``action_center`` (rendering is not supported).
     """
 

@@ -1,6 +1,7 @@
 """benchmarks/relabel_stride_pay.py --observe-stride-clock forks an off-policy checkpoint into the
 stride clock's wider observation: the forked networks are the source's functions, the stored
-observations carry the clock, and efficacy.py trains on from the fork."""
+observations carry the clock, the stored rewards the stride pay and the energy cost, and
+efficacy.py trains on from the fork."""
 
 from __future__ import annotations
 
@@ -8,13 +9,14 @@ import json
 import pickle
 
 import numpy as np
+import pytest
 import torch
 from helpers import load_benchmark
 
 from sb3_tempo.training import latest_checkpoint
 
 CROSSQ = '{"algorithm": "sb3_contrib:CrossQ", "batch_size": 32}'
-CLOCK_ENV = '{"stride_weight": 3.0, "observe_stride_clock": true}'
+CLOCK_ENV = '{"stride_weight": 3.0, "observe_stride_clock": true, "energy_weight": 0.02}'
 
 
 def _character():
@@ -23,10 +25,10 @@ def _character():
     return get_character("cmu_humanoid")
 
 
-def _pay():
+def _env():
     from sb3_tempo.envs import CMUHumanoidEnv
 
-    return CMUHumanoidEnv("walk", observe_stride_clock=True).stride_pay
+    return CMUHumanoidEnv("walk", observe_stride_clock=True, stride_weight=3.0)
 
 
 def _load(checkpoint):
@@ -46,7 +48,7 @@ def test_a_checkpoint_forks_into_the_stride_clock_and_trains_on(tmp_path, one_to
     source = latest_checkpoint(tmp_path / "ck" / "run4-seed0")
     capsys.readouterr()
     target = tmp_path / "clock" / "run4-seed0"
-    argv = [str(source.model.parent), str(target), "--steps", str(source.steps), "--stride-weight", "3", "--observe-stride-clock", "--json"]
+    argv = [str(source.model.parent), str(target), "--steps", str(source.steps), "--stride-weight", "3", "--observe-stride-clock", "--energy-weight", "0.02", "--json"]
     assert relabel.main(argv) == 0
     report = json.loads(capsys.readouterr().out)
     assert report["observation_size"] == 139 and report["transitions"] == source.steps
@@ -58,9 +60,14 @@ def test_a_checkpoint_forks_into_the_stride_clock_and_trains_on(tmp_path, one_to
     wide_model, wide_normalizer, wide_buffer = _load(forked)
     rows = buffer.pos
     np.testing.assert_array_equal(wide_buffer.observations[:rows, 0, :137], buffer.observations[:rows, 0])
-    _, clocks, next_clocks = relabel.replay_feet(buffer, _pay(), _character())
+    env = _env()
+    pays, clocks, next_clocks = relabel.replay_feet(buffer, env.stride_pay, _character())
     np.testing.assert_allclose(wide_buffer.observations[:rows, 0, 137:], clocks)
     np.testing.assert_allclose(wide_buffer.next_observations[:rows, 0, 137:], next_clocks)
+    costs, _ = relabel.energy_costs(buffer, env, 0.02)
+    assert costs.min() >= 0.0 and costs.max() > 1e-3
+    np.testing.assert_allclose(wide_buffer.rewards[:rows, 0], buffer.rewards[:rows, 0] + pays - costs, atol=1e-6)
+    assert report["energy_weight"] == 0.02 and report["mean_energy_cost_per_transition"] == pytest.approx(float(costs.mean()), rel=1e-5)
     assert wide_model.observation_space.shape == wide_normalizer.observation_space.shape == (139,)
 
     # the same functions: actions and Q-values on the stored observations, up to float32 rounding

@@ -116,9 +116,9 @@ def test_a_foot_that_stays_down_reads_the_cap():
     assert clocks[9 + 15][1] == pytest.approx(np.full(2, 15 * env.control_dt / period))  # 15 steps after landing
 
 
-def test_the_batched_env_observes_the_clock_and_pays_as_cmu_humanoid_env(walking_run):
+def test_the_batched_env_observes_the_clock_pays_and_charges_as_cmu_humanoid_env(walking_run):
     run = walking_run
-    options = dict(run.env_kwargs, observe_stride_clock=True, stride_weight=3.0)
+    options = dict(run.env_kwargs, observe_stride_clock=True, stride_weight=3.0, energy_weight=0.02)
     options.pop("character", None)
     single = [CMUHumanoidEnv("walk", **options) for _ in range(2)]
     venv = CMUHumanoidVecEnv("walk", n_envs=2, seed=0, n_threads=1, **options)
@@ -134,11 +134,15 @@ def test_the_batched_env_observes_the_clock_and_pays_as_cmu_humanoid_env(walking
         actions = _act(run, observations)
         batched, rewards, dones, infos = venv.step(actions)
         outcomes = [env.step(actions[index]) for index, env in enumerate(single)]
+        powers = venv.power().numpy()
         for index, (obs, reward, terminated, truncated, _) in enumerate(outcomes):
             seen = infos[index].get("terminal_observation", batched[index])
             np.testing.assert_allclose(seen[-2:], obs[-2:], atol=1e-6, err_msg=f"step {step} env {index}")
             assert rewards[index] == pytest.approx(reward, abs=1e-5), f"step {step} env {index}"
-            paid_steps += reward > 0.2 + 1e-3  # a step the style-free reward pays a stride on
+            if not dones[index]:  # an ended world's power is its new episode's
+                assert powers[index] == pytest.approx(single[index].power(), rel=1e-6), f"step {step} env {index}"
+            charge = 0.02 * single[index].power() / 1000.0
+            paid_steps += reward > 0.2 - charge + 1e-3  # a step the style-free reward pays a stride on
             assert bool(dones[index]) == (terminated or truncated)
         ticking += int(np.any(np.abs(batched[:, -2:] - observations[:, -2:]) > 0.5))  # a clock went back: a touchdown
         if dones.any():

@@ -26,6 +26,7 @@ from helpers import episode_frame as _episode_frame, run_lockstep  # noqa: E402
 
 TIME_LIMIT = 1.0  # s: 30 control steps, so that the comparison sees a truncation too
 QPOS_TOL, OBS_TOL, SCALAR_TOL = 1e-3, 2e-2, 1e-3
+POWER_TOL = 5e-2  # relative: the power multiplies the velocities, the loosest
 
 
 @pytest.fixture(scope="module")
@@ -46,7 +47,7 @@ def test_same_trajectories_and_episode_ends_as_cmu_humanoid_env(venv):
         np.testing.assert_allclose(first[i], resets[i][0], atol=1e-5)
 
     def check(step, i, batched, single):
-        obs, reward, _, info = batched
+        obs, reward, done, info = batched
         cpu_obs, cpu_reward, _, _, cpu_info = single
         np.testing.assert_allclose(info["qpos"], cpu_info["qpos"], atol=QPOS_TOL, err_msg=f"step {step} world {i}")
         np.testing.assert_allclose(obs, cpu_obs, atol=OBS_TOL, err_msg=f"step {step} world {i}")
@@ -54,6 +55,8 @@ def test_same_trajectories_and_episode_ends_as_cmu_humanoid_env(venv):
             assert info[key] == pytest.approx(cpu_info[key], abs=SCALAR_TOL), (key, step, i)
         assert info["ref_time"] == pytest.approx(cpu_info["ref_time"]) and info["clip_index"] == 0
         assert reward == pytest.approx(cpu_reward, abs=SCALAR_TOL)
+        if not done:  # the servos' power, which energy_weight charges for (an ended world's is its new episode's)
+            assert venv.power()[i].item() == pytest.approx(cpu[i].power(), rel=POWER_TOL), (step, i)
 
     ended = run_lockstep(venv, cpu, check)
     # with these seeds one world falls and the other reaches the time limit
