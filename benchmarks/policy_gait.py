@@ -22,7 +22,8 @@ And it scores the episodes' feet with the env's pay for stepping at the clip's c
 (:class:`~sb3_tempo.envs.stride_pay.StridePay`, ``--stride-weight``, 3 by default) whether or not
 the policy was trained with it: the pay per step, how many touchdowns it paid and what each
 earned on average, against what a gait at the clip's period earns (every touchdown paid in full,
-both feet once a period). A policy that goes after the pay closes that gap.
+both feet once a period). A policy that goes after the pay closes that gap. Beside it, the
+episodes' mean servo power (W), which the env's ``energy_weight`` charges for.
 
     python benchmarks/policy_gait.py benchmarks/results/efficacy/v11-crossq-run4-seed0/policy --seed 900000 --episodes 30 --json
 """
@@ -92,19 +93,6 @@ def stride_summary(summary: dict[str, Any]) -> dict[str, Any]:
     }
 
 
-def episode_stride_pays(pay: Any, heights: np.ndarray, fell: bool) -> np.ndarray:
-    """The stride pay of each step ``(T - 1,)`` of an episode whose feet pass ``heights`` ``(T, feet)``
-    (row 0: the reset), as the env pays it (nothing on the step that falls).
-
-    :param pay: a :class:`~sb3_tempo.envs.stride_pay.StridePay` of one world on the episode's clip (index 0).
-    """
-    pay.start(slice(None), np.array([0]), heights[:1])
-    pays = np.array([pay.pay_one(heights[step : step + 1], step) for step in range(1, len(heights))])
-    if fell and len(pays):
-        pays[-1] = 0.0
-    return pays
-
-
 def stride_pay_summary(pays: list[np.ndarray], weight: float, clip_period: float, control_dt: float, feet: int = 2) -> dict[str, Any]:
     """The episodes' stride pay: per step, the touchdowns it paid and their mean, and per step at
     the clip's cadence (``feet`` touchdowns a period, each paid ``weight``)."""
@@ -144,7 +132,7 @@ def play(folder: str, seed: int, episodes: int, legs: str, sagittal: str, stride
     rows, pays = [], []
     for episode in played["episodes"]:
         qpos = episode["trajectory"]["qpos"]
-        pays.append(episode_stride_pays(pay, foot_heights(base.model, base.character, qpos), episode["fell"]))
+        pays.append(pay.episode_pays(foot_heights(base.model, base.character, qpos), episode["fell"]))
         positions, hinges, seconds = qpos[:, :2], qpos[1:, root:], episode["seconds"]
         path = float(np.linalg.norm(np.diff(positions, axis=0), axis=1).sum())
         row = {"seed": episode["seed"], "seconds": seconds, "fell": episode["fell"], "path_speed": path / seconds,
@@ -165,6 +153,7 @@ def play(folder: str, seed: int, episodes: int, legs: str, sagittal: str, stride
         "episode_seconds_mean": float(np.mean([r["seconds"] for r in rows])),
         "path_speed_mean": float(np.mean([r["path_speed"] for r in rows])),
         "net_displacement_mean_m": float(np.mean([r["net_displacement_m"] for r in rows])),
+        "servo_power_mean_w": played["summary"]["servo_power"],
         "min_score": MIN_GAIT_SCORE,
         "by_group": summarize_groups(rows, list(groups), cycle, MIN_GAIT_SCORE),
         "strides": stride_summary(played["summary"]),

@@ -125,6 +125,19 @@ class StridePay:
         """:meth:`pay` for a batch of one world (a single env): ``heights`` ``(1, feet)``, its step count."""
         return float(self.pay(heights, [step_count])[0])
 
+    def episode_pays(self, heights: np.ndarray, fell: bool = False) -> np.ndarray:
+        """The pay of each step ``(T - 1,)`` (float64) of one episode whose feet pass ``heights``
+        ``(T, feet)`` (row 0: the reset) on clip 0, as the env pays it: nothing on a step that falls.
+
+        :param heights: the feet's heights, one row for the reset and one per step (one world).
+        :param fell: whether the episode's last step fell.
+        """
+        self.start(slice(None), np.array([0]), heights[:1])
+        pays = np.array([self.pay_one(heights[step : step + 1], step) for step in range(1, len(heights))])
+        if fell and len(pays):
+            pays[-1] = 0.0
+        return pays
+
     def clock(self, step_counts: Any, worlds: Any = slice(None)) -> Any:
         """``(w, feet)`` float64 stride clock of ``worlds`` at ``step_counts`` ``(w,)`` (after the
         :meth:`pay` of that step, or the :meth:`start` of the episode): each foot's time since its

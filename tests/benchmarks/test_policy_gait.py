@@ -50,12 +50,12 @@ def test_the_clips_own_feet_earn_the_pay_at_its_cadence():
     gait = load_benchmark("policy_gait")
     env = CMUHumanoidEnv("walk", stride_weight=3.0)
     heights = clip_foot_heights(env.model, env.character, env.motion_clip, env.control_dt)  # three cycles
-    pays = gait.episode_stride_pays(env.stride_pay, heights, fell=False)
+    pays = env.stride_pay.episode_pays(heights, fell=False)
     summary = gait.stride_pay_summary([pays], 3.0, float(env.stride_pay.clip_period[0]), env.control_dt)
     assert summary["touchdowns_paid"] >= 4 and summary["mean_at_paid_touchdown"] == pytest.approx(3.0, abs=0.15)
     assert summary["at_clip_cadence_per_step"] == pytest.approx(2 * 3.0 / (1.27 * 30), rel=0.05)
-    assert gait.episode_stride_pays(env.stride_pay, heights, fell=True)[-1] == 0.0  # the step that falls pays nothing
-    twice = gait.episode_stride_pays(env.stride_pay, heights[::2], fell=False)  # the same feet twice as fast
+    assert env.stride_pay.episode_pays(heights, fell=True)[-1] == 0.0  # the step that falls pays nothing
+    twice = env.stride_pay.episode_pays(heights[::2], fell=False)  # the same feet twice as fast
     assert twice.max() < 0.05 * 3.0
 
 
@@ -73,4 +73,5 @@ def test_a_saved_run_reports_each_group_and_the_clip_at_its_own_period(tmp_path,
     assert report["clip"]["root_speed"] > 0.5 and all(e["cycles"] is None and e["strides"] == 0 for e in report["episodes"])  # falls at once
     assert report["strides"]["searched"] == 0
     assert report["stride_pay"]["touchdowns_paid"] == 0 and report["stride_pay"]["weight"] == 3.0
+    assert report["servo_power_mean_w"] > 0.0  # the servos hold it up while it falls
     assert gait.main([str(tmp_path / "missing")]) == 2

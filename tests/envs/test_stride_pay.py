@@ -24,12 +24,6 @@ def _walk_pay(weight: float = 2.0, scale: float = 0.2) -> tuple[CMUHumanoidEnv, 
     return env, StridePay(env.model, env.character, env.motion_library, env.control_dt, weight, scale)
 
 
-def _play(pay: StridePay, heights: np.ndarray) -> np.ndarray:
-    """The pay of each step when the feet move through ``heights`` ``(T, 2)`` from a reset at row 0."""
-    pay.start(slice(None), np.array([0]), heights[:1])
-    return np.array([pay.pay_one(heights[step : step + 1], step) for step in range(1, len(heights))])
-
-
 @pytest.fixture(scope="module")
 def walking_run():
     """The committed walking policy (AMP, 4.2 s on fresh seeds)."""
@@ -100,13 +94,13 @@ def test_the_clips_own_strides_are_paid_in_full_and_quicker_ones_hardly():
     env, pay = _walk_pay(weight=2.0)
     assert float(pay.clip_period[0]) == pytest.approx(1.27, abs=0.04)  # the walk's cycle, timed from its feet
     heights = clip_foot_heights(env.model, env.character, env.motion_clip, env.control_dt)
-    paid = _play(pay, heights)
+    paid = pay.episode_pays(heights)
     touched = [touchdowns(heights[:, foot], float(pay.clip_ground[0, foot])) for foot in range(2)]
     timed = sum(max(0, len(events) - 1) for events in touched)  # each foot's first touchdown is not paid
     assert timed >= 2
     assert np.count_nonzero(paid) == timed
     assert paid[paid > 0] == pytest.approx(np.full(timed, 2.0), abs=0.1)
-    quick = _play(pay, heights[(np.arange(len(heights) * 2 // 3) * 1.5).astype(int)])  # the clip's feet 1.5x as fast
+    quick = pay.episode_pays(heights[(np.arange(len(heights) * 2 // 3) * 1.5).astype(int)])  # the clip's feet 1.5x as fast
     assert np.count_nonzero(quick) >= 2
     assert quick.max() < 0.1 * 2.0
 
@@ -114,8 +108,8 @@ def test_the_clips_own_strides_are_paid_in_full_and_quicker_ones_hardly():
 def test_the_first_touchdown_after_a_reset_is_not_paid():
     env, pay = _walk_pay()
     heights = clip_foot_heights(env.model, env.character, env.motion_clip, env.control_dt)
-    first_paid = np.flatnonzero(_play(pay, heights))[0]
-    again = _play(pay, heights)  # start() forgets the last episode's touchdowns
+    first_paid = np.flatnonzero(pay.episode_pays(heights))[0]
+    again = pay.episode_pays(heights)  # start() forgets the last episode's touchdowns
     assert np.flatnonzero(again)[0] == first_paid
     first_touchdowns = [touchdowns(heights[:, foot], float(pay.clip_ground[0, foot]))[0] for foot in range(2)]
     assert first_paid + 1 > max(first_touchdowns)
