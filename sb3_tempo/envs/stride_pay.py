@@ -7,6 +7,12 @@ gait period, both measured from the feet as :mod:`sb3_tempo.strides` measures th
 first touchdown after a reset is not paid (it has no stride yet). The pay looks at the feet
 only, so it asks for the clip's tempo and leaves the pose to the motion prior.
 
+Paid per touchdown, it pays per second ``feet / stride`` times that Gaussian: quicker strides
+come down more often, so the pay per second peaks a little short of the clip's period, the
+more so the wider the tolerance (``stride_scale`` 0.2: at 0.98 of the period; 0.35: 0.93; 0.5:
+0.85), while a wider tolerance still pays a gait far from the clip's (at two thirds of the
+period: 6 % of a touchdown's most at 0.2, 40 % at 0.35).
+
 The same touchdown state is the **stride clock** (:meth:`StridePay.clock`), which the env appends
 to the observation with ``observe_stride_clock``: each foot's time since its last touchdown (since
 the reset before its first), in clip periods, capped at :data:`CLOCK_CAP`. Without it a policy and
