@@ -19,9 +19,9 @@ episodes lie within 10 % of the clip's period. The clip itself, played for three
 check: its groups score ~1 at its own period and its strides last one cycle.
 
 And it scores the episodes' feet with the env's pay for stepping at the clip's cadence
-(:class:`~sb3_tempo.envs.stride_pay.StridePay`, ``--stride-weight``, 3 by default) whether or not
-the policy was trained with it: the pay per step, how many touchdowns it paid and what each
-earned on average, against what a gait at the clip's period earns (every touchdown paid in full,
+(:class:`~sb3_tempo.envs.stride_pay.StridePay`, ``--stride-weight``, 3 by default, and
+``--stride-scale``, 0.2) whether or not the policy was trained with it: the pay per step, how
+many touchdowns it paid and what each earned on average, against what a gait at the clip's period earns (every touchdown paid in full,
 both feet once a period). A policy that goes after the pay closes that gap. Beside it, the
 episodes' mean servo power (W), which the env's ``energy_weight`` charges for.
 
@@ -107,7 +107,7 @@ def stride_pay_summary(pays: list[np.ndarray], weight: float, clip_period: float
     }
 
 
-def play(folder: str, seed: int, episodes: int, legs: str, sagittal: str, stride_weight: float = 3.0) -> dict[str, Any]:
+def play(folder: str, seed: int, episodes: int, legs: str, sagittal: str, stride_weight: float = 3.0, stride_scale: float = 0.2) -> dict[str, Any]:
     """Play ``episodes`` deterministic episodes of the policy in ``folder`` and measure them."""
     from sb3_tempo.envs.stride_pay import StridePay
     from sb3_tempo.evaluation import MIN_GAIT_SCORE, evaluate_policy
@@ -124,7 +124,7 @@ def play(folder: str, seed: int, episodes: int, legs: str, sagittal: str, stride
     clip_speed = float(np.linalg.norm(np.diff(clip_positions[:, :2], axis=0), axis=1).sum() / ((len(clip_positions) - 1) * dt))
     clip_feet = foot_heights(base.model, base.character, clip_positions)
     clip_strides = stride_times(clip_feet, flat_foot_heights(clip_feet), 1.0 / dt)
-    pay = StridePay(base.model, base.character, [clip], dt, stride_weight, 0.2)
+    pay = StridePay(base.model, base.character, [clip], dt, stride_weight, stride_scale)
     try:
         played = evaluate_policy(run.model, env, range(seed, seed + episodes), observation_normalizer=run.normalizer, keep_trajectories=True)
     finally:
@@ -157,7 +157,7 @@ def play(folder: str, seed: int, episodes: int, legs: str, sagittal: str, stride
         "min_score": MIN_GAIT_SCORE,
         "by_group": summarize_groups(rows, list(groups), cycle, MIN_GAIT_SCORE),
         "strides": stride_summary(played["summary"]),
-        "stride_pay": stride_pay_summary(pays, stride_weight, float(pay.clip_period[0]), dt),
+        "stride_pay": {**stride_pay_summary(pays, stride_weight, float(pay.clip_period[0]), dt), "scale": stride_scale},
         "episodes": rows,
     }
 
@@ -170,14 +170,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--legs", default=LEGS, help="regular expression of the leg hinges' names (default: %(default)s)")
     parser.add_argument("--sagittal", default=SAGITTAL, help="regular expression of the sagittal leg hinges (default: %(default)s)")
     parser.add_argument("--stride-weight", type=float, default=3.0, help="the stride pay the feet are scored with (default: %(default)s)")
+    parser.add_argument("--stride-scale", type=float, default=0.2, help="that pay's tolerance, a fraction of the clip's period (default: %(default)s)")
     parser.add_argument("--json", action="store_true", help="print the whole report as JSON (default: the summary)")
     args = parser.parse_args(argv)
     if args.episodes < 1:
         parser.error(f"--episodes: expected a positive number, got {args.episodes}")
     if not args.stride_weight > 0:
         parser.error(f"--stride-weight: expected a positive number, got {args.stride_weight}")
+    if not args.stride_scale > 0:
+        parser.error(f"--stride-scale: expected a positive number, got {args.stride_scale}")
     try:
-        report = play(args.folder, args.seed, args.episodes, args.legs, args.sagittal, args.stride_weight)
+        report = play(args.folder, args.seed, args.episodes, args.legs, args.sagittal, args.stride_weight, args.stride_scale)
     except (FileNotFoundError, ValueError) as exc:
         print(f"policy_gait.py: error: {exc}", file=sys.stderr)
         return 2

@@ -72,6 +72,6 @@ def test_a_saved_run_reports_each_group_and_the_clip_at_its_own_period(tmp_path,
     assert report["clip"]["strides"] >= 4  # both feet, three cycles
     assert report["clip"]["root_speed"] > 0.5 and all(e["cycles"] is None and e["strides"] == 0 for e in report["episodes"])  # falls at once
     assert report["strides"]["searched"] == 0
-    assert report["stride_pay"]["touchdowns_paid"] == 0 and report["stride_pay"]["weight"] == 3.0
+    assert report["stride_pay"]["touchdowns_paid"] == 0 and (report["stride_pay"]["weight"], report["stride_pay"]["scale"]) == (3.0, 0.2)
     assert report["servo_power_mean_w"] > 0.0  # the servos hold it up while it falls
     assert gait.main([str(tmp_path / "missing")]) == 2
