@@ -419,6 +419,7 @@ def format_report(report: dict[str, Any]) -> str:
         f"  episode length   {number(summary['episode_seconds_mean'], 2)} s mean, {number(summary['episode_seconds_max'], 2)} s max; "
         f"falls {summary['falls']}/{summary['episodes']}",
         f"  pose error       {number(summary['pose_error_1s'])} over the first 1 s, {number(summary['pose_error_episode'])} per episode",
+        f"  servo power      {number(summary.get('servo_power', math.nan) / 1000.0, 2)} kW mean",
     ]
     if report.get("style_reward_from"):
         lines.append(f"  style reward     {number(summary['style_reward'])} per step (the discriminator in tempo.pt)")

@@ -73,12 +73,13 @@ def test_evaluate_prints_and_writes_json(trained_run, tmp_path, capsys):
     out = tmp_path / "eval.json"
     assert main(["evaluate", "--model", str(trained_run), "--episodes", "2", "--seed", "3", "-o", str(out)]) == 0
     text = capsys.readouterr().out
-    assert "falls 2/2" in text and "style reward" in text and "pose error" in text
+    assert "falls 2/2" in text and "style reward" in text and "pose error" in text and "kW mean" in text
     report = json.loads(out.read_text())
     assert report["seeds"] == [3, 4] and report["deterministic"] and report["random_starts"]
     summary = report["summary"]
     assert summary["episodes"] == 2 and 0 < summary["style_reward"] < 1 and summary["pose_error_1s"] > 0
     assert {"episode_seconds_mean", "falls", "pose_error_episode", "gait_period"} <= set(summary)
+    assert summary["servo_power"] > 0 and all(e["servo_power"] > 0 for e in report["episodes"])
     # random starts differ by seed; --clip-start makes the deterministic policy repeat itself
     assert main(["evaluate", "--model", str(trained_run / "model.zip"), "--episodes", "2", "--clip-start", "--json"]) == 0
     episodes = json.loads(capsys.readouterr().out)["episodes"]
