@@ -25,6 +25,12 @@ many touchdowns it paid and what each earned on average, against what a gait at 
 both feet once a period). A policy that goes after the pay closes that gap. Beside it, the
 episodes' mean servo power (W), which the env's ``energy_weight`` charges for.
 
+And the feet's rhythm (``rhythm``) over the episodes that lasted two cycles: how often each foot
+comes down (touchdowns per second; the clip's feet once a cycle), the period that rate stands
+for, and how uneven the strides are (their coefficient of variation; the clip's ~0). A median
+stride short of the clip's can come from quick steps or from uneven ones around the clip's
+rate: the rate and the spread tell them apart.
+
     python benchmarks/policy_gait.py benchmarks/results/efficacy/v11-crossq-run4-seed0/policy --seed 900000 --episodes 30 --json
 """
 
@@ -93,6 +99,42 @@ def stride_summary(summary: dict[str, Any]) -> dict[str, Any]:
     }
 
 
+def episode_rhythm(heights: np.ndarray, ground: Sequence[float], seconds: float, control_freq: float) -> dict[str, Any]:
+    """How often and how evenly one episode's feet come down: each foot's touchdowns per second
+    and the coefficient of variation (std / mean) of all its strides (``None`` below two strides).
+
+    :param heights: ``(T, feet)`` foot heights (row 0: the reset); :param ground: each foot's flat height.
+    :param seconds: the episode's length; :param control_freq: rows per second.
+    """
+    from sb3_tempo.strides import stride_times, touchdowns
+
+    counts = [len(touchdowns(heights[:, foot], float(ground[foot]))) for foot in range(heights.shape[1])]
+    strides = np.asarray(stride_times(heights, ground, control_freq))
+    return {
+        "touchdowns_per_s": [count / seconds for count in counts],
+        "stride_cv": float(strides.std() / strides.mean()) if len(strides) >= 2 else None,
+    }
+
+
+def rhythm_summary(rhythms: list[dict[str, Any]], clip_rhythm: dict[str, Any], clip_period: float) -> dict[str, Any]:
+    """The episodes' rhythm (:func:`episode_rhythm`, the episodes that lasted two cycles) against
+    the clip's: touchdowns per second by foot, the period that rate stands for (one over the
+    feet's mean rate) with its error, and the strides' mean coefficient of variation."""
+    rates = np.asarray([r["touchdowns_per_s"] for r in rhythms]) if rhythms else np.zeros((0, 2))
+    spreads = [r["stride_cv"] for r in rhythms if r["stride_cv"] is not None]
+    mean_rate = float(rates.mean()) if rates.size else 0.0
+    period = 1.0 / mean_rate if mean_rate > 0 else None
+    return {
+        "episodes": len(rhythms),
+        "touchdowns_per_s_by_foot": rates.mean(axis=0).tolist() if rates.size else None,
+        "rate_period_s": period,
+        "rate_period_error_percent": 100.0 * (period - clip_period) / clip_period if period is not None else None,
+        "stride_cv_mean": float(np.mean(spreads)) if spreads else None,
+        "clip_touchdowns_per_s_by_foot": clip_rhythm["touchdowns_per_s"],
+        "clip_stride_cv": clip_rhythm["stride_cv"],
+    }
+
+
 def stride_pay_summary(pays: list[np.ndarray], weight: float, clip_period: float, control_dt: float, feet: int = 2) -> dict[str, Any]:
     """The episodes' stride pay: per step, the touchdowns it paid and their mean, and per step at
     the clip's cadence (``feet`` touchdowns a period, each paid ``weight``)."""
@@ -123,16 +165,18 @@ def play(folder: str, seed: int, episodes: int, legs: str, sagittal: str, stride
     clip_positions = clip_qpos(clip, dt)  # three cycles
     clip_speed = float(np.linalg.norm(np.diff(clip_positions[:, :2], axis=0), axis=1).sum() / ((len(clip_positions) - 1) * dt))
     clip_feet = foot_heights(base.model, base.character, clip_positions)
-    clip_strides = stride_times(clip_feet, flat_foot_heights(clip_feet), 1.0 / dt)
+    ground = flat_foot_heights(clip_feet)
+    clip_strides = stride_times(clip_feet, ground, 1.0 / dt)
     pay = StridePay(base.model, base.character, [clip], dt, stride_weight, stride_scale)
     try:
         played = evaluate_policy(run.model, env, range(seed, seed + episodes), observation_normalizer=run.normalizer, keep_trajectories=True)
     finally:
         env.close()
-    rows, pays = [], []
+    rows, pays, rhythms = [], [], []
     for episode in played["episodes"]:
         qpos = episode["trajectory"]["qpos"]
-        pays.append(pay.episode_pays(foot_heights(base.model, base.character, qpos), episode["fell"]))
+        feet = foot_heights(base.model, base.character, qpos)
+        pays.append(pay.episode_pays(feet, episode["fell"]))
         positions, hinges, seconds = qpos[:, :2], qpos[1:, root:], episode["seconds"]
         path = float(np.linalg.norm(np.diff(positions, axis=0), axis=1).sum())
         row = {"seed": episode["seed"], "seconds": seconds, "fell": episode["fell"], "path_speed": path / seconds,
@@ -140,6 +184,8 @@ def play(folder: str, seed: int, episodes: int, legs: str, sagittal: str, stride
                "stride_period": episode["stride_period"], "strides": episode["strides"]}  # fmt: skip
         if seconds >= 2.0 * cycle:
             row["cycles"] = cycle_by_group(hinges, groups, 1.0 / dt, 2.0 * cycle)
+            row["rhythm"] = episode_rhythm(feet, ground, seconds, 1.0 / dt)
+            rhythms.append(row["rhythm"])
         rows.append(row)
     return {
         "model": str(folder),
@@ -157,6 +203,7 @@ def play(folder: str, seed: int, episodes: int, legs: str, sagittal: str, stride
         "min_score": MIN_GAIT_SCORE,
         "by_group": summarize_groups(rows, list(groups), cycle, MIN_GAIT_SCORE),
         "strides": stride_summary(played["summary"]),
+        "rhythm": rhythm_summary(rhythms, episode_rhythm(clip_feet, ground, len(clip_feet) * dt, 1.0 / dt), cycle),
         "stride_pay": {**stride_pay_summary(pays, stride_weight, float(pay.clip_period[0]), dt), "scale": stride_scale},
         "episodes": rows,
     }

@@ -43,6 +43,30 @@ def test_the_stride_figures_are_evaluate_policys_with_a_signed_error():
     assert none["error_percent"] is None and none["within_tolerance"] == 0
 
 
+def _stepping_feet(strides_s: list[float], freq: float, lift: float = 0.2) -> np.ndarray:
+    """``(T, 1)`` heights of one foot that lifts ``lift`` m between touchdowns ``strides_s`` apart (ground 0)."""
+    heights = [0.0]
+    for stride in strides_s:
+        steps = int(round(stride * freq))
+        heights += list(lift * np.sin(np.pi * np.arange(1, steps + 1) / steps) ** 2)
+    return np.asarray(heights)[:, None]
+
+
+def test_the_rhythm_tells_uneven_steps_at_the_clips_rate_from_quick_ones():
+    gait = load_benchmark("policy_gait")
+    freq = 30.0
+    even = gait.episode_rhythm(_stepping_feet([1.2] * 5, freq), [0.0], 6.0, freq)
+    uneven = gait.episode_rhythm(_stepping_feet([1.8, 0.6] * 2 + [1.2], freq), [0.0], 6.0, freq)
+    quick = gait.episode_rhythm(_stepping_feet([0.8] * 7 + [0.4], freq), [0.0], 6.0, freq)
+    assert even["touchdowns_per_s"] == uneven["touchdowns_per_s"] == pytest.approx([5 / 6.0])  # the same rate ...
+    assert even["stride_cv"] == pytest.approx(0.0, abs=0.02) and uneven["stride_cv"] > 0.3  # ... evenly or not
+    assert quick["touchdowns_per_s"] == pytest.approx([8 / 6.0]) and quick["stride_cv"] < 0.25
+    summary = gait.rhythm_summary([uneven, uneven], even, 1.2)
+    assert summary["rate_period_s"] == pytest.approx(1.2) and summary["rate_period_error_percent"] == pytest.approx(0.0, abs=1e-9)
+    assert summary["stride_cv_mean"] == pytest.approx(uneven["stride_cv"]) and summary["clip_stride_cv"] == even["stride_cv"]
+    assert gait.rhythm_summary([], even, 1.2)["rate_period_s"] is None
+
+
 def test_the_clips_own_feet_earn_the_pay_at_its_cadence():
     from sb3_tempo.envs import CMUHumanoidEnv
     from sb3_tempo.strides import clip_foot_heights
@@ -74,4 +98,7 @@ def test_a_saved_run_reports_each_group_and_the_clip_at_its_own_period(tmp_path,
     assert report["strides"]["searched"] == 0
     assert report["stride_pay"]["touchdowns_paid"] == 0 and (report["stride_pay"]["weight"], report["stride_pay"]["scale"]) == (3.0, 0.2)
     assert report["servo_power_mean_w"] > 0.0  # the servos hold it up while it falls
+    rhythm = report["rhythm"]  # the clip's feet come down once a cycle, evenly; no episode lasted two
+    assert rhythm["clip_touchdowns_per_s_by_foot"] == pytest.approx([1.0 / report["clip"]["period_s"]] * 2, rel=0.1)
+    assert rhythm["clip_stride_cv"] < 0.1 and rhythm["episodes"] == 0 and rhythm["rate_period_s"] is None
     assert gait.main([str(tmp_path / "missing")]) == 2
