@@ -57,10 +57,6 @@ def replay_feet(buffer: Any, pay: Any, character: Any) -> tuple[np.ndarray, np.n
     """
     from sb3_tempo.envs.stride_pay import foot_heights_from_observations
 
-    if buffer.n_envs != 1:
-        raise ValueError(f"buffer: expected a one-env replay buffer, got n_envs={buffer.n_envs}")
-    if buffer.optimize_memory_usage:
-        raise ValueError("buffer: a buffer with optimize_memory_usage keeps no next observations to read the feet from")
     rows, order = _storage_order(buffer)
     width = pay.clip_ground.shape[1]
     before = foot_heights_from_observations(buffer.observations[order, 0], character)
@@ -82,7 +78,12 @@ def replay_feet(buffer: Any, pay: Any, character: Any) -> tuple[np.ndarray, np.n
 
 
 def _storage_order(buffer: Any) -> tuple[int, np.ndarray]:
-    """How many rows ``buffer`` holds and their indices, oldest first."""
+    """How many rows a one-env replay buffer with next observations holds and their indices,
+    oldest first; a ValueError for any other buffer (a replay needs one env's rows in order)."""
+    if buffer.n_envs != 1:
+        raise ValueError(f"buffer: expected a one-env replay buffer, got n_envs={buffer.n_envs}")
+    if buffer.optimize_memory_usage:
+        raise ValueError("buffer: a buffer with optimize_memory_usage keeps no next observations to read the feet and hinges from")
     rows = buffer.buffer_size if buffer.full else buffer.pos
     return rows, (np.roll(np.arange(rows), -buffer.pos) if buffer.full else np.arange(rows))
 
@@ -104,8 +105,6 @@ def energy_costs(buffer: Any, env: Any, energy_weight: float) -> tuple[np.ndarra
     """
     from sb3_tempo.envs.servo_power import WATTS_PER_KW, hinge_states_from_observations
 
-    if buffer.n_envs != 1:
-        raise ValueError(f"buffer: expected a one-env replay buffer, got n_envs={buffer.n_envs}")
     rows, order = _storage_order(buffer)
     servo_power, servos, character = env.servo_power, env.servos, env.character
     low, high = buffer.action_space.low, buffer.action_space.high

@@ -451,7 +451,9 @@ class HumanoidEnv(gym.Env[np.ndarray, np.ndarray]):
         self._reference.anchor_if_due(self._step_count, self._observer.root_qpos)
         terminated = self._observer.fallen(self.min_head_height, self.terminate_on_contact)
         truncated = self._max_steps is not None and self._step_count >= self._max_steps
-        reward = 0.0 if terminated else self._reward() + stride_pay - self.energy_weight * self.power() / WATTS_PER_KW
+        reward = 0.0 if terminated else self._reward() + stride_pay
+        if self.energy_weight > 0 and not terminated:  # the power only where it is charged
+            reward -= self.energy_weight * self.power() / WATTS_PER_KW
         return observation, reward, terminated, truncated, info
 
     def power(self) -> float:
