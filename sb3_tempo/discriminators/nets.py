@@ -104,10 +104,19 @@ def check_regularisers(**weights: float) -> None:
 
 
 def regularisation(
-    nets: Iterable[MLPDiscriminator], logit_reg: float, weight_decay: float, stats: dict[str, float]
+    nets: Iterable[MLPDiscriminator],
+    logit_reg: float,
+    weight_decay: float,
+    stats: dict[str, float],
+    weight_decay_in_loss: bool = True,
 ) -> torch.Tensor | float:
     """The enabled L2 penalties: on the output layers (``logit_reg``) and on every weight
-    (``weight_decay``); their raw norms go into ``stats``. Returns 0 when both are off."""
+    (``weight_decay``); their raw norms go into ``stats``. Returns 0 when both are off.
+
+    :param weight_decay_in_loss: ``False`` leaves the weight decay out of the returned loss
+        (its value still goes into ``stats``): the caller adds its gradient with
+        :func:`add_weight_decay_gradients` after ``backward``.
+    """
     nets = list(nets)
     total: torch.Tensor | float = 0.0
     if logit_reg > 0:
@@ -115,10 +124,32 @@ def regularisation(
         total = total + logit_reg * logit_norm
         stats["logit_reg"] = float(logit_norm.detach())
     if weight_decay > 0:
-        weight_norm = sum(w.square().sum() for net in nets for w in net.linear_weights())
-        total = total + weight_decay * weight_norm
-        stats["weight_decay"] = float(weight_norm.detach())
+        if weight_decay_in_loss:
+            weight_norm = sum(w.square().sum() for net in nets for w in net.linear_weights())
+            total = total + weight_decay * weight_norm
+            stats["weight_decay"] = float(weight_norm.detach())
+        else:
+            with torch.no_grad():  # a reduction: no copy of the weights
+                stats["weight_decay"] = float(sum(torch.linalg.vector_norm(w).square() for net in nets for w in net.linear_weights()))
     return total
+
+
+@torch.no_grad()
+def add_weight_decay_gradients(nets: Iterable[MLPDiscriminator], weight_decay: float) -> None:
+    """Add the gradient of ``weight_decay * ||W||^2``, ``2 * weight_decay * W``, to every linear
+    weight's ``.grad`` in place: what ``backward`` of :func:`regularisation`'s term would add,
+    without autograd's copies of the 2 x 1024 nets' largest matrices (which cost more than the
+    products of a batch of 32).
+
+    :param weight_decay: the penalty's weight (0: nothing is done).
+    """
+    if weight_decay <= 0:
+        return
+    for net in nets:
+        for w in net.linear_weights():
+            if w.grad is None:
+                w.grad = torch.zeros_like(w)
+            w.grad.add_(w, alpha=2.0 * weight_decay)
 
 
 class LocalDiscriminator(MLPDiscriminator):

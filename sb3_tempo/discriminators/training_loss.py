@@ -13,7 +13,7 @@ import torch
 
 from sb3_tempo.discriminators.base import ClipIndices
 from sb3_tempo.discriminators.heads import assemble_levels, head_inputs
-from sb3_tempo.discriminators.nets import regularisation
+from sb3_tempo.discriminators.nets import add_weight_decay_gradients, regularisation
 
 
 class AdversarialTraining:
@@ -40,6 +40,7 @@ class AdversarialTraining:
         policy_clips: ClipIndices = None,
         update_weights: bool | None = None,
         penalty_scale: float = 1.0,
+        weight_decay_in_loss: bool = True,
     ) -> tuple[torch.Tensor, dict[str, float]]:
         """Return the discriminator loss and statistics for one batch of each kind.
 
@@ -53,6 +54,10 @@ class AdversarialTraining:
             when training (train mode and gradients enabled).
         :param penalty_scale: multiplies the gradient penalty's weight; 0 leaves the penalty out
             (lazy regularisation passes ``k`` on every k-th update and 0 between).
+        :param weight_decay_in_loss: ``False`` leaves ``weight_decay``'s term out of the returned
+            loss (not out of the ``disc_loss`` statistic) for a caller that adds its gradient after
+            ``backward`` with :meth:`add_weight_decay_gradients`, as
+            :class:`~sb3_tempo.training.DiscriminatorTrainer` does.
         :return: the scalar loss and floats: ``disc_loss``, ``bce`` (or ``lsq``), ``d_ref``,
             ``d_policy``, ``d_<name>_ref``, ``d_<name>_policy``, ``weight_<name>``, ``accuracy``,
             ``grad_penalty`` / ``logit_reg`` / ``weight_decay`` when enabled, and
@@ -87,11 +92,12 @@ class AdversarialTraining:
             penalty = self._gradient_penalty(inputs, head_logits, n_ref)
             total = total + self.grad_penalty * penalty_scale * penalty
             stats["grad_penalty"] = float(penalty.detach())
-        total = total + regularisation(self.nets.values(), self.logit_reg, self.weight_decay, stats)
+        total = total + regularisation(self.nets.values(), self.logit_reg, self.weight_decay, stats, weight_decay_in_loss)
+        logged_total = total if weight_decay_in_loss or "weight_decay" not in stats else total.detach() + self.weight_decay * stats["weight_decay"]
         with torch.no_grad():
             ref_out = self._outputs({k: v.detach() for k, v in ref_logits.items()})
             pol_out = self._outputs({k: v.detach() for k, v in pol_logits.items()})
-        stats.update(self._batch_stats(ref_out, pol_out, total, objective_loss))
+        stats.update(self._batch_stats(ref_out, pol_out, logged_total, objective_loss))
         if ref_c is not None:
             for side, out, side_clips in (("ref", ref_out, ref_c), ("policy", pol_out, pol_c)):
                 d = out["d"].cpu().numpy()
@@ -104,6 +110,11 @@ class AdversarialTraining:
         for name, lam in zip(self.level_names, self.current_weights()):
             stats[f"weight_{name}"] = lam
         return total, stats
+
+    def add_weight_decay_gradients(self) -> None:
+        """Add the gradient of ``weight_decay``'s term to the nets' weights' ``.grad`` (after
+        ``backward`` of a :meth:`loss` taken with ``weight_decay_in_loss=False``)."""
+        add_weight_decay_gradients(self.nets.values(), self.weight_decay)
 
     def _gradient_penalty(self, inputs, head_logits, n_ref: int) -> torch.Tensor:
         """Per level, the mean over reference rows of ``||d logit / d x||^2`` of the head that scored each row."""

@@ -123,7 +123,9 @@ class DiscriminatorTrainer:
     def batch_loss(
         self, batch: Batch, update_normalizers: bool, penalty_scale: float = 1.0, train_dtype: str = "float32"
     ) -> tuple[torch.Tensor, dict[str, float]]:
-        """The discriminator's loss on one batch (after fitting its normalisers on it, if asked).
+        """The discriminator's loss on one batch (after fitting its normalisers on it, if asked),
+        without the weight decay's term, whose gradient :meth:`run_updates` adds after ``backward``
+        (the ``disc_loss`` statistic includes it).
 
         :param penalty_scale: multiplies the gradient penalty's weight (0: left out).
         :param train_dtype: ``"float32"`` or ``"bfloat16"`` (the loss under ``torch.autocast``;
@@ -136,7 +138,9 @@ class DiscriminatorTrainer:
             torch.autocast(self.device.type, dtype=torch.bfloat16) if train_dtype == "bfloat16" else contextlib.nullcontext()
         )
         with precision:
-            return self.discriminator.loss(ref, policy, ref_clips, policy_clips, penalty_scale=penalty_scale)
+            return self.discriminator.loss(
+                ref, policy, ref_clips, policy_clips, penalty_scale=penalty_scale, weight_decay_in_loss=False
+            )
 
     @property
     def train_dtype(self) -> str:
@@ -164,6 +168,7 @@ class DiscriminatorTrainer:
                 loss, stats = self.batch_loss(batch, update_normalizers=True, penalty_scale=scale, train_dtype=train_dtype)
                 self.optimizer.zero_grad(set_to_none=True)
                 loss.backward()
+                self.discriminator.add_weight_decay_gradients()  # the loss left its term out
                 self.optimizer.step()
                 for key, value in stats.items():
                     totals[key] = totals.get(key, 0.0) + value

@@ -3,6 +3,8 @@ its optimiser steps, its checkpoint state."""
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 import pytest
 import torch
@@ -11,6 +13,7 @@ from helpers import reference_clip, small, vec_env
 from sb3_tempo.discriminators import build_discriminator, discriminator_from_config
 from sb3_tempo.motion import MotionLibrary
 from sb3_tempo.training import DiscriminatorTrainer, StepRecord
+from sb3_tempo.training.trainer import fused_adam
 
 
 def make_trainer(seed: int = 0, updates: int = 3, n_envs: int = 2, **config_changes) -> DiscriminatorTrainer:
@@ -135,6 +138,41 @@ def test_penalty_scale_multiplies_the_penalty_and_zero_leaves_it_out():
         trainer.discriminator.loss(ref, pol, penalty_scale=-1.0)
     with pytest.raises(ValueError, match="grad_penalty_every"):
         small("run1", grad_penalty_every=0)
+
+
+def autograd_updates(disc, batches, scales, lr: float) -> list[dict[str, float]]:
+    """The trainer's updates written out with the weight decay left in the loss."""
+    optimizer = fused_adam(disc, lr)
+    disc.train()
+    history = []
+    for (ref, pol, ref_clips, pol_clips), scale in zip(batches, scales):
+        disc.update_normalizers(torch.cat([ref, pol]), np.concatenate([ref_clips, pol_clips]))
+        loss, stats = disc.loss(ref, pol, ref_clips, pol_clips, penalty_scale=scale)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+        history.append(stats)
+    return history
+
+
+def test_updates_apply_weight_decay_as_its_loss_term_would():
+    """The trainer leaves weight_decay out of the loss and adds its gradient in place: the same
+    Adam steps and statistics as backward of the loss with the term in it."""
+    trainer = make_trainer(updates=3, weight_decay=0.05, grad_penalty=5.0, grad_penalty_every=2)
+    fill([trainer], 30)
+    with_term, without_decay = copy.deepcopy(trainer.discriminator), copy.deepcopy(trainer.discriminator)
+    without_decay.weight_decay = 0.0
+    batches = [trainer.sample_batch(8) for _ in range(3)]
+    scales = [trainer.penalty_scale(index) for index in range(3)]
+    expected = autograd_updates(with_term, batches, scales, trainer.config.disc_lr)
+    autograd_updates(without_decay, batches, scales, trainer.config.disc_lr)
+    stats = trainer.train_batches(batches)
+    trained = trainer.discriminator.state_dict()
+    for key, value in with_term.state_dict().items():
+        torch.testing.assert_close(trained[key], value, rtol=1e-5, atol=1e-7)
+    assert any((trained[key] - value).abs().max() > 1e-4 for key, value in without_decay.state_dict().items())
+    for key in ("disc_loss", "weight_decay"):
+        assert stats[key] == pytest.approx(np.mean([row[key] for row in expected]), rel=1e-5)
 
 
 def test_bfloat16_updates_keep_float32_weights_and_learn_alike():
