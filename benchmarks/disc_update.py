@@ -110,6 +110,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--threads", type=int, default=1, help="torch threads (default: %(default)s)")
     parser.add_argument("--seed", type=int, default=0, help="seed (default: %(default)s)")
     parser.add_argument("--quick", action="store_true", help="tiny nets, 2 rollouts (for the tests)")
+    parser.add_argument(
+        "--allocator", choices=("kept", "system"), default="kept",
+        help="kept: sb3_tempo.training.allocator.keep_freed_memory(), as training does; system: glibc's defaults (default: %(default)s)",
+    )  # fmt: skip
     parser.add_argument("--json", action="store_true", help="print JSON only")
     args = parser.parse_args(argv)
     if args.quick:
@@ -119,6 +123,9 @@ def main(argv: list[str] | None = None) -> int:
     from sb3_tempo.discriminators import has_native_bfloat16
     from sb3_tempo.runs import machine_info
 
+    from sb3_tempo.training.allocator import keep_freed_memory
+
+    allocator_kept = keep_freed_memory() if args.allocator == "kept" else False
     torch.set_num_threads(args.threads)
     rows = [measure(name, VARIANTS[name], args) for name in args.variants]
     baseline = next((row for row in rows if row["variant"] == "today"), rows[0])
@@ -126,6 +133,7 @@ def main(argv: list[str] | None = None) -> int:
         row["speedup_vs_" + baseline["variant"]] = baseline["s_per_rollout"] / row["s_per_rollout"]
     result = {
         "command": "python " + " ".join(shlex.quote(a) for a in [sys.argv[0], *(argv if argv is not None else sys.argv[1:])]),
+        "allocator_kept": allocator_kept,
         "machine": {**machine_info(), "native_bfloat16": has_native_bfloat16("cpu")},
         "recipe": args.recipe,
         "config": args.config,

@@ -103,6 +103,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--repeats", type=int, default=1, help="trainings per case, alternating (default: %(default)s)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads (default: %(default)s)")
     parser.add_argument("--quick", action="store_true", help="tiny discriminator nets (for tests)")
+    parser.add_argument(
+        "--allocator", choices=("kept", "system"), default="kept",
+        help="kept: sb3_tempo.training.allocator.keep_freed_memory(), as training does; system: glibc's defaults (default: %(default)s)",
+    )  # fmt: skip
     parser.add_argument("--json", action="store_true", help="print JSON only (the default output is JSON too, with progress on stderr)")
     args = parser.parse_args(argv)
     if args.steps < 64 or args.repeats < 1:
@@ -113,6 +117,9 @@ def main(argv: list[str] | None = None) -> int:
     from sb3_tempo.discriminators import has_native_bfloat16
     from sb3_tempo.runs import machine_info
 
+    from sb3_tempo.training.allocator import keep_freed_memory
+
+    allocator_kept = keep_freed_memory() if args.allocator == "kept" else False
     torch.set_num_threads(args.threads)
     hidden = (32, 32) if args.quick else None
     cases = [(recipe, path, config) for recipe in args.recipes for path in args.paths for config in args.configs]
@@ -132,6 +139,7 @@ def main(argv: list[str] | None = None) -> int:
         "steps_per_s": runs,
         "best_steps_per_s": best,
         "ratios": {key: value for recipe in args.recipes for key, value in ratios(best, recipe).items()},
+        "allocator_kept": allocator_kept,
         "machine": {"cpus": os.cpu_count(), **machine_info(), "native_bfloat16": has_native_bfloat16("cpu")},
     }
     print(json.dumps(result, indent=1))

@@ -555,6 +555,9 @@ def run_training_job(
         job = job if isinstance(job, TrainingJob) else TrainingJob.from_dict(job)
         import torch
 
+        from sb3_tempo.training.allocator import keep_freed_memory
+
+        keep_freed_memory()  # before the physics and discriminator threads start
         torch.set_num_threads(job.torch_threads)
         if resume:
             if checkpoint_dir is None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import sys
 
 from helpers import load_benchmark
 
@@ -12,6 +13,7 @@ def test_disc_update_reports_cost_and_separation_per_variant(capsys, one_torch_t
     assert bench.main(["--quick", "--json", "--variants", "today", "bf16+lazy_gp4", "--config", "run1"]) == 0
     result = json.loads(capsys.readouterr().out)
     assert result["machine"]["cpu"] and isinstance(result["machine"]["native_bfloat16"], bool)
+    assert result["allocator_kept"] == sys.platform.startswith("linux")
     today, cheap = result["variants"]
     assert (today["variant"], cheap["variant"]) == ("today", "bf16+lazy_gp4")
     assert today["samples_per_rollout"] == cheap["samples_per_rollout"] == 320

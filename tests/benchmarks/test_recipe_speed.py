@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import sys
 
 from helpers import load_benchmark
 
@@ -16,6 +17,7 @@ def test_recipe_speed_reports_each_path_and_the_ratios(capsys, one_torch_thread)
     assert all(rate > 0 for rate in best.values())
     # figures of different CPUs differ (bfloat16 in hardware or not): the record names the CPU
     assert result["machine"]["cpu"] and isinstance(result["machine"]["native_bfloat16"], bool)
+    assert result["allocator_kept"] == sys.platform.startswith("linux")  # training's allocator settings, as the record says
     assert speed.main(["--steps", "8"]) == 2
 
 
