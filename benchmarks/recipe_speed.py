@@ -105,7 +105,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--quick", action="store_true", help="tiny discriminator nets (for tests)")
     parser.add_argument(
         "--allocator", choices=("kept", "system"), default="kept",
-        help="kept: sb3_tempo.training.allocator.keep_freed_memory(), as training does; system: glibc's defaults (default: %(default)s)",
+        help="kept: sb3_tempo.training.keep_freed_memory(), as training does; system: glibc's defaults (default: %(default)s)",
     )  # fmt: skip
     parser.add_argument("--json", action="store_true", help="print JSON only (the default output is JSON too, with progress on stderr)")
     args = parser.parse_args(argv)

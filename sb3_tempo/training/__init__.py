@@ -11,9 +11,11 @@
   :func:`load_discriminator`, :func:`export_inference_file`;
 * :mod:`.checkpoint`: :class:`TempoCheckpointCallback`, :func:`latest_checkpoint`, :func:`resume_training`;
 * :class:`PolicyReplayBuffer` (:mod:`.replay_buffer`);
-* :class:`TempoReplayBuffer` (:mod:`.tempo_replay`): SB3's replay buffer with each transition's sources.
+* :class:`TempoReplayBuffer` (:mod:`.tempo_replay`): SB3's replay buffer with each transition's sources;
+* :func:`keep_freed_memory` (:mod:`.allocator`): glibc keeps the updates' freed blocks for reuse.
 """
 
+from sb3_tempo.training.allocator import keep_freed_memory
 from sb3_tempo.training.callback import TempoCallback
 from sb3_tempo.training.checkpoint import Checkpoint, TempoCheckpointCallback, latest_checkpoint, resume_training
 from sb3_tempo.training.metrics import LOG_KEYS, TempoMetrics, level_log_keys
@@ -40,6 +42,7 @@ __all__ = [
     "TempoMetrics",
     "TempoReplayBuffer",
     "export_inference_file",
+    "keep_freed_memory",
     "latest_checkpoint",
     "level_log_keys",
     "load_discriminator",
