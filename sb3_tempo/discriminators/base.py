@@ -75,9 +75,17 @@ class Discriminator(nn.Module, abc.ABC):
         ref_clips: ClipIndices = None,
         policy_clips: ClipIndices = None,
         penalty_scale: float = 1.0,
+        weight_decay_in_loss: bool = True,
     ) -> tuple[torch.Tensor, dict[str, float]]:
         """The training loss (reference -> real, policy -> fake) and its statistics as floats;
-        ``penalty_scale`` multiplies the gradient penalty's weight (0: leave it out)."""
+        ``penalty_scale`` multiplies the gradient penalty's weight (0: leave it out);
+        ``weight_decay_in_loss=False`` leaves any weight decay out of the loss (not out of the
+        statistics) for :meth:`add_weight_decay_gradients` to add after ``backward``."""
+
+    def add_weight_decay_gradients(self) -> None:
+        """Add the gradient of the weight decay a :meth:`loss` taken with ``weight_decay_in_loss=False``
+        left out to the parameters' ``.grad`` (:class:`~sb3_tempo.training.DiscriminatorTrainer`
+        calls it after each ``backward``); without weight decay there is nothing to add."""
 
     @abc.abstractmethod
     def update_normalizers(self, states: np.ndarray | torch.Tensor, clip_indices: ClipIndices = None) -> None:
