@@ -93,7 +93,9 @@ class AdversarialTraining:
             total = total + self.grad_penalty * penalty_scale * penalty
             stats["grad_penalty"] = float(penalty.detach())
         total = total + regularisation(self.nets.values(), self.logit_reg, self.weight_decay, stats, weight_decay_in_loss)
-        logged_total = total if weight_decay_in_loss or "weight_decay" not in stats else total.detach() + self.weight_decay * stats["weight_decay"]
+        logged_total = total  # disc_loss: with the weight decay's term either way
+        if not weight_decay_in_loss and "weight_decay" in stats:
+            logged_total = total.detach() + self.weight_decay * stats["weight_decay"]
         with torch.no_grad():
             ref_out = self._outputs({k: v.detach() for k, v in ref_logits.items()})
             pol_out = self._outputs({k: v.detach() for k, v in pol_logits.items()})
