@@ -13,7 +13,6 @@ On the batched path SB3's episode monitor sums placeholders: watch ``tempo/ep_st
 
 from __future__ import annotations
 
-import copy
 import os
 import time
 from pathlib import Path
@@ -215,18 +214,12 @@ class TempoCallback(BaseCallback):
         due = self.num_timesteps - self._last_train_step >= freq
         if due:
             self._last_train_step = self.num_timesteps
-        started, scorer = False, None
-        if due and self.batched and self.background_training:
-            # The rollout is scored by the weights before these updates: a frozen copy scores it
-            # while the updates run beside it (in line, scoring comes first; the rewards are the same).
-            scorer = copy.deepcopy(self.discriminator) if self.relabeler.scores_at_rollout_end else None
-            started = self.trainer.start_background(self.num_timesteps)
-        rewards = self.relabeler.on_rollout_end(
-            self.model, self.locals.get("values"), self.locals.get("dones"), discriminator=scorer if started else None
-        )
+        # The rollout is scored by the weights before this rollout's updates, first, as in line:
+        # scoring then has the cores to itself and the updates overlap PPO's update and the next rollout.
+        rewards = self.relabeler.on_rollout_end(self.model, self.locals.get("values"), self.locals.get("dones"))
         if rewards is not None:
             self.metrics.set_rollout_rewards(rewards)
-        if started:
+        if due and self.batched and self.background_training and self.trainer.start_background(self.num_timesteps):
             return  # this rollout's rows are logged once its updates finish
         if due:
             updates_before = self.trainer.updates_done

@@ -9,8 +9,9 @@ two batched calls, and keeps the step's tensors. At the rollout's end it lays ev
 out as :class:`~sb3_tempo.training.recorder.RolloutRecorder` does (the last ``max_window``
 frames before the rollout, then per step the history of an episode that began and the state
 after the step), all envs one after another in ONE device tensor built by scatter, and scores
-every window with one ``score_sequence`` call in large chunks: the same windows, so the same
-rewards as the info-dict path, to float rounding. The rewards reach SB3's rollout buffer through
+every window with ``score_sequence``: in large chunks on a GPU, on the CPU in small ones scored
+side by side by as many threads as step the physics (nothing else runs at a rollout's end). The
+same windows, so the same rewards as the info-dict path, to float rounding. The rewards reach SB3's rollout buffer through
 the unchanged :class:`~sb3_tempo.training.relabel.RolloutRelabeler` (one host copy per rollout).
 
 :func:`choose_rollout_recorder` is the callback's one hook: the device path for on-policy
@@ -21,6 +22,7 @@ algorithms with batched relabelling on a chain holding a ``TempoWarpRecorder`` (
 from __future__ import annotations
 
 import sys
+from concurrent.futures import ThreadPoolExecutor
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -38,8 +40,11 @@ from sb3_tempo.wrapper import find_vec_reward_wrapper
 if TYPE_CHECKING:
     from sb3_tempo.envs.warp_tempo import TempoWarpRecorder
 
-#: Windows per ``score_sequence`` chunk when scoring a rollout on the device path.
+#: Windows per ``score_sequence`` chunk when scoring a rollout on the device path (a GPU).
 DEVICE_SCORE_CHUNK = 16384
+#: Windows per chunk on the CPU: chunks small enough for the env's physics threads to score
+#: them side by side (the threads change no score; a chunk's size at most its last float bit).
+CPU_SCORE_CHUNK = 512
 
 
 class DeviceRolloutRecorder:
@@ -50,17 +55,32 @@ class DeviceRolloutRecorder:
     :param n_envs: number of worlds.
     :param max_window: frames per window (the discriminator's).
     :param state_size: floats per state row.
-    :param score_chunk: windows per ``score_sequence`` chunk.
+    :param score_chunk: windows per ``score_sequence`` chunk (default: :data:`CPU_SCORE_CHUNK`
+        on the CPU, :data:`DEVICE_SCORE_CHUNK` elsewhere).
+    :param score_threads: threads scoring the chunks side by side at the rollout's end, when
+        nothing else runs (default: on the CPU, as many as step the env's physics; else 1).
     """
 
     def __init__(
-        self, source: "TempoWarpRecorder", n_envs: int, max_window: int, state_size: int, score_chunk: int = DEVICE_SCORE_CHUNK
+        self,
+        source: "TempoWarpRecorder",
+        n_envs: int,
+        max_window: int,
+        state_size: int,
+        score_chunk: int | None = None,
+        score_threads: int | None = None,
     ) -> None:
         self.source = source
         self.n_envs = int(n_envs)
         self.max_window = int(max_window)
-        self.score_chunk = int(score_chunk)
         self.device: torch.device = source.base.torch_device
+        on_cpu = self.device.type == "cpu"
+        self.score_chunk = int(score_chunk or (CPU_SCORE_CHUNK if on_cpu else DEVICE_SCORE_CHUNK))
+        if score_threads is None:
+            score_threads = int(getattr(source.base, "n_threads", 1)) if on_cpu else 1
+        if isinstance(score_threads, bool) or int(score_threads) != score_threads or score_threads < 1:
+            raise ValueError(f"score_threads: expected a positive int, got {score_threads!r}")
+        self.score_threads = int(score_threads)
         #: ``(n_envs, max_window, state_size)`` each env's last frames before the current rollout, on the device.
         self.last_history = torch.zeros((self.n_envs, self.max_window, int(state_size)), dtype=torch.float32, device=self.device)
         #: ``(n_envs,)`` the clip of each env's last step (host copy of the last batch's).
@@ -145,15 +165,25 @@ class DeviceRolloutRecorder:
         return torch.stack(self._env_rewards).cpu().numpy()
 
     def score(self, discriminator: Discriminator, dtype: str = "float32", batch_size: int | None = None) -> dict[str, np.ndarray]:
-        """Score every window of the rollout in one ``score_sequence`` call: each output ``(n_steps, n_envs)``.
+        """Score every window of the rollout, ``score_sequence`` on chunks of the windows (side by
+        side in :attr:`score_threads` threads): each output ``(n_steps, n_envs)``.
 
         :param batch_size: windows per chunk (default :attr:`score_chunk`).
         """
         frames, ends, clips, _ = self._frames_layout()
-        scores = discriminator.score_sequence(
-            frames, ends.reshape(-1).cpu().numpy(), clip_indices=clips.reshape(-1),
-            batch_size=batch_size or self.score_chunk, dtype=dtype,
-        )  # fmt: skip
+        chunk = batch_size or self.score_chunk
+        flat_ends, flat_clips = ends.reshape(-1).cpu().numpy(), clips.reshape(-1)
+
+        def score(part: slice) -> dict[str, np.ndarray]:
+            return discriminator.score_sequence(frames, flat_ends[part], clip_indices=flat_clips[part], batch_size=chunk, dtype=dtype)
+
+        parts = [slice(start, start + chunk) for start in range(0, len(flat_ends), chunk)]
+        if self.score_threads > 1 and len(parts) > 1:  # the products release the GIL: chunks side by side
+            with ThreadPoolExecutor(min(self.score_threads, len(parts)), thread_name_prefix="sb3-tempo-score") as pool:
+                pieces = list(pool.map(score, parts))
+            scores = {key: np.concatenate([piece[key] for piece in pieces]) for key in pieces[0]}
+        else:
+            scores = score(slice(None))
         return {key: value.reshape(self.n_steps, self.n_envs) for key, value in scores.items()}
 
     def sequence(self, env_index: int, start: int = 0, stop: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -51,9 +51,6 @@ class Relabeler:
         """Relabel one step in place; return the rewards written (``None``: not relabelled here)."""
         return None
 
-    #: Whether :meth:`on_rollout_end` scores the rollout (with the discriminator it is given, if any).
-    scores_at_rollout_end = False
-
     def on_rollout_end(
         self, model: BaseAlgorithm, last_values: Any, dones: np.ndarray, discriminator: Discriminator | None = None
     ) -> np.ndarray | None:
@@ -81,7 +78,6 @@ class RolloutRelabeler(Relabeler):
         self.score_dtype = score_dtype
 
     background_safe = True  # the rollout is scored at its end, never by weights being trained
-    scores_at_rollout_end = True
 
     def on_rollout_end(
         self, model: BaseAlgorithm, last_values: Any, dones: np.ndarray, discriminator: Discriminator | None = None

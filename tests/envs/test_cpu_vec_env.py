@@ -129,3 +129,28 @@ def test_tempo_callback_takes_the_batched_path_by_itself(one_torch_thread):
     assert model.num_timesteps == 128 and callback.disc_updates_done > 0 and len(callback.replay) == 128
     assert np.any(model.rollout_buffer.rewards != 0.0)  # the placeholders were relabelled
     venv.close()
+
+
+def test_a_rollout_scored_in_chunks_side_by_side_scores_as_one_thread_does(one_torch_thread):
+    from sb3_tempo.ppo import TempoPPO
+    from sb3_tempo.training import TempoCallback
+    from sb3_tempo.training.device_rollout import CPU_SCORE_CHUNK, DeviceRolloutRecorder
+
+    venv = TempoWarpRecorder(CMUHumanoidVecEnv("walk", n_envs=2, seed=0, n_threads=2, infos="minimal"), small("run1"))
+    callback = TempoCallback(venv, seed=0)
+    TempoPPO("MlpPolicy", venv, n_steps=32, batch_size=32, n_epochs=1, seed=0, policy_kwargs=POLICY).learn(64, callback=callback)
+    recorder = callback.recorder
+    # on the CPU: small chunks, as many scoring threads as physics threads
+    assert (recorder.score_chunk, recorder.score_threads) == (CPU_SCORE_CHUNK, 2)
+    recorder.score_threads = 1
+    whole = recorder.score(callback.discriminator, batch_size=10_000)
+    alone = recorder.score(callback.discriminator, batch_size=7)  # 64 windows: 10 chunks
+    recorder.score_threads = 3
+    side_by_side = recorder.score(callback.discriminator, batch_size=7)  # 3 at a time
+    assert whole.keys() == side_by_side.keys() and whole["d"].shape == (32, 2)
+    for key, value in whole.items():
+        np.testing.assert_array_equal(side_by_side[key], alone[key], err_msg=key)  # threads change nothing
+        np.testing.assert_allclose(side_by_side[key], value, rtol=1e-5, atol=1e-6, err_msg=key)  # chunks: rounding
+    with pytest.raises(ValueError, match="score_threads"):
+        DeviceRolloutRecorder(venv, 2, recorder.max_window, recorder.state_size, score_threads=0)
+    venv.close()

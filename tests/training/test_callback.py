@@ -18,7 +18,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNorm
 import sb3_tempo.discriminators.precision as precision
 from helpers import POLICY, make_env, ppo, small, synthetic_clip, vec_env
 from sb3_tempo import TempoCallback, TempoPPO, TempoRewardWrapper
-from sb3_tempo.training import LOG_KEYS, RolloutRecorder, level_log_keys
+from sb3_tempo.training import LOG_KEYS, DiscriminatorTrainer, RolloutRecorder, level_log_keys
 
 
 class Observer(BaseCallback):
@@ -144,20 +144,27 @@ def test_background_training_gives_the_same_discriminator_rewards_and_logs_as_in
             assert row_a[key] == row_b[key] or (np.isnan(row_a[key]) and np.isnan(row_b[key])), key
 
 
-def test_a_rollout_is_scored_by_a_frozen_copy_while_the_next_updates_run(monkeypatch):
+def test_a_rollout_is_scored_before_its_updates_start_in_the_background(monkeypatch):
     env = vec_env("run1", n_envs=2, time_limit=0.5)
     callback = TempoCallback(env, discriminator_updates=4, seed=3)
-    seen = []
-    score = RolloutRecorder.score
+    events = []
+    score, start = RolloutRecorder.score, DiscriminatorTrainer.start_background
 
-    def spy(recorder, discriminator, dtype="float32"):
-        seen.append((discriminator is callback.discriminator, callback.trainer.training_in_background))
+    def spy_score(recorder, discriminator, dtype="float32"):
+        events.append(("score", discriminator is callback.discriminator, callback.trainer.training_in_background))
         return score(recorder, discriminator, dtype)
 
-    monkeypatch.setattr(RolloutRecorder, "score", spy)
+    def spy_start(trainer, step):
+        started = start(trainer, step)
+        events.append(("start", started, trainer.training_in_background))
+        return started
+
+    monkeypatch.setattr(RolloutRecorder, "score", spy_score)
+    monkeypatch.setattr(DiscriminatorTrainer, "start_background", spy_start)
     ppo(env, n_steps=64).learn(384, callback=callback)
-    # every rollout (the replay is warm from the first) is scored by a copy while the updates run on the original
-    assert len(seen) == 3 and all(not is_live and running for is_live, running in seen), seen
+    # every rollout is scored by the live weights with no update running, then its updates start
+    # in the background (the replay is warm from the first rollout on)
+    assert events == [("score", True, False), ("start", True, True)] * 3, events
 
 
 def test_background_training_errors_reach_the_main_thread(monkeypatch):
