@@ -51,14 +51,8 @@ class Relabeler:
         """Relabel one step in place; return the rewards written (``None``: not relabelled here)."""
         return None
 
-    def on_rollout_end(
-        self, model: BaseAlgorithm, last_values: Any, dones: np.ndarray, discriminator: Discriminator | None = None
-    ) -> np.ndarray | None:
-        """Relabel the finished rollout; return the rewards ``(n_steps, n_envs)`` (``None``: not relabelled here).
-
-        :param discriminator: score with this one instead of the relabeler's own (a frozen copy
-            of it, while the original trains in the background).
-        """
+    def on_rollout_end(self, model: BaseAlgorithm, last_values: Any, dones: np.ndarray) -> np.ndarray | None:
+        """Relabel the finished rollout; return the rewards ``(n_steps, n_envs)`` (``None``: not relabelled here)."""
         return None
 
 
@@ -79,22 +73,17 @@ class RolloutRelabeler(Relabeler):
 
     background_safe = True  # the rollout is scored at its end, never by weights being trained
 
-    def on_rollout_end(
-        self, model: BaseAlgorithm, last_values: Any, dones: np.ndarray, discriminator: Discriminator | None = None
-    ) -> np.ndarray | None:
+    def on_rollout_end(self, model: BaseAlgorithm, last_values: Any, dones: np.ndarray) -> np.ndarray | None:
         if self.recorder.n_steps == 0:
             return None
-        return self.relabel(model.rollout_buffer, last_values, dones, discriminator)
+        return self.relabel(model.rollout_buffer, last_values, dones)
 
-    def relabel(
-        self, buffer: RolloutBuffer, last_values: Any, dones: np.ndarray, discriminator: Discriminator | None = None
-    ) -> np.ndarray:
+    def relabel(self, buffer: RolloutBuffer, last_values: Any, dones: np.ndarray) -> np.ndarray:
         """Replace the placeholders in ``buffer`` and recompute its returns and advantages.
 
         :param buffer: the model's full rollout buffer.
         :param last_values: the values of the observations after the rollout (SB3's ``values`` local).
         :param dones: the dones of the last step.
-        :param discriminator: scores the rollout (default: the relabeler's own).
         :return: the rewards written ``(n_steps, n_envs)``, without the bootstrap.
         """
         n_steps = self.recorder.n_steps
@@ -103,7 +92,7 @@ class RolloutRelabeler(Relabeler):
                 f"TempoCallback: saw {n_steps} steps but the rollout buffer holds {buffer.buffer_size}; "
                 "was the callback attached to another model's learn()?"
             )
-        d = self.recorder.score(discriminator or self.discriminator, self.score_dtype)["d"]
+        d = self.recorder.score(self.discriminator, self.score_dtype)["d"]
         rewards = combine_rewards(self.config, self.recorder.env_rewards(), d)
         # The buffer holds placeholder + (γ·V(terminal_obs) on timeouts): keep that bootstrap.
         bootstrap = buffer.rewards - self.recorder.placeholders()
