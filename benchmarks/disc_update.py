@@ -96,6 +96,8 @@ def measure(name: str, changes: dict[str, Any], args: argparse.Namespace) -> dic
 
 
 def main(argv: list[str] | None = None) -> int:
+    from sb3_tempo.training.speed import add_allocator_argument, apply_allocator
+
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--recipe", default="practical", help="recipe whose discriminator settings are the base (default: %(default)s)")
     parser.add_argument("--config", default="run4", help="configuration (default: %(default)s)")
@@ -110,10 +112,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--threads", type=int, default=1, help="torch threads (default: %(default)s)")
     parser.add_argument("--seed", type=int, default=0, help="seed (default: %(default)s)")
     parser.add_argument("--quick", action="store_true", help="tiny nets, 2 rollouts (for the tests)")
-    parser.add_argument(
-        "--allocator", choices=("kept", "system"), default="kept",
-        help="kept: sb3_tempo.training.keep_freed_memory(), as training does; system: glibc's defaults (default: %(default)s)",
-    )  # fmt: skip
+    add_allocator_argument(parser)
     parser.add_argument("--json", action="store_true", help="print JSON only")
     args = parser.parse_args(argv)
     if args.quick:
@@ -123,9 +122,7 @@ def main(argv: list[str] | None = None) -> int:
     from sb3_tempo.discriminators import has_native_bfloat16
     from sb3_tempo.runs import machine_info
 
-    from sb3_tempo.training.allocator import keep_freed_memory
-
-    allocator_kept = keep_freed_memory() if args.allocator == "kept" else False
+    allocator_kept = apply_allocator(args.allocator)
     torch.set_num_threads(args.threads)
     rows = [measure(name, VARIANTS[name], args) for name in args.variants]
     baseline = next((row for row in rows if row["variant"] == "today"), rows[0])

@@ -94,6 +94,8 @@ def ratios(best: dict[str, float], recipe: str) -> dict[str, float]:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from sb3_tempo.training.speed import add_allocator_argument, apply_allocator
+
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--recipes", nargs="+", default=["practical"], help="recipes (default: %(default)s)")
     parser.add_argument("--paths", nargs="+", default=["today", "dummy", "batched"], choices=PATHS, help="env paths (default: %(default)s)")
@@ -103,10 +105,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--repeats", type=int, default=1, help="trainings per case, alternating (default: %(default)s)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads (default: %(default)s)")
     parser.add_argument("--quick", action="store_true", help="tiny discriminator nets (for tests)")
-    parser.add_argument(
-        "--allocator", choices=("kept", "system"), default="kept",
-        help="kept: sb3_tempo.training.keep_freed_memory(), as training does; system: glibc's defaults (default: %(default)s)",
-    )  # fmt: skip
+    add_allocator_argument(parser)
     parser.add_argument("--json", action="store_true", help="print JSON only (the default output is JSON too, with progress on stderr)")
     args = parser.parse_args(argv)
     if args.steps < 64 or args.repeats < 1:
@@ -117,9 +116,7 @@ def main(argv: list[str] | None = None) -> int:
     from sb3_tempo.discriminators import has_native_bfloat16
     from sb3_tempo.runs import machine_info
 
-    from sb3_tempo.training.allocator import keep_freed_memory
-
-    allocator_kept = keep_freed_memory() if args.allocator == "kept" else False
+    allocator_kept = apply_allocator(args.allocator)
     torch.set_num_threads(args.threads)
     hidden = (32, 32) if args.quick else None
     cases = [(recipe, path, config) for recipe in args.recipes for path in args.paths for config in args.configs]

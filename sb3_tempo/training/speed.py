@@ -8,6 +8,7 @@ before returning, so that nothing is left running into the next measurement.
 
 from __future__ import annotations
 
+import argparse
 import time
 from typing import Any, Sequence
 
@@ -33,4 +34,22 @@ def learning_speed(model: Any, steps: int, warm_up: int, callbacks: Sequence[Any
     return (model.num_timesteps - done) / wall
 
 
-__all__ = ["learning_speed"]
+def add_allocator_argument(parser: argparse.ArgumentParser) -> None:
+    """Give a speed benchmark ``--allocator {kept,system}`` (read by :func:`apply_allocator`)."""
+    parser.add_argument(
+        "--allocator", choices=("kept", "system"), default="kept",
+        help="kept: sb3_tempo.training.keep_freed_memory(), as training does; system: glibc's defaults (default: %(default)s)",
+    )  # fmt: skip
+
+
+def apply_allocator(choice: str) -> bool:
+    """Apply ``--allocator`` before anything is built; return whether freed memory is kept (what the record says).
+
+    :param choice: ``"kept"`` or ``"system"``.
+    """
+    from sb3_tempo.training.allocator import keep_freed_memory
+
+    return keep_freed_memory() if choice == "kept" else False
+
+
+__all__ = ["add_allocator_argument", "apply_allocator", "learning_speed"]
