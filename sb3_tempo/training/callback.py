@@ -192,6 +192,8 @@ class TempoCallback(BaseCallback):
         rewards = self.locals["rewards"]
         if isinstance(self.recorder, DeviceRolloutRecorder):  # records and fills the replay buffer on the device
             step = self.recorder.add_batch(rewards, self.trainer)
+            if not self.trainer.updating_in_background:  # the weights this rollout is scored by are final
+                self.recorder.score_ahead(self.trainer, self.score_dtype)
         else:
             step = StepRecord.from_infos(self.locals["infos"], self.state_size, self.recorder.clip_indices)
             relabelled = self.relabeler.on_step(rewards, self.locals["infos"])
@@ -259,8 +261,12 @@ class TempoCallback(BaseCallback):
         return count
 
     def finish_training(self) -> None:
-        """Wait for background discriminator updates (if any), take their stats and log their rows."""
-        started = self.trainer.finish() if self.trainer is not None else None
+        """Wait for background discriminator updates (if any), take their stats and log their rows
+        (and for any scoring of the rollout in the background: what comes next may change the weights)."""
+        if self.trainer is None:
+            return
+        self.recorder.wait_scoring()
+        started = self.trainer.finish()
         if started is not None:
             self._flush_logs(up_to_step=started)
 

@@ -5,13 +5,16 @@ the env's device, with no per-env info dicts in the step loop.
 Each step :class:`DeviceRolloutRecorder` takes the recorder's
 :class:`~sb3_tempo.envs.warp_tempo.WarpStepBatch` (device tensors), writes the episode starts
 and the step's frames into a :class:`~sb3_tempo.training.device_replay.DeviceReplayBuffer` in
-two batched calls, and keeps the step's tensors. At the rollout's end it lays every env's frames
-out as :class:`~sb3_tempo.training.recorder.RolloutRecorder` does (the last ``max_window``
-frames before the rollout, then per step the history of an episode that began and the state
-after the step), all envs one after another in ONE device tensor built by scatter, and scores
-every window with ``score_sequence``: in large chunks on a GPU, on the CPU in small ones scored
-side by side by as many threads as step the physics (nothing else runs at a rollout's end). The
-same windows, so the same rewards as the info-dict path, to float rounding. The rewards reach SB3's rollout buffer through
+two batched calls, and keeps the step's tensors. It lays every env's frames out as
+:class:`~sb3_tempo.training.recorder.RolloutRecorder` does (the last ``max_window`` frames
+before the rollout, then per step the history of an episode that began and the state after the
+step), all envs one after another in ONE device tensor built by scatter, and scores every window
+with ``score_sequence``: in large chunks on a GPU, on the CPU in small ones. On the CPU the
+chunks are scored during the rollout, in a thread of their own, as soon as the discriminator's
+updates of the last rollout have finished (:meth:`DeviceRolloutRecorder.score_ahead`: the
+weights the rollout is scored with are final then); what is left at the rollout's end is scored
+side by side by as many threads as step the physics. The same windows, so the same rewards as
+the info-dict path, to float rounding. The rewards reach SB3's rollout buffer through
 the unchanged :class:`~sb3_tempo.training.relabel.RolloutRelabeler` (one host copy per rollout).
 
 :func:`choose_rollout_recorder` is the callback's one hook: the device path for on-policy
@@ -22,7 +25,7 @@ algorithms with batched relabelling on a chain holding a ``TempoWarpRecorder`` (
 from __future__ import annotations
 
 import sys
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -59,6 +62,7 @@ class DeviceRolloutRecorder:
         on the CPU, :data:`DEVICE_SCORE_CHUNK` elsewhere).
     :param score_threads: threads scoring the chunks side by side at the rollout's end, when
         nothing else runs (default: on the CPU, as many as step the env's physics; else 1).
+    :param score_ahead: let :meth:`score_ahead` score chunks during the rollout (default: on the CPU).
     """
 
     def __init__(
@@ -69,6 +73,7 @@ class DeviceRolloutRecorder:
         state_size: int,
         score_chunk: int | None = None,
         score_threads: int | None = None,
+        score_ahead: bool | None = None,
     ) -> None:
         self.source = source
         self.n_envs = int(n_envs)
@@ -81,6 +86,12 @@ class DeviceRolloutRecorder:
         if isinstance(score_threads, bool) or int(score_threads) != score_threads or score_threads < 1:
             raise ValueError(f"score_threads: expected a positive int, got {score_threads!r}")
         self.score_threads = int(score_threads)
+        self.scores_ahead: bool = on_cpu if score_ahead is None else bool(score_ahead)
+        self._ahead_pool: ThreadPoolExecutor | None = None
+        #: The chunks scored ahead: ``(first step, stop step, future of the scores)``, in step order.
+        self._ahead: list[tuple[int, int, Future]] = []
+        #: What the chunks were scored by: ``(trainer, discriminator, dtype, trainer.weights_version)``.
+        self._ahead_key: tuple[Any, ...] | None = None
         #: ``(n_envs, max_window, state_size)`` each env's last frames before the current rollout, on the device.
         self.last_history = torch.zeros((self.n_envs, self.max_window, int(state_size)), dtype=torch.float32, device=self.device)
         #: ``(n_envs,)`` the clip of each env's last step (host copy of the last batch's).
@@ -96,9 +107,11 @@ class DeviceRolloutRecorder:
 
     def start_rollout(self) -> None:
         """Forget the previous rollout; its last frames start the new one."""
+        self._drop_ahead()
         self._states: list[torch.Tensor] = []
         self._starts: list[torch.Tensor] = []
         self._histories: list[torch.Tensor] = []
+        self._histories_before: list[int] = []  # per step: history batches appended before it
         self._clips: list[torch.Tensor] = []
         self._env_rewards: list[torch.Tensor] = []
         self._placeholders: list[np.ndarray] = []
@@ -118,6 +131,7 @@ class DeviceRolloutRecorder:
         if len(batch.start_worlds):
             replay.start_episodes(batch.start_worlds, histories, batch.clip_indices[batch.start_worlds])
         replay.add(batch.states)
+        self._histories_before.append(len(self._histories))
         self._states.append(batch.states)
         self._starts.append(batch.episode_starts)
         if len(batch.start_worlds):
@@ -166,11 +180,88 @@ class DeviceRolloutRecorder:
 
     def score(self, discriminator: Discriminator, dtype: str = "float32", batch_size: int | None = None) -> dict[str, np.ndarray]:
         """Score every window of the rollout, ``score_sequence`` on chunks of the windows (side by
-        side in :attr:`score_threads` threads): each output ``(n_steps, n_envs)``.
+        side in :attr:`score_threads` threads): each output ``(n_steps, n_envs)``. Chunks
+        :meth:`score_ahead` scored by the same discriminator, dtype and weights are kept; the rest
+        (all, if the weights changed since) are scored now.
 
         :param batch_size: windows per chunk (default :attr:`score_chunk`).
         """
-        frames, ends, clips, _ = self._frames_layout()
+        pieces = self._take_ahead(discriminator, dtype)
+        first = self._ahead[-1][1] if pieces else 0
+        if first < self.n_steps:
+            frames, ends, clips, _ = self._frames_layout()
+            pieces.append(self._score_steps(discriminator, dtype, frames, ends[first:], clips[first:], batch_size, self.score_threads))
+        scores = {key: np.concatenate([piece[key] for piece in pieces]) for key in pieces[0]}
+        return {key: value.reshape(self.n_steps, self.n_envs) for key, value in scores.items()}
+
+    def score_ahead(self, trainer: DiscriminatorTrainer, dtype: str = "float32") -> int:
+        """Start scoring, in a thread of its own, the recorded steps that fill whole chunks and are
+        not scored yet, by ``trainer``'s discriminator in its weights now; return how many steps
+        were handed over. Call it only while the weights stay as they are until the rollout's
+        :meth:`score` (the callback calls it at each step once the last updates have finished);
+        a change of the weights (``trainer.weights_version``) makes :meth:`score` score anew.
+
+        :param trainer: the trainer whose discriminator scores the rollout.
+        :param dtype: the scoring precision (resolved).
+        """
+        if not self.scores_ahead:
+            return 0
+        discriminator = trainer.discriminator
+        if not self._ahead_scored_by(discriminator, dtype, trainer):
+            self._drop_ahead()
+            self._ahead_key = (trainer, discriminator, dtype, trainer.weights_version)
+        block = max(1, self.score_chunk // self.n_envs)  # steps per chunk: the end's chunks, where n_envs divides it
+        first = self._ahead[-1][1] if self._ahead else 0
+        stop = first + (self.n_steps - first) // block * block
+        if stop == first:
+            return 0
+        if self._ahead_pool is None:
+            self._ahead_pool = ThreadPoolExecutor(1, thread_name_prefix="sb3-tempo-score-ahead")
+        frames, ends, clips = self._prefix_layout(stop)
+        for start in range(first, stop, block):
+            part = slice(start, start + block)
+            future = self._ahead_pool.submit(self._score_steps, discriminator, dtype, frames, ends[part], clips[part], None, 1)
+            self._ahead.append((start, start + block, future))
+        return stop - first
+
+    def wait_scoring(self) -> None:
+        """Stop scoring ahead for now (before anything may change the weights): the chunks not
+        started yet are taken back, for :meth:`score` (or a later :meth:`score_ahead`) to score;
+        the one being scored is waited for."""
+        for index, (_, _, future) in enumerate(self._ahead):
+            if future.cancel():  # one worker, in order: the chunks after it have not started either
+                for _, _, later in self._ahead[index + 1 :]:
+                    later.cancel()
+                self._ahead = self._ahead[:index]
+                break
+        for _, _, future in self._ahead:
+            future.exception()
+
+    def _take_ahead(self, discriminator: Discriminator, dtype: str) -> list[dict[str, np.ndarray]]:
+        """The scores of the chunks scored ahead, if by ``discriminator`` and ``dtype`` in the weights it has now (else ``[]``, dropped)."""
+        if not self._ahead or not self._ahead_scored_by(discriminator, dtype):
+            self._drop_ahead()
+            return []
+        self.wait_scoring()  # the chunks not started are scored with the rest, side by side
+        return [future.result() for _, _, future in self._ahead]
+
+    def _ahead_scored_by(self, discriminator: Discriminator, dtype: str, trainer: DiscriminatorTrainer | None = None) -> bool:
+        """Whether the chunks scored ahead were scored by ``discriminator`` in ``dtype`` with the weights it has now."""
+        if self._ahead_key is None:
+            return False
+        by_trainer, by_discriminator, by_dtype, version = self._ahead_key
+        same_trainer = trainer is None or trainer is by_trainer
+        return same_trainer and by_discriminator is discriminator and by_dtype == dtype and by_trainer.weights_version == version
+
+    def _drop_ahead(self) -> None:
+        self.wait_scoring()
+        self._ahead, self._ahead_key = [], None
+
+    def _score_steps(
+        self, discriminator: Discriminator, dtype: str, frames: torch.Tensor, ends: torch.Tensor, clips: torch.Tensor,
+        batch_size: int | None, threads: int,
+    ) -> dict[str, np.ndarray]:  # fmt: skip
+        """Score the windows ending at ``ends`` (``(steps, n_envs)`` rows of ``frames``), step-major, flat."""
         chunk = batch_size or self.score_chunk
         flat_ends, flat_clips = ends.reshape(-1).cpu().numpy(), clips.reshape(-1)
 
@@ -178,13 +269,11 @@ class DeviceRolloutRecorder:
             return discriminator.score_sequence(frames, flat_ends[part], clip_indices=flat_clips[part], batch_size=chunk, dtype=dtype)
 
         parts = [slice(start, start + chunk) for start in range(0, len(flat_ends), chunk)]
-        if self.score_threads > 1 and len(parts) > 1:  # the products release the GIL: chunks side by side
-            with ThreadPoolExecutor(min(self.score_threads, len(parts)), thread_name_prefix="sb3-tempo-score") as pool:
+        if threads > 1 and len(parts) > 1:  # the products release the GIL: chunks side by side
+            with ThreadPoolExecutor(min(threads, len(parts)), thread_name_prefix="sb3-tempo-score") as pool:
                 pieces = list(pool.map(score, parts))
-            scores = {key: np.concatenate([piece[key] for piece in pieces]) for key in pieces[0]}
-        else:
-            scores = score(slice(None))
-        return {key: value.reshape(self.n_steps, self.n_envs) for key, value in scores.items()}
+            return {key: np.concatenate([piece[key] for piece in pieces]) for key in pieces[0]}
+        return score(slice(None))
 
     def sequence(self, env_index: int, start: int = 0, stop: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Return one env's frames ``(T, state_size)``, the window ends of rollout steps
@@ -202,13 +291,21 @@ class DeviceRolloutRecorder:
     def _frames_layout(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         """``(frames (F, S), ends (n_steps, n_envs), clips (n_steps, n_envs), env_ends (n_envs,))``:
         every env's frames one after another, where each step's window ends, and where each env's frames end."""
-        if self._layout is not None:
-            return self._layout
-        if self.n_steps == 0:
-            raise RuntimeError("DeviceRolloutRecorder: no step recorded in this rollout")
+        if self._layout is None:
+            if self.n_steps == 0:
+                raise RuntimeError("DeviceRolloutRecorder: no step recorded in this rollout")
+            self._layout = self._layout_of(self.n_steps)
+        return self._layout
+
+    def _prefix_layout(self, n_steps: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``(frames, ends, clips)`` of the rollout's first ``n_steps`` steps (the windows of those steps, as :meth:`_frames_layout` has them)."""
+        frames, ends, clips, _ = self._frames_layout() if n_steps == self.n_steps else self._layout_of(n_steps)
+        return frames, ends, clips
+
+    def _layout_of(self, n_steps: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         window, dev = self.max_window, self.device
-        states = torch.stack(self._states)  # (T, n, S)
-        starts = torch.stack(self._starts)
+        states = torch.stack(self._states[:n_steps])  # (T, n, S)
+        starts = torch.stack(self._starts[:n_steps])
         rows_per_step = 1 + window * starts.long()  # the state, after the episode's history where one began
         env_rows = window + rows_per_step.sum(0)
         env_ends = torch.cumsum(env_rows, 0)
@@ -218,11 +315,11 @@ class DeviceRolloutRecorder:
         frames = torch.empty((int(env_ends[-1]), states.shape[2]), dtype=torch.float32, device=dev)
         frames[env_firsts[:, None] + lags] = self.last_history
         frames[ends] = states
-        if self._histories:  # nonzero is step-major, worlds ascending: the order they were appended
+        histories = self._histories[: self._histories_before[n_steps]] if n_steps < self.n_steps else self._histories
+        if histories:  # nonzero is step-major, worlds ascending: the order they were appended
             steps, worlds = starts.nonzero(as_tuple=True)
-            frames[ends[steps, worlds][:, None] - window + lags] = torch.cat(self._histories)
-        self._layout = (frames, ends, torch.stack(self._clips), env_ends)
-        return self._layout
+            frames[ends[steps, worlds][:, None] - window + lags] = torch.cat(histories)
+        return frames, ends, torch.stack(self._clips[:n_steps]), env_ends
 
 
 def device_replay(trainer: DiscriminatorTrainer) -> DeviceReplayBuffer:

@@ -170,3 +170,10 @@ class RolloutRecorder:
             for key, value in scores.items():
                 outputs.setdefault(key, np.empty((self.n_steps, self.n_envs), dtype=np.float32))[:, env_index] = value
         return outputs
+
+    def score_ahead(self, trainer: Any, dtype: str = "float32") -> int:
+        """Score nothing ahead (this recorder scores a rollout at its end): return 0 steps handed over."""
+        return 0
+
+    def wait_scoring(self) -> None:
+        """Nothing is scored in the background here."""

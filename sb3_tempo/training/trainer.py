@@ -87,6 +87,9 @@ class DiscriminatorTrainer:
         self.updates_done = 0
         #: Mean statistics of the last updates (or of one evaluation batch before the warm start).
         self.last_stats: dict[str, float] = {}
+        #: Counts the changes of the discriminator's weights and normalisers (each run of updates,
+        #: each load): scores taken at one value hold while it stays.
+        self.weights_version = 0
         self._job: _BackgroundUpdates | None = None
 
     # ------------------------------------------------------------------ data
@@ -160,6 +163,7 @@ class DiscriminatorTrainer:
         clip, ``grad_penalty`` only where it was computed)."""
         totals: dict[str, float] = {}
         counts: dict[str, int] = {}
+        self.weights_version += 1
         train_dtype, first = self.train_dtype, self.updates_done
         self.discriminator.train()
         try:
@@ -226,6 +230,11 @@ class DiscriminatorTrainer:
     def training_in_background(self) -> bool:
         """Whether background updates are running (or finished but not yet joined)."""
         return self._job is not None
+
+    @property
+    def updating_in_background(self) -> bool:
+        """Whether background updates are still changing the weights (finished but not yet joined: ``False``)."""
+        return self._job is not None and self._job.running
 
     def _done(self, stats: dict[str, float], updates: int) -> None:
         self.updates_done += updates
@@ -299,6 +308,7 @@ class DiscriminatorTrainer:
             except ValueError as exc:
                 raise ValueError(f"replay buffer: {exc}") from exc
         # Everything fits: replace (none of these raise now).
+        self.weights_version += 1
         self.discriminator.load_state_dict(state["discriminator"])
         self.discriminator.eval()
         self.discriminator.invalidate_scoring_cache()
@@ -333,6 +343,11 @@ class _BackgroundUpdates:
             self._result = run(batches)
         except BaseException as exc:  # re-raised in the main thread by result()
             self._error = exc
+
+    @property
+    def running(self) -> bool:
+        """Whether the updates' thread still runs."""
+        return self._thread.is_alive()
 
     def result(self) -> dict[str, float]:
         """Wait for the updates; re-raise their exception, if any."""
