@@ -86,6 +86,7 @@ class DeviceRolloutRecorder:
         if isinstance(score_threads, bool) or int(score_threads) != score_threads or score_threads < 1:
             raise ValueError(f"score_threads: expected a positive int, got {score_threads!r}")
         self.score_threads = int(score_threads)
+        #: Whether :meth:`score_ahead` scores chunks during the rollout (``False``: all at its end).
         self.scores_ahead: bool = on_cpu if score_ahead is None else bool(score_ahead)
         self._ahead_pool: ThreadPoolExecutor | None = None
         #: The chunks scored ahead: ``(first step, stop step, future of the scores)``, in step order.
