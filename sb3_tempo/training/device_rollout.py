@@ -112,7 +112,6 @@ class DeviceRolloutRecorder:
         self._states: list[torch.Tensor] = []
         self._starts: list[torch.Tensor] = []
         self._histories: list[torch.Tensor] = []
-        self._histories_before: list[int] = []  # per step: history batches appended before it
         self._clips: list[torch.Tensor] = []
         self._env_rewards: list[torch.Tensor] = []
         self._placeholders: list[np.ndarray] = []
@@ -132,7 +131,6 @@ class DeviceRolloutRecorder:
         if len(batch.start_worlds):
             replay.start_episodes(batch.start_worlds, histories, batch.clip_indices[batch.start_worlds])
         replay.add(batch.states)
-        self._histories_before.append(len(self._histories))
         self._states.append(batch.states)
         self._starts.append(batch.episode_starts)
         if len(batch.start_worlds):
@@ -316,7 +314,8 @@ class DeviceRolloutRecorder:
         frames = torch.empty((int(env_ends[-1]), states.shape[2]), dtype=torch.float32, device=dev)
         frames[env_firsts[:, None] + lags] = self.last_history
         frames[ends] = states
-        histories = self._histories[: self._histories_before[n_steps]] if n_steps < self.n_steps else self._histories
+        # one batch of histories per step where an episode began: the first steps' are the first batches
+        histories = self._histories[: int(starts.any(dim=1).sum())]
         if histories:  # nonzero is step-major, worlds ascending: the order they were appended
             steps, worlds = starts.nonzero(as_tuple=True)
             frames[ends[steps, worlds][:, None] - window + lags] = torch.cat(histories)
