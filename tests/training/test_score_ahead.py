@@ -58,10 +58,11 @@ def _record(venv: TempoWarpRecorder, chunk: int, every: int = 1) -> tuple[Device
     return ahead, at_end, trainer, handed, starts
 
 
-@pytest.mark.parametrize("chunk, every", [(8, 1), (7, 1), (2, 1), (10, 7)])
+@pytest.mark.parametrize("chunk, every", [(8, 1), (7, 1), (2, 1), (10, 7), (8, 11)])
 def test_chunks_scored_ahead_give_the_scores_of_the_rollouts_end(recorder, chunk, every):
     # chunk 2: every step a chunk, so chunks end on episode starts; (10, 7): chunks of the steps before the
-    # last, the one at 14 steps ending on step 9, where episodes begin
+    # last, the one at 14 steps ending on step 9, where episodes begin; (8, 11): the one at 11 steps
+    # ends on step 7, before the episodes that begin on step 9
     ahead, at_end, trainer, handed, starts = _record(recorder, chunk, every)
     block = chunk // WORLDS  # steps per chunk
     last_call = STEPS // every * every
